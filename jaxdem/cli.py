@@ -1,0 +1,179 @@
+"""Command line: ``jaxdem simulate`` and ``jaxdem bench``.
+
+Contract: with ``--json`` exactly one JSON object goes to stdout (progress and
+logs go to stderr).  Bad input exits with status 2 and one line
+``jaxdem: error: <parameter> ...`` on stderr, before anything is compiled.
+The JSON keys documented in README.md are a contract: later versions add keys,
+never rename them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+
+__all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage dump), exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"jaxdem: error: {message}\n")
+
+
+def _json_default(value):
+    import numpy as np
+
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (np.floating,)):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value)}")
+
+
+def _clean(obj):
+    """NaN/inf -> None so the output is strict JSON."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _dumps(obj) -> str:
+    return json.dumps(_clean(json.loads(json.dumps(obj, default=_json_default))), indent=2)
+
+
+def _load_positions(path, diameter):
+    import numpy as np
+
+    try:
+        if path.endswith(".npy"):
+            positions = np.load(path)
+        else:
+            positions = np.loadtxt(path, delimiter=",", ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"positions: cannot read {path!r} ({exc})") from None
+    return np.asarray(positions, dtype=float) / diameter
+
+
+def _simulate(args) -> int:
+    from .ensemble import simulate
+    from .scene import Scene
+
+    if not (math.isfinite(args.diameter) and args.diameter > 0):
+        raise ValueError(f"diameter must be a finite number > 0, got {args.diameter}")
+    scene = Scene(n_disks=args.n, solid_fraction=args.nu, dtype=args.dtype)
+    positions = _load_positions(args.positions, args.diameter) if args.positions else None
+    result = simulate(scene, replicas=args.replicas, collisions_per_particle=args.collisions,
+                      equilibrate=args.equilibrate, seed=args.seed, positions=positions,
+                      progress=args.progress)
+    summary = result.summary()
+    text = _dumps(summary)
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+        with open(os.path.join(args.out, "summary.json"), "w") as fh:
+            fh.write(text + "\n")
+        _write_replicas_csv(os.path.join(args.out, "replicas.csv"), result)
+    if args.json:
+        print(text)
+    else:
+        _print_human(summary)
+    return 0
+
+
+def _write_replicas_csv(path, result):
+    from .engine import Status
+
+    names = list(result.per_replica)
+    with open(path, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["replica", "status"] + names)
+        for r in range(result.replicas):
+            writer.writerow([r, Status.NAMES.get(int(result.status[r]), int(result.status[r]))]
+                            + [repr(float(result.per_replica[k][r])) for k in names])
+
+
+def _print_human(summary):
+    out = sys.stdout
+    out.write(f"N = {summary['n']}, nu = {summary['nu']}, L = {summary['box_length']:.4f} d, "
+              f"{summary['replicas']} replicas, {summary['collisions_per_particle']:g} "
+              f"collisions/particle ({summary['dtype']})\n")
+    out.write(f"{summary['collisions_total']} collisions in {summary['wall_seconds']:.2f} s "
+              f"({summary['collisions_per_second']:.3g}/s; compile {summary['compile_seconds']:.2f} s)\n")
+    theory = summary["theory"]
+    for key, label in (("mean_free_path", "lambda/d"), ("collision_frequency", "omega d/sqrt(psi)"),
+                       ("pressure", "Z = PA/(N m psi)"), ("granular_temperature", "psi/u_m^2"),
+                       ("energy_drift", "energy drift"), ("momentum", "|P|/(m sqrt(psi))"),
+                       ("min_separation", "r_min/d")):
+        q = summary[key]
+        line = f"  {label:>20s} = {q['mean']:.6g} +- {q['sem']:.2g}"
+        if key in theory:
+            line += f"   (kinetic theory {theory[key]:.6g})"
+        out.write(line + "\n")
+    out.write(f"  status: {summary['status']}\n")
+
+
+def _bench(args) -> int:
+    from .bench import run_bench
+
+    return run_bench(args)
+
+
+def _parser():
+    parser = _Parser(prog="jaxdem", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    sim = sub.add_parser("simulate", help="run a replica ensemble and report observables")
+    sim.add_argument("--n", type=int, default=64, help="number of disks N (>= 2)")
+    sim.add_argument("--nu", type=float, default=0.3, help="solid fraction nu")
+    sim.add_argument("--replicas", type=int, default=16, help="independent replicas (>= 1)")
+    sim.add_argument("--collisions", type=float, default=200.0,
+                     help="collisions per particle measured (2 x collisions / N)")
+    sim.add_argument("--equilibrate", type=float, default=50.0,
+                     help="collisions per particle discarded first")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--dtype", choices=["float64", "float32"], default="float64")
+    sim.add_argument("--positions", help="CSV (x,y per line) or .npy of initial positions")
+    sim.add_argument("--diameter", type=float, default=1.0,
+                     help="disk diameter in the units of --positions (default 1)")
+    sim.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    sim.add_argument("--out", help="directory for summary.json and replicas.csv")
+    sim.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                     help="progress bar on stderr (default: when stderr is a terminal)")
+    sim.set_defaults(func=_simulate)
+
+    bench = sub.add_parser("bench", help="collisions per second, jaxdem vs the NumPy reference")
+    bench.add_argument("--n", type=int, help="number of disks (default: standard table)")
+    bench.add_argument("--nu", type=float)
+    bench.add_argument("--replicas", type=int)
+    bench.add_argument("--dtype", choices=["float64", "float32"])
+    bench.add_argument("--collisions", type=float, default=None,
+                       help="collisions per particle per replica (default 20)")
+    bench.add_argument("--reference-collisions", type=int, default=2000,
+                       help="collisions the NumPy reference runs for its rate")
+    bench.add_argument("--json", action="store_true", help="one JSON object per case on stdout")
+    bench.set_defaults(func=_bench)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as exc:
+        sys.stderr.write(f"jaxdem: error: {exc}\n")
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,285 @@
+"""Replica ensembles: build, equilibrate, run in host-driven chunks, summarise.
+
+Contract
+--------
+* ``initial_ensemble(scene, replicas, seed, positions=None)`` draws R
+  independent initial states on the host (NumPy, float64; see
+  :mod:`jaxdem.initial`) and stacks them into a batched
+  :class:`~jaxdem.engine.EngineState` with a leading replica axis.
+* ``simulate(scene, replicas, collisions_per_particle, equilibrate, seed)``
+  runs ``jit(vmap(run_chunk(scene)))`` in chunks from the host: every replica
+  does the same number of collisions per chunk (so no replica idles inside
+  the vmapped ``while_loop`` for long), progress goes to stderr between
+  chunks, and the chunk tallies are summed on the host in float64.
+* Run length is counted as in Hunt (1997): collisions per particle
+  = 2 x (collisions) / N, so a replica performs
+  ``round(collisions_per_particle * N / 2)`` collisions.
+* Replicas whose status is not OK are excluded from every mean and counted
+  in ``status``; nothing they measured is averaged in.
+
+Units of the summary (see README): lengths in d, velocities in sqrt(psi),
+times in d / sqrt(psi).  ``granular_temperature`` itself is in the
+simulation's velocity unit, the initial mean speed u_m (Hunt's scaling).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import theory
+from .engine import EngineState, Status, _predict_all, run_chunk
+from .initial import hunt_velocities, initial_positions, validate_positions
+from .progress import Progress
+from .scene import Scene
+from .stats import mean_sem
+
+__all__ = ["initial_ensemble", "simulate", "EnsembleResult", "collisions_per_replica",
+           "compile_ensemble", "kinetic_theory"]
+
+#: Per-replica quantities summarised with mean +- sem (name -> unit in README).
+OBSERVABLES = (
+    "granular_temperature",
+    "mean_free_path",
+    "collision_frequency",
+    "pressure",
+    "energy_drift",
+    "momentum",
+    "min_separation",
+    "collisions",
+)
+
+
+def collisions_per_replica(scene: Scene, collisions_per_particle: float) -> int:
+    """Collisions one replica performs for ``collisions_per_particle`` (= 2 C / N)."""
+    return int(round(collisions_per_particle * scene.n_disks / 2.0))
+
+
+def _check_run_arguments(replicas, collisions_per_particle, equilibrate):
+    if isinstance(replicas, bool) or int(replicas) != replicas or replicas < 1:
+        raise ValueError(f"replicas must be an integer >= 1, got {replicas!r}")
+    for name, value in (("collisions", collisions_per_particle), ("equilibrate", equilibrate)):
+        if not isinstance(value, (int, float, np.integer, np.floating)) or not math.isfinite(value):
+            raise ValueError(f"{name} (collisions per particle) must be a finite number, got {value!r}")
+    if collisions_per_particle <= 0:
+        raise ValueError(
+            f"collisions (collisions per particle) must be > 0, got {collisions_per_particle}")
+    if equilibrate < 0:
+        raise ValueError(f"equilibrate (collisions per particle) must be >= 0, got {equilibrate}")
+
+
+def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None):
+    """Batched initial state of ``replicas`` independent replicas.
+
+    ``positions``: optional user positions, shape (N, 2) shared by all replicas
+    or (R, N, 2); validated (inside [0, L), no overlap) before anything runs.
+    Velocities are always Hunt's (see :func:`jaxdem.initial.hunt_velocities`).
+    Returns ``(state, velocities0)`` with NumPy float64 initial velocities.
+    """
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    n, L = scene.n_disks, scene.box_length
+    if positions is not None:
+        positions = np.asarray(positions, dtype=np.float64)
+        if positions.ndim == 2:
+            positions = np.broadcast_to(positions, (replicas,) + positions.shape)
+        if positions.shape != (replicas, n, 2):
+            raise ValueError(
+                f"positions must have shape ({n}, 2) or ({replicas}, {n}, 2), got {positions.shape}")
+        positions = np.stack([validate_positions(p, L) for p in positions])
+    streams = np.random.SeedSequence(int(seed)).spawn(replicas)
+    pos_all = np.empty((replicas, n, 2))
+    vel_all = np.empty((replicas, n, 2))
+    for r, stream in enumerate(streams):
+        rng = np.random.default_rng(stream)
+        vel_all[r] = hunt_velocities(n, rng)
+        pos_all[r] = positions[r] if positions is not None else initial_positions(n, L, rng)
+    dtype = jnp.dtype(scene.dtype)
+    box = jnp.full((replicas,), L, dtype)
+    state = jax.vmap(_predict_all)(jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box)
+    return state, vel_all
+
+
+@functools.lru_cache(maxsize=None)
+def _batched(chunk_fn):
+    """``jit(vmap(chunk))`` over the leading replica axis; cached per compiled variant."""
+    return jax.jit(jax.vmap(chunk_fn, in_axes=(0, None, None)))
+
+
+def compile_ensemble(scene: Scene, state: EngineState):
+    """Ahead-of-time compiled batched chunk for ``state``'s shapes; returns (fn, seconds)."""
+    t0 = time.perf_counter()
+    fn = _batched(run_chunk(scene)).lower(state, np.int32(1), np.int32(1)).compile()
+    return fn, time.perf_counter() - t0
+
+
+def _max_events(n_collisions: int, n_disks: int) -> int:
+    # Stale and horizon events are O(1) per collision (measured 1.4-3.6 events per
+    # collision from nu = 0.68 to a 3-disk dilute box); 64x is a generous cap that
+    # still stops a replica stuck in zero-time events.
+    return int(min(64 * n_collisions + 16 * n_disks + 1024, 2**31 - 1))
+
+
+@dataclasses.dataclass
+class EnsembleResult:
+    """Outcome of :func:`simulate`: per-replica values and the ensemble summary."""
+
+    scene: Scene
+    replicas: int
+    collisions_per_particle: float
+    equilibrate: float
+    seed: int
+    wall_seconds: float
+    compile_seconds: float
+    status: np.ndarray                 # (R,) int status codes
+    per_replica: dict                  # name -> (R,) float64
+    per_chunk: dict                    # name -> (chunks, R) float64, for blocking
+    final_state: EngineState
+
+    @property
+    def healthy(self) -> np.ndarray:
+        return self.status == Status.OK
+
+    @property
+    def collisions_total(self) -> int:
+        return int(np.sum(self.per_replica["collisions"]))
+
+    def status_counts(self) -> dict:
+        counts = {name: 0 for name in Status.NAMES.values()}
+        for code in self.status:
+            counts[Status.NAMES.get(int(code), f"code_{int(code)}")] += 1
+        return {k: v for k, v in counts.items() if v or k == "ok"}
+
+    def summary(self) -> dict:
+        """The JSON object of ``jaxdem simulate --json`` (keys are a contract)."""
+        healthy = self.healthy
+        out = {
+            "n": self.scene.n_disks,
+            "nu": self.scene.solid_fraction,
+            "replicas": self.replicas,
+            "box_length": self.scene.box_length,
+            "collisions_per_particle": self.collisions_per_particle,
+            "equilibrate": self.equilibrate,
+            "dtype": self.scene.dtype,
+            "seed": self.seed,
+            "wall_seconds": self.wall_seconds,
+            "compile_seconds": self.compile_seconds,
+            "collisions_total": self.collisions_total,
+            "collisions_per_second": (self.collisions_total / self.wall_seconds
+                                      if self.wall_seconds > 0 else math.nan),
+        }
+        for name in OBSERVABLES:
+            if name == "collisions":
+                continue
+            out[name] = mean_sem(self.per_replica[name], healthy, self.per_chunk.get(name))
+        out["min_separation"]["min"] = float(np.min(
+            np.where(healthy, self.per_replica["min_separation"], np.inf), initial=np.inf))
+        out["status"] = self.status_counts()
+        out["theory"] = kinetic_theory(self.scene.solid_fraction)
+        return out
+
+
+def kinetic_theory(nu: float) -> dict:
+    """Kinetic-theory values under the summary's key names and units (eqs. 8-11, 13)."""
+    return {
+        "mean_free_path": float(theory.mean_free_path(nu)),
+        "collision_frequency": float(theory.collision_frequency(nu)),
+        "collision_interval": float(theory.collision_interval(nu)),
+        "mean_speed": float(theory.mean_speed()),
+        "pressure": float(theory.compressibility_factor(nu)),
+        "contact_value": float(theory.contact_value_henderson(nu)),
+    }
+
+
+def _observables(n_disks, psi, elapsed, collisions, flight_length, flights, virial):
+    """Per-replica observables from summed tallies (NumPy, broadcasts over chunks)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mean_free_path = flight_length / flights
+        frequency = 2.0 * collisions / (n_disks * elapsed)          # per disk per time
+        pressure = 1.0 + virial / (2.0 * elapsed * n_disks * psi)  # Z = PA/(N m psi)
+    return {
+        "mean_free_path": mean_free_path,
+        "collision_frequency": frequency / np.sqrt(psi),          # in sqrt(psi)/d
+        "pressure": pressure,
+    }
+
+
+def _run_phase(batched, state, scene, collisions, progress, label, record):
+    """Advance all replicas by ``collisions`` each, in chunks; returns state and chunk tallies."""
+    n = scene.n_disks
+    done = 0
+    chunk = max(1, min(collisions, 25 * n))  # first chunk short: it calibrates the rest
+    tallies = []
+    while done < collisions:
+        chunk = min(chunk, collisions - done)
+        t0 = time.perf_counter()
+        state, tally = batched(state, np.int32(chunk), np.int32(_max_events(chunk, n)))
+        tally = jax.tree_util.tree_map(np.asarray, tally)
+        seconds = time.perf_counter() - t0
+        if record:
+            tallies.append(tally)
+        done += chunk
+        progress.update(label, done, collisions)
+        # Aim at ~1 s chunks (progress and status checks), at least 8 chunks for blocking.
+        rate = chunk / max(seconds, 1e-6)
+        chunk = int(max(1, min(rate * 1.0, max(collisions // 8, 1), 2**24)))
+        if not np.any(np.asarray(state.status) == Status.OK):
+            break
+    return state, tallies
+
+
+def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 100.0,
+             equilibrate: float = 0.0, seed: int = 0, positions=None,
+             progress: bool | None = None) -> EnsembleResult:
+    """Run an ensemble of ``replicas`` independent replicas of ``scene``.
+
+    ``collisions_per_particle`` are measured after ``equilibrate`` collisions
+    per particle have been discarded.  ``progress``: draw a progress bar on
+    stderr (default: only when stderr is a terminal and the run is long).
+    """
+    _check_run_arguments(replicas, collisions_per_particle, equilibrate)
+    state, vel0 = initial_ensemble(scene, int(replicas), seed, positions)
+    n = scene.n_disks
+    bar = Progress(enabled=progress)
+    # Compiled ahead of time so compile time is reported on its own.
+    batched, compile_seconds = compile_ensemble(scene, state)
+
+    wall0 = time.perf_counter()
+    n_equil = collisions_per_replica(scene, equilibrate)
+    if n_equil:
+        state, _ = _run_phase(batched, state, scene, n_equil, bar, "equilibrate", False)
+    vel_start = np.asarray(state.velocity, dtype=np.float64)
+    n_meas = max(1, collisions_per_replica(scene, collisions_per_particle))
+    state, tallies = _run_phase(batched, state, scene, n_meas, bar, "measure", True)
+    wall_seconds = time.perf_counter() - wall0
+    bar.close()
+
+    vel_end = np.asarray(state.velocity, dtype=np.float64)
+    stack = {f: np.stack([np.asarray(getattr(t, f), np.float64) for t in tallies])
+             for f in ("elapsed", "collisions", "flight_length", "flights", "virial",
+                       "min_separation_sq")}
+    totals = {f: v.sum(axis=0) for f, v in stack.items() if f != "min_separation_sq"}
+    energy0 = 0.5 * np.sum(vel0**2, axis=(1, 2))
+    energy_start = 0.5 * np.sum(vel_start**2, axis=(1, 2))
+    energy_end = 0.5 * np.sum(vel_end**2, axis=(1, 2))
+    psi = energy_start / n  # psi = <C^2>/2 = E/N for unit mass in 2D
+    per_replica = _observables(n, psi, **totals)
+    per_replica.update(
+        granular_temperature=psi,
+        energy_drift=(energy_end - energy0) / energy0,
+        momentum=np.linalg.norm(vel_end.sum(axis=1), axis=-1) / np.sqrt(psi),
+        min_separation=np.sqrt(stack["min_separation_sq"].min(axis=0)),
+        collisions=totals["collisions"],
+    )
+    per_chunk = _observables(n, psi[None, :], **{f: stack[f] for f in totals})
+    return EnsembleResult(
+        scene=scene, replicas=int(replicas), collisions_per_particle=float(collisions_per_particle),
+        equilibrate=float(equilibrate), seed=int(seed), wall_seconds=wall_seconds,
+        compile_seconds=compile_seconds, status=np.asarray(state.status), per_replica=per_replica,
+        per_chunk=per_chunk, final_state=state)

@@ -1,0 +1,164 @@
+"""Independent, deliberately simple NumPy reference for hard-disk event-driven MD.
+
+Contract: shares no code with :mod:`jaxdem.engine` (it is the oracle the
+engine is tested against, and the baseline of ``jaxdem bench``).
+
+Pure NumPy, float64, no jax.  Written for clarity, not speed: every step tests
+every pair over a 3x3 block of periodic images.
+
+Physics: N equal elastic hard disks, diameter 1, mass 1, in a periodic square
+box of side L > 2.  Between collisions disks move ballistically.  For a
+colliding pair (i, j) with contact displacement r = x_j - x_i (the periodic
+image actually in contact) and relative velocity v = v_j - v_i, b = r.v < 0:
+
+    dv = (b / |r|^2) r,   v_i += dv,   v_j -= dv.
+
+Bound on the image search (tau_cap)
+-----------------------------------
+Let r0 be the minimum image of x_j - x_i, so each component satisfies
+|r0_k| <= L/2.  Any image r0 + L*(a, b) outside the 3x3 block has |a| >= 2 or
+|b| >= 2, hence one component of magnitude >= 2L - L/2 = 1.5L.  Contact needs
+|r + v t| = 1, in particular that component must shrink to <= 1 in magnitude,
+which takes t >= (1.5L - 1) / |v_k| >= (1.5L - 1) / vmax, where vmax is the
+largest |v_x| or |v_y| of any pair's relative velocity.  So every collision
+occurring at t < (1.5L - 1) / vmax is with one of the 9 tested images.  We
+use a safety factor 0.99 (covers rounding in the minimum image, which may make
+|r0_k| exceed L/2 by a few ulps): tau_cap = 0.99 * (1.5L - 1) / vmax.  L > 2
+makes this positive.  If the earliest found collision is later than tau_cap
+we only advance by tau_cap (no collision) and search again.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_SAFETY = 0.99
+_IMAGES = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)], dtype=np.float64)  # (9, 2)
+
+
+def pair_collision_time(r, v):
+    """Earliest t >= 0 with |r + v t| = 1 while approaching, else inf.
+
+    r, v: arrays of shape (..., 2) (relative displacement x_j - x_i and
+    relative velocity v_j - v_i).  If already overlapping (|r| < 1) and
+    approaching (r.v < 0), returns 0.0.  Returns float for 1-D input, an
+    array of shape (...) otherwise.
+    """
+    r = np.asarray(r, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    b = np.sum(r * v, axis=-1)
+    rr = np.sum(r * r, axis=-1)
+    vv = np.sum(v * v, axis=-1)
+    c = rr - 1.0
+    disc = b * b - vv * c
+    hit = (b < 0.0) & (disc >= 0.0)
+    # Stable root: t = c / (-b + sqrt(disc)); the denominator is > 0 when b < 0.
+    denom = np.where(hit, -b + np.sqrt(np.where(hit, disc, 0.0)), 1.0)
+    t = np.where(hit, c / denom, np.inf)
+    t = np.where(hit & (t < 0.0), 0.0, t)  # overlapping and approaching -> 0
+    if t.ndim == 0:
+        return float(t)
+    return t
+
+
+def _wrap(x, L):
+    x = np.mod(x, L)
+    x[x >= L] -= L  # np.mod(-tiny, L) can round to exactly L
+    return x
+
+
+def _min_image(d, L):
+    return d - L * np.round(d / L)
+
+
+def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000):
+    """Run exactly `n_collisions` collisions.
+
+    Returns dict:
+      'times'  (n_collisions,) absolute collision times (Python-float sum of steps)
+      'pairs'  (n_collisions, 2) int, each row sorted i < j
+      'pos'    (N, 2) positions wrapped into [0, L) at the last collision time
+      'vel'    (N, 2) velocities after the last collision
+      'virial' float, sum over collisions of |b| = |r.v| (r.dv = b)
+    Diagnostics (extra keys):
+      'contact_dist' (n_collisions,) minimum-image distance of the colliding
+                     pair, computed from the advanced wrapped positions
+      'min_dist'     (n_collisions,) smallest minimum-image pair distance over
+                     all pairs at each collision time (before the update)
+    """
+    L = float(box_length)
+    if not L > 2.0:
+        raise ValueError(f"box_length must be > 2, got {box_length}")
+    pos = np.array(pos, dtype=np.float64).reshape(-1, 2)
+    vel = np.array(vel, dtype=np.float64).reshape(-1, 2)
+    if pos.shape != vel.shape:
+        raise ValueError("pos and vel must have the same shape (N, 2)")
+    n = pos.shape[0]
+    n_collisions = int(n_collisions)
+    if n_collisions < 0:
+        raise ValueError("n_collisions must be >= 0")
+    pos = _wrap(pos, L)
+
+    ii, jj = np.triu_indices(n, k=1)  # all pairs i < j
+    times = np.zeros(n_collisions)
+    pairs = np.zeros((n_collisions, 2), dtype=np.int64)
+    contact_dist = np.zeros(n_collisions)
+    min_dist = np.zeros(n_collisions)
+    virial = 0.0
+    t_abs = 0.0
+
+    if n_collisions > 0 and ii.size == 0:
+        raise ValueError("need at least two disks to collide")
+
+    k = 0
+    steps = 0
+    while k < n_collisions:
+        steps += 1
+        if steps > max_steps:
+            raise RuntimeError("max_steps exceeded without reaching n_collisions")
+        vrel = vel[jj] - vel[ii]  # (P, 2)
+        vmax = float(np.max(np.abs(vrel)))
+        if vmax == 0.0:
+            raise RuntimeError("all relative velocities are zero: no collision can occur")
+        tau_cap = _SAFETY * (1.5 * L - 1.0) / vmax
+
+        r0 = _min_image(pos[jj] - pos[ii], L)  # (P, 2)
+        r_img = r0[:, None, :] + L * _IMAGES[None, :, :]  # (P, 9, 2)
+        t_img = pair_collision_time(r_img, vrel[:, None, :])  # (P, 9)
+        flat = int(np.argmin(t_img))
+        p, m = divmod(flat, t_img.shape[1])
+        t_min = float(t_img[p, m])
+
+        if t_min > tau_cap:
+            pos = _wrap(pos + vel * tau_cap, L)
+            t_abs += tau_cap
+            continue
+
+        # Advance everyone to the collision.
+        pos = _wrap(pos + vel * t_min, L)
+        t_abs += t_min
+        i, j = int(ii[p]), int(jj[p])
+        # Contact displacement of the colliding image, propagated exactly.
+        r = r_img[p, m] + vrel[p] * t_min
+        b = float(r @ vrel[p])
+        dv = (b / float(r @ r)) * r
+        vel[i] += dv
+        vel[j] -= dv
+
+        times[k] = t_abs
+        pairs[k] = (i, j)
+        d_all = np.linalg.norm(_min_image(pos[jj] - pos[ii], L), axis=1)
+        contact_dist[k] = d_all[p]
+        min_dist[k] = float(np.min(d_all))
+        virial += abs(b)
+        k += 1
+
+    return {
+        "times": times,
+        "pairs": pairs,
+        "pos": pos,
+        "vel": vel,
+        "virial": virial,
+        "contact_dist": contact_dist,
+        "min_dist": min_dist,
+    }

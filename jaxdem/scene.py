@@ -1,0 +1,101 @@
+"""Scene: the frozen, validated description of what is simulated and compiled.
+
+Contract: a :class:`Scene` is immutable and hashable.  Its *static* fields
+(number of disks, dtype, which observers are switched on) decide the shapes and
+the code that gets traced; its numeric fields that do not change shapes (the
+solid fraction, hence the box length) are passed to the jitted functions as
+traced values, so changing them does not recompile.  Every field is checked in
+``__post_init__`` -- before anything is compiled -- and a bad value raises
+:class:`ValueError` whose message names the parameter and the allowed range.
+
+Units: lengths in disk diameters d (d = 1), masses in m (m = 1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+__all__ = ["Scene", "MAX_SOLID_FRACTION", "DTYPES"]
+
+#: Densest state the initializer reaches (triangular lattice, then melted); the
+#: paper's densest case is 0.68 and the issue asks for 0.72.
+MAX_SOLID_FRACTION = 0.75
+
+DTYPES = ("float64", "float32")
+
+# Overlap tolerated before a replica is flagged, relative to d.  Contacts are
+# resolved at the predicted time, so round-off leaves pairs a few ulps of the
+# box size inside each other; these bounds are ~1e4 times that.
+_OVERLAP_TOLERANCE = {"float64": 1e-9, "float32": 2e-3}
+
+
+def _finite_number(name: str, value) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return value
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """N elastic hard disks of diameter 1 in a periodic L x L box (Hunt 1997, Fig. 1).
+
+    Attributes:
+      n_disks: number of disks N (>= 2).
+      solid_fraction: nu = N pi d^2 / (4 L^2), in (0, MAX_SOLID_FRACTION]; the box
+        must also satisfy L > 2 d so that a disk meets at most one periodic image
+        of another within the horizon the engine uses.
+      dtype: "float64" (default) or "float32".
+      overlap_tolerance: overlap (in d) beyond which a replica is flagged;
+        ``None`` takes a dtype-dependent default.
+    """
+
+    n_disks: int
+    solid_fraction: float
+    dtype: str = "float64"
+    overlap_tolerance: float | None = None
+
+    def __post_init__(self):
+        if isinstance(self.n_disks, bool) or not isinstance(self.n_disks, int):
+            try:
+                as_int = int(self.n_disks)
+            except (TypeError, ValueError):
+                as_int = None
+            if as_int is None or as_int != self.n_disks:
+                raise ValueError(f"n_disks must be an integer >= 2, got {self.n_disks!r}")
+            object.__setattr__(self, "n_disks", as_int)
+        if self.n_disks < 2:
+            raise ValueError(f"n_disks must be an integer >= 2, got {self.n_disks}")
+        nu = _finite_number("solid_fraction (nu)", self.solid_fraction)
+        if not 0.0 < nu <= MAX_SOLID_FRACTION:
+            raise ValueError(
+                f"solid_fraction (nu) must be in (0, {MAX_SOLID_FRACTION}], got {nu}")
+        object.__setattr__(self, "solid_fraction", nu)
+        if self.dtype not in DTYPES:
+            raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+        if self.box_length <= 2.0:
+            nu_max = self.n_disks * math.pi / 16.0
+            raise ValueError(
+                f"box length L = {self.box_length:.4g} d must exceed 2 d: for n_disks = "
+                f"{self.n_disks} the solid_fraction (nu) must be below {nu_max:.4g}, got {nu}")
+        if self.overlap_tolerance is not None:
+            tol = _finite_number("overlap_tolerance", self.overlap_tolerance)
+            if not 0.0 < tol < 0.5:
+                raise ValueError(f"overlap_tolerance must be in (0, 0.5), got {tol}")
+            object.__setattr__(self, "overlap_tolerance", tol)
+
+    @property
+    def box_length(self) -> float:
+        """L / d = sqrt(N pi / (4 nu))."""
+        return math.sqrt(self.n_disks * math.pi / (4.0 * self.solid_fraction))
+
+    @property
+    def tolerance(self) -> float:
+        """Overlap tolerance in use (d units)."""
+        if self.overlap_tolerance is not None:
+            return self.overlap_tolerance
+        return _OVERLAP_TOLERANCE[self.dtype]

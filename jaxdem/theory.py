@@ -1,0 +1,104 @@
+"""Kinetic theory of a 2D gas of elastic hard disks, as pure JAX functions.
+
+Contract: every function takes the solid fraction ``nu`` (and, where needed, the
+granular temperature ``psi``) as JAX-traceable arrays and returns JAX arrays, so
+the formulas can be ``jit``-ed, ``vmap``-ed and differentiated by the fitting
+code.  Nondimensional units throughout: lengths in the disk diameter d, masses
+in m, velocities in sqrt(psi) unless a ``psi`` argument is taken, in which case
+velocities are in whatever unit ``psi`` is in.
+
+Equation numbers refer to M. L. Hunt, Int. J. Heat Mass Transfer 40 (1997).
+The seed text is an OCR copy; each formula below was re-derived from its
+definitions and the derivation is summarised in the docstring.  Where the
+printed form disagrees with the derivation, the docstring says so.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+__all__ = [
+    "contact_value_henderson",
+    "compressibility_factor",
+    "mean_speed",
+    "collision_interval",
+    "collision_frequency",
+    "mean_free_path",
+]
+
+
+def contact_value_henderson(nu):
+    """Radial distribution at contact, g0(nu) = (16 - 7 nu) / (16 (1 - nu)^2)  (eq. 11).
+
+    Derivation: Henderson's (1975) equation of state for hard disks is
+    Z = (1 + nu^2/8) / (1 - nu)^2.  The 2D virial theorem for hard disks gives
+    Z = 1 + 2 nu g0 (see :func:`compressibility_factor`); solving for g0,
+    g0 = [(1 + nu^2/8) - (1 - nu)^2] / (2 nu (1 - nu)^2) = (1 - 7 nu/16)/(1 - nu)^2,
+    which is eq. 11.
+    """
+    nu = jnp.asarray(nu)
+    return (16.0 - 7.0 * nu) / (16.0 * (1.0 - nu) ** 2)
+
+
+def compressibility_factor(nu, g0=None):
+    """Z = P A / (N m psi) = 1 + 2 nu g0(nu)  (2D collisional virial; not numbered in Hunt).
+
+    Derivation: the 2D virial theorem for impulsive forces gives
+    P A = N m psi + (1/(2T)) sum_coll r_ij . J_ij, and for equal hard disks
+    r_ij . J_ij = m d |g . k| (k the unit contact vector).  Enskog's collision
+    rate per unit area for relative velocity g and contact angle phi is
+    (1/2) n^2 g0 d (g . k) dphi over g . k > 0, so the virial sum per unit area
+    and time is (1/2) n^2 g0 d^2 m <g^2> int cos^2 phi dphi = (pi/2) n^2 g0 d^2 m 2psi
+    (<g^2> = 4 psi, the phi integral over the half circle is pi/2).  Dividing
+    by 2 (the 1/D of the virial) and by n m psi:
+    Z = 1 + (pi/2) n d^2 g0 = 1 + 2 nu g0 with nu = n pi d^2 / 4.
+    ``g0`` defaults to eq. 11.
+    """
+    nu = jnp.asarray(nu)
+    g0 = contact_value_henderson(nu) if g0 is None else g0
+    return 1.0 + 2.0 * nu * g0
+
+
+def mean_speed(psi=1.0):
+    """Mean speed of a 2D Maxwellian, C_bar = (pi psi / 2)^(1/2)  (eq. 8).
+
+    Derivation: the speed of a 2D Maxwellian with per-component variance psi is
+    Rayleigh distributed, f(C) = C/psi exp(-C^2/(2 psi)), whose mean is
+    sqrt(pi psi / 2).
+    """
+    return jnp.sqrt(jnp.pi * jnp.asarray(psi) / 2.0)
+
+
+def collision_frequency(nu, psi=1.0, g0=None):
+    """Enskog collision frequency per disk, omega = 2 sqrt(pi) n d g0 psi^(1/2)  (inverse of eq. 9).
+
+    Derivation: a disk sweeps an area 2 d |g| per unit time for relative speed
+    g; the contact density is enhanced by g0; the relative velocity of two
+    Maxwellian disks has per-component variance 2 psi, so <|g|> = sqrt(pi psi).
+    Hence omega = n g0 2 d sqrt(pi psi).  With n = 4 nu/(pi d^2) and d = 1:
+    omega = 8 nu g0 sqrt(psi/pi).  The OCR of eq. 9 reads "2 sqrt(pi n)"; the
+    square root covers pi only.
+    """
+    nu = jnp.asarray(nu)
+    g0 = contact_value_henderson(nu) if g0 is None else g0
+    number_density = 4.0 * nu / jnp.pi
+    return 2.0 * jnp.sqrt(jnp.pi) * number_density * g0 * jnp.sqrt(jnp.asarray(psi))
+
+
+def collision_interval(nu, psi=1.0, g0=None):
+    """Mean time between collisions of a disk, t_c = 1/(2 sqrt(pi) n d g0 psi^(1/2))  (eq. 9)."""
+    return 1.0 / collision_frequency(nu, psi, g0)
+
+
+def mean_free_path(nu, g0=None):
+    """lambda/d = pi / (8 sqrt(2) nu g0) = sqrt(2) pi / (16 nu g0)  (eqs. 10 and 13).
+
+    Derivation: lambda = C_bar t_c = sqrt(pi psi/2) / (2 sqrt(pi) n d g0 sqrt(psi))
+    = 1 / (2 sqrt(2) n d g0)  (eq. 10); with n = 4 nu/(pi d^2) this is
+    lambda/d = pi/(8 sqrt(2) nu g0) ~ 0.2777/(nu g0).  The OCR of eq. 13 prints
+    "sqrt(2 pi)/16" (~0.157), which contradicts eq. 10; the derivation gives
+    sqrt(2) pi / 16 and that is what is implemented.
+    """
+    nu = jnp.asarray(nu)
+    g0 = contact_value_henderson(nu) if g0 is None else g0
+    return jnp.pi / (8.0 * jnp.sqrt(2.0) * nu * g0)
