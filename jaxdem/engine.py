@@ -19,7 +19,10 @@ Contract
 * Per event the work is O(N): one argmin over the event array, two "rows" of N
   pair predictions (the two disks whose trajectories changed), a min-update of
   everybody else's prediction, and moving all disks (the dense form is the
-  cheapest under ``vmap``).  No N x N array is carried.
+  cheapest under ``vmap``).  No N x N array is carried.  Per-disk reads and
+  writes are plain gathers/scatters on the popped indices: a dense one-hot
+  (masked-sum) variant was measured slower on the 2-core CPU (1.17e5 vs
+  1.45e5 collisions/s, N = 64, nu = 0.6, 64 replicas, float64).
 
 Algorithm
 ---------

@@ -24,6 +24,13 @@ __all__ = [
     "collision_interval",
     "collision_frequency",
     "mean_free_path",
+    "biot_fourier",
+    "thermal_time_constant",
+    "conductivity_kt",
+    "conductivity_small_bifo",
+    "conductivity_ratio",
+    "conductivity",
+    "self_diffusion",
 ]
 
 
@@ -102,3 +109,78 @@ def mean_free_path(nu, g0=None):
     nu = jnp.asarray(nu)
     g0 = contact_value_henderson(nu) if g0 is None else g0
     return jnp.pi / (8.0 * jnp.sqrt(2.0) * nu * g0)
+
+
+def biot_fourier(sigma, nu, psi=1.0, g0=None):
+    """BiFo = lambda / (sigma C_bar), with the kinetic-theory lambda (eq. 13) and C_bar (eq. 8).
+
+    ``sigma`` is the thermal time constant m c/(h A) in d/sqrt(psi) units when
+    psi = 1.  sigma = 0 gives BiFo = inf, sigma = inf gives 0.
+    """
+    return mean_free_path(nu, g0) / (jnp.asarray(sigma) * mean_speed(psi))
+
+
+def thermal_time_constant(bifo, nu, psi=1.0, g0=None):
+    """sigma = lambda / (BiFo C_bar): the inverse of :func:`biot_fourier`."""
+    return mean_free_path(nu, g0) / (jnp.asarray(bifo) * mean_speed(psi))
+
+
+def _one_minus_exp_over_x(x):
+    """(1 - exp(-x)) / x, exact to round-off for every x >= 0 (1 at x = 0, 1/x as x -> inf)."""
+    x = jnp.asarray(x)
+    small = x < 1e-8
+    safe = jnp.where(small, 1.0, x)
+    return jnp.where(small, 1.0 - 0.5 * x, -jnp.expm1(-safe) / safe)
+
+
+def conductivity_kt(nu, g0=None):
+    """k_kt / (rho c d psi^(1/2)) = pi^(3/2) / (32 g0)  (eq. 12, small BiFo, l_y/C_y = lambda).
+
+    Derivation: eq. 7, q_y = -(pi/8)^(1/2) m n c lambda psi^(1/2) dT/dy, from
+    Delta e = -m c lambda gamma cos(phi) in eq. 4; with n m = rho nu and
+    lambda/d = pi/(8 sqrt(2) nu g0): sqrt(pi/8) nu pi/(8 sqrt(2) nu g0) = pi^(3/2)/(32 g0).
+    """
+    nu = jnp.asarray(nu)
+    g0 = contact_value_henderson(nu) if g0 is None else g0
+    return jnp.pi**1.5 / (32.0 * g0)
+
+
+def conductivity_small_bifo(nu, g0=None):
+    """k_kt,BiFo<<1 / (rho c d psi^(1/2)) = sqrt(pi) / (8 g0)  (eq. 16, the BiFo -> 0 limit of eq. 15).
+
+    Derivation: eq. 15 with 1 - exp(-BiFo) ~ BiFo = lambda/(sigma C_bar):
+    nu sigma psi^(1/2) lambda/(sigma C_bar d) = nu (lambda/d) psi^(1/2)/C_bar
+    = nu pi/(8 sqrt(2) nu g0) sqrt(2/pi) = sqrt(pi)/(8 g0); it exceeds eq. 12 by 4/pi.
+    """
+    nu = jnp.asarray(nu)
+    g0 = contact_value_henderson(nu) if g0 is None else g0
+    return jnp.sqrt(jnp.pi) / (8.0 * g0)
+
+
+def conductivity_ratio(bifo):
+    """k_kt / k_kt,BiFo<<1 = [1 - exp(-BiFo)] / BiFo  (eq. 22), stable for BiFo in [0, inf]."""
+    return _one_minus_exp_over_x(bifo)
+
+
+def conductivity(nu, bifo, g0=None):
+    """k_kt / (rho c d psi^(1/2)) = (nu sigma psi^(1/2)/d) [1 - exp(-BiFo)]  (eq. 15).
+
+    Derivation: eq. 6 with l/(sigma C) replaced by the constant BiFo =
+    lambda/(sigma C_bar) (Hsiau's assumption l/C = t_c) leaves
+    int_0^inf C^3 exp(-C^2/(2 psi)) dC = 2 psi^2, so q_y = -n m c sigma psi gamma
+    [1 - exp(-BiFo)]  (eq. 14).  Written as eq. 16 x eq. 22 so that sigma is
+    eliminated and BiFo = 0 and BiFo = inf are both finite.
+    """
+    return conductivity_small_bifo(nu, g0) * conductivity_ratio(bifo)
+
+
+def self_diffusion(nu, g0=None):
+    """D / (d psi^(1/2)) = sqrt(pi) / (8 nu g0)  (eq. 17, Enskog, elastic disks).
+
+    Derivation: the first Chapman-Enskog approximation for 2D hard disks,
+    D = (1/(2 n d g0)) (psi/pi)^(1/2); with n = 4 nu/(pi d^2) this is
+    sqrt(pi) d psi^(1/2)/(8 nu g0).
+    """
+    nu = jnp.asarray(nu)
+    g0 = contact_value_henderson(nu) if g0 is None else g0
+    return jnp.sqrt(jnp.pi) / (8.0 * nu * g0)
