@@ -1,0 +1,95 @@
+"""Command-line contract: JSON keys, units, files, and one-line errors before compile."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+import jaxdem as jd
+from jaxdem.cli import main
+
+CONTRACT_KEYS = ["n", "nu", "replicas", "box_length", "collisions_per_particle", "wall_seconds",
+                 "collisions_total", "collisions_per_second", "granular_temperature",
+                 "mean_free_path", "collision_frequency", "pressure", "energy_drift",
+                 "momentum", "min_separation", "status", "theory"]
+STATISTICAL = ["granular_temperature", "mean_free_path", "collision_frequency", "pressure",
+               "energy_drift", "momentum", "min_separation"]
+
+
+def test_simulate_json_contract(capsys, tmp_path):
+    rc = main(["simulate", "--n", "20", "--nu", "0.2", "--replicas", "3", "--collisions", "20",
+               "--equilibrate", "5", "--seed", "1", "--json", "--out", str(tmp_path)])
+    assert rc == 0
+    out = capsys.readouterr().out
+    data = json.loads(out)  # exactly one JSON object on stdout
+    for key in CONTRACT_KEYS:
+        assert key in data, key
+    for key in STATISTICAL:
+        assert set(data[key]) >= {"mean", "sem"}
+    assert data["status"] == {"ok": 3}
+    assert data["collisions_total"] == 3 * 200  # 20 collisions/particle x 20 / 2
+    assert data["box_length"] == pytest.approx(jd.Scene(20, 0.2).box_length)
+    for key in ("mean_free_path", "collision_frequency", "pressure"):
+        assert key in data["theory"]
+    assert json.loads((tmp_path / "summary.json").read_text()) == data
+    rows = list(csv.DictReader(open(tmp_path / "replicas.csv")))
+    assert len(rows) == 3 and rows[0]["status"] == "ok"
+    assert float(rows[0]["mean_free_path"]) > 0
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["--n", "1"], "n_disks"),
+    (["--nu", "0"], "solid_fraction"),
+    (["--nu", "-0.1"], "solid_fraction"),
+    (["--nu", "0.9"], "solid_fraction"),
+    (["--nu", "nan"], "solid_fraction"),
+    (["--n", "2", "--nu", "0.5"], "box length"),
+    (["--replicas", "0"], "replicas"),
+    (["--collisions", "inf"], "collisions"),
+    (["--collisions", "0"], "collisions"),
+    (["--equilibrate", "-1"], "equilibrate"),
+    (["--dtype", "float16"], "dtype"),
+    (["--diameter", "0"], "diameter"),
+    (["--seed", "-3"], "seed"),
+])
+def test_bad_input_one_line_error(argv, fragment, capsys, monkeypatch):
+    import jaxdem.ensemble as ens
+
+    def no_compile(*a, **k):  # nothing may be compiled before the input is checked
+        raise AssertionError("compiled before validating input")
+
+    monkeypatch.setattr(ens, "compile_ensemble", no_compile)
+    with pytest.raises(SystemExit) if argv[0] == "--dtype" else _nullcontext():
+        rc = main(["simulate", "--replicas", "2", "--collisions", "5"] + argv)
+        assert rc == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("jaxdem: error:") and fragment in err
+    assert "Traceback" not in err
+
+
+class _nullcontext:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_user_positions_validated(tmp_path, capsys):
+    path = tmp_path / "pos.csv"
+    path.write_text("1.0,1.0\n1.5,1.0\n")
+    rc = main(["simulate", "--n", "2", "--nu", "0.05", "--positions", str(path)])
+    assert rc == 2 and "overlap" in capsys.readouterr().err
+    path.write_text("2.0,2.0\n5.0,2.0\n")  # d = 2: 1.5 d apart, inside L -> valid
+    rc = main(["simulate", "--n", "2", "--nu", "0.05", "--positions", str(path),
+               "--diameter", "2", "--collisions", "5", "--replicas", "2", "--json"])
+    assert rc == 0
+
+
+def test_console_script_runs():
+    proc = subprocess.run([sys.executable, "-m", "jaxdem.cli", "simulate", "--n", "1"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.strip().startswith("jaxdem: error: n_disks")

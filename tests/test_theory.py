@@ -1,0 +1,95 @@
+"""Kinetic-theory functions against hand derivations and independent numerics."""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from jaxdem import theory
+
+
+def test_contact_value_is_hendersons_equation_of_state():
+    assert float(theory.contact_value_henderson(0.0)) == 1.0
+    assert float(theory.contact_value_henderson(0.5)) == pytest.approx(12.5 / 4.0)
+    for nu in (0.01, 0.2, 0.5, 0.7):
+        henderson_z = (1 + nu**2 / 8) / (1 - nu) ** 2  # Henderson (1975), written independently
+        assert float(theory.compressibility_factor(nu)) == pytest.approx(henderson_z, rel=1e-13)
+
+
+def test_low_density_virial_expansion():
+    # Exact 2D hard-disk virials: Z = 1 + 2 nu + 4 (4/3 - sqrt(3)/pi) nu^2 + ...
+    nu = 1e-3
+    b3 = 4 * (4 / 3 - math.sqrt(3) / math.pi)
+    z = float(theory.compressibility_factor(nu))
+    assert z - 1 - 2 * nu == pytest.approx(b3 * nu**2, rel=2e-3)
+
+
+def test_mean_free_path_by_hand():
+    nu = 0.1
+    g0 = 15.3 / 12.96
+    assert float(theory.mean_free_path(nu)) == pytest.approx(math.pi / (8 * math.sqrt(2) * nu * g0))
+    # lambda = C_bar t_c (eq. 10), independent of psi
+    for psi in (0.3, 1.0, 4.0):
+        lam = float(theory.mean_speed(psi) * theory.collision_interval(nu, psi))
+        assert lam == pytest.approx(float(theory.mean_free_path(nu)), rel=1e-14)
+
+
+def test_mean_speed_and_collision_rate_by_sampling():
+    """Eq. 8 and the <|g|> = sqrt(pi psi) behind eq. 9, from Maxwellian samples."""
+    rng = np.random.default_rng(0)
+    psi = 2.0
+    c = rng.normal(scale=math.sqrt(psi), size=(1_000_000, 2))
+    g = c - rng.normal(scale=math.sqrt(psi), size=(1_000_000, 2))
+    assert np.mean(np.hypot(*c.T)) == pytest.approx(float(theory.mean_speed(psi)), rel=3e-3)
+    assert np.mean(np.hypot(*g.T)) == pytest.approx(math.sqrt(math.pi * psi), rel=3e-3)
+    # omega = n g0 (2d) <|g|> with n = 4 nu / pi
+    nu = 0.2
+    omega = 4 * nu / math.pi * float(theory.contact_value_henderson(nu)) * 2 * math.sqrt(math.pi * psi)
+    assert float(theory.collision_frequency(nu, psi)) == pytest.approx(omega, rel=1e-14)
+
+
+def test_conductivity_equations_12_15_16_22():
+    nu = 0.3
+    g0 = float(theory.contact_value_henderson(nu))
+    assert float(theory.conductivity_kt(nu)) == pytest.approx(math.pi**1.5 / (32 * g0))
+    assert float(theory.conductivity_small_bifo(nu)) == pytest.approx(math.sqrt(math.pi) / (8 * g0))
+    assert float(theory.conductivity_small_bifo(nu) / theory.conductivity_kt(nu)) == pytest.approx(4 / math.pi)
+    # eq. 15 written directly with sigma from BiFo = lambda/(sigma C_bar), psi = 1
+    lam, cbar = float(theory.mean_free_path(nu)), float(theory.mean_speed())
+    for bifo in (1e-3, 0.1, 1.0, 10.0):
+        sigma = lam / (bifo * cbar)
+        direct = nu * sigma * (1 - math.exp(-bifo))
+        assert float(theory.conductivity(nu, bifo)) == pytest.approx(direct, rel=1e-12)
+    # limits: BiFo -> 0 gives eq. 16 exactly; eq. 22 -> 1/BiFo for large BiFo
+    assert float(theory.conductivity(nu, 0.0)) == float(theory.conductivity_small_bifo(nu))
+    assert float(theory.conductivity_ratio(1e6)) == pytest.approx(1e-6, rel=1e-12)
+    assert float(theory.conductivity_ratio(np.inf)) == 0.0
+    assert float(theory.conductivity_ratio(1e-12)) == pytest.approx(1 - 5e-13, rel=1e-15)
+    assert float(jax.grad(theory.conductivity_ratio)(0.0)) == pytest.approx(-0.5)
+
+
+def test_equation_14_from_numerical_integration_of_equation_6():
+    """q_y of eq. 6 with l/C = t_c, integrated numerically, equals eq. 14."""
+    psi, bifo = 1.7, 0.8
+    c = np.linspace(0, 40, 400_001)
+    integrand = c**3 * np.exp(-c**2 / (2 * psi))
+    integral = np.trapezoid(integrand, c) * (1 - math.exp(-bifo))
+    # eq. 6 prefactor n m c sigma gamma / (2 psi) -> compare with n m c sigma psi gamma (1 - e^-B)
+    assert integral / (2 * psi) == pytest.approx(psi * (1 - math.exp(-bifo)), rel=1e-8)
+
+
+def test_self_diffusion_equation_17():
+    nu, psi = 0.25, 1.0
+    g0 = float(theory.contact_value_henderson(nu))
+    n = 4 * nu / math.pi
+    enskog = 1 / (2 * n * g0) * math.sqrt(psi / math.pi)
+    assert float(theory.self_diffusion(nu)) == pytest.approx(enskog, rel=1e-14)
+
+
+def test_biot_fourier_round_trip_and_limits():
+    nu = 0.3
+    sigma = float(theory.thermal_time_constant(0.5, nu))
+    assert float(theory.biot_fourier(sigma, nu)) == pytest.approx(0.5)
+    assert float(theory.biot_fourier(np.inf, nu)) == 0.0
+    assert math.isinf(float(theory.biot_fourier(0.0, nu)))
