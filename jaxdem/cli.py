@@ -66,13 +66,26 @@ def _load_positions(path, diameter):
     return np.asarray(positions, dtype=float) / diameter
 
 
+def _number_list(name):
+    def parse(text):
+        try:
+            return tuple(float(v) for v in text.split(",") if v.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} must be a comma-separated list of numbers, got {text!r}") from None
+    return parse
+
+
 def _simulate(args) -> int:
     from .ensemble import simulate
     from .scene import Scene
 
     if not (math.isfinite(args.diameter) and args.diameter > 0):
         raise ValueError(f"diameter must be a finite number > 0, got {args.diameter}")
-    scene = Scene(n_disks=args.n, solid_fraction=args.nu, dtype=args.dtype)
+    if args.slices is not None and args.slices < 1:
+        raise ValueError(f"slices must be an integer >= 1, got {args.slices}")
+    scene = Scene(n_disks=args.n, solid_fraction=args.nu, dtype=args.dtype,
+                  bifo=args.bifo, sigma=args.sigma, slices=args.slices or 0)
     positions = _load_positions(args.positions, args.diameter) if args.positions else None
     result = simulate(scene, replicas=args.replicas, collisions_per_particle=args.collisions,
                       equilibrate=args.equilibrate, seed=args.seed, positions=positions,
@@ -94,13 +107,18 @@ def _simulate(args) -> int:
 def _write_replicas_csv(path, result):
     from .engine import Status
 
-    names = list(result.per_replica)
+    columns = []  # (header, values over replicas); per-channel arrays get a _c<i> suffix
+    for name, values in result.per_replica.items():
+        if values.ndim == 1:
+            columns.append((name, values))
+        else:
+            columns.extend((f"{name}_c{c}", values[:, c]) for c in range(values.shape[1]))
     with open(path, "w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["replica", "status"] + names)
+        writer.writerow(["replica", "status"] + [h for h, _ in columns])
         for r in range(result.replicas):
             writer.writerow([r, Status.NAMES.get(int(result.status[r]), int(result.status[r]))]
-                            + [repr(float(result.per_replica[k][r])) for k in names])
+                            + [repr(float(v[r])) for _, v in columns])
 
 
 def _print_human(summary):
@@ -121,6 +139,14 @@ def _print_human(summary):
             line += f"   (kinetic theory {theory[key]:.6g})"
         out.write(line + "\n")
     out.write(f"  status: {summary['status']}\n")
+    for e in summary.get("conductivity", []):
+        line = (f"  BiFo {e['bifo']:<9.4g} sigma {e['sigma']:<9.4g} k_flux {e['k_flux']['mean']:.5g}"
+                f" +- {e['k_flux']['sem']:.2g}")
+        if e["k_slices"] is not None:
+            line += f"  k_slices {e['k_slices']['mean']:.5g} +- {e['k_slices']['sem']:.2g}"
+        line += (f"  k/k(eq.16) {e['k_ratio']['mean']:.4f} +- {e['k_ratio']['sem']:.2g}"
+                 f"  (eq. 22: {e['theory']['k_ratio_eq22']:.4f})")
+        out.write(line + "\n")
 
 
 def _bench(args) -> int:
@@ -146,6 +172,12 @@ def _parser():
     sim.add_argument("--positions", help="CSV (x,y per line) or .npy of initial positions")
     sim.add_argument("--diameter", type=float, default=1.0,
                      help="disk diameter in the units of --positions (default 1)")
+    sim.add_argument("--bifo", type=_number_list("bifo"), default=(),
+                     help="thermal channels by Biot-Fourier number, e.g. 0.01,0.1,1,10")
+    sim.add_argument("--sigma", type=_number_list("sigma"), default=(),
+                     help="thermal channels by time constant sigma (d/sqrt(psi)), e.g. 0,inf,2.5")
+    sim.add_argument("--slices", type=int, default=None,
+                     help="K >= 1 horizontal slices for the eq. 20 estimator (needs channels)")
     sim.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     sim.add_argument("--out", help="directory for summary.json and replicas.csv")
     sim.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,

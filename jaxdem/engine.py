@@ -61,7 +61,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import thermal as _thermal
 from .scene import Scene
+from .thermal import ThermalState, ThermalTally
 
 __all__ = [
     "EngineState",
@@ -97,6 +99,7 @@ class EngineState(NamedTuple):
     collision_count: jax.Array   # (N,) int32 collisions of each disk so far
     flight_age: jax.Array        # (N,) time since the disk's last collision (inf: none yet)
     status: jax.Array            # () int32, see Status
+    thermal: ThermalState | None = None  # only in scenes with thermal channels
 
 
 class ChunkTally(NamedTuple):
@@ -110,6 +113,7 @@ class ChunkTally(NamedTuple):
     virial: jax.Array            # () sum over collisions of |r_ij . dv| (collisional virial)
     min_separation_sq: jax.Array  # () smallest squared pair distance seen at events
     last_pair: jax.Array         # (2,) int32 the last colliding pair (i < j), -1 if none
+    thermal: ThermalTally | None = None
 
 
 def _min_image(delta, box_length):
@@ -187,13 +191,18 @@ def _predict_all(position, velocity, box_length):
     )
 
 
-def _empty_tally(dtype):
+def _empty_tally(state: EngineState, slices: bool):
+    dtype = state.position.dtype
     zero = jnp.zeros((), dtype)
     izero = jnp.zeros((), jnp.int32)
+    thermal = None
+    if state.thermal is not None:
+        channels = jnp.zeros(state.thermal.rate.shape, dtype)
+        thermal = ThermalTally(flux=channels, slices=channels if slices else None)
     return ChunkTally(
         elapsed=zero, collisions=izero, events=izero, flight_length=zero, flights=izero,
         virial=zero, min_separation_sq=jnp.asarray(jnp.inf, dtype),
-        last_pair=jnp.full((2,), -1, jnp.int32))
+        last_pair=jnp.full((2,), -1, jnp.int32), thermal=thermal)
 
 
 def _wrap(position, box_length):
@@ -212,6 +221,16 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
     position = _wrap(state.position + state.velocity * dt, L)
     event_time = state.event_time - dt
     flight_age = state.flight_age + dt
+
+    # Thermal channels: close the two disks' flights (their velocities may change now).
+    thermal, thermal_tally = state.thermal, tally.thermal
+    if thermal is not None:
+        pair_idx = jnp.stack([k, p])
+        deviation, thermal_tally = _thermal.close_flights(
+            thermal, thermal_tally, thermal.deviation[pair_idx], (thermal.age + dt)[pair_idx],
+            state.velocity[pair_idx, 1], position[pair_idx, 1], 1.0 / L)
+        thermal = thermal._replace(deviation=thermal.deviation.at[pair_idx].set(deviation),
+                                   age=(thermal.age + dt).at[pair_idx].set(0.0))
 
     # Elastic collision along the line of centres of the image in contact; using
     # |r|^2 (not d^2) makes momentum and energy conservation exact for any r.
@@ -273,6 +292,7 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
         collision_count=collision_count,
         flight_age=flight_age,
         status=status.astype(jnp.int32),
+        thermal=thermal,
     )
     pair = jnp.stack([jnp.minimum(k, p), jnp.maximum(k, p)]).astype(jnp.int32)
     tally = ChunkTally(
@@ -284,6 +304,7 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
         virial=tally.virial + jnp.where(valid, jnp.abs(b), 0.0),
         min_separation_sq=jnp.minimum(tally.min_separation_sq, min_sq),
         last_pair=jnp.where(valid, pair, tally.last_pair),
+        thermal=thermal_tally,
     )
     return state, tally
 
@@ -291,18 +312,22 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
 def run_chunk(scene: Scene):
     """``chunk(state, n_collisions, max_events) -> (state, tally)`` for one replica.
 
-    Only what changes the compiled code is captured (the overlap tolerance);
-    shapes and dtype come from the state, the box length travels in the state,
-    and ``n_collisions`` / ``max_events`` are traced, so scenes that differ in
-    nu or run length share one compilation.  A replica stops early with a
-    non-OK status; one that spends ``max_events`` events without reaching
-    ``n_collisions`` gets ``Status.EVENT_BUDGET``.
+    Only what changes the compiled code is captured: the overlap tolerance and
+    whether the scene has slices (thermal channels are seen in the state's
+    pytree: a scene without them carries ``thermal=None`` and compiles none of
+    that code).  Shapes and dtype come from the state, the box length and the
+    thermal rates travel in the state, ``n_collisions`` / ``max_events`` are
+    traced, so scenes that differ only in numbers share one compilation.  A
+    replica stops early with a non-OK status; one that spends ``max_events``
+    events without reaching ``n_collisions`` gets ``Status.EVENT_BUDGET``.
+    At the end of a chunk every disk's thermal flight is closed, so chunks
+    tile the run exactly.
     """
-    return _chunk_for(scene.tolerance)
+    return _chunk_for(scene.tolerance, scene.slices > 0)
 
 
 @functools.lru_cache(maxsize=None)
-def _chunk_for(tolerance: float):
+def _chunk_for(tolerance: float, slices: bool):
     def chunk(state: EngineState, n_collisions, max_events):
         def cond(carry):
             st, ta = carry
@@ -312,10 +337,18 @@ def _chunk_for(tolerance: float):
         def body(carry):
             return _event(tolerance, *carry)
 
-        state, tally = jax.lax.while_loop(cond, body, (state, _empty_tally(state.position.dtype)))
+        state, tally = jax.lax.while_loop(cond, body, (state, _empty_tally(state, slices)))
         budget_hit = (state.status == Status.OK) & (tally.collisions < n_collisions)
         state = state._replace(
             status=jnp.where(budget_hit, Status.EVENT_BUDGET, state.status).astype(jnp.int32))
+        if state.thermal is not None:
+            th = state.thermal
+            deviation, thermal_tally = _thermal.close_flights(
+                th, tally.thermal, th.deviation, th.age, state.velocity[:, 1],
+                state.position[:, 1], 1.0 / state.box_length)
+            state = state._replace(thermal=th._replace(
+                deviation=deviation, age=jnp.zeros_like(th.age)))
+            tally = tally._replace(thermal=thermal_tally)
         return state, tally
 
     return chunk

@@ -39,6 +39,7 @@ from .initial import hunt_velocities, initial_positions, validate_positions
 from .progress import Progress
 from .scene import Scene
 from .stats import mean_sem
+from .thermal import THERMAL_WARMUP, ThermalState
 
 __all__ = ["initial_ensemble", "simulate", "EnsembleResult", "collisions_per_replica",
            "compile_ensemble", "kinetic_theory"]
@@ -103,7 +104,35 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     dtype = jnp.dtype(scene.dtype)
     box = jnp.full((replicas,), L, dtype)
     state = jax.vmap(_predict_all)(jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box)
+    if scene.thermal:
+        state = state._replace(thermal=_initial_thermal(scene, pos_all, vel_all, seed, dtype))
     return state, vel_all
+
+
+def _initial_thermal(scene, positions, velocities, seed, dtype):
+    """theta uniform in [0, 1] per disk (Hunt), shared by all channels; phi = theta - y/L.
+
+    sigma is given in d/psi^(1/2); each replica's clock runs in its own u_m units,
+    so its rate is 1/sigma_sim = psi_sim^(1/2)/sigma.
+    """
+    replicas, n = positions.shape[:2]
+    L = scene.box_length
+    # A separate stream, so adding channels never changes the dynamics' initial state.
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x7E4]))
+    theta = rng.uniform(0.0, 1.0, size=(replicas, n))
+    deviation = theta - positions[:, :, 1] / L
+    channels = len(scene.channel_sigma)
+    sqrt_psi = np.sqrt(np.sum(velocities**2, axis=(1, 2)) / (2.0 * n))
+    with np.errstate(divide="ignore"):
+        inv_sigma = 1.0 / np.asarray(scene.channel_sigma)
+    rate = sqrt_psi[:, None] * inv_sigma[None, :]
+    spacing = L / scene.slices if scene.slices else L
+    return ThermalState(
+        deviation=jnp.asarray(np.repeat(deviation[:, :, None], channels, axis=2), dtype),
+        age=jnp.zeros((replicas, n), dtype),
+        rate=jnp.asarray(rate, dtype),
+        slice_spacing=jnp.full((replicas,), spacing, dtype),
+    )
 
 
 @functools.lru_cache(maxsize=None)
@@ -182,7 +211,41 @@ class EnsembleResult:
             np.where(healthy, self.per_replica["min_separation"], np.inf), initial=np.inf))
         out["status"] = self.status_counts()
         out["theory"] = kinetic_theory(self.scene.solid_fraction)
+        if self.scene.thermal:
+            out["conductivity"] = self._conductivity_summary()
         return out
+
+    def _conductivity_summary(self) -> list:
+        scene, healthy = self.scene, self.healthy
+        nu = scene.solid_fraction
+        k_small = float(theory.conductivity_small_bifo(nu))
+        sqrt_psi = np.sqrt(self.per_replica["granular_temperature"])
+        entries = []
+        for c, (bifo, sigma) in enumerate(zip(scene.channel_bifo, scene.channel_sigma)):
+            def channel(name):
+                series = self.per_chunk.get(name)
+                return mean_sem(self.per_replica[name][:, c], healthy,
+                                None if series is None else series[:, :, c])
+            k_flux = channel("k_flux")
+            ratio = mean_sem(self.per_replica["k_flux"][:, c] / k_small, healthy,
+                             self.per_chunk["k_flux"][:, :, c] / k_small)
+            entry = {
+                "bifo": bifo,
+                "sigma": sigma,
+                # beta = u_m sigma / L with u_m = 1 and sigma in the simulation's time unit
+                "beta": mean_sem(sigma / sqrt_psi / scene.box_length, healthy),
+                "k_flux": k_flux,
+                "k_slices": channel("k_slices") if scene.slices else None,
+                "k_ratio": ratio,
+                "theory": {
+                    "k_eq15": float(theory.conductivity(nu, bifo)),
+                    "k_ratio_eq22": float(theory.conductivity_ratio(bifo)),
+                    "k_small_bifo_eq16": k_small,
+                    "k_eq12": float(theory.conductivity_kt(nu)),
+                },
+            }
+            entries.append(entry)
+        return entries
 
 
 def kinetic_theory(nu: float) -> dict:
@@ -208,6 +271,17 @@ def _observables(n_disks, psi, elapsed, collisions, flight_length, flights, viri
         "collision_frequency": frequency / np.sqrt(psi),          # in sqrt(psi)/d
         "pressure": pressure,
     }
+
+
+def _conductivity(energy, elapsed, psi, norm):
+    """k / (rho c d psi^(1/2)) = -(pi/4) Q / (norm T psi^(1/2))  (eq. 20, see jaxdem.thermal).
+
+    ``energy`` is the summed slice crossings (norm = K slices) or the summed
+    u_y phi integral (norm = L, the slice average); T is in the simulation's
+    time unit and psi in its velocity unit, so T psi^(1/2) is nondimensional.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return -(math.pi / 4.0) * energy / (norm * elapsed * np.sqrt(psi))
 
 
 def _run_phase(batched, state, scene, collisions, progress, label, record):
@@ -251,6 +325,10 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
     batched, compile_seconds = compile_ensemble(scene, state)
 
     wall0 = time.perf_counter()
+    if scene.thermal:
+        # Warm-up of the heat flux (see jaxdem.thermal): at least THERMAL_WARMUP
+        # collisions per particle, whatever sigma is.
+        equilibrate = max(float(equilibrate), THERMAL_WARMUP)
     n_equil = collisions_per_replica(scene, equilibrate)
     if n_equil:
         state, _ = _run_phase(batched, state, scene, n_equil, bar, "equilibrate", False)
@@ -278,6 +356,16 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
         collisions=totals["collisions"],
     )
     per_chunk = _observables(n, psi[None, :], **{f: stack[f] for f in totals})
+    if scene.thermal:
+        for name, field in (("k_flux", "flux"), ("k_slices", "slices")):
+            if field == "slices" and not scene.slices:
+                continue
+            series = np.stack([np.asarray(getattr(t.thermal, field), np.float64) for t in tallies])
+            # (chunks, R, C) -> per chunk and whole-run conductivities
+            norm = scene.box_length if field == "flux" else scene.slices
+            per_chunk[name] = _conductivity(series, stack["elapsed"][..., None], psi[None, :, None], norm)
+            per_replica[name] = _conductivity(series.sum(axis=0), totals["elapsed"][:, None],
+                                              psi[:, None], norm)
     return EnsembleResult(
         scene=scene, replicas=int(replicas), collisions_per_particle=float(collisions_per_particle),
         equilibrate=float(equilibrate), seed=int(seed), wall_seconds=wall_seconds,

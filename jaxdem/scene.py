@@ -52,12 +52,23 @@ class Scene:
       dtype: "float64" (default) or "float32".
       overlap_tolerance: overlap (in d) beyond which a replica is flagged;
         ``None`` takes a dtype-dependent default.
+      bifo: thermal channels given by their Biot-Fourier number
+        BiFo = lambda/(sigma C_bar), in [0, inf] (0: no exchange, inf: isothermal),
+        converted with the kinetic-theory lambda (eq. 13, Henderson g0) and
+        C_bar = (pi psi/2)^(1/2) (eq. 8).
+      sigma: thermal channels given by the thermal time constant sigma = m c/(h A)
+        directly, in d/psi^(1/2), in [0, inf].  Channels are ``bifo`` then ``sigma``.
+      slices: K >= 1 horizontal slices for the eq. 20 estimator, 0 for none
+        (then only the slice-free flux estimator is compiled).  Needs channels.
     """
 
     n_disks: int
     solid_fraction: float
     dtype: str = "float64"
     overlap_tolerance: float | None = None
+    bifo: tuple = ()
+    sigma: tuple = ()
+    slices: int = 0
 
     def __post_init__(self):
         if isinstance(self.n_disks, bool) or not isinstance(self.n_disks, int):
@@ -87,11 +98,52 @@ class Scene:
             if not 0.0 < tol < 0.5:
                 raise ValueError(f"overlap_tolerance must be in (0, 0.5), got {tol}")
             object.__setattr__(self, "overlap_tolerance", tol)
+        for name in ("bifo", "sigma"):
+            values = getattr(self, name)
+            values = (values,) if isinstance(values, (int, float)) else tuple(values)
+            checked = []
+            for v in values:
+                try:
+                    v = float(v)
+                except (TypeError, ValueError):
+                    raise ValueError(f"{name} values must be numbers, got {v!r}") from None
+                if math.isnan(v) or v < 0:
+                    raise ValueError(f"{name} values must be in [0, inf], got {v}")
+                checked.append(v)
+            object.__setattr__(self, name, tuple(checked))
+        if isinstance(self.slices, bool) or int(self.slices) != self.slices or self.slices < 0:
+            raise ValueError(f"slices must be an integer >= 1 (or 0 for none), got {self.slices!r}")
+        object.__setattr__(self, "slices", int(self.slices))
+        if self.slices and not self.thermal:
+            raise ValueError("slices need thermal channels: give bifo and/or sigma values")
 
     @property
     def box_length(self) -> float:
         """L / d = sqrt(N pi / (4 nu))."""
         return math.sqrt(self.n_disks * math.pi / (4.0 * self.solid_fraction))
+
+    @property
+    def thermal(self) -> bool:
+        """Whether any thermal channel is carried (decides what is compiled)."""
+        return bool(self.bifo or self.sigma)
+
+    @property
+    def channel_sigma(self) -> tuple:
+        """sigma of every channel in d/psi^(1/2) (``bifo`` channels converted, then ``sigma``)."""
+        from . import theory
+
+        converted = tuple(float(theory.thermal_time_constant(b, self.solid_fraction)) if b > 0
+                          else math.inf for b in self.bifo)
+        return converted + self.sigma
+
+    @property
+    def channel_bifo(self) -> tuple:
+        """BiFo of every channel (``sigma`` channels converted with eqs. 8 and 13)."""
+        from . import theory
+
+        converted = tuple(float(theory.biot_fourier(s, self.solid_fraction)) if s > 0
+                          else math.inf for s in self.sigma)
+        return self.bifo + converted
 
     @property
     def tolerance(self) -> float:

@@ -1,0 +1,778 @@
+"""Differentiable weighted least-squares fits of corrected kinetic theory (optax).
+
+Contract: a :class:`FitModel` is a frozen dataclass whose ``fn(params, x, nu)``
+is pure JAX (it calls :mod:`jaxdem.theory`), so the chi^2 and its gradients are
+exact autodiff through the kinetic-theory formulas.  :func:`fit` minimises
+chi^2 = sum(((y - fn(params, x, nu)) / yerr)^2) with ``optax.lbfgs`` (zoom
+linesearch) inside one jitted ``lax.while_loop`` and returns a :class:`FitResult`
+with Gauss-Newton standard errors; :func:`fit_batch` does the same for many
+data sets at once (``vmap``), :func:`bootstrap` resamples simulation replicas
+with replacement to check those standard errors.  Inputs are validated before
+anything is compiled: bad input raises ``ValueError`` whose message starts with
+the offending parameter (``"yerr: ..."``), which the CLI turns into exit code 2.
+Results are host NumPy float64.  Shipped models (``MODELS``, :func:`list_models`)
+all reduce to the uncorrected theory of Hunt (1997) at ``theory_params``:
+
+* ``diffusion_poly2``, ``diffusion_pade``: D/(d sqrt psi) = eq. 17 x f(nu), x = nu;
+* ``conductivity_ratio_a``, ``conductivity_ratio_ab``: k/k_kt,BiFo<<1 =
+  c (1 - exp(-a BiFo))/(a BiFo) (a = c = 1 is eq. 22), x = BiFo;
+* ``conductivity_ab``: k/(rho c d psi^1/2) = eq. 16(nu) x the same ratio
+  (a = c = 1 is eq. 15), x = BiFo, needs ``nu``;
+* ``contact_value_pressure``: Z = 1 + 2 nu g0_eff(nu), x = nu, y = Z;
+* ``contact_value_collision_frequency``: omega d/sqrt(psi) = 8 nu g0_eff/sqrt(pi),
+  x = nu; with g0_eff = g0_Henderson(nu) (1 + c1 nu + c2 nu^2) in both.
+
+Covariance convention: ``covariance`` is (J^T W J)^-1 at the minimum, J the
+Jacobian of the model, W = diag(1/yerr^2): the errors are taken as absolute
+standard deviations (``scale_covariance=False``, the default).  With
+``scale_covariance=True`` it is multiplied by chi^2/dof (the Birge-ratio
+convention of ``scipy.optimize.curve_fit(absolute_sigma=False)``); the result
+says which (``covariance_scaled``).  The p-value is P(chi^2_dof >= chi^2),
+the regularised upper incomplete gamma function Q(dof/2, chi^2/2).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import sys
+from typing import Callable, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from . import theory
+
+__all__ = [
+    "FitModel",
+    "FitResult",
+    "BatchFitResult",
+    "BootstrapResult",
+    "MODELS",
+    "list_models",
+    "get_model",
+    "register_model",
+    "g0_effective",
+    "fit",
+    "fit_batch",
+    "bootstrap",
+    "read_fit_csv",
+    "add_fit_subcommand",
+    "fit_command",
+    "DEFAULT_TOL",
+    "DEFAULT_MAX_STEPS",
+]
+
+#: Convergence tolerance on the Gauss-Newton decrement (see :func:`fit`), in chi^2 units.
+DEFAULT_TOL = 1e-10
+#: Maximum number of L-BFGS iterations.
+DEFAULT_MAX_STEPS = 500
+# Consecutive iterations without any chi^2 decrease (or with a rejected
+# non-finite step) after which the loop gives up.
+_MAX_STALL = 8
+
+
+# --------------------------------------------------------------------------- models
+
+
+@dataclasses.dataclass(frozen=True)
+class FitModel:
+    """A fit model y = fn(params, x, nu).
+
+    ``fn`` must be pure JAX (traceable, differentiable in ``params``); ``params``
+    is a 1-D array ordered as ``param_names``, ``x`` and ``nu`` are 1-D arrays of
+    the data length.  ``x_name`` says what x is: when it is ``"nu"`` the solid
+    fraction defaults to x; otherwise ``nu`` must be given if ``uses_nu`` and
+    is passed as NaN if not.  ``theory_params``, when set, are the parameters
+    at which the model is the uncorrected kinetic theory (drawn in the plot).
+    """
+
+    name: str
+    formula: str
+    param_names: tuple
+    initial: tuple
+    fn: Callable
+    x_name: str = "x"
+    y_name: str = "y"
+    uses_nu: bool = False
+    theory_params: Optional[tuple] = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "param_names", tuple(self.param_names))
+        object.__setattr__(self, "initial", tuple(float(v) for v in self.initial))
+        if self.theory_params is not None:
+            object.__setattr__(self, "theory_params", tuple(float(v) for v in self.theory_params))
+        if not self.param_names:
+            raise ValueError(f"param_names: model {self.name!r} needs at least one parameter")
+        if len(self.initial) != len(self.param_names):
+            raise ValueError(f"initial: model {self.name!r} has {len(self.param_names)} parameters "
+                             f"but {len(self.initial)} initial values")
+        if self.theory_params is not None and len(self.theory_params) != len(self.param_names):
+            raise ValueError(f"theory_params: model {self.name!r} needs {len(self.param_names)} values")
+        if not all(math.isfinite(v) for v in self.initial):
+            raise ValueError(f"initial: model {self.name!r} has non-finite initial values")
+
+    def __call__(self, params, x, nu=None):
+        x = jnp.asarray(x, dtype=jnp.float64)
+        return self.fn(jnp.asarray(params, dtype=jnp.float64), x, _default_nu(self, x, nu))
+
+
+def _default_nu(model, x, nu):
+    if nu is not None:
+        return jnp.broadcast_to(jnp.asarray(nu, dtype=jnp.float64), jnp.shape(x))
+    if model.x_name == "nu":
+        return x
+    return jnp.full(jnp.shape(x), jnp.nan)
+
+
+def g0_effective(nu, c1, c2=0.0):
+    """Corrected contact value g0_eff(nu) = g0_Henderson(nu) (1 + c1 nu + c2 nu^2)  (eq. 11 x correction)."""
+    nu = jnp.asarray(nu)
+    return theory.contact_value_henderson(nu) * (1.0 + c1 * nu + c2 * nu**2)
+
+
+def _ratio(z):
+    """(1 - exp(-z))/z for any real z: bit-identical to theory.conductivity_ratio for z >= 0.
+
+    theory's helper assumes z >= 0; a fitted exponent a may go negative, where
+    (1 - exp(-z))/z = expm1(|z|)/|z| is still finite, so |z| is tested here.
+    """
+    z = jnp.asarray(z)
+    small = jnp.abs(z) < 1e-8
+    safe = jnp.where(small, 1.0, z)
+    return jnp.where(small, 1.0 - 0.5 * z, -jnp.expm1(-safe) / safe)
+
+
+def _diffusion_poly2(p, x, nu):
+    return theory.self_diffusion(x) * (1.0 + p[0] * x + p[1] * x**2)
+
+
+def _diffusion_pade(p, x, nu):
+    return theory.self_diffusion(x) * (1.0 + p[0] * x + p[1] * x**2) / (1.0 + p[2] * x)
+
+
+def _conductivity_ratio_a(p, x, nu):
+    return _ratio(p[0] * x)
+
+
+def _conductivity_ratio_ab(p, x, nu):
+    return p[1] * _ratio(p[0] * x)
+
+
+def _conductivity_ab(p, x, nu):
+    return theory.conductivity_small_bifo(nu) * p[1] * _ratio(p[0] * x)
+
+
+def _contact_value_pressure(p, x, nu):
+    return theory.compressibility_factor(x, g0=g0_effective(x, p[0], p[1]))
+
+
+def _contact_value_collision_frequency(p, x, nu):
+    return theory.collision_frequency(x, psi=1.0, g0=g0_effective(x, p[0], p[1]))
+
+
+MODELS: dict = {}
+
+
+def register_model(model: FitModel, overwrite: bool = False) -> FitModel:
+    """Add ``model`` to :data:`MODELS` (``ValueError`` if the name is taken and not ``overwrite``)."""
+    if not isinstance(model, FitModel):
+        raise ValueError(f"model: expected a FitModel, got {type(model).__name__}")
+    if model.name in MODELS and not overwrite:
+        raise ValueError(f"model: a model named {model.name!r} is already registered")
+    MODELS[model.name] = model
+    return model
+
+
+for _m in (
+    FitModel("diffusion_poly2",
+             "D/(d sqrt(psi)) = sqrt(pi)/(8 nu g0(nu)) * (1 + a1 nu + a2 nu^2)   [eq. 17 x f(nu); x = nu]",
+             ("a1", "a2"), (0.0, 0.0), _diffusion_poly2, "nu", "D/(d sqrt(psi))", False, (0.0, 0.0)),
+    FitModel("diffusion_pade",
+             "D/(d sqrt(psi)) = sqrt(pi)/(8 nu g0(nu)) * (1 + a1 nu + a2 nu^2)/(1 + b1 nu)   [eq. 17 x f(nu); x = nu]",
+             ("a1", "a2", "b1"), (0.0, 0.0, 0.0), _diffusion_pade, "nu", "D/(d sqrt(psi))", False,
+             (0.0, 0.0, 0.0)),
+    FitModel("conductivity_ratio_a",
+             "k/k_kt,BiFo<<1 = (1 - exp(-a BiFo))/(a BiFo)   [a = 1: eq. 22; x = BiFo]",
+             ("a",), (1.0,), _conductivity_ratio_a, "BiFo", "k/k_kt,BiFo<<1", False, (1.0,)),
+    FitModel("conductivity_ratio_ab",
+             "k/k_kt,BiFo<<1 = c (1 - exp(-a BiFo))/(a BiFo)   [a = c = 1: eq. 22; x = BiFo]",
+             ("a", "c"), (1.0, 1.0), _conductivity_ratio_ab, "BiFo", "k/k_kt,BiFo<<1", False, (1.0, 1.0)),
+    FitModel("conductivity_ab",
+             "k/(rho c d sqrt(psi)) = sqrt(pi)/(8 g0(nu)) * c (1 - exp(-a BiFo))/(a BiFo)   "
+             "[a = c = 1: eq. 15 = eq. 16 x eq. 22; x = BiFo, needs nu]",
+             ("a", "c"), (1.0, 1.0), _conductivity_ab, "BiFo", "k/(rho c d sqrt(psi))", True, (1.0, 1.0)),
+    FitModel("contact_value_pressure",
+             "Z = 1 + 2 nu g0_eff(nu), g0_eff = (16 - 7 nu)/(16 (1 - nu)^2) * (1 + c1 nu + c2 nu^2)   "
+             "[c = 0: eq. 11; x = nu, y = Z]",
+             ("c1", "c2"), (0.0, 0.0), _contact_value_pressure, "nu", "Z = PA/(N m psi)", False, (0.0, 0.0)),
+    FitModel("contact_value_collision_frequency",
+             "omega d/sqrt(psi) = 8 nu g0_eff(nu)/sqrt(pi), g0_eff = (16 - 7 nu)/(16 (1 - nu)^2) * "
+             "(1 + c1 nu + c2 nu^2)   [c = 0: eqs. 9, 11; x = nu]",
+             ("c1", "c2"), (0.0, 0.0), _contact_value_collision_frequency, "nu", "omega d/sqrt(psi)", False,
+             (0.0, 0.0)),
+):
+    register_model(_m)
+del _m
+
+
+def list_models() -> list:
+    """The registered models, in registration order."""
+    return list(MODELS.values())
+
+
+def get_model(model) -> FitModel:
+    """A :class:`FitModel` passed through, or the registered model of that name."""
+    if isinstance(model, FitModel):
+        return model
+    if isinstance(model, str) and model in MODELS:
+        return MODELS[model]
+    raise ValueError(f"model: unknown model {model!r}; available: {', '.join(MODELS)}")
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _as_1d(name, value):
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: not an array of numbers") from None
+    if arr.ndim != 1:
+        raise ValueError(f"{name}: expected a 1-D array, got shape {arr.shape}")
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        raise ValueError(f"{name}: contains NaN/inf at index {bad[0]} ({bad.size} non-finite value(s))")
+    return arr
+
+
+def _check_data(model, x, y, yerr, nu):
+    """Host-side checks; returns float64 NumPy arrays (x, y, yerr, nu)."""
+    model = get_model(model)
+    x = _as_1d("x", x)
+    y = _as_1d("y", y)
+    if x.shape != y.shape:
+        raise ValueError(f"y: shape {y.shape} does not match x {x.shape}")
+    if np.ndim(yerr) == 0:
+        yerr = np.full(x.shape, yerr, dtype=np.float64)
+    yerr = _as_1d("yerr", yerr)
+    if yerr.shape != x.shape:
+        raise ValueError(f"yerr: shape {yerr.shape} does not match x {x.shape}")
+    bad = np.flatnonzero(yerr <= 0)
+    if bad.size:
+        raise ValueError(f"yerr: must be > 0 everywhere, got {yerr[bad[0]]!r} at index {bad[0]}")
+    if nu is None:
+        if model.uses_nu and model.x_name != "nu":
+            raise ValueError(f"nu: model {model.name!r} needs the solid fraction nu of every point")
+        nu_arr = x if model.x_name == "nu" else np.full(x.shape, np.nan)
+    else:
+        if np.ndim(nu) == 0:
+            nu = np.full(x.shape, nu, dtype=np.float64)
+        nu_arr = _as_1d("nu", nu)
+        if nu_arr.shape != x.shape:
+            raise ValueError(f"nu: shape {nu_arr.shape} does not match x {x.shape}")
+    if model.x_name == "nu" or nu is not None:
+        name = "x" if nu is None else "nu"
+        bad = np.flatnonzero(~((nu_arr > 0) & (nu_arr < 1)))
+        if bad.size:
+            raise ValueError(f"{name}: the solid fraction nu must lie in (0, 1), got {nu_arr[bad[0]]!r} "
+                             f"at index {bad[0]}")
+    n_par = len(model.param_names)
+    if x.size - n_par < 1:
+        raise ValueError(f"x: {x.size} data point(s) for the {n_par} parameter(s) of model "
+                         f"{model.name!r} leave dof = {x.size - n_par}; need at least {n_par + 1} points")
+    f0 = np.asarray(model.fn(jnp.asarray(model.initial), jnp.asarray(x), jnp.asarray(nu_arr)))
+    if f0.shape != x.shape:
+        raise ValueError(f"model: {model.name!r} returned shape {f0.shape} for x of shape {x.shape}")
+    bad = np.flatnonzero(~np.isfinite(f0))
+    if bad.size:
+        raise ValueError(f"x: model {model.name!r} is not finite at its initial parameters for "
+                         f"x = {x[bad[0]]!r} (index {bad[0]}); outside the model's domain?")
+    return model, x, y, yerr, nu_arr
+
+
+def _check_tol(tol, max_steps):
+    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol: must be a finite number > 0, got {tol!r}")
+    if not (isinstance(max_steps, (int, np.integer)) and max_steps >= 1):
+        raise ValueError(f"max_steps: must be an integer >= 1, got {max_steps!r}")
+
+
+# --------------------------------------------------------------------------- solver
+
+
+def _solve_one(fn, p0, x, nu, y, yerr, tol, max_steps):
+    """L-BFGS on a diagonally preconditioned chi^2; pure JAX, vmappable.
+
+    Returns (params, chi2, gn_decrement, steps, status) with status
+    0 = converged, 1 = max_steps reached, 2 = stalled (no decrease possible),
+    3 = non-finite chi^2 or parameters.
+    """
+    def residuals_p(p):
+        return (y - fn(p, x, nu)) / yerr
+
+    # Jacobi preconditioning: z = (p - p0) / scale with scale_i = 1/|dr/dp_i| at
+    # p0, so one unit of z is roughly one standard error and the Hessian of the
+    # chi^2 in z has a unit diagonal; L-BFGS then handles the correlations.
+    col = jnp.sqrt(jnp.sum(jax.jacfwd(residuals_p)(p0) ** 2, axis=0))
+    scale = jnp.where(jnp.isfinite(col) & (col > 0), 1.0 / col, 1.0)
+
+    def residuals(z):
+        return residuals_p(p0 + scale * z)
+
+    def chi2(z):
+        r = residuals(z)
+        return jnp.sum(r * r)
+
+    def decrement(z):
+        # chi^2 decrease predicted by a full Gauss-Newton step = |P r|^2, P the
+        # projector on the columns of J; equal to the step's length squared in
+        # standard-error units, dp^T C^-1 dp.  Zero iff the gradient is zero.
+        r = residuals(z)
+        jac = jax.jacfwd(residuals)(z)
+        step = jnp.linalg.lstsq(jac, r)[0]
+        proj = jac @ step
+        return jnp.sum(proj * proj)
+
+    opt = optax.lbfgs()  # zoom linesearch (strong Wolfe) by default
+    value_and_grad = optax.value_and_grad_from_state(chi2)
+    z0 = jnp.zeros_like(p0)
+    dec0 = decrement(z0)
+    v0 = chi2(z0)
+
+    def cond(carry):
+        z, state, value, dec, k, stall, status = carry
+        return (status < 0) & (k < max_steps)
+
+    def body(carry):
+        z, state, value, dec, k, stall, status = carry
+        v, g = value_and_grad(z, state=state)
+        updates, new_state = opt.update(g, state, z, value=v, grad=g, value_fn=chi2)
+        z_new = optax.apply_updates(z, updates)
+        v_new = chi2(z_new)
+        finite = jnp.isfinite(v_new) & jnp.all(jnp.isfinite(z_new))
+        # reject non-finite steps: keep the last good point, restart L-BFGS there
+        z = jnp.where(finite, z_new, z)
+        fresh = opt.init(z)
+        state = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), new_state, fresh)
+        improved = finite & (v_new < value)
+        value = jnp.where(finite, v_new, value)
+        dec = jnp.where(finite, decrement(z), dec)
+        stall = jnp.where(improved, 0, stall + 1)
+        status = jnp.where(dec <= tol, 0,
+                           jnp.where(stall >= _MAX_STALL,
+                                     jnp.where(finite, 2, 3), -1))
+        return z, state, value, dec, k + 1, stall, status
+
+    status0 = jnp.where(dec0 <= tol, 0, jnp.where(jnp.isfinite(v0), -1, 3))
+    carry = (z0, opt.init(z0), v0, dec0, jnp.asarray(0), jnp.asarray(0), status0)
+    z, _, value, dec, steps, _, status = jax.lax.while_loop(cond, body, carry)
+    status = jnp.where(status < 0, 1, status)
+    return p0 + scale * z, value, dec, steps, status
+
+
+_solve = jax.jit(_solve_one, static_argnums=(0,))
+_solve_batch = jax.jit(jax.vmap(_solve_one, in_axes=(None, None, None, None, 0, None, None, None)),
+                       static_argnums=(0,))
+
+_STATUS = {0: "converged", 1: "max_steps reached", 2: "stalled: linesearch found no decrease",
+           3: "non-finite chi^2 or parameters"}
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclasses.dataclass
+class FitResult:
+    """Outcome of :func:`fit`; arrays are NumPy float64 ordered as ``model.param_names``."""
+
+    model: FitModel
+    params: np.ndarray
+    sem: np.ndarray
+    covariance: np.ndarray
+    covariance_scaled: bool
+    chi2: float
+    dof: int
+    chi2_per_dof: float
+    p_value: float
+    converged: bool
+    status: str
+    steps: int
+    n_points: int
+    gn_decrement: float
+    grad_norm: float
+    x: np.ndarray
+    y: np.ndarray
+    yerr: np.ndarray
+    nu: np.ndarray
+
+    @property
+    def values(self) -> dict:
+        """{name: value}."""
+        return {n: float(v) for n, v in zip(self.model.param_names, self.params)}
+
+    @property
+    def correlation(self) -> np.ndarray:
+        d = np.sqrt(np.diag(self.covariance))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return self.covariance / np.outer(d, d)
+
+    def predict(self, x, nu=None) -> np.ndarray:
+        """The fitted curve at ``x`` (``nu`` as in :func:`fit`)."""
+        return np.asarray(self.model(self.params, x, nu))
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary; keys are a contract (later versions add, never rename)."""
+        return {
+            "model": self.model.name,
+            "formula": self.model.formula,
+            "params": {n: {"value": float(v), "sem": float(s)}
+                       for n, v, s in zip(self.model.param_names, self.params, self.sem)},
+            "chi2": float(self.chi2),
+            "dof": int(self.dof),
+            "chi2_per_dof": float(self.chi2_per_dof),
+            "p_value": float(self.p_value),
+            "converged": bool(self.converged),
+            "status": self.status,
+            "steps": int(self.steps),
+            "n_points": int(self.n_points),
+            "covariance": self.covariance.tolist(),
+            "covariance_scaled": bool(self.covariance_scaled),
+            "gn_decrement": float(self.gn_decrement),
+            "x_name": self.model.x_name,
+            "y_name": self.model.y_name,
+        }
+
+
+def _covariance(model, params, x, nu, yerr):
+    """(J^T W J)^-1 via the SVD of the column-normalised weighted Jacobian; inf if singular."""
+    jac = np.asarray(jax.jacfwd(lambda p: model.fn(p, x, nu) / yerr)(jnp.asarray(params)))
+    col = np.sqrt(np.sum(jac**2, axis=0))
+    n_par = jac.shape[1]
+    if not (np.all(np.isfinite(jac)) and np.all(col > 0)):
+        return np.full((n_par, n_par), np.inf)
+    _, s, vt = np.linalg.svd(jac / col, full_matrices=False)
+    if s[-1] <= s[0] * 1e-12:
+        return np.full((n_par, n_par), np.inf)
+    inner = (vt.T / s**2) @ vt
+    return inner / np.outer(col, col)
+
+
+def _p_value(chi2, dof):
+    if not math.isfinite(chi2):
+        return math.nan
+    return float(jax.scipy.special.gammaincc(dof / 2.0, chi2 / 2.0))
+
+
+def fit(model, x, y, yerr, nu=None, *, initial=None, tol: float = DEFAULT_TOL,
+        max_steps: int = DEFAULT_MAX_STEPS, scale_covariance: bool = False) -> FitResult:
+    """Weighted least-squares fit of ``model`` (a :class:`FitModel` or a name in :data:`MODELS`).
+
+    Minimises chi^2 = sum(((y - fn(params, x, nu))/yerr)^2) from ``initial``
+    (default ``model.initial``).  ``nu`` defaults to ``x`` for models whose x is
+    nu; scalars broadcast.
+
+    Optimiser: ``optax.lbfgs`` with its default zoom (strong-Wolfe) linesearch,
+    run inside one jitted ``lax.while_loop`` on parameters rescaled by the
+    Jacobian column norms at the start (Jacobi preconditioning, one unit ~ one
+    standard error).  These are small (1-3 parameters), smooth, noiseless
+    deterministic problems: a quasi-Newton method with a linesearch converges
+    superlinearly without a learning rate to tune, which first-order methods
+    (Adam) cannot; L-BFGS's curvature pairs capture the strong parameter
+    correlations typical of polynomial corrections.  The linesearch turns
+    NaN/inf trial values into rejections; in addition a step that still lands
+    on a non-finite chi^2 or parameter is rejected and L-BFGS is restarted at
+    the last finite point (status "non-finite ..." if that repeats).
+
+    Convergence: stop when the Gauss-Newton decrement, the chi^2 decrease a
+    full Gauss-Newton step would still give, g^T H_GN^-1 g / 2 = |P r|^2 (P the
+    projector on the range of the weighted Jacobian), is <= ``tol`` (default
+    1e-10 in chi^2 units: the remaining distance to the minimum is <= 1e-5
+    standard errors).  This is the gradient norm measured in the inverse
+    Gauss-Newton metric, so it is invariant to the units of the parameters.
+    ``converged`` is False when ``max_steps`` iterations are used up, when
+    ``_MAX_STALL`` iterations in a row give no decrease, or after non-finite
+    steps; ``status`` says which, ``steps`` counts L-BFGS iterations.
+
+    Uncertainties: see the module docstring (absolute ``yerr`` by default;
+    ``scale_covariance=True`` multiplies by chi^2/dof).
+    """
+    _check_tol(tol, max_steps)
+    model, x, y, yerr, nu = _check_data(model, x, y, yerr, nu)
+    p0 = np.asarray(model.initial if initial is None else initial, dtype=np.float64)
+    if p0.shape != (len(model.param_names),) or not np.all(np.isfinite(p0)):
+        raise ValueError(f"initial: need {len(model.param_names)} finite values "
+                         f"({', '.join(model.param_names)}), got {p0.tolist()}")
+    xj, nuj, yj, ej = (jnp.asarray(a) for a in (x, nu, y, yerr))
+    params, chi2, dec, steps, status = _solve(model.fn, jnp.asarray(p0), xj, nuj, yj, ej,
+                                              float(tol), int(max_steps))
+    params = np.asarray(params, dtype=np.float64)
+    chi2 = float(chi2)
+    grad = jax.grad(lambda p: jnp.sum(((yj - model.fn(p, xj, nuj)) / ej) ** 2))(jnp.asarray(params))
+    dof = x.size - params.size
+    cov = _covariance(model, params, xj, nuj, ej)
+    if scale_covariance:
+        cov = cov * (chi2 / dof)
+    status = int(status)
+    return FitResult(
+        model=model, params=params, sem=np.sqrt(np.diag(cov)), covariance=cov,
+        covariance_scaled=bool(scale_covariance), chi2=chi2, dof=int(dof),
+        chi2_per_dof=chi2 / dof, p_value=_p_value(chi2, dof), converged=status == 0,
+        status=_STATUS[status], steps=int(steps), n_points=int(x.size), gn_decrement=float(dec),
+        grad_norm=float(jnp.linalg.norm(grad)), x=x, y=y, yerr=yerr, nu=nu)
+
+
+@dataclasses.dataclass
+class BatchFitResult:
+    """Outcome of :func:`fit_batch`: one row per data set."""
+
+    model: FitModel
+    params: np.ndarray      # (B, P)
+    chi2: np.ndarray        # (B,)
+    converged: np.ndarray   # (B,) bool
+    steps: np.ndarray       # (B,)
+    dof: int
+
+
+def fit_batch(model, x, ys, yerr, nu=None, *, initial=None, tol: float = DEFAULT_TOL,
+              max_steps: int = DEFAULT_MAX_STEPS) -> BatchFitResult:
+    """Fit many data sets ``ys`` (shape (B, n_points)) sharing x, yerr and nu, in one ``vmap``.
+
+    Same optimiser and tolerance as :func:`fit`; no covariances (use :func:`fit`
+    on the data set of interest).
+    """
+    _check_tol(tol, max_steps)
+    ys = np.asarray(ys, dtype=np.float64)
+    if ys.ndim != 2 or ys.shape[0] < 1:
+        raise ValueError(f"ys: expected shape (B, n_points) with B >= 1, got {ys.shape}")
+    bad = np.argwhere(~np.isfinite(ys))
+    if bad.size:
+        raise ValueError(f"ys: contains NaN/inf at index {tuple(int(i) for i in bad[0])}")
+    model, x, _, yerr, nu = _check_data(model, x, ys[0], yerr, nu)
+    if ys.shape[1] != x.size:
+        raise ValueError(f"ys: {ys.shape[1]} points per data set, x has {x.size}")
+    p0 = np.asarray(model.initial if initial is None else initial, dtype=np.float64)
+    if p0.shape != (len(model.param_names),) or not np.all(np.isfinite(p0)):
+        raise ValueError(f"initial: need {len(model.param_names)} finite values, got {p0.tolist()}")
+    params, chi2, _, steps, status = _solve_batch(model.fn, jnp.asarray(p0), jnp.asarray(x),
+                                                  jnp.asarray(nu), jnp.asarray(ys), jnp.asarray(yerr),
+                                                  float(tol), int(max_steps))
+    return BatchFitResult(model=model, params=np.asarray(params), chi2=np.asarray(chi2),
+                          converged=np.asarray(status) == 0, steps=np.asarray(steps),
+                          dof=int(x.size - p0.size))
+
+
+@dataclasses.dataclass
+class BootstrapResult:
+    """Outcome of :func:`bootstrap`."""
+
+    fit: FitResult          # fit of the replica mean with yerr = std/sqrt(R)
+    params: np.ndarray      # (n_boot, P) refitted parameters
+    converged: np.ndarray   # (n_boot,) bool
+    mean: np.ndarray        # (P,) over converged resamples
+    std: np.ndarray         # (P,) bootstrap standard error, ddof = 1
+
+    @property
+    def ratio(self) -> np.ndarray:
+        """Bootstrap std / Gauss-Newton sem, per parameter (~1 when the linear error model holds)."""
+        return self.std / self.fit.sem
+
+
+def bootstrap(model, x, y_replicas, nu=None, *, n_boot: int = 200, seed: int = 0,
+              tol: float = DEFAULT_TOL, max_steps: int = DEFAULT_MAX_STEPS) -> BootstrapResult:
+    """Bootstrap the parameter errors from R independent replicas ``y_replicas`` (shape (R, n_points)).
+
+    The data are the replica mean with yerr = std(ddof=1)/sqrt(R) per point;
+    :func:`fit` of those gives the Gauss-Newton errors.  Each of ``n_boot``
+    resamples draws R replicas with replacement (the same draw for every
+    point, so correlations between points are kept), averages them and is
+    refitted with the same (full-sample) weights, all in one ``vmap``; the
+    spread (ddof = 1) of the refitted parameters is the bootstrap error.
+    """
+    y_replicas = np.asarray(y_replicas, dtype=np.float64)
+    if y_replicas.ndim != 2 or y_replicas.shape[0] < 2:
+        raise ValueError(f"y_replicas: expected shape (R, n_points) with R >= 2 replicas, "
+                         f"got {y_replicas.shape}")
+    bad = np.argwhere(~np.isfinite(y_replicas))
+    if bad.size:
+        raise ValueError(f"y_replicas: contains NaN/inf at index {tuple(int(i) for i in bad[0])}")
+    if not (isinstance(n_boot, (int, np.integer)) and n_boot >= 2):
+        raise ValueError(f"n_boot: must be an integer >= 2, got {n_boot!r}")
+    r = y_replicas.shape[0]
+    y = y_replicas.mean(axis=0)
+    yerr = y_replicas.std(axis=0, ddof=1) / math.sqrt(r)
+    bad = np.flatnonzero(yerr <= 0)
+    if bad.size:
+        raise ValueError(f"y_replicas: the replicas agree exactly at point {bad[0]} (zero spread), "
+                         "so yerr = 0 there")
+    full = fit(model, x, y, yerr, nu, tol=tol, max_steps=max_steps)
+    idx = np.asarray(jax.random.randint(jax.random.PRNGKey(seed), (n_boot, r), 0, r))
+    ys = y_replicas[idx].mean(axis=1)
+    batch = fit_batch(full.model, full.x, ys, full.yerr, nu, tol=tol, max_steps=max_steps)
+    good = batch.params[batch.converged]
+    if good.shape[0] < 2:
+        mean = std = np.full(full.params.shape, np.nan)
+    else:
+        mean, std = good.mean(axis=0), good.std(axis=0, ddof=1)
+    return BootstrapResult(fit=full, params=batch.params, converged=batch.converged, mean=mean, std=std)
+
+
+# --------------------------------------------------------------------------- CSV + CLI
+
+
+def read_fit_csv(path) -> dict:
+    """Read a CSV with header columns ``x,y,yerr`` and optional ``nu`` (others ignored).
+
+    Blank lines and lines starting with ``#`` are skipped.  Returns
+    ``{"x", "y", "yerr", "nu"}`` as float64 arrays, ``nu`` None when absent.
+    """
+    try:
+        with open(path, newline="") as fh:
+            lines = [(i, ln) for i, ln in enumerate(fh, start=1)
+                     if ln.strip() and not ln.lstrip().startswith("#")]
+    except OSError as exc:
+        raise ValueError(f"input: cannot read {str(path)!r} ({exc.strerror or exc})") from None
+    if not lines:
+        raise ValueError(f"input: {str(path)!r} is empty (need a header x,y,yerr[,nu])")
+    rows = list(csv.reader([ln for _, ln in lines]))
+    header = [h.strip().lower() for h in rows[0]]
+    for name in ("x", "y", "yerr"):
+        if name not in header:
+            raise ValueError(f"input: {str(path)!r} has no column {name!r} (header: {','.join(header)})")
+    cols = ["x", "y", "yerr"] + (["nu"] if "nu" in header else [])
+    where = {c: header.index(c) for c in cols}
+    data = {c: [] for c in cols}
+    for (lineno, _), row in zip(lines[1:], rows[1:]):
+        if len(row) < len(header):
+            raise ValueError(f"input: {str(path)}:{lineno}: expected {len(header)} fields, got {len(row)}")
+        for c in cols:
+            cell = row[where[c]].strip()
+            try:
+                data[c].append(float(cell))
+            except ValueError:
+                raise ValueError(f"input: {str(path)}:{lineno}: column {c!r} is not a number: {cell!r}") from None
+    if not data["x"]:
+        raise ValueError(f"input: {str(path)!r} has a header but no data rows")
+    out = {c: np.asarray(v, dtype=np.float64) for c, v in data.items()}
+    out.setdefault("nu", None)
+    return out
+
+
+def _json_clean(obj):
+    if isinstance(obj, dict):
+        return {k: _json_clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_clean(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _dumps(obj) -> str:
+    return json.dumps(_json_clean(obj), indent=2)
+
+
+def _format_human(result: FitResult) -> str:
+    m = result.model
+    lines = [f"model {m.name}: {m.formula}",
+             f"{result.n_points} points, {len(m.param_names)} parameters"
+             + (" (covariance scaled by chi2/dof)" if result.covariance_scaled else "")]
+    width = max(len(n) for n in m.param_names)
+    for n, v, s in zip(m.param_names, result.params, result.sem):
+        lines.append(f"  {n:>{width}s} = {v:.6g} +- {s:.2g}")
+    lines.append(f"  chi2/dof = {result.chi2:.4g}/{result.dof} = {result.chi2_per_dof:.4g}"
+                 f" (p = {result.p_value:.3g})")
+    lines.append(f"  {result.status} after {result.steps} steps (GN decrement {result.gn_decrement:.2g})")
+    return "\n".join(lines) + "\n"
+
+
+def _plot(result: FitResult, path):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    m = result.model
+    fig = Figure(figsize=(6.0, 4.5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.errorbar(result.x, result.y, yerr=result.yerr, fmt="o", ms=4, capsize=2, color="k", label="data")
+    nu_const = result.nu[0] if np.all(result.nu == result.nu[0]) or np.all(np.isnan(result.nu)) else None
+    if m.x_name == "nu" or nu_const is not None or not m.uses_nu:
+        lo, hi = float(result.x.min()), float(result.x.max())
+        grid = np.linspace(lo, hi, 200)
+        grid_nu = None if m.x_name == "nu" else np.full(grid.shape, nu_const if nu_const is not None else np.nan)
+    else:  # nu varies from point to point and x is not nu: draw at the data points only
+        order = np.argsort(result.x)
+        grid, grid_nu = result.x[order], result.nu[order]
+    ax.plot(grid, np.asarray(m(result.params, grid, grid_nu)), "-", color="C0", label="fit")
+    if m.theory_params is not None:
+        ax.plot(grid, np.asarray(m(m.theory_params, grid, grid_nu)), "--", color="C1",
+                label="kinetic theory (uncorrected)")
+    if m.x_name == "BiFo" and result.x.min() > 0:
+        ax.set_xscale("log")
+    ax.set_xlabel(m.x_name)
+    ax.set_ylabel(m.y_name)
+    ax.set_title(f"{m.name}: chi2/dof = {result.chi2_per_dof:.3g}", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def fit_command(args) -> int:
+    """Handler of ``jaxdem fit``: 0 on a converged fit, 1 if the fit did not converge.
+
+    Bad input raises ``ValueError`` (the main CLI prints one line and exits 2).
+    """
+    out = sys.stdout
+    if getattr(args, "list_models", False):
+        models = list_models()
+        if args.json:
+            out.write(_dumps({"models": [{"name": m.name, "formula": m.formula,
+                                          "params": list(m.param_names), "x": m.x_name,
+                                          "y": m.y_name} for m in models]}) + "\n")
+        else:
+            for m in models:
+                out.write(f"{m.name}\n    {m.formula}\n")
+        return 0
+    if not args.input:
+        raise ValueError("input: --input FILE.csv is required (or --list-models)")
+    if not args.model:
+        raise ValueError(f"model: --model NAME is required; available: {', '.join(MODELS)}")
+    model = get_model(args.model)
+    data = read_fit_csv(args.input)
+    result = fit(model, data["x"], data["y"], data["yerr"], data["nu"])
+    summary = result.to_dict()
+    summary["input"] = str(args.input)
+    if args.out:
+        try:
+            os.makedirs(args.out, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"out: cannot create directory {args.out!r} ({exc.strerror or exc})") from None
+        summary["plot"] = os.path.join(args.out, "fit.png")
+        summary["json"] = os.path.join(args.out, "fit.json")
+        _plot(result, summary["plot"])
+        with open(summary["json"], "w") as fh:
+            fh.write(_dumps(summary) + "\n")
+    if args.json:
+        out.write(_dumps(summary) + "\n")
+    else:
+        out.write(_format_human(result))
+        if args.out:
+            out.write(f"wrote {summary['plot']} and {summary['json']}\n")
+    return 0 if result.converged else 1
+
+
+def add_fit_subcommand(subparsers):
+    """Add ``fit`` to an argparse ``subparsers`` object; returns the new parser."""
+    p = subparsers.add_parser("fit", help="fit a corrected kinetic-theory formula to CSV data (x,y,yerr[,nu])")
+    p.add_argument("--input", metavar="FILE.csv", help="CSV with header x,y,yerr and optional nu")
+    p.add_argument("--model", metavar="NAME", help="model name (see --list-models)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--out", metavar="DIR", help="directory for fit.json and fit.png")
+    p.add_argument("--list-models", action="store_true", help="name the models and their formulas")
+    p.set_defaults(func=fit_command)
+    return p

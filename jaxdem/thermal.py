@@ -1,0 +1,206 @@
+"""Thermal state carried alongside the dynamics (Hunt 1997, eqs. 1-3, 18-20).
+
+Model
+-----
+Each disk has a lumped temperature theta (nondimensional: theta = (T - T(y=0)) /
+(T(y=L) - T(y=0))) and exchanges heat with a fluid whose temperature is y/L:
+``sigma dtheta/dt = y/L - theta`` (eq. 1 with sigma = m c/(h A)).  Collisions
+exchange momentum only; heat never feeds back on the dynamics, so one run can
+carry several channels (several sigma, i.e. Biot-Fourier numbers) at once as
+an extra array axis.
+
+The engine carries the *deviation from the local fluid temperature*
+``phi = theta - y/L`` with y unwrapped.  It is continuous across the periodic
+boundary (crossing the top takes theta -> theta - 1 and y -> y - L, so phi is
+unchanged -- Hunt's temperature boundary condition for free) and obeys, along a
+free flight with constant u_y, gamma = 1/L and rate r = 1/sigma,
+
+    dphi/dt = -r phi - u_y gamma
+    phi(t)  = phi0 e^{-r t} - u_y gamma t h(r t),        h(z) = (1 - e^{-z}) / z.
+
+This is eqs. 18/19 re-derived: eq. 18 reads theta = (theta_1 + u_y sigma/L - y_1/L)
+e^{-tau/sigma} + y_1/L + u_y (tau - sigma)/L; subtracting y/L = y_1/L + u_y tau/L
+gives exactly phi0 e^{-z} - (u_y sigma/L)(1 - e^{-z}).  The printed eq. 19
+divides by u_y (tau = (y - y_1)/u_y) and loses all digits for u_y -> 0,
+sigma -> 0 or sigma -> inf; the form above is exact for every r in [0, inf]:
+h is evaluated with expm1 and is 1 at z = 0 and 0 at z = inf, so sigma = 0
+gives phi = 0 (isothermal disks) and sigma = inf gives phi0 - u_y gamma t (no
+exchange), with no NaN, overflow or cancellation.
+
+Heat flux estimators (both in units of m c Delta T, summed over disks)
+-------------------------------------------------------------------
+* Slices (eq. 20): K horizontal lines y = (s + 1/2) L/K.  A crossing adds the
+  disk's energy relative to the fluid at the line, which is phi at that
+  instant, with the sign of u_y.  Along a flight the crossings of all lines
+  (and of their periodic copies) form one arithmetic progression in time,
+  t_j = t0 + j Delta, so the sum over a flight has a closed form
+  sum_j phi(t_j) = phi0 sum_j e^{-r t_j} - u_y gamma sum_j t_j h(r t_j).
+* Flux (slice average): averaging the slice estimator over the position of
+  the lines turns the count into a time integral,
+  (1/L) sum_disks int u_y phi dt, with
+  int_0^tau phi dt = phi0 tau h(z) - u_y gamma tau^2 g(z), g(z) = (1 - h(z))/z.
+  No slices, lower variance (no crossing noise).
+
+From a net upward energy Q over a time T, eq. 20 gives -k L gamma T = Q per
+slice; with gamma = 1/L, rho = 4 m/(pi d^2) and T in the simulation's time
+unit, k / (rho c d psi^{1/2}) = -(pi/4) Q / (T psi^{1/2}) (see ``conductivity``).
+
+Initial state and warm-up
+-------------------------
+theta starts uniform in [0, 1] (the paper's choice), independent of every
+velocity.  Since the thermal state is passive and linear, phi splits into the
+decaying initial part phi0 e^{-r t} -- uncorrelated with every velocity at all
+times, so it adds noise but no mean flux -- and the response to the gradient,
+which starts at zero.  The flux sees <u_y(t) phi(t)>, whose deficit against
+steady state is gamma int_t^inf C_vv(u) e^{-r u} du: it dies with the velocity
+autocorrelation (a few collision intervals), not with sigma.  The rule used by
+the ensemble driver: the flux is discarded during a warm-up of at least
+``THERMAL_WARMUP`` collisions per particle (~ that many collision intervals),
+whatever sigma is; large sigma never forces runs of many sigma.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+__all__ = [
+    "ThermalState",
+    "ThermalTally",
+    "THERMAL_WARMUP",
+    "relax",
+    "flux_integral",
+    "slice_crossing_sum",
+    "close_flights",
+]
+
+#: Collisions per particle discarded before the heat flux is measured (see module doc).
+THERMAL_WARMUP = 20.0
+
+
+class ThermalState(NamedTuple):
+    """Per-replica thermal state; absent (None) in a scene without thermal channels."""
+
+    deviation: jax.Array   # (N, C) phi = theta - y/L at the disk's last thermal update
+    age: jax.Array         # (N,) time since that update
+    rate: jax.Array        # (C,) 1/sigma in the simulation's time unit (0 .. inf)
+    slice_spacing: jax.Array  # () L/K (unused when the scene has no slices)
+
+
+class ThermalTally(NamedTuple):
+    flux: jax.Array                 # (C,) sum over flights of int u_y phi dt
+    slices: jax.Array | None        # (C,) sum over crossings of sign(u_y) phi, None w/o slices
+
+
+def _expm1_ratio(z):
+    """h(z) = (1 - e^{-z}) / z for z in [0, inf]: 1 at 0, 0 at inf, no cancellation."""
+    tiny = z < 1e-8
+    safe = jnp.where(tiny, 1.0, z)
+    return jnp.where(tiny, 1.0 - 0.5 * z, -jnp.expm1(-safe) / safe)
+
+
+def _expm1_ratio2(z):
+    """g(z) = (1 - h(z)) / z = (z - 1 + e^{-z}) / z^2: 1/2 at 0, 0 at inf."""
+    small = z < 2e-3
+    series = 0.5 + z * (-1.0 / 6.0 + z * (1.0 / 24.0 + z * (-1.0 / 120.0 + z / 720.0)))
+    safe = jnp.where(small, 1.0, z)
+    return jnp.where(small, series, (1.0 - _expm1_ratio(safe)) / safe)
+
+
+def _times_rate(t, rate):
+    """r t with 0 * inf := 0 (a zero-length interval never relaxes, even at sigma = 0)."""
+    return jnp.where(t == 0, jnp.zeros_like(t * rate), t * rate)
+
+
+def relax(phi0, tau, u_y, rate, gamma):
+    """phi after a free flight of duration ``tau`` (eq. 18/19 in deviation form).
+
+    Shapes: ``phi0`` (..., C); ``tau``, ``u_y`` (...); ``rate`` (C,).
+    """
+    tau, u_y = tau[..., None], u_y[..., None]
+    z = _times_rate(tau, rate)
+    return phi0 * jnp.exp(-z) - u_y * gamma * tau * _expm1_ratio(z)
+
+
+def flux_integral(phi0, tau, u_y, rate, gamma):
+    """u_y int_0^tau phi(t) dt over a free flight (the slice-free estimator)."""
+    tau, u_y = tau[..., None], u_y[..., None]
+    z = _times_rate(tau, rate)
+    return u_y * (phi0 * tau * _expm1_ratio(z) - u_y * gamma * tau**2 * _expm1_ratio2(z))
+
+
+def _crossings(y_end, tau, u_y, spacing):
+    """First crossing time t0, interval Delta and count M of the lines (j + 1/2) spacing.
+
+    The flight runs from y_end - u_y tau to y_end.  Upward flights count lines in
+    (y_start, y_end], downward ones in [y_end, y_start), so consecutive flights
+    never count a line twice.
+    """
+    y_start = y_end - u_y * tau
+    a_start = y_start / spacing - 0.5
+    a_end = y_end / spacing - 0.5
+    up = u_y > 0
+    count = jnp.where(up, jnp.floor(a_end) - jnp.floor(a_start),
+                      jnp.ceil(a_start) - jnp.ceil(a_end))
+    first = jnp.where(up, jnp.floor(a_start) + 1.0, jnp.ceil(a_start) - 1.0)
+    speed = jnp.abs(u_y)
+    moving = speed > 0
+    safe_speed = jnp.where(moving, speed, 1.0)
+    t0 = jnp.clip(jnp.abs((first + 0.5) * spacing - y_start) / safe_speed, 0.0, tau)
+    delta = spacing / safe_speed
+    return t0, delta, jnp.where(moving, jnp.maximum(count, 0.0), 0.0)
+
+
+def slice_crossing_sum(phi0, tau, u_y, y_end, rate, gamma, spacing):
+    """sum over the flight's slice crossings of sign(u_y) phi(t_j)  (eq. 20 summand).
+
+    Closed form over the arithmetic progression t_j = t0 + j Delta, j < M:
+    sum e^{-r t_j} = e^{-r t0} (1 - e^{-M r Delta}) / (1 - e^{-r Delta}) (both via
+    expm1), and sum t_j h(r t_j) = (M - sum e^{-r t_j}) / r, replaced by its
+    Taylor series in r (power sums of t_j) when r t_last < 1e-5, where the
+    difference would cancel.  Accurate to ~1e-11 relative for every r in [0, inf].
+    """
+    t0, delta, count = _crossings(y_end, tau, u_y, spacing)
+    t0, delta, count, sign = (x[..., None] for x in (t0, delta, count, jnp.sign(u_y)))
+    u_y = u_y[..., None]
+    z0 = _times_rate(t0, rate)
+    zd = _times_rate(delta, rate)
+    e_d = -jnp.expm1(-zd)
+    geometric = jnp.where(zd > 0, -jnp.expm1(-count * jnp.where(zd > 0, zd, 1.0))
+                          / jnp.where(zd > 0, e_d, 1.0), count)
+    sum_exp = jnp.where(count > 0, jnp.exp(-z0) * geometric, 0.0)
+    # Power sums of t_j = t0 + j delta, j = 0 .. M-1.
+    m = count
+    s1 = m * (m - 1.0) / 2.0
+    s2 = (m - 1.0) * m * (2.0 * m - 1.0) / 6.0
+    s3 = s1 * s1
+    p1 = m * t0 + delta * s1
+    p2 = m * t0**2 + 2.0 * t0 * delta * s1 + delta**2 * s2
+    p3 = m * t0**3 + 3.0 * t0**2 * delta * s1 + 3.0 * t0 * delta**2 * s2 + delta**3 * s3
+    t_last = t0 + jnp.maximum(m - 1.0, 0.0) * delta
+    z_last = _times_rate(t_last, rate)
+    series = p1 - 0.5 * rate * p2 + rate**2 * p3 / 6.0
+    safe_rate = jnp.where(z_last < 1e-5, 1.0, rate)
+    direct = (m - sum_exp) / safe_rate
+    sum_th = jnp.where(z_last < 1e-5, series, direct)
+    total = phi0 * sum_exp - u_y * gamma * sum_th
+    return jnp.where(count > 0, sign * total, 0.0)
+
+
+def close_flights(thermal: ThermalState, tally: ThermalTally, phi0, tau, u_y, y_now, gamma):
+    """Close the open flights of a set of disks at the present time.
+
+    ``phi0`` (M, C), ``tau``, ``u_y``, ``y_now`` (M,) describe M disks (two at a
+    collision, all N at the end of a chunk): their deviation at the last update,
+    the time since, the vertical velocity over the flight and the present
+    (wrapped) height.  Returns the updated deviations (M, C) and the tally with
+    the M flights' flux (and slice crossings, when the scene has slices) added.
+    """
+    flux = tally.flux + jnp.sum(flux_integral(phi0, tau, u_y, thermal.rate, gamma), axis=0)
+    slices = tally.slices
+    if slices is not None:
+        slices = slices + jnp.sum(slice_crossing_sum(
+            phi0, tau, u_y, y_now, thermal.rate, gamma, thermal.slice_spacing), axis=0)
+    return relax(phi0, tau, u_y, thermal.rate, gamma), ThermalTally(flux=flux, slices=slices)
