@@ -7,3 +7,11 @@ _jax.config.update("jax_enable_x64", True)
 from . import theory  # noqa: E402
 from .scene import Scene, MAX_SOLID_FRACTION  # noqa: E402
 from .engine import EngineState, ChunkTally, Status, init_state, run_chunk  # noqa: E402
+from .ensemble import EnsembleResult, initial_ensemble, simulate  # noqa: E402
+from .thermal import ThermalState  # noqa: E402
+from . import fit  # noqa: E402
+
+__all__ = [
+    "Scene", "MAX_SOLID_FRACTION", "EngineState", "ChunkTally", "Status", "init_state",
+    "run_chunk", "EnsembleResult", "initial_ensemble", "simulate", "ThermalState", "theory", "fit",
+]

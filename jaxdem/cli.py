@@ -1,4 +1,4 @@
-"""Command line: ``jaxdem simulate`` and ``jaxdem bench``.
+"""Command line: ``jaxdem simulate``, ``jaxdem bench`` and ``jaxdem fit``.
 
 Contract: with ``--json`` exactly one JSON object goes to stdout (progress and
 logs go to stderr).  Bad input exits with status 2 and one line
@@ -195,6 +195,10 @@ def _parser():
                        help="collisions the NumPy reference runs for its rate")
     bench.add_argument("--json", action="store_true", help="one JSON object per case on stdout")
     bench.set_defaults(func=_bench)
+
+    from .fit import add_fit_subcommand
+
+    add_fit_subcommand(sub)
     return parser
 
 

@@ -475,7 +475,7 @@ def fit(model, x, y, yerr, nu=None, *, initial=None, tol: float = DEFAULT_TOL,
 
     Minimises chi^2 = sum(((y - fn(params, x, nu))/yerr)^2) from ``initial``
     (default ``model.initial``).  ``nu`` defaults to ``x`` for models whose x is
-    nu; scalars broadcast.
+    nu; scalars broadcast; any solid fraction used must lie in (0, 1).
 
     Optimiser: ``optax.lbfgs`` with its default zoom (strong-Wolfe) linesearch,
     run inside one jitted ``lax.while_loop`` on parameters rescaled by the
@@ -496,7 +496,7 @@ def fit(model, x, y, yerr, nu=None, *, initial=None, tol: float = DEFAULT_TOL,
     standard errors).  This is the gradient norm measured in the inverse
     Gauss-Newton metric, so it is invariant to the units of the parameters.
     ``converged`` is False when ``max_steps`` iterations are used up, when
-    ``_MAX_STALL`` iterations in a row give no decrease, or after non-finite
+    8 iterations in a row give no decrease (``_MAX_STALL``), or after non-finite
     steps; ``status`` says which, ``steps`` counts L-BFGS iterations.
 
     Uncertainties: see the module docstring (absolute ``yerr`` by default;
@@ -701,9 +701,10 @@ def _plot(result: FitResult, path):
     ax = fig.add_subplot(1, 1, 1)
     ax.errorbar(result.x, result.y, yerr=result.yerr, fmt="o", ms=4, capsize=2, color="k", label="data")
     nu_const = result.nu[0] if np.all(result.nu == result.nu[0]) or np.all(np.isnan(result.nu)) else None
+    log_x = m.x_name == "BiFo" and result.x.min() > 0
     if m.x_name == "nu" or nu_const is not None or not m.uses_nu:
         lo, hi = float(result.x.min()), float(result.x.max())
-        grid = np.linspace(lo, hi, 200)
+        grid = np.geomspace(lo, hi, 200) if log_x else np.linspace(lo, hi, 200)
         grid_nu = None if m.x_name == "nu" else np.full(grid.shape, nu_const if nu_const is not None else np.nan)
     else:  # nu varies from point to point and x is not nu: draw at the data points only
         order = np.argsort(result.x)
@@ -712,7 +713,7 @@ def _plot(result: FitResult, path):
     if m.theory_params is not None:
         ax.plot(grid, np.asarray(m(m.theory_params, grid, grid_nu)), "--", color="C1",
                 label="kinetic theory (uncorrected)")
-    if m.x_name == "BiFo" and result.x.min() > 0:
+    if log_x:
         ax.set_xscale("log")
     ax.set_xlabel(m.x_name)
     ax.set_ylabel(m.y_name)
