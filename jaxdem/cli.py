@@ -85,7 +85,8 @@ def _simulate(args) -> int:
     if args.slices is not None and args.slices < 1:
         raise ValueError(f"slices must be an integer >= 1, got {args.slices}")
     scene = Scene(n_disks=args.n, solid_fraction=args.nu, dtype=args.dtype,
-                  bifo=args.bifo, sigma=args.sigma, slices=args.slices or 0)
+                  bifo=args.bifo, sigma=args.sigma, slices=args.slices or 0,
+                  diffusion=args.diffusion, speed_bins=args.speed_bins)
     positions = _load_positions(args.positions, args.diameter) if args.positions else None
     result = simulate(scene, replicas=args.replicas, collisions_per_particle=args.collisions,
                       equilibrate=args.equilibrate, seed=args.seed, positions=positions,
@@ -97,6 +98,8 @@ def _simulate(args) -> int:
         with open(os.path.join(args.out, "summary.json"), "w") as fh:
             fh.write(text + "\n")
         _write_replicas_csv(os.path.join(args.out, "replicas.csv"), result)
+        if result.curves:
+            _write_curves_csv(os.path.join(args.out, "diffusion_curves.csv"), result)
     if args.json:
         print(text)
     else:
@@ -121,6 +124,24 @@ def _write_replicas_csv(path, result):
                             + [repr(float(v[r])) for _, v in columns])
 
 
+def _write_curves_csv(path, result):
+    """Ensemble MSD and VACF against lag time (d, d/sqrt(psi), psi units), mean and sem."""
+    from .stats import mean_sem
+
+    curves, healthy = result.curves, result.healthy
+    names = ["msd_xx", "msd_yy", "msd_xy", "vacf_xx", "vacf_yy"]
+    data = [curves["msd"][:, :, c] for c in range(3)] + [curves["vacf"][:, :, c] for c in range(2)]
+    with open(path, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["lag_time"] + [f"{n}{s}" for n in names for s in ("", "_sem")])
+        for g, t in enumerate(curves["lag_time"]):
+            row = [repr(float(t))]
+            for values in data:
+                q = mean_sem(values[:, g], healthy)
+                row += [repr(q["mean"]), repr(q["sem"])]
+            writer.writerow(row)
+
+
 def _print_human(summary):
     out = sys.stdout
     out.write(f"N = {summary['n']}, nu = {summary['nu']}, L = {summary['box_length']:.4f} d, "
@@ -139,6 +160,11 @@ def _print_human(summary):
             line += f"   (kinetic theory {theory[key]:.6g})"
         out.write(line + "\n")
     out.write(f"  status: {summary['status']}\n")
+    if "diffusion" in summary:
+        d = summary["diffusion"]
+        out.write("  D/(d sqrt(psi)):" + "".join(
+            f"  {k} {d[k]['mean']:.5g} +- {d[k]['sem']:.2g}" for k in ("xx", "yy", "xy", "green_kubo"))
+            + f"   (eq. 17: {d['theory']:.5g})\n")
     for e in summary.get("conductivity", []):
         line = (f"  BiFo {e['bifo']:<9.4g} sigma {e['sigma']:<9.4g} k_flux {e['k_flux']['mean']:.5g}"
                 f" +- {e['k_flux']['sem']:.2g}")
@@ -178,6 +204,10 @@ def _parser():
                      help="thermal channels by time constant sigma (d/sqrt(psi)), e.g. 0,inf,2.5")
     sim.add_argument("--slices", type=int, default=None,
                      help="K >= 1 horizontal slices for the eq. 20 estimator (needs channels)")
+    sim.add_argument("--diffusion", action="store_true",
+                     help="measure self-diffusion (MSD slope and Green-Kubo VACF integral)")
+    sim.add_argument("--speed-bins", type=int, default=0,
+                     help="bins of C/C_bar for the time between collisions vs speed (Fig. 6)")
     sim.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     sim.add_argument("--out", help="directory for summary.json and replicas.csv")
     sim.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,

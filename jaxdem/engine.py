@@ -61,7 +61,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import diffusion as _diffusion
 from . import thermal as _thermal
+from .diffusion import DiffusionState, DiffusionTally
 from .scene import Scene
 from .thermal import ThermalState, ThermalTally
 
@@ -71,7 +73,9 @@ __all__ = [
     "Status",
     "init_state",
     "run_chunk",
+    "run_sampled",
     "pair_prediction",
+    "SpeedBins",
 ]
 
 
@@ -100,6 +104,16 @@ class EngineState(NamedTuple):
     flight_age: jax.Array        # (N,) time since the disk's last collision (inf: none yet)
     status: jax.Array            # () int32, see Status
     thermal: ThermalState | None = None  # only in scenes with thermal channels
+    diffusion: DiffusionState | None = None  # only in scenes that measure diffusion
+    speed_bin_width: jax.Array | None = None  # () only in scenes with speed-binned flights
+
+
+class SpeedBins(NamedTuple):
+    """Completed free flights binned by speed (Hunt 1997, Fig. 6)."""
+
+    flights: jax.Array   # (B,) int32 flights per speed bin (the last bin takes the overflow)
+    time: jax.Array      # (B,) sum of flight durations l/C
+    length: jax.Array    # (B,) sum of flight lengths l
 
 
 class ChunkTally(NamedTuple):
@@ -114,6 +128,8 @@ class ChunkTally(NamedTuple):
     min_separation_sq: jax.Array  # () smallest squared pair distance seen at events
     last_pair: jax.Array         # (2,) int32 the last colliding pair (i < j), -1 if none
     thermal: ThermalTally | None = None
+    diffusion: DiffusionTally | None = None
+    speed_bins: SpeedBins | None = None
 
 
 def _min_image(delta, box_length):
@@ -191,22 +207,50 @@ def _predict_all(position, velocity, box_length):
     )
 
 
-def _empty_tally(state: EngineState, slices: bool):
+def _empty_tally(state: EngineState, slices: bool, speed_bins: int, lags: int):
     dtype = state.position.dtype
     zero = jnp.zeros((), dtype)
     izero = jnp.zeros((), jnp.int32)
-    thermal = None
+    thermal = diffusion = bins = None
     if state.thermal is not None:
         channels = jnp.zeros(state.thermal.rate.shape, dtype)
         thermal = ThermalTally(flux=channels, slices=channels if slices else None)
+    if state.diffusion is not None:
+        diffusion = _diffusion.empty_tally(lags, dtype)
+    if speed_bins:
+        bins = SpeedBins(flights=jnp.zeros(speed_bins, jnp.int32),
+                         time=jnp.zeros(speed_bins, dtype), length=jnp.zeros(speed_bins, dtype))
     return ChunkTally(
         elapsed=zero, collisions=izero, events=izero, flight_length=zero, flights=izero,
         virial=zero, min_separation_sq=jnp.asarray(jnp.inf, dtype),
-        last_pair=jnp.full((2,), -1, jnp.int32), thermal=thermal)
+        last_pair=jnp.full((2,), -1, jnp.int32), thermal=thermal, diffusion=diffusion,
+        speed_bins=bins)
 
 
 def _wrap(position, box_length):
     return position - box_length * jnp.floor(position / box_length)
+
+
+def _move(state: EngineState, dt):
+    """Positions after a drift of ``dt`` (wrapped), and the diffusion images they crossed."""
+    moved = state.position + state.velocity * dt
+    if state.diffusion is None:
+        return _wrap(moved, state.box_length), None
+    shift = jnp.floor(moved / state.box_length)
+    diffusion = state.diffusion._replace(image=state.diffusion.image + shift.astype(jnp.int32))
+    return moved - state.box_length * shift, diffusion
+
+
+def _drift(state: EngineState, tally: ChunkTally, dt):
+    """Advance every disk by ``dt`` with no event (to a sample or chunk end time)."""
+    position, diffusion = _move(state, dt)
+    thermal = state.thermal
+    if thermal is not None:
+        thermal = thermal._replace(age=thermal.age + dt)
+    state = state._replace(position=position, event_time=state.event_time - dt,
+                           flight_age=state.flight_age + dt, thermal=thermal,
+                           diffusion=diffusion)
+    return state, tally._replace(elapsed=tally.elapsed + dt)
 
 
 def _event(tolerance: float, state: EngineState, tally: ChunkTally):
@@ -218,7 +262,7 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
     p = state.event_partner[k]
     valid = (state.event_stamp[k] >= 0) & (state.event_stamp[k] == state.collision_count[p])
 
-    position = _wrap(state.position + state.velocity * dt, L)
+    position, diffusion = _move(state, dt)
     event_time = state.event_time - dt
     flight_age = state.flight_age + dt
 
@@ -249,6 +293,19 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
     flight_length = (tally.flight_length + jnp.where(closed_k, speed_k * age_k, 0.0)
                      + jnp.where(closed_p, speed_p * age_p, 0.0))
     flights = tally.flights + closed_k.astype(jnp.int32) + closed_p.astype(jnp.int32)
+    speed_bins = tally.speed_bins
+    if speed_bins is not None:
+        # Fig. 6: the time between collisions l/C of a disk against its speed C.
+        speeds = jnp.stack([jnp.linalg.norm(state.velocity[k]), jnp.linalg.norm(state.velocity[p])])
+        ages = jnp.stack([age_k, age_p])
+        closed = jnp.stack([closed_k, closed_p])
+        n_bins = speed_bins.flights.shape[0]
+        index = jnp.clip(jnp.floor(speeds / state.speed_bin_width), 0, n_bins - 1).astype(jnp.int32)
+        safe_age = jnp.where(closed, ages, 0.0)
+        speed_bins = SpeedBins(
+            flights=speed_bins.flights.at[index].add(closed.astype(jnp.int32)),
+            time=speed_bins.time.at[index].add(safe_age),
+            length=speed_bins.length.at[index].add(safe_age * speeds))
     flight_age = jnp.where(valid, flight_age.at[k].set(0.0).at[p].set(0.0), flight_age)
     collision_count = state.collision_count.at[k].add(valid).at[p].add(valid)
 
@@ -293,6 +350,8 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
         flight_age=flight_age,
         status=status.astype(jnp.int32),
         thermal=thermal,
+        diffusion=diffusion,
+        speed_bin_width=state.speed_bin_width,
     )
     pair = jnp.stack([jnp.minimum(k, p), jnp.maximum(k, p)]).astype(jnp.int32)
     tally = ChunkTally(
@@ -305,6 +364,8 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
         min_separation_sq=jnp.minimum(tally.min_separation_sq, min_sq),
         last_pair=jnp.where(valid, pair, tally.last_pair),
         thermal=thermal_tally,
+        diffusion=tally.diffusion,
+        speed_bins=speed_bins,
     )
     return state, tally
 
@@ -312,35 +373,66 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
 def run_chunk(scene: Scene):
     """``chunk(state, n_collisions, max_events) -> (state, tally)`` for one replica.
 
-    Only what changes the compiled code is captured: the overlap tolerance and
-    whether the scene has slices (thermal channels are seen in the state's
-    pytree: a scene without them carries ``thermal=None`` and compiles none of
-    that code).  Shapes and dtype come from the state, the box length and the
-    thermal rates travel in the state, ``n_collisions`` / ``max_events`` are
+    Only what changes the compiled code is captured: the overlap tolerance,
+    whether the scene has slices, the number of speed bins and of diffusion
+    lags (thermal channels and diffusion are also seen in the state's pytree:
+    a scene without them carries ``None`` and compiles none of that code).
+    Shapes and dtype come from the state, the box length, thermal rates and
+    sample interval travel in the state, ``n_collisions`` / ``max_events`` are
     traced, so scenes that differ only in numbers share one compilation.  A
     replica stops early with a non-OK status; one that spends ``max_events``
     events without reaching ``n_collisions`` gets ``Status.EVENT_BUDGET``.
     At the end of a chunk every disk's thermal flight is closed, so chunks
     tile the run exactly.
     """
-    return _chunk_for(scene.tolerance, scene.slices > 0)
+    return _functions_for(*_static_key(scene))[0]
+
+
+def run_sampled(scene: Scene):
+    """``sampled(state, n_samples, max_events_per_sample) -> (state, tally)``.
+
+    Advances the replica by ``n_samples`` sample intervals of simulated time
+    (``state.diffusion.interval``), each ending exactly on the sample time,
+    where the diffusion correlator takes its sample.  Needs a diffusion scene.
+    """
+    if not scene.diffusion:
+        raise ValueError("run_sampled needs a scene with diffusion=True")
+    return _functions_for(*_static_key(scene))[1]
+
+
+def _static_key(scene: Scene):
+    return (scene.tolerance, scene.slices > 0, scene.speed_bins,
+            scene.diffusion_lags if scene.diffusion else 0)
+
+
+_INT32_MAX = np.iinfo(np.int32).max
 
 
 @functools.lru_cache(maxsize=None)
-def _chunk_for(tolerance: float, slices: bool):
-    def chunk(state: EngineState, n_collisions, max_events):
+def _functions_for(tolerance: float, slices: bool, speed_bins: int, lags: int):
+    def advance(state, tally, collision_limit, event_limit, duration):
+        """Events until a limit or until the next event lies beyond ``duration``
+        from the start of this call; then drift to exactly ``duration`` if finite."""
+        start = tally.elapsed
+
         def cond(carry):
             st, ta = carry
-            return ((ta.collisions < n_collisions) & (st.status == Status.OK)
-                    & (ta.events < max_events))
+            remaining = duration - (ta.elapsed - start)
+            return ((st.status == Status.OK) & (ta.collisions < collision_limit)
+                    & (ta.events < event_limit) & (jnp.min(st.event_time) <= remaining))
 
         def body(carry):
             return _event(tolerance, *carry)
 
-        state, tally = jax.lax.while_loop(cond, body, (state, _empty_tally(state, slices)))
-        budget_hit = (state.status == Status.OK) & (tally.collisions < n_collisions)
-        state = state._replace(
-            status=jnp.where(budget_hit, Status.EVENT_BUDGET, state.status).astype(jnp.int32))
+        state, tally = jax.lax.while_loop(cond, body, (state, tally))
+        remaining = duration - (tally.elapsed - start)
+        reached = jnp.min(state.event_time) > remaining
+        rest = jnp.where((state.status == Status.OK) & reached & jnp.isfinite(remaining),
+                         remaining, 0.0)
+        state, tally = _drift(state, tally, rest)
+        return state, tally, reached
+
+    def close(state, tally):
         if state.thermal is not None:
             th = state.thermal
             deviation, thermal_tally = _thermal.close_flights(
@@ -351,7 +443,37 @@ def _chunk_for(tolerance: float, slices: bool):
             tally = tally._replace(thermal=thermal_tally)
         return state, tally
 
-    return chunk
+    def flag_budget(state, short):
+        status = jnp.where((state.status == Status.OK) & short, Status.EVENT_BUDGET, state.status)
+        return state._replace(status=status.astype(jnp.int32))
+
+    def chunk(state: EngineState, n_collisions, max_events):
+        tally = _empty_tally(state, slices, speed_bins, lags)
+        state, tally, _ = advance(state, tally, n_collisions, max_events,
+                                  jnp.asarray(jnp.inf, state.position.dtype))
+        state = flag_budget(state, tally.collisions < n_collisions)
+        return close(state, tally)
+
+    def sampled(state: EngineState, n_samples, max_events_per_sample):
+        def one_sample(_, carry):
+            st, ta = carry
+            st, ta, reached = advance(st, ta, _INT32_MAX, ta.events + max_events_per_sample,
+                                      st.diffusion.interval)
+            st = flag_budget(st, ~reached)
+            unwrapped = st.position + st.box_length * st.diffusion.image
+            diffusion, dtally = _diffusion.record_sample(st.diffusion, ta.diffusion, unwrapped,
+                                                         st.velocity)
+            ok = st.status == Status.OK
+            keep = lambda new, old: jax.tree_util.tree_map(
+                lambda a, b: jnp.where(ok, a, b), new, old)
+            return st._replace(diffusion=keep(diffusion, st.diffusion)), \
+                ta._replace(diffusion=keep(dtally, ta.diffusion))
+
+        tally = _empty_tally(state, slices, speed_bins, lags)
+        state, tally = jax.lax.fori_loop(0, n_samples, one_sample, (state, tally))
+        return close(state, tally)
+
+    return chunk, sampled
 
 
 def as_numpy(tree):

@@ -34,7 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import theory
-from .engine import EngineState, Status, _predict_all, run_chunk
+from . import diffusion as _diffusion
+from .engine import EngineState, Status, _predict_all, run_chunk, run_sampled
 from .initial import hunt_velocities, initial_positions, validate_positions
 from .progress import Progress
 from .scene import Scene
@@ -106,6 +107,18 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     state = jax.vmap(_predict_all)(jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box)
     if scene.thermal:
         state = state._replace(thermal=_initial_thermal(scene, pos_all, vel_all, seed, dtype))
+    sqrt_psi = np.sqrt(np.sum(vel_all**2, axis=(1, 2)) / (2.0 * n))
+    if scene.diffusion:
+        # sample interval in each replica's own time unit: t_sim = t / psi_sim^(1/2)
+        interval = jnp.asarray(scene.sample_time / sqrt_psi, dtype)
+        origins = min(scene.diffusion_origins, scene.diffusion_lags)
+        state = state._replace(diffusion=jax.vmap(
+            lambda dt: _diffusion.initial_state(n, scene.diffusion_lags, origins, dt, dtype))(
+                interval))
+    if scene.speed_bins:
+        # bins of C / C_bar over [0, 3), C_bar = (pi psi / 2)^(1/2) (eq. 8)
+        width = 3.0 * np.sqrt(np.pi / 2.0) * sqrt_psi / scene.speed_bins
+        state = state._replace(speed_bin_width=jnp.asarray(width, dtype))
     return state, vel_all
 
 
@@ -141,10 +154,14 @@ def _batched(chunk_fn):
     return jax.jit(jax.vmap(chunk_fn, in_axes=(0, None, None)))
 
 
-def compile_ensemble(scene: Scene, state: EngineState):
-    """Ahead-of-time compiled batched chunk for ``state``'s shapes; returns (fn, seconds)."""
+def compile_ensemble(scene: Scene, state: EngineState, sampled: bool = False):
+    """Ahead-of-time compiled batched chunk (or sampled chunk) for ``state``'s shapes.
+
+    Returns (fn, seconds).
+    """
     t0 = time.perf_counter()
-    fn = _batched(run_chunk(scene)).lower(state, np.int32(1), np.int32(1)).compile()
+    fn = run_sampled(scene) if sampled else run_chunk(scene)
+    fn = _batched(fn).lower(state, np.int32(1), np.int32(1)).compile()
     return fn, time.perf_counter() - t0
 
 
@@ -170,6 +187,7 @@ class EnsembleResult:
     per_replica: dict                  # name -> (R,) float64
     per_chunk: dict                    # name -> (chunks, R) float64, for blocking
     final_state: EngineState
+    curves: dict = dataclasses.field(default_factory=dict)  # diffusion: lag_time, msd, vacf
 
     @property
     def healthy(self) -> np.ndarray:
@@ -213,7 +231,35 @@ class EnsembleResult:
         out["theory"] = kinetic_theory(self.scene.solid_fraction)
         if self.scene.thermal:
             out["conductivity"] = self._conductivity_summary()
+        if self.scene.diffusion:
+            out["diffusion"] = self._diffusion_summary()
+        if self.scene.speed_bins:
+            out["flight_time_by_speed"] = self._speed_bin_summary()
         return out
+
+    def _diffusion_summary(self) -> dict:
+        scene, healthy = self.scene, self.healthy
+        q = {name: mean_sem(self.per_replica[f"D_{name}"], healthy) for name in ("xx", "yy", "xy")}
+        q["green_kubo"] = mean_sem(self.per_replica["D_green_kubo"], healthy)
+        q["theory"] = float(theory.self_diffusion(scene.solid_fraction))
+        q["fit_window"] = list(scene.fit_window_time)
+        q["sample_interval"] = scene.sample_time
+        q["max_lag"] = float(self.curves["lag_time"][-1])
+        return q
+
+    def _speed_bin_summary(self) -> list:
+        bins = self.scene.speed_bins
+        ratio = self.per_replica["flight_time_ratio"]
+        counts = self.per_replica["speed_bin_flights"]
+        width = 3.0 / bins
+        entries = []
+        for b in range(bins):
+            entry = {"speed": (b + 0.5) * width if b < bins - 1 else None,
+                     "speed_range": [b * width, (b + 1) * width if b < bins - 1 else None],
+                     "time_ratio": mean_sem(ratio[:, b], self.healthy),
+                     "flights": int(counts[self.healthy, b].sum())}
+            entries.append(entry)
+        return entries
 
     def _conductivity_summary(self) -> list:
         scene, healthy = self.scene, self.healthy
@@ -284,16 +330,21 @@ def _conductivity(energy, elapsed, psi, norm):
         return -(math.pi / 4.0) * energy / (norm * elapsed * np.sqrt(psi))
 
 
-def _run_phase(batched, state, scene, collisions, progress, label, record):
-    """Advance all replicas by ``collisions`` each, in chunks; returns state and chunk tallies."""
-    n = scene.n_disks
+def _run_phase(batched, state, scene, amount, progress, label, record, budget, first_chunk):
+    """Advance all replicas by ``amount`` units each, in chunks of about a second.
+
+    A unit is a collision for ``run_chunk`` and a sample interval for
+    ``run_sampled``; ``budget(chunk)`` gives the event budget of a chunk.
+    Returns the state and the list of chunk tallies (if ``record``).
+    """
+    collisions = amount
     done = 0
-    chunk = max(1, min(collisions, 25 * n))  # first chunk short: it calibrates the rest
+    chunk = max(1, min(collisions, first_chunk))  # a short first chunk calibrates the rest
     tallies = []
     while done < collisions:
         chunk = min(chunk, collisions - done)
         t0 = time.perf_counter()
-        state, tally = batched(state, np.int32(chunk), np.int32(_max_events(chunk, n)))
+        state, tally = batched(state, np.int32(chunk), np.int32(budget(chunk)))
         tally = jax.tree_util.tree_map(np.asarray, tally)
         seconds = time.perf_counter() - t0
         if record:
@@ -330,11 +381,29 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
         # collisions per particle, whatever sigma is.
         equilibrate = max(float(equilibrate), THERMAL_WARMUP)
     n_equil = collisions_per_replica(scene, equilibrate)
+    by_collisions = dict(budget=lambda chunk: _max_events(chunk, n), first_chunk=25 * n)
     if n_equil:
-        state, _ = _run_phase(batched, state, scene, n_equil, bar, "equilibrate", False)
+        state, _ = _run_phase(batched, state, scene, n_equil, bar, "equilibrate", False,
+                              **by_collisions)
     vel_start = np.asarray(state.velocity, dtype=np.float64)
-    n_meas = max(1, collisions_per_replica(scene, collisions_per_particle))
-    state, tallies = _run_phase(batched, state, scene, n_meas, bar, "measure", True)
+    if scene.diffusion:
+        # Diffusion runs advance in sample intervals of simulated time; the run
+        # length in collisions per particle is converted with the kinetic t_c.
+        state = state._replace(diffusion=jax.vmap(_diffusion.reset)(state.diffusion))
+        wall_compile = time.perf_counter()
+        sampled, seconds = compile_ensemble(scene, state, sampled=True)
+        compile_seconds += seconds
+        wall0 += time.perf_counter() - wall_compile
+        n_samples = max(2, int(math.ceil(
+            collisions_per_particle * scene.collision_interval / scene.sample_time)))
+        per_sample = int(math.ceil(n / 2.0 * scene.sample_time / scene.collision_interval))
+        state, tallies = _run_phase(sampled, state, scene, n_samples, bar, "measure", True,
+                                    budget=lambda chunk: _max_events(per_sample, n),
+                                    first_chunk=16)
+    else:
+        n_meas = max(1, collisions_per_replica(scene, collisions_per_particle))
+        state, tallies = _run_phase(batched, state, scene, n_meas, bar, "measure", True,
+                                    **by_collisions)
     wall_seconds = time.perf_counter() - wall0
     bar.close()
 
@@ -366,8 +435,49 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
             per_chunk[name] = _conductivity(series, stack["elapsed"][..., None], psi[None, :, None], norm)
             per_replica[name] = _conductivity(series.sum(axis=0), totals["elapsed"][:, None],
                                               psi[:, None], norm)
+    curves = {}
+    if scene.diffusion:
+        curves = _diffusion_results(scene, tallies, psi, per_replica)
+    if scene.speed_bins:
+        _speed_bin_results(tallies, per_replica)
     return EnsembleResult(
         scene=scene, replicas=int(replicas), collisions_per_particle=float(collisions_per_particle),
         equilibrate=float(equilibrate), seed=int(seed), wall_seconds=wall_seconds,
         compile_seconds=compile_seconds, status=np.asarray(state.status), per_replica=per_replica,
-        per_chunk=per_chunk, final_state=state)
+        per_chunk=per_chunk, final_state=state, curves=curves)
+
+
+def _diffusion_results(scene, tallies, psi, per_replica):
+    """Per-replica D (MSD slopes, Green-Kubo) and per-replica curves, in d, psi^(1/2) units."""
+    msd = sum(np.asarray(t.diffusion.msd, np.float64) for t in tallies)    # (R, G, 3)
+    vacf = sum(np.asarray(t.diffusion.vacf, np.float64) for t in tallies)  # (R, G, 2)
+    pairs = sum(np.asarray(t.diffusion.pairs, np.float64) for t in tallies)  # (R, G)
+    replicas = msd.shape[0]
+    out = {name: np.empty(replicas) for name in ("D_xx", "D_yy", "D_xy", "D_green_kubo")}
+    msd_curves = np.empty_like(msd)
+    vacf_curves = np.empty_like(vacf)
+    window = scene.fit_window_time
+    for r in range(replicas):
+        sqrt_psi = math.sqrt(psi[r])
+        # In each replica's units: t_sim = t / psi^(1/2); convert back after the fit.
+        res = _diffusion.analyse(msd[r], vacf[r], pairs[r], scene.n_disks,
+                                 scene.sample_time / sqrt_psi,
+                                 (window[0] / sqrt_psi, window[1] / sqrt_psi))
+        for name in out:
+            out[name][r] = res[name] / sqrt_psi
+        msd_curves[r] = res["msd"]
+        vacf_curves[r] = res["vacf"] / psi[r]
+    per_replica.update(out)
+    lag_time = np.arange(scene.diffusion_lags) * scene.sample_time
+    return {"lag_time": lag_time, "msd": msd_curves, "vacf": vacf_curves}
+
+
+def _speed_bin_results(tallies, per_replica):
+    """(l/C)/(lambda/C_bar) per speed bin and replica: mean flight time in the bin over the
+    mean flight time of all flights (Fig. 6)."""
+    flights = sum(np.asarray(t.speed_bins.flights, np.float64) for t in tallies)  # (R, B)
+    times = sum(np.asarray(t.speed_bins.time, np.float64) for t in tallies)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_time = times.sum(axis=1) / flights.sum(axis=1)
+        per_replica["flight_time_ratio"] = times / flights / mean_time[:, None]
+    per_replica["speed_bin_flights"] = flights

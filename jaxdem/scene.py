@@ -60,6 +60,16 @@ class Scene:
         directly, in d/psi^(1/2), in [0, inf].  Channels are ``bifo`` then ``sigma``.
       slices: K >= 1 horizontal slices for the eq. 20 estimator, 0 for none
         (then only the slice-free flux estimator is compiled).  Needs channels.
+      diffusion: measure MSD and VACF (self-diffusion, eq. 21 and Green-Kubo).
+        Such a scene advances in fixed intervals of simulated time.
+      sample_interval: time between diffusion samples in d/psi^(1/2); None:
+        t_c/8 with t_c the kinetic-theory collision interval (eq. 9).
+      diffusion_lags: number of lags G of the MSD/VACF grid (max lag (G-1) x interval).
+      diffusion_origins: time origins kept at once (a new one every ceil(G/O) samples).
+      fit_window: (t_min, t_max) of the MSD line in units of t_c; None: (G-1) x
+        interval x (1/4, 1), skipping the ballistic start.
+      speed_bins: B > 0 bins of C/C_bar in [0, 3) for the time between
+        collisions against speed (Fig. 6); the last bin takes the overflow.
     """
 
     n_disks: int
@@ -69,6 +79,12 @@ class Scene:
     bifo: tuple = ()
     sigma: tuple = ()
     slices: int = 0
+    diffusion: bool = False
+    sample_interval: float | None = None
+    diffusion_lags: int = 321
+    diffusion_origins: int = 40
+    fit_window: tuple | None = None
+    speed_bins: int = 0
 
     def __post_init__(self):
         if isinstance(self.n_disks, bool) or not isinstance(self.n_disks, int):
@@ -116,6 +132,23 @@ class Scene:
         object.__setattr__(self, "slices", int(self.slices))
         if self.slices and not self.thermal:
             raise ValueError("slices need thermal channels: give bifo and/or sigma values")
+        object.__setattr__(self, "diffusion", bool(self.diffusion))
+        for name, low in (("diffusion_lags", 2), ("diffusion_origins", 1), ("speed_bins", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        if self.sample_interval is not None:
+            dt = _finite_number("sample_interval", self.sample_interval)
+            if dt <= 0:
+                raise ValueError(f"sample_interval must be > 0 (d/sqrt(psi)), got {dt}")
+            object.__setattr__(self, "sample_interval", dt)
+        if self.fit_window is not None:
+            lo, hi = (_finite_number("fit_window", v) for v in self.fit_window)
+            if not 0 <= lo < hi:
+                raise ValueError(f"fit_window must be (t_min, t_max) with 0 <= t_min < t_max, "
+                                 f"got {self.fit_window!r}")
+            object.__setattr__(self, "fit_window", (lo, hi))
 
     @property
     def box_length(self) -> float:
@@ -144,6 +177,29 @@ class Scene:
         converted = tuple(float(theory.biot_fourier(s, self.solid_fraction)) if s > 0
                           else math.inf for s in self.sigma)
         return self.bifo + converted
+
+    @property
+    def collision_interval(self) -> float:
+        """Kinetic-theory t_c in d/psi^(1/2) (eq. 9)."""
+        from . import theory
+
+        return float(theory.collision_interval(self.solid_fraction))
+
+    @property
+    def sample_time(self) -> float:
+        """Diffusion sample interval in d/psi^(1/2)."""
+        if self.sample_interval is not None:
+            return self.sample_interval
+        return self.collision_interval / 8.0
+
+    @property
+    def fit_window_time(self) -> tuple:
+        """MSD fit window in d/psi^(1/2)."""
+        max_lag = (self.diffusion_lags - 1) * self.sample_time
+        if self.fit_window is None:
+            return (0.25 * max_lag, max_lag)
+        t_c = self.collision_interval
+        return (self.fit_window[0] * t_c, min(self.fit_window[1] * t_c, max_lag))
 
     @property
     def tolerance(self) -> float:

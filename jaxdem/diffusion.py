@@ -1,0 +1,141 @@
+"""Self-diffusion: on-the-fly MSD and VACF on a fixed lag grid (Hunt 1997, eq. 21).
+
+Contract
+--------
+* Sampling happens at fixed intervals of simulated time (the engine advances
+  every replica to each sample time exactly), every ``stride`` samples a new
+  time origin is stored in a ring buffer of ``origins`` slots, and each sample
+  adds, for every live origin at lag ``l = sample - origin`` (l < ``lags``),
+  sum_disks dx dx, dy dy, dx dy (unwrapped displacements, across periodic
+  boundaries) and sum_disks vx vx0, vy vy0 to per-lag accumulators.  Memory
+  is fixed by ``lags`` and ``origins`` -- it never grows with run length.
+* The accumulators are part of the chunk tally; the host sums chunks and
+  :func:`analyse` turns the sums into MSD and VACF curves and diffusion
+  coefficients.  All host-side analysis is NumPy, float64.
+
+Estimators (units d psi^(1/2) once divided by psi^(1/2) in simulation units)
+* Particle tracking (eq. 21): D_ij = <dx_i dx_j>/(2t) at long times; the slope
+  of a least-squares line through the MSD over a fit window that skips the
+  ballistic start, not forced through the origin (as Hunt does, Fig. 3).
+* Green-Kubo: D = int_0^t_max C(t) dt, C the VACF per component, trapezoid
+  rule on the lag grid; the two components are averaged.
+
+Finite box and the 2D tail: in 2D the VACF decays as 1/t at long times
+(Alder & Wainwright), so D grows like ln t in an infinite system; in a
+periodic box of side L the tail is cut off once sound has crossed the box
+(t ~ L / c_sound, a few collision times for Hunt's cells), so both
+estimators converge to a box-dependent D, larger than Enskog's eq. 17.
+The MSD slope over [t_fit_min, t_max] and the VACF integral to t_max measure
+the same quantity if t_max is past the cut-off; they are reported side by side.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["DiffusionState", "DiffusionTally", "initial_state", "empty_tally",
+           "record_sample", "analyse", "fit_line"]
+
+
+class DiffusionState(NamedTuple):
+    image: jax.Array            # (N, 2) int32 periodic images crossed (unwrapped = pos + L image)
+    origin_position: jax.Array  # (O, N, 2) unwrapped positions at the stored origins
+    origin_velocity: jax.Array  # (O, N, 2)
+    origin_sample: jax.Array    # (O,) int32 sample index of each origin, -1 = empty
+    sample: jax.Array           # () int32 samples taken since the measurement started
+    interval: jax.Array         # () sample interval in the simulation's time unit
+
+
+class DiffusionTally(NamedTuple):
+    msd: jax.Array    # (G, 3) sums of dx dx, dy dy, dx dy over (origin, disk) pairs
+    vacf: jax.Array   # (G, 2) sums of vx vx0, vy vy0
+    pairs: jax.Array  # (G,) int32 (origin, sample) pairs per lag (x N disks)
+
+
+def initial_state(n_disks, lags, origins, interval, dtype):
+    return DiffusionState(
+        image=jnp.zeros((n_disks, 2), jnp.int32),
+        origin_position=jnp.zeros((origins, n_disks, 2), dtype),
+        origin_velocity=jnp.zeros((origins, n_disks, 2), dtype),
+        origin_sample=jnp.full((origins,), -1, jnp.int32),
+        sample=jnp.zeros((), jnp.int32),
+        interval=jnp.asarray(interval, dtype),
+    )
+
+
+def reset(state: DiffusionState) -> DiffusionState:
+    """Forget all origins (start of the measurement: no pair spans the warm-up)."""
+    return state._replace(origin_sample=jnp.full_like(state.origin_sample, -1),
+                          sample=jnp.zeros_like(state.sample))
+
+
+def empty_tally(lags, dtype):
+    return DiffusionTally(msd=jnp.zeros((lags, 3), dtype), vacf=jnp.zeros((lags, 2), dtype),
+                          pairs=jnp.zeros((lags,), jnp.int32))
+
+
+def record_sample(state: DiffusionState, tally: DiffusionTally, unwrapped, velocity):
+    """Take one sample: maybe store it as an origin, then correlate with every live origin."""
+    lags = tally.pairs.shape[0]
+    origins = state.origin_sample.shape[0]
+    stride = -(-lags // origins)  # ceil: an origin lives `lags` samples before its slot is reused
+    s = state.sample
+    slot = (s // stride) % origins
+    new_origin = (s % stride) == 0
+    is_slot = (jnp.arange(origins) == slot) & new_origin
+    origin_position = jnp.where(is_slot[:, None, None], unwrapped[None], state.origin_position)
+    origin_velocity = jnp.where(is_slot[:, None, None], velocity[None], state.origin_velocity)
+    origin_sample = jnp.where(is_slot, s, state.origin_sample)
+
+    lag = s - origin_sample
+    live = (origin_sample >= 0) & (lag < lags)
+    d = unwrapped[None] - origin_position                    # (O, N, 2)
+    msd = jnp.stack([jnp.sum(d[..., 0] ** 2, -1), jnp.sum(d[..., 1] ** 2, -1),
+                     jnp.sum(d[..., 0] * d[..., 1], -1)], -1)   # (O, 3)
+    vv = jnp.sum(velocity[None] * origin_velocity, axis=1)   # (O, 2)
+    index = jnp.where(live, lag, 0)
+    weight = live.astype(msd.dtype)[:, None]
+    tally = DiffusionTally(
+        msd=tally.msd.at[index].add(msd * weight),
+        vacf=tally.vacf.at[index].add(vv * weight),
+        pairs=tally.pairs.at[index].add(live.astype(jnp.int32)),
+    )
+    state = state._replace(origin_position=origin_position, origin_velocity=origin_velocity,
+                           origin_sample=origin_sample, sample=s + 1)
+    return state, tally
+
+
+def fit_line(t, y, weights=None):
+    """Least-squares line y = a + b t (not forced through the origin); returns (a, b)."""
+    t = np.asarray(t, np.float64)
+    y = np.asarray(y, np.float64)
+    w = np.ones_like(t) if weights is None else np.asarray(weights, np.float64)
+    design = np.stack([np.ones_like(t), t], axis=-1) * np.sqrt(w)[:, None]
+    coef, *_ = np.linalg.lstsq(design, y * np.sqrt(w), rcond=None)
+    return float(coef[0]), float(coef[1])
+
+
+def analyse(msd_sum, vacf_sum, pairs, n_disks, interval, fit_window):
+    """Curves and coefficients of ONE replica, in simulation units.
+
+    ``msd_sum`` (G, 3), ``vacf_sum`` (G, 2), ``pairs`` (G,) summed over the run;
+    ``interval`` the sample interval; ``fit_window`` (t_min, t_max) for the MSD
+    line.  Returns dict with ``lag_time`` (G,), ``msd`` (G, 3), ``vacf`` (G, 2)
+    and ``D_xx``, ``D_yy``, ``D_xy`` (MSD slopes / 2) and ``D_green_kubo``.
+    """
+    pairs = np.asarray(pairs, np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        msd = np.asarray(msd_sum, np.float64) / (pairs[:, None] * n_disks)
+        vacf = np.asarray(vacf_sum, np.float64) / (pairs[:, None] * n_disks)
+    lag_time = np.arange(pairs.size) * float(interval)
+    sel = (lag_time >= fit_window[0]) & (lag_time <= fit_window[1]) & (pairs > 0)
+    out = {"lag_time": lag_time, "msd": msd, "vacf": vacf}
+    for c, name in enumerate(("D_xx", "D_yy", "D_xy")):
+        out[name] = fit_line(lag_time[sel], msd[sel, c])[1] / 2.0 if sel.sum() >= 2 else np.nan
+    ok = pairs > 0
+    out["D_green_kubo"] = float(np.mean(np.trapezoid(vacf[ok], lag_time[ok], axis=0)))
+    return out
