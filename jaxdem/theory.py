@@ -19,6 +19,9 @@ import jax.numpy as jnp
 
 __all__ = [
     "contact_value_henderson",
+    "contact_value_virial",
+    "contact_value",
+    "CONTACT_VALUES",
     "compressibility_factor",
     "mean_speed",
     "collision_interval",
@@ -45,6 +48,43 @@ def contact_value_henderson(nu):
     """
     nu = jnp.asarray(nu)
     return (16.0 - 7.0 * nu) / (16.0 * (1.0 - nu) ** 2)
+
+
+# Reduced virial coefficients B_n / B_2^(n-1) of hard disks, n = 3..10 (Clisby & McCoy,
+# J. Stat. Phys. 122, 15 (2006), Table 1; B_3 = 4/3 - sqrt(3)/pi exactly).
+_REDUCED_VIRIALS = (0.782004, 0.53223180, 0.33355604, 0.1988425, 0.1148728, 0.0649930,
+                    0.0362193, 0.0199537)
+
+
+def contact_value_virial(nu):
+    """g0 from the hard-disk virial series through B_10, resummed with Henderson's tail.
+
+    Z = 1 + sum_k b_k nu^k with b_k = 2^k B_{k+1}/B_2^k (b_1 = 2) known exactly to
+    k = 9 (Clisby & McCoy 2006).  Henderson's Z_H = (1 + nu^2/8)/(1 - nu)^2 has
+    b_k^H = (k + 1) + (k - 1)/8 for k >= 2 and reproduces b_1, b_2 to 0.1 % but
+    overestimates b_k for k >= 4 (b_9: 11.0 vs 10.22).  This option keeps the
+    exact coefficients and lets Henderson supply only the unknown tail:
+    Z = Z_H + sum_{k=2}^{9} (b_k - b_k^H) nu^k, and g0 = (Z - 1)/(2 nu).  It lies
+    differs from eq. 11 by +0.01 % at nu = 0.1, -0.05 % at 0.3, -0.5 % at 0.5 and
+    -1.4 % at 0.68.
+    """
+    nu = jnp.asarray(nu)
+    z = (1.0 + nu**2 / 8.0) / (1.0 - nu) ** 2
+    for k, reduced in enumerate(_REDUCED_VIRIALS, start=2):
+        z = z + (2.0**k * reduced - ((k + 1) + (k - 1) / 8.0)) * nu**k
+    return (z - 1.0) / (2.0 * nu)
+
+
+#: Contact values selectable by name (``contact_value(nu, model)``).
+CONTACT_VALUES = {"henderson": contact_value_henderson, "virial": contact_value_virial}
+
+
+def contact_value(nu, model: str = "henderson"):
+    """g0(nu) by name: "henderson" (eq. 11, the paper's) or "virial" (exact to B_10)."""
+    try:
+        return CONTACT_VALUES[model](nu)
+    except KeyError:
+        raise ValueError(f"g0 model must be one of {sorted(CONTACT_VALUES)}, got {model!r}") from None
 
 
 def compressibility_factor(nu, g0=None):

@@ -93,3 +93,23 @@ def test_biot_fourier_round_trip_and_limits():
     assert float(theory.biot_fourier(sigma, nu)) == pytest.approx(0.5)
     assert float(theory.biot_fourier(np.inf, nu)) == 0.0
     assert math.isinf(float(theory.biot_fourier(0.0, nu)))
+
+
+def test_virial_contact_value_has_the_exact_virial_coefficients():
+    """Z of the "virial" option reproduces B_3 exactly (Henderson's gives 3.125, not
+    4(4/3 - sqrt(3)/pi) = 3.12802) and the pure series through B_10 at moderate nu."""
+    nu = 1e-3
+    g0 = theory.contact_value(nu, "virial")
+    z = float(theory.compressibility_factor(nu, g0))
+    b3_exact = 4 * (4 / 3 - math.sqrt(3) / math.pi)
+    second = (z - 1 - 2 * nu) / nu**2  # = b3 + b4 nu + b5 nu^2 + ...
+    assert second == pytest.approx(b3_exact + 4.257854 * nu + 5.336897 * nu**2, abs=2e-6)
+    assert abs(second - 3.125) > 1e-3  # not Henderson's b3
+    reduced = [0.782004, 0.53223180, 0.33355604, 0.1988425, 0.1148728, 0.0649930, 0.0362193,
+               0.0199537]
+    nu = 0.25
+    series = 1 + 2 * nu + sum(2.0**k * b * nu**k for k, b in enumerate(reduced, start=2))
+    z = float(theory.compressibility_factor(nu, theory.contact_value(nu, "virial")))
+    assert z == pytest.approx(series, rel=2e-5)  # the rest is the tiny k >= 10 tail
+    with pytest.raises(ValueError, match="g0 model"):
+        theory.contact_value(0.3, "nope")
