@@ -294,16 +294,26 @@ class EnsembleResult:
         return entries
 
 
-def kinetic_theory(nu: float) -> dict:
-    """Kinetic-theory values under the summary's key names and units (eqs. 8-11, 13)."""
-    return {
-        "mean_free_path": float(theory.mean_free_path(nu)),
-        "collision_frequency": float(theory.collision_frequency(nu)),
-        "collision_interval": float(theory.collision_interval(nu)),
+def kinetic_theory(nu: float, g0_model: str = "henderson", alternative: bool = True) -> dict:
+    """Kinetic-theory values under the summary's key names and units (eqs. 8-11, 13).
+
+    With the paper's g0 (eq. 11); ``g0_virial`` repeats the g0-dependent values
+    with the virial contact value, to show how much of a deviation is g0.
+    """
+    g0 = theory.contact_value(nu, g0_model)
+    out = {
+        "mean_free_path": float(theory.mean_free_path(nu, g0)),
+        "collision_frequency": float(theory.collision_frequency(nu, 1.0, g0)),
+        "collision_interval": float(theory.collision_interval(nu, 1.0, g0)),
         "mean_speed": float(theory.mean_speed()),
-        "pressure": float(theory.compressibility_factor(nu)),
-        "contact_value": float(theory.contact_value_henderson(nu)),
+        "pressure": float(theory.compressibility_factor(nu, g0)),
+        "contact_value": float(g0),
     }
+    if alternative:
+        alt = kinetic_theory(nu, "virial", alternative=False)
+        out["g0_virial"] = {k: alt[k] for k in ("mean_free_path", "collision_frequency",
+                                                 "pressure", "contact_value")}
+    return out
 
 
 def _observables(n_disks, psi, elapsed, collisions, flight_length, flights, virial):

@@ -164,6 +164,29 @@ def _conductivity_ratio_ab(p, x, nu):
     return p[1] * _ratio(p[0] * x)
 
 
+def _log1p_ratio(y):
+    """log(1 + y)/y, 1 at y = 0, for y > -1."""
+    y = jnp.asarray(y)
+    small = jnp.abs(y) < 1e-8
+    safe = jnp.where(small, 1.0, y)
+    return jnp.where(small, 1.0 - 0.5 * y, jnp.log1p(safe) / safe)
+
+
+def _conductivity_ratio_gamma(p, x, nu):
+    """c <1 - exp(-t/sigma)>/BiFo over Gamma-distributed flight times t (mean t_c, shape 1/q).
+
+    The kinetic picture of eq. 14 averages Delta e over the flight: with flight
+    times t ~ Gamma(1/q, q t_c), <exp(-t/sigma)> = (1 + q BiFo)^(-1/q), so
+    k/k_kt,BiFo<<1 = c [1 - (1 + q BiFo)^(-1/q)]/BiFo.  q = 0 (every flight
+    lasts t_c, Hsiau's assumption) is eq. 22; q = 1 (exponential, Poisson
+    collisions) is c/(1 + BiFo).  Written as c h(E) E/BiFo with
+    E = log1p(q BiFo)/q so that q -> 0 and BiFo -> 0 are exact.
+    """
+    q, c = p[0], p[1]
+    e_over_b = _log1p_ratio(q * x)
+    return c * _ratio(x * e_over_b) * e_over_b
+
+
 def _conductivity_ab(p, x, nu):
     return theory.conductivity_small_bifo(nu) * p[1] * _ratio(p[0] * x)
 
@@ -203,6 +226,11 @@ for _m in (
     FitModel("conductivity_ratio_ab",
              "k/k_kt,BiFo<<1 = c (1 - exp(-a BiFo))/(a BiFo)   [a = c = 1: eq. 22; x = BiFo]",
              ("a", "c"), (1.0, 1.0), _conductivity_ratio_ab, "BiFo", "k/k_kt,BiFo<<1", False, (1.0, 1.0)),
+    FitModel("conductivity_ratio_gamma",
+             "k/k_kt,BiFo<<1 = c [1 - (1 + q BiFo)^(-1/q)]/BiFo   [flight times Gamma with shape 1/q: "
+             "q = 0, c = 1: eq. 22; q = 1: exponential flights, c/(1 + BiFo); x = BiFo]",
+             ("q", "c"), (0.5, 1.0), _conductivity_ratio_gamma, "BiFo", "k/k_kt,BiFo<<1", False,
+             (0.0, 1.0)),
     FitModel("conductivity_ab",
              "k/(rho c d sqrt(psi)) = sqrt(pi)/(8 g0(nu)) * c (1 - exp(-a BiFo))/(a BiFo)   "
              "[a = c = 1: eq. 15 = eq. 16 x eq. 22; x = BiFo, needs nu]",

@@ -359,3 +359,19 @@ def test_cli_list_models_and_errors(tmp_path, capsys):
         _cli(["fit", "--input", str(path), "--model", "nope"])
     with pytest.raises(ValueError, match="^x: 2 data point"):
         _cli(["fit", "--input", str(path), "--model", "diffusion_poly2"])
+
+
+def test_gamma_flight_model_contains_eq22_and_the_exponential_limit():
+    from jaxdem import theory
+
+    model = F.get_model("conductivity_ratio_gamma")
+    b = np.array([0.0, 1e-9, 0.01, 0.3, 1.0, 7.0, 100.0])
+    np.testing.assert_allclose(np.asarray(model((0.0, 1.0), b)),
+                               np.asarray(theory.conductivity_ratio(b)), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(model((1.0, 1.0), b)), 1.0 / (1.0 + b), rtol=1e-12)
+    # shape 1/q = 2: <exp(-t/sigma)> of Gamma(2, t_c/2) is (1 + B/2)^-2
+    # (the reference below cancels for tiny BiFo, so start at 0.01)
+    np.testing.assert_allclose(np.asarray(model((0.5, 2.0), b[2:])),
+                               2.0 * (1 - (1 + b[2:] / 2) ** -2) / b[2:], rtol=1e-12)
+    g = jax.grad(lambda q: model((q, 1.0), jnp.asarray(2.0)))(0.0)
+    assert np.isfinite(float(g))
