@@ -90,7 +90,8 @@ def _simulate(args) -> int:
     positions = _load_positions(args.positions, args.diameter) if args.positions else None
     result = simulate(scene, replicas=args.replicas, collisions_per_particle=args.collisions,
                       equilibrate=args.equilibrate, seed=args.seed, positions=positions,
-                      progress=args.progress)
+                      progress=args.progress, target_sem=args.target_sem,
+                      target_quantity=args.target_quantity)
     summary = result.summary()
     text = _dumps(summary)
     if args.out:
@@ -208,6 +209,11 @@ def _parser():
                      help="measure self-diffusion (MSD slope and Green-Kubo VACF integral)")
     sim.add_argument("--speed-bins", type=int, default=0,
                      help="bins of C/C_bar for the time between collisions vs speed (Fig. 6)")
+    sim.add_argument("--target-sem", type=float, default=None,
+                     help="stop when the relative sem of --target-quantity reaches this "
+                          "(--collisions is then the maximum)")
+    sim.add_argument("--target-quantity", default="mean_free_path",
+                     help="mean_free_path, collision_frequency, pressure or k_flux (first channel)")
     sim.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     sim.add_argument("--out", help="directory for summary.json and replicas.csv")
     sim.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,

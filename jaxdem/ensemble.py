@@ -104,7 +104,12 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         pos_all[r] = positions[r] if positions is not None else initial_positions(n, L, rng)
     dtype = jnp.dtype(scene.dtype)
     box = jnp.full((replicas,), L, dtype)
-    state = jax.vmap(_predict_all)(jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box)
+    # The first prediction is O(N^2) per replica: map over replicas in batches so
+    # the temporaries stay ~2^22 pairs whatever R is.
+    batch = max(1, min(replicas, 2**22 // (n * n)))
+    state = jax.lax.map(lambda args: _predict_all(*args),
+                        (jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box),
+                        batch_size=batch)
     if scene.thermal:
         state = state._replace(thermal=_initial_thermal(scene, pos_all, vel_all, seed, dtype))
     sqrt_psi = np.sqrt(np.sum(vel_all**2, axis=(1, 2)) / (2.0 * n))
@@ -218,6 +223,10 @@ class EnsembleResult:
             "wall_seconds": self.wall_seconds,
             "compile_seconds": self.compile_seconds,
             "collisions_total": self.collisions_total,
+            # realised run length (differs from the request for diffusion scenes,
+            # whose length is in time, and for runs stopped by target_sem)
+            "collisions_per_particle_measured": 2.0 * self.collisions_total
+            / (self.replicas * self.scene.n_disks),
             "collisions_per_second": (self.collisions_total / self.wall_seconds
                                       if self.wall_seconds > 0 else math.nan),
         }
@@ -340,12 +349,15 @@ def _conductivity(energy, elapsed, psi, norm):
         return -(math.pi / 4.0) * energy / (norm * elapsed * np.sqrt(psi))
 
 
-def _run_phase(batched, state, scene, amount, progress, label, record, budget, first_chunk):
+def _run_phase(batched, state, scene, amount, progress, label, record, budget, first_chunk,
+               stop=None):
     """Advance all replicas by ``amount`` units each, in chunks of about a second.
 
     A unit is a collision for ``run_chunk`` and a sample interval for
     ``run_sampled``; ``budget(chunk)`` gives the event budget of a chunk.
-    Returns the state and the list of chunk tallies (if ``record``).
+    Returns the state and the list of chunk tallies (if ``record``).  ``stop``
+    (optional) is called with the state and the tallies so far after each chunk
+    and ends the phase early when it returns True.
     """
     collisions = amount
     done = 0
@@ -366,19 +378,64 @@ def _run_phase(batched, state, scene, amount, progress, label, record, budget, f
         chunk = int(max(1, min(rate * 1.0, max(collisions // 8, 1), 2**24)))
         if not np.any(np.asarray(state.status) == Status.OK):
             break
+        if stop is not None and stop(state, tallies):
+            break
     return state, tallies
+
+
+#: Quantities ``simulate(target_sem=...)`` can watch (per-replica values from summed tallies).
+TARGETS = ("mean_free_path", "collision_frequency", "pressure", "k_flux")
+
+
+def _target_stop(scene, quantity, target, min_chunks=4):
+    """A ``stop`` callback: True once the relative sem over healthy replicas of
+    ``quantity`` (first thermal channel for k_flux) is <= ``target``."""
+    if quantity not in TARGETS:
+        raise ValueError(f"target_quantity must be one of {', '.join(TARGETS)}, got {quantity!r}")
+    if quantity == "k_flux" and not scene.thermal:
+        raise ValueError("target_quantity k_flux needs thermal channels (bifo or sigma)")
+    if not (isinstance(target, (int, float)) and math.isfinite(target) and target > 0):
+        raise ValueError(f"target_sem must be a finite relative error > 0, got {target!r}")
+
+    def stop(state, tallies):
+        if len(tallies) < min_chunks:
+            return False
+        psi = np.sum(np.asarray(state.velocity, np.float64) ** 2, axis=(1, 2)) / (2 * scene.n_disks)
+        total = lambda f: np.sum([np.asarray(getattr(t, f), np.float64) for t in tallies], axis=0)
+        if quantity == "k_flux":
+            flux = np.sum([np.asarray(t.thermal.flux, np.float64)[:, 0] for t in tallies], axis=0)
+            values = _conductivity(flux, total("elapsed"), psi, scene.box_length)
+        else:
+            values = _observables(scene.n_disks, psi, *(total(f) for f in (
+                "elapsed", "collisions", "flight_length", "flights", "virial")))[quantity]
+        q = mean_sem(values, np.asarray(state.status) == Status.OK)
+        return q["n"] >= 2 and abs(q["sem"]) <= target * abs(q["mean"])
+
+    return stop
 
 
 def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 100.0,
              equilibrate: float = 0.0, seed: int = 0, positions=None,
-             progress: bool | None = None) -> EnsembleResult:
+             progress: bool | None = None, target_sem: float | None = None,
+             target_quantity: str = "mean_free_path") -> EnsembleResult:
     """Run an ensemble of ``replicas`` independent replicas of ``scene``.
 
     ``collisions_per_particle`` are measured after ``equilibrate`` collisions
     per particle have been discarded.  ``progress``: draw a progress bar on
     stderr (default: only when stderr is a terminal and the run is long).
+    ``target_sem``: stop measuring as soon as the relative standard error (over
+    replicas, needs >= 2) of ``target_quantity`` is at or below it, checked
+    after every chunk; ``collisions_per_particle`` is then the maximum.  Not
+    available for diffusion scenes (their curves are analysed at the end).
     """
     _check_run_arguments(replicas, collisions_per_particle, equilibrate)
+    stop = None
+    if target_sem is not None:
+        if scene.diffusion:
+            raise ValueError("target_sem is not available for diffusion scenes; give a run length")
+        if replicas < 2:
+            raise ValueError("target_sem needs replicas >= 2 (its error is over replicas)")
+        stop = _target_stop(scene, target_quantity, target_sem)
     state, vel0 = initial_ensemble(scene, int(replicas), seed, positions)
     n = scene.n_disks
     bar = Progress(enabled=progress)
@@ -413,7 +470,7 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
     else:
         n_meas = max(1, collisions_per_replica(scene, collisions_per_particle))
         state, tallies = _run_phase(batched, state, scene, n_meas, bar, "measure", True,
-                                    **by_collisions)
+                                    stop=stop, **by_collisions)
     wall_seconds = time.perf_counter() - wall0
     bar.close()
 

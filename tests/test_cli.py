@@ -93,3 +93,26 @@ def test_console_script_runs():
                           capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.strip().startswith("jaxdem: error: n_disks")
+
+
+def test_target_sem_stops_when_reached(capsys):
+    rc = main(["simulate", "--n", "32", "--nu", "0.3", "--replicas", "8", "--collisions", "4000",
+               "--target-sem", "0.01", "--json"])
+    assert rc == 0
+    data = json.loads(capsys.readouterr().out)
+    q = data["mean_free_path"]
+    assert q["sem"] <= 0.01 * q["mean"]
+    assert data["collisions_per_particle_measured"] < 4000  # stopped before the maximum
+    assert data["collisions_per_particle"] == 4000
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["--target-sem", "0"], "target_sem"),
+    (["--target-sem", "0.1", "--replicas", "1"], "replicas >= 2"),
+    (["--target-sem", "0.1", "--target-quantity", "k_flux"], "thermal channels"),
+    (["--target-sem", "0.1", "--target-quantity", "speed"], "target_quantity"),
+    (["--target-sem", "0.1", "--diffusion"], "diffusion"),
+])
+def test_target_sem_bad_input(argv, fragment, capsys):
+    assert main(["simulate", "--replicas", "2"] + argv) == 2
+    assert fragment in capsys.readouterr().err
