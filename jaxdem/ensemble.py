@@ -186,13 +186,14 @@ class EnsembleResult:
     collisions_per_particle: float
     equilibrate: float
     seed: int
-    wall_seconds: float
+    wall_seconds: float                # equilibration + measurement, after compilation
     compile_seconds: float
     status: np.ndarray                 # (R,) int status codes
     per_replica: dict                  # name -> (R,) float64
     per_chunk: dict                    # name -> (chunks, R) float64, for blocking
     final_state: EngineState
     curves: dict = dataclasses.field(default_factory=dict)  # diffusion: lag_time, msd, vacf
+    measure_seconds: float = math.nan  # the measurement phase alone
 
     @property
     def healthy(self) -> np.ndarray:
@@ -227,8 +228,10 @@ class EnsembleResult:
             # whose length is in time, and for runs stopped by target_sem)
             "collisions_per_particle_measured": 2.0 * self.collisions_total
             / (self.replicas * self.scene.n_disks),
-            "collisions_per_second": (self.collisions_total / self.wall_seconds
-                                      if self.wall_seconds > 0 else math.nan),
+            # measured collisions over the measurement phase's wall time
+            "collisions_per_second": (self.collisions_total / self.measure_seconds
+                                      if self.measure_seconds > 0 else math.nan),
+            "measure_seconds": self.measure_seconds,
         }
         for name in OBSERVABLES:
             if name == "collisions":
@@ -441,6 +444,9 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
     bar = Progress(enabled=progress)
     # Compiled ahead of time so compile time is reported on its own.
     batched, compile_seconds = compile_ensemble(scene, state)
+    if scene.diffusion:
+        sampled, seconds = compile_ensemble(scene, state, sampled=True)
+        compile_seconds += seconds
 
     wall0 = time.perf_counter()
     if scene.thermal:
@@ -453,14 +459,11 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
         state, _ = _run_phase(batched, state, scene, n_equil, bar, "equilibrate", False,
                               **by_collisions)
     vel_start = np.asarray(state.velocity, dtype=np.float64)
+    measure0 = time.perf_counter()
     if scene.diffusion:
         # Diffusion runs advance in sample intervals of simulated time; the run
         # length in collisions per particle is converted with the kinetic t_c.
         state = state._replace(diffusion=jax.vmap(_diffusion.reset)(state.diffusion))
-        wall_compile = time.perf_counter()
-        sampled, seconds = compile_ensemble(scene, state, sampled=True)
-        compile_seconds += seconds
-        wall0 += time.perf_counter() - wall_compile
         n_samples = max(2, int(math.ceil(
             collisions_per_particle * scene.collision_interval / scene.sample_time)))
         per_sample = int(math.ceil(n / 2.0 * scene.sample_time / scene.collision_interval))
@@ -472,6 +475,7 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
         state, tallies = _run_phase(batched, state, scene, n_meas, bar, "measure", True,
                                     stop=stop, **by_collisions)
     wall_seconds = time.perf_counter() - wall0
+    measure_seconds = time.perf_counter() - measure0
     bar.close()
 
     vel_end = np.asarray(state.velocity, dtype=np.float64)
@@ -510,6 +514,7 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
     return EnsembleResult(
         scene=scene, replicas=int(replicas), collisions_per_particle=float(collisions_per_particle),
         equilibrate=float(equilibrate), seed=int(seed), wall_seconds=wall_seconds,
+        measure_seconds=measure_seconds,
         compile_seconds=compile_seconds, status=np.asarray(state.status), per_replica=per_replica,
         per_chunk=per_chunk, final_state=state, curves=curves)
 

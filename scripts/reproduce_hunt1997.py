@@ -279,8 +279,10 @@ def statements(rows, fig5_rows, cells, fit_results, out, settings):
         f"| for BiFo > 0.1 k falls below the BiFo<<1 theory | k ratio at BiFo = 1: "
         + ", ".join(f"{r['k_ratio']:.4f} +- {r['k_ratio_sem']:.4f} (nu {r['nu']})" for r in at1)
         + "; eq. 22 gives 0.6321 |",
-        "| simulation slightly below eq. 22, because l/C is not t_c (Fig. 6) | 20 % below at BiFo = 1, "
-        "on 1/(1+BiFo) (exponential flight times) to 0.3 % for BiFo >= 0.5 |",
+        "| simulation slightly below eq. 22, because l/C is not t_c (Fig. 6) | "
+        f"{100 * (1 - np.mean([r['k_ratio'] for r in at1]) / 0.6321206):.1f} % below eq. 22 at "
+        "BiFo = 1; for BiFo >= 0.5 every point lies on 1/(1+BiFo) (exponential flight times) "
+        f"within {100 * max(abs(r['k_ratio'] * (1 + r['bifo']) - 1) for r in fig5_rows if r['bifo'] >= 0.5):.2f} % |",
         "| l/C decreases with speed (Fig. 6) | (l/C)/(lambda/C_bar) at nu = 0.3 from "
         f"{fig6_rows[0]['time_ratio']['mean']:.2f} (slowest bin) to "
         f"{[e for e in fig6_rows if e['speed'] is not None][-1]['time_ratio']['mean']:.2f} |",
@@ -312,8 +314,8 @@ def main(argv=None):
     parser.add_argument("--collisions", type=float, help="collisions per particle measured")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    replicas = args.replicas or (8 if args.quick else 16)
-    collisions = args.collisions or (100 if args.quick else 1000)
+    replicas = args.replicas or (8 if args.quick else 32)
+    collisions = args.collisions or (100 if args.quick else 2000)
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
     cells = run_cells(replicas, collisions, args.seed)

@@ -1,0 +1,77 @@
+#!/usr/bin/env python
+"""Cost of what a scene carries: collisions/s for dynamics only, + thermal channels
+(1, 4, 16; with and without slices), + diffusion, + speed bins, + everything.
+
+Same N, nu, replicas and run length for every variant; timed after compilation
+(``EnsembleResult.wall_seconds``), best of ``--repeats`` runs.  Prints a markdown
+table with the machine; ``--json`` prints one JSON object per variant.
+
+    python scripts/bench_scenes.py                  # N = 64, nu = 0.3, 64 replicas
+    python scripts/bench_scenes.py --n 256 --replicas 16
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import jaxdem as jd
+from jaxdem.bench import machine_description
+from jaxdem.ensemble import simulate
+
+BIFO16 = tuple(float(b) for b in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100,
+                                  200, 500, 1000))
+
+
+def variants():
+    return [
+        ("dynamics only", {}),
+        ("+ thermal, 1 channel", dict(bifo=(1.0,))),
+        ("+ thermal, 4 channels", dict(bifo=(0.01, 0.1, 1.0, 10.0))),
+        ("+ thermal, 16 channels", dict(bifo=BIFO16)),
+        ("+ thermal, 16 channels, 10 slices", dict(bifo=BIFO16, slices=10)),
+        ("+ diffusion", dict(diffusion=True)),
+        ("+ speed bins", dict(speed_bins=12)),
+        ("+ everything (16 channels, slices, diffusion, bins)",
+         dict(bifo=BIFO16, slices=10, diffusion=True, speed_bins=12)),
+    ]
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=64)
+    parser.add_argument("--nu", type=float, default=0.3)
+    parser.add_argument("--replicas", type=int, default=64)
+    parser.add_argument("--collisions", type=float, default=200.0)
+    parser.add_argument("--dtype", default="float64")
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    machine = machine_description()
+    if not args.json:
+        print(f"machine: {machine}; N = {args.n}, nu = {args.nu}, {args.replicas} replicas, "
+              f"{args.collisions:g} collisions/particle, {args.dtype}, best of {args.repeats}\n")
+        print("| scene | collisions/s | relative to dynamics only | compile s |")
+        print("|---|---|---|---|")
+    base = None
+    for name, extra in variants():
+        scene = jd.Scene(args.n, args.nu, dtype=args.dtype, **extra)
+        best = None
+        for _ in range(args.repeats):
+            r = simulate(scene, replicas=args.replicas, collisions_per_particle=args.collisions,
+                         equilibrate=0.0 if not scene.thermal else 20.0, seed=0, progress=False)
+            rate = r.collisions_total / r.measure_seconds
+            if best is None or rate > best[0]:
+                best = (rate, r.compile_seconds)
+        base = base or best[0]
+        row = {"scene": name, "collisions_per_second": best[0], "relative": best[0] / base,
+               "compile_seconds": best[1], "n": args.n, "nu": args.nu, "replicas": args.replicas,
+               "dtype": args.dtype, "machine": machine}
+        if args.json:
+            print(json.dumps(row))
+        else:
+            print(f"| {name} | {best[0]:.3g} | {best[0] / base:.2f} | {best[1]:.1f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
