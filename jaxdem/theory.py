@@ -34,6 +34,7 @@ __all__ = [
     "conductivity_ratio",
     "conductivity",
     "self_diffusion",
+    "flight_time_ratio",
 ]
 
 
@@ -224,3 +225,23 @@ def self_diffusion(nu, g0=None):
     nu = jnp.asarray(nu)
     g0 = contact_value_henderson(nu) if g0 is None else g0
     return jnp.sqrt(jnp.pi) / (8.0 * nu * g0)
+
+
+def flight_time_ratio(speed_ratio):
+    """(l/C)/(lambda/C_bar) of a disk moving at C = speed_ratio x C_bar (Fig. 6), Enskog.
+
+    Derivation: with molecular chaos a disk of speed C collides at the rate
+    omega(C) = 2 d n g0 <|C - C'|>, the average over a Maxwellian C' of variance
+    psi per component; the mean over all disks is omega_bar = 2 d n g0 (pi psi)^(1/2)
+    (eq. 9).  A free flight at fixed C lasts 1/omega(C) on average, so the
+    ratio is (pi psi)^(1/2)/<|C - C'|>.  <|C - C'|> is the mean of a Rice
+    distribution: (pi psi/2)^(1/2) e^{-x/2} [(1 + x) I0(x/2) + x I1(x/2)],
+    x = C^2/(2 psi) = pi s^2/4 for C = s C_bar.  Hence
+    ratio = sqrt(2) / [(1 + x) i0e(x/2) + x i1e(x/2)] (scaled Bessel functions):
+    sqrt(2) at rest, ~1.04 at the mean speed, -> 0 like 1/s.  Independent of nu
+    and g0 -- the density cancels in the ratio.
+    """
+    from jax.scipy.special import i0e, i1e
+
+    x = jnp.pi * jnp.asarray(speed_ratio) ** 2 / 4.0
+    return jnp.sqrt(2.0) / ((1.0 + x) * i0e(x / 2.0) + x * i1e(x / 2.0))

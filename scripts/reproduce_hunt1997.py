@@ -55,13 +55,19 @@ def _plt():
     return plt
 
 
+def equilibration(nu):
+    """Collisions per particle discarded: 50, or 500 for nu >= 0.5 (lattice start)."""
+    return 500 if nu >= 0.5 else 50
+
+
 def run_cells(replicas, collisions, seed):
     cells = []
     for nu, n in CELLS:
         t0 = time.perf_counter()
         scene = jd.Scene(n, nu, diffusion=True, speed_bins=SPEED_BINS)
+        # Dense cells start from a lattice and relax slowly near freezing: melt longer.
         result = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
-                          equilibrate=50, seed=seed)
+                          equilibrate=equilibration(nu), seed=seed)
         summary = result.summary()
         seconds = time.perf_counter() - t0
         print(f"nu = {nu:5.3f}, N = {n}: {summary['collisions_total']} collisions, "
@@ -190,8 +196,12 @@ def fig6(cells, out):
                     yerr=[e["time_ratio"]["sem"] for e in entries], fmt=marker, capsize=2,
                     label=f"nu = {nu}")
         rows += [{"nu": nu, "speed": e["speed"], "time_ratio": e["time_ratio"]["mean"],
-                  "time_ratio_sem": e["time_ratio"]["sem"], "flights": e["flights"]} for e in entries]
+                  "time_ratio_sem": e["time_ratio"]["sem"], "flights": e["flights"],
+                  "enskog": float(theory.flight_time_ratio(e["speed"]))} for e in entries]
     ax.axhline(1.0, color="k", lw=0.8, label="l/C = t_c (Hsiau's assumption)")
+    grid = np.linspace(0.0, 2.75, 200)
+    ax.plot(grid, np.asarray(theory.flight_time_ratio(grid)), "k--",
+            label="Enskog, molecular chaos (theory.flight_time_ratio)")
     ax.set_xlabel("C / C_bar"), ax.set_ylabel("(l/C) / (lambda / C_bar)")
     ax.set_title("Hunt (1997) Fig. 6: time between collisions against speed")
     ax.legend(), ax.grid(alpha=0.3)
@@ -331,7 +341,8 @@ def main(argv=None):
     fit_results = fits(rows, fig5_rows, args.out)
     seconds = time.perf_counter() - t0
     settings = (f"{replicas} replicas per cell, {collisions:g} collisions per particle measured "
-                f"after 50 discarded, float64; total wall time {seconds:.0f} s "
+                f"after 50 (nu < 0.5) or 500 (nu >= 0.5) discarded, float64; total wall time "
+                f"{seconds:.0f} s "
                 f"({'--quick' if args.quick else 'full'} mode)")
     print(statements(rows, fig5_rows, cells, fit_results, args.out, settings))
 

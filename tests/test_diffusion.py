@@ -122,3 +122,17 @@ def test_speed_binned_flight_times_decrease_with_speed():
     ratios = [e["time_ratio"]["mean"] for e in s["flight_time_by_speed"]]
     assert all(a > b for a, b in zip(ratios, ratios[1:]))  # Hunt, Fig. 6
     assert ratios[0] > 1 > ratios[-1]
+
+
+def test_speed_binned_flight_times_follow_enskog():
+    """Molecular chaos at nu = 0.2: bin means within 2 % of theory.flight_time_ratio
+    (bins of width C_bar/4: the curvature over a bin is below that)."""
+    from jaxdem import theory
+
+    s = simulate(jd.Scene(32, 0.2, speed_bins=12), replicas=16, collisions_per_particle=300,
+                 seed=3).summary()
+    for e in s["flight_time_by_speed"][:-1]:
+        if e["flights"] > 2000:
+            q = e["time_ratio"]
+            want = float(theory.flight_time_ratio(e["speed"]))
+            assert abs(q["mean"] - want) < 4 * q["sem"] + 0.02 * want, e["speed"]

@@ -113,3 +113,16 @@ def test_virial_contact_value_has_the_exact_virial_coefficients():
     assert z == pytest.approx(series, rel=2e-5)  # the rest is the tiny k >= 10 tail
     with pytest.raises(ValueError, match="g0 model"):
         theory.contact_value(0.3, "nope")
+
+
+def test_flight_time_ratio_against_sampled_maxwellian():
+    """(pi psi)^(1/2) / <|C - C'|> by direct sampling of C' (Fig. 6 theory)."""
+    rng = np.random.default_rng(5)
+    psi = 1.3
+    other = rng.normal(scale=math.sqrt(psi), size=(2_000_000, 2))
+    cbar = math.sqrt(math.pi * psi / 2)
+    for s in (0.0, 0.5, 1.0, 2.0, 3.0):
+        c = np.array([s * cbar, 0.0])
+        sampled = math.sqrt(math.pi * psi) / np.mean(np.hypot(*(other - c).T))
+        assert float(theory.flight_time_ratio(s)) == pytest.approx(sampled, rel=2e-3)
+    assert float(theory.flight_time_ratio(0.0)) == pytest.approx(math.sqrt(2), rel=1e-14)

@@ -1,0 +1,320 @@
+"""Lean scenes: a scene carries and compiles only the optional parts it switches on,
+and changing numbers that do not change shapes never recompiles.
+
+How it is checked
+-----------------
+* State / tally pytrees: the optional sub-states (``thermal``, ``diffusion``,
+  ``speed_bin_width``; ``ThermalTally.slices``, ``diffusion``, ``speed_bins``) are
+  ``None`` unless switched on, and an optional part switched on alone adds exactly
+  its own leaves.
+* Jaxpr: the traced ``run_chunk`` / ``run_sampled`` of one replica is walked
+  recursively (inside ``while``/``scan``/``jit``) collecting every array shape
+  and primitive.  The optional sizes are chosen distinct (N = 13 disks,
+  C = 4 channels, O = 5 origins, G = 7 lags, B = 11 speed bins), so a shape
+  with 3, 5, 7 or 11 in it can only come from that part; ``exp``/``expm1`` are
+  the thermal relaxation, ``ceil`` the slice-crossing count, ``rem`` the
+  origin ring buffer of the correlator.
+* Recompilation: ``jax.monitoring`` duration events are recorded while
+  :func:`jaxdem.simulate` runs -- ``/jax/core/compile/jaxpr_trace_duration``
+  (one per trace, with ``fun_name``) and
+  ``/jax/core/compile/backend_compile_duration`` (one per XLA compilation).
+  After one warm-up run of a variant, runs that change only numbers must
+  record none of either.  Positive controls (a new number of replicas, of
+  channels, a new dtype) must trace the engine's ``chunk`` again, which shows
+  the counter works.
+"""
+
+import collections
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdem as jd
+from jaxdem.engine import run_chunk, run_sampled
+from jaxdem.ensemble import initial_ensemble, simulate
+
+N, C, O, G, B = 13, 4, 5, 7, 11
+OPTIONAL_DIMS = {"thermal": {C}, "diffusion": {O, G}, "speed_bins": {B}}
+THERMAL_PRIMS = {"exp", "expm1"}
+SLICE_PRIMS = {"ceil"}
+CORE_FIELDS = ("position", "velocity", "box_length", "event_time", "event_partner",
+               "event_stamp", "collision_count", "flight_age", "status")
+
+
+def _scene(**kw):
+    return jd.Scene(N, 0.2, **kw)
+
+
+SCENES = {
+    "dynamics": _scene(),
+    "thermal": _scene(bifo=(0.1, 1.0, 10.0), sigma=(math.inf,)),
+    "slices": _scene(bifo=(0.1, 1.0, 10.0), sigma=(math.inf,), slices=3),
+    "diffusion": _scene(diffusion=True, diffusion_lags=G, diffusion_origins=O),
+    "speed_bins": _scene(speed_bins=B),
+}
+
+
+def _walk(jaxpr, shapes, prims):
+    for v in list(jaxpr.invars) + list(jaxpr.constvars):
+        shapes.add(tuple(v.aval.shape))
+    for eqn in jaxpr.eqns:
+        prims[eqn.primitive.name] += 1
+        for v in list(eqn.invars) + list(eqn.outvars):
+            aval = getattr(v, "aval", None)
+            if aval is not None and hasattr(aval, "shape"):
+                shapes.add(tuple(aval.shape))
+        for param in eqn.params.values():
+            for sub in (param if isinstance(param, (tuple, list)) else (param,)):
+                if hasattr(sub, "jaxpr") and hasattr(sub.jaxpr, "eqns"):   # ClosedJaxpr
+                    _walk(sub.jaxpr, shapes, prims)
+                elif hasattr(sub, "eqns"):                                  # Jaxpr
+                    _walk(sub, shapes, prims)
+
+
+def _one_replica(scene):
+    state, _ = initial_ensemble(scene, 2, seed=0)
+    return jax.tree_util.tree_map(lambda x: x[0], state)
+
+
+def _traced(scene, sampled=False):
+    """(shapes, primitive counts, output tally) of the traced chunk of one replica."""
+    state = _one_replica(scene)
+    fn = run_sampled(scene) if sampled else run_chunk(scene)
+    closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(state, 5, 500)
+    shapes, prims = set(), collections.Counter()
+    _walk(closed.jaxpr, shapes, prims)
+    return state, shapes, prims, out_shape[1]
+
+
+def _dims(shapes):
+    return {d for s in shapes for d in s}
+
+
+def _optional_dims_present(shapes):
+    dims = _dims(shapes)
+    return {part for part, marks in OPTIONAL_DIMS.items() if dims & marks}
+
+
+# --------------------------------------------------------------------------- pytrees and jaxprs
+
+
+def test_dynamics_only_scene_has_none_of_the_optional_parts():
+    state, shapes, prims, tally = _traced(SCENES["dynamics"])
+    assert state.thermal is None and state.diffusion is None and state.speed_bin_width is None
+    assert tally.thermal is None and tally.diffusion is None and tally.speed_bins is None
+    assert len(jax.tree_util.tree_leaves(state)) == len(CORE_FIELDS)
+    assert _optional_dims_present(shapes) == set(), sorted(shapes)
+    # only disk-, pair- and scalar-shaped arrays: (), (1,), (2,), (N,), (1, 2), (N, 2)
+    assert _dims(shapes) <= {1, 2, N}, sorted(shapes)
+    assert not (set(prims) & (THERMAL_PRIMS | SLICE_PRIMS | {"rem"})), sorted(prims)
+
+
+def test_thermal_alone_adds_only_channel_arrays():
+    state, shapes, prims, tally = _traced(SCENES["thermal"])
+    assert state.diffusion is None and state.speed_bin_width is None
+    assert tally.diffusion is None and tally.speed_bins is None
+    assert tally.thermal is not None and tally.thermal.slices is None
+    assert tally.thermal.flux.shape == (C,)
+    th = state.thermal
+    assert th.deviation.shape == (N, C) and th.age.shape == (N,) and th.rate.shape == (C,)
+    assert _optional_dims_present(shapes) == {"thermal"}, sorted(shapes)
+    assert set(prims) & THERMAL_PRIMS and not set(prims) & SLICE_PRIMS, sorted(prims)
+
+
+def test_thermal_without_slices_never_uses_the_slice_spacing():
+    """The thermal state of a slice-free scene still carries ``slice_spacing`` (see the
+    xfail below); at least the compiled code must ignore it."""
+    scene = SCENES["thermal"]
+    state = _one_replica(scene)
+    chunk = jax.jit(run_chunk(scene))
+    a, ta = chunk(state, 40, 4000)
+    other = state._replace(thermal=state.thermal._replace(
+        slice_spacing=jnp.asarray(123.456, state.thermal.slice_spacing.dtype)))
+    b, tb = chunk(other, 40, 4000)
+    for x, y in zip(jax.tree_util.tree_leaves((a._replace(thermal=None), ta)),
+                    jax.tree_util.tree_leaves((b._replace(thermal=None), tb))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    np.testing.assert_array_equal(np.asarray(a.thermal.deviation), np.asarray(b.thermal.deviation))
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "jaxdem.thermal.ThermalState always has a slice_spacing leaf (() per replica, set by "
+    "ensemble._initial_thermal), also when scene.slices == 0, where it is unused: slice "
+    "bookkeeping carried by a scene that has no slices.  Fix: slice_spacing=None without "
+    "slices (close_flights already skips slices when tally.slices is None)."))
+def test_thermal_without_slices_carries_no_slice_bookkeeping():
+    state = _one_replica(SCENES["thermal"])
+    assert state.thermal.slice_spacing is None
+
+
+def test_slices_add_only_the_slice_tally_and_crossing_code():
+    base_state, base_shapes, base_prims, base_tally = _traced(SCENES["thermal"])
+    state, shapes, prims, tally = _traced(SCENES["slices"])
+    assert tally.thermal.slices is not None and tally.thermal.slices.shape == (C,)
+    assert len(jax.tree_util.tree_leaves(state)) == len(jax.tree_util.tree_leaves(base_state))
+    assert len(jax.tree_util.tree_leaves(tally)) == len(jax.tree_util.tree_leaves(base_tally)) + 1
+    assert set(prims) & SLICE_PRIMS, sorted(prims)
+    assert _optional_dims_present(shapes) == {"thermal"}
+
+
+def test_diffusion_alone_adds_only_its_buffers():
+    for sampled in (False, True):   # equilibration chunks and measurement samples
+        state, shapes, prims, tally = _traced(SCENES["diffusion"], sampled=sampled)
+        assert state.thermal is None and state.speed_bin_width is None
+        assert tally.thermal is None and tally.speed_bins is None
+        d = state.diffusion
+        assert d.image.shape == (N, 2) and d.origin_position.shape == (O, N, 2)
+        assert d.origin_velocity.shape == (O, N, 2) and d.origin_sample.shape == (O,)
+        assert tally.diffusion.msd.shape == (G, 3) and tally.diffusion.vacf.shape == (G, 2)
+        assert not set(prims) & (THERMAL_PRIMS | SLICE_PRIMS), sorted(prims)
+        assert _optional_dims_present(shapes) <= {"diffusion"}, sorted(shapes)
+        if sampled:
+            assert {O, G} <= _dims(shapes)
+
+
+def test_speed_bins_alone_add_only_bin_arrays():
+    state, shapes, prims, tally = _traced(SCENES["speed_bins"])
+    assert state.thermal is None and state.diffusion is None
+    assert state.speed_bin_width.shape == ()
+    assert tally.thermal is None and tally.diffusion is None
+    assert tally.speed_bins.flights.shape == (B,)
+    assert _optional_dims_present(shapes) == {"speed_bins"}, sorted(shapes)
+    assert not set(prims) & (THERMAL_PRIMS | SLICE_PRIMS), sorted(prims)
+
+
+def test_each_part_adds_leaves_only_for_itself():
+    plain = len(jax.tree_util.tree_leaves(_one_replica(SCENES["dynamics"])))
+    added = {name: len(jax.tree_util.tree_leaves(_one_replica(SCENES[name]))) - plain
+             for name in ("thermal", "diffusion", "speed_bins")}
+    # ThermalState: deviation, age, rate, slice_spacing; DiffusionState: image, origin
+    # position / velocity / sample, sample, interval; speed bins: the bin width.
+    assert added == {"thermal": 4, "diffusion": 6, "speed_bins": 1}
+
+
+# --------------------------------------------------------------------------- recompilation
+
+TRACE_EVENT = "/jax/core/compile/jaxpr_trace_duration"
+COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+
+
+class CompileLog:
+    """Records every trace and every XLA compilation while active."""
+
+    def __init__(self):
+        self.events = []
+
+    def __call__(self, event, duration, **kwargs):
+        if event in (TRACE_EVENT, COMPILE_EVENT):
+            self.events.append(("trace" if event == TRACE_EVENT else "compile",
+                                kwargs.get("fun_name")))
+
+    def __enter__(self):
+        jax.monitoring.register_event_duration_secs_listener(self)
+        return self
+
+    def __exit__(self, *exc):
+        jax.monitoring.unregister_event_duration_listener(self)
+
+    def traced(self, name):
+        return sum(1 for kind, fun in self.events if kind == "trace" and fun == name)
+
+    @property
+    def compiles(self):
+        return [fun for kind, fun in self.events if kind == "compile"]
+
+
+def _run(scene, replicas=3, collisions=6.0, equilibrate=0.0, seed=0):
+    return simulate(scene, replicas=replicas, collisions_per_particle=collisions,
+                    equilibrate=equilibrate, seed=seed, progress=False)
+
+
+# (warm-up scene, [scenes / run settings that change only numbers])
+NUMERIC_CHANGES = {
+    "dynamics": (jd.Scene(16, 0.3), [
+        (jd.Scene(16, 0.2), {}),
+        (jd.Scene(16, 0.45), {}),              # lattice initial state instead of RSA
+        (jd.Scene(16, 0.3), dict(collisions=17.0, equilibrate=3.0, seed=5)),
+    ]),
+    "thermal": (jd.Scene(16, 0.3, bifo=(0.1, 1.0)), [
+        (jd.Scene(16, 0.3, bifo=(3.0, 1e6)), {}),
+        (jd.Scene(16, 0.2, bifo=(1e-6,), sigma=(0.0,)), {}),
+        (jd.Scene(16, 0.3, sigma=(math.inf, 2.5)), dict(collisions=11.0)),
+    ]),
+    "slices": (jd.Scene(16, 0.3, bifo=(0.1,), slices=2), [
+        (jd.Scene(16, 0.3, bifo=(0.1,), slices=7), {}),   # K travels as L/K
+        (jd.Scene(16, 0.25, sigma=(0.0,), slices=3), {}),
+    ]),
+    "diffusion": (jd.Scene(16, 0.3, diffusion=True, diffusion_lags=9, diffusion_origins=3), [
+        (jd.Scene(16, 0.2, diffusion=True, diffusion_lags=9, diffusion_origins=3), {}),
+        (jd.Scene(16, 0.3, diffusion=True, diffusion_lags=9, diffusion_origins=3,
+                  sample_interval=0.07, fit_window=(1.0, 2.0)), dict(collisions=9.0)),
+    ]),
+    "speed_bins": (jd.Scene(16, 0.3, speed_bins=4), [
+        (jd.Scene(16, 0.22, speed_bins=4), dict(seed=2)),
+    ]),
+    "float32": (jd.Scene(16, 0.3, dtype="float32"), [
+        (jd.Scene(16, 0.5, dtype="float32"), {}),
+    ]),
+}
+
+
+@pytest.fixture(scope="module")
+def numeric_change_logs():
+    """Per variant: warm up once, then record what the numeric-only changes trace/compile."""
+    logs = {}
+    for variant, (warm, changes) in NUMERIC_CHANGES.items():
+        _run(warm)
+        with CompileLog() as log:
+            for scene, settings in changes:
+                _run(scene, **settings)
+        logs[variant] = log
+    return logs
+
+
+@pytest.mark.parametrize("variant", list(NUMERIC_CHANGES))
+def test_engine_is_not_retraced_when_only_numbers_change(numeric_change_logs, variant):
+    """The engine's jitted functions (``chunk``, ``sampled``, ``_predict_all``) are
+    traced once per variant: nu (box length), BiFo / sigma values (rates, 0 and inf
+    included), the number of slices K, the sample interval and fit window, the run
+    length, equilibration and seed all travel as traced values."""
+    log = numeric_change_logs[variant]
+    for name in ("chunk", "sampled", "_predict_all"):
+        assert log.traced(name) == 0, f"{name} retraced: {log.events}"
+    assert not [f for f in log.compiles if f in ("jit(chunk)", "jit(sampled)", "jit(_predict_all)")]
+
+
+def test_nothing_at_all_is_compiled_when_only_numbers_change(numeric_change_logs):
+    """Stricter: not a single XLA compilation (engine or host-side helper) after warm-up,
+    in any variant.  Reports every offender with the variant it showed up in."""
+    offenders = {variant: dict(collections.Counter(log.compiles))
+                 for variant, log in numeric_change_logs.items() if log.compiles}
+    assert offenders == {}, (
+        f"compiled again although only numbers changed: {offenders}.  'jit(scan)' is "
+        "ensemble.initial_ensemble's eager jax.lax.map(lambda args: _predict_all(*args), ...): "
+        "a new lambda per call gives the scan a new jaxpr, so XLA compiles it on every "
+        "simulate() call (~0.5 s on 2 cores).  Fix: a module-level jitted helper, e.g. "
+        "jax.jit(partial(jax.lax.map, _predict_all_tuple), static_argnames='batch_size').")
+
+
+def test_shape_changes_do_retrace_positive_control():
+    """The counter works: a new replica count or channel count traces ``chunk`` anew."""
+    _run(jd.Scene(16, 0.3))
+    with CompileLog() as log:
+        _run(jd.Scene(16, 0.3), replicas=5)                                  # R: 3 -> 5
+        _run(jd.Scene(16, 0.3, bifo=(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)))      # C = 7
+    assert log.traced("chunk") == 2, log.events
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "overlap_tolerance is compiled in: engine._static_key(scene) includes scene.tolerance "
+    "and _event closes over (1 - tolerance)^2 as a Python constant, so every new value "
+    "traces and compiles run_chunk again (~1-2 s).  Fix: carry the tolerance in "
+    "EngineState like box_length (a traced () scalar)."))
+def test_overlap_tolerance_change_does_not_recompile():
+    _run(jd.Scene(16, 0.3, overlap_tolerance=1e-8))
+    with CompileLog() as log:
+        _run(jd.Scene(16, 0.3, overlap_tolerance=3e-8))
+    assert log.traced("chunk") == 0, log.events
