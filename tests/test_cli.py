@@ -116,3 +116,8 @@ def test_target_sem_stops_when_reached(capsys):
 def test_target_sem_bad_input(argv, fragment, capsys):
     assert main(["simulate", "--replicas", "2"] + argv) == 2
     assert fragment in capsys.readouterr().err
+
+
+def test_float32_rejected_where_contact_precision_is_lost(capsys):
+    assert main(["simulate", "--n", "256", "--nu", "0.001", "--dtype", "float32"]) == 2
+    assert "float32" in capsys.readouterr().err
