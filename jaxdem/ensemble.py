@@ -107,9 +107,8 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     # The first prediction is O(N^2) per replica: map over replicas in batches so
     # the temporaries stay ~2^22 pairs whatever R is.
     batch = max(1, min(replicas, 2**22 // (n * n)))
-    state = jax.lax.map(lambda args: _predict_all(*args),
-                        (jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box),
-                        batch_size=batch)
+    state = _predict_ensemble(jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box,
+                              batch_size=batch)
     if scene.thermal:
         state = state._replace(thermal=_initial_thermal(scene, pos_all, vel_all, seed, dtype))
     sqrt_psi = np.sqrt(np.sum(vel_all**2, axis=(1, 2)) / (2.0 * n))
@@ -125,6 +124,17 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         width = 3.0 * np.sqrt(np.pi / 2.0) * sqrt_psi / scene.speed_bins
         state = state._replace(speed_bin_width=jnp.asarray(width, dtype))
     return state, vel_all
+
+
+def _predict_one(args):
+    return _predict_all(*args)
+
+
+@functools.partial(jax.jit, static_argnames="batch_size")
+def _predict_ensemble(positions, velocities, box, batch_size):
+    """First predictions of every replica; jitted at module level so repeated
+    ``simulate`` calls with the same shapes reuse one compilation."""
+    return jax.lax.map(_predict_one, (positions, velocities, box), batch_size=batch_size)
 
 
 def _initial_thermal(scene, positions, velocities, seed, dtype):

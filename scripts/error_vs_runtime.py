@@ -62,11 +62,11 @@ KIND = {"lambda": "plain", "Z": "plain", "D": "diffusion", "k(BiFo=0.1)": "therm
 MODES = {
     "quick": dict(
         replicas=(4, 16),
-        lengths={"plain": (25, 50, 100, 200), "thermal": (25, 50, 100, 200),
+        lengths={"plain": (25, 50, 100, 200, 400), "thermal": (25, 50, 100, 200, 400),
                  "diffusion": (50, 100, 200)},
         no_warmup=(5, 10, 25, 50, 100),
-        reference={"plain": (64, 800), "thermal": (64, 800), "diffusion": (32, 400)},
-        reference_large={"plain": (16, 150), "thermal": (8, 150), "diffusion": (8, 100)},
+        reference={"plain": (32, 400), "thermal": (32, 400), "diffusion": (16, 300)},
+        reference_large={"plain": (8, 100), "thermal": (8, 80), "diffusion": (8, 60)},
     ),
     "full": dict(
         replicas=(4, 16, 64),
@@ -74,14 +74,14 @@ MODES = {
                  "thermal": (25, 50, 100, 200, 400, 800, 1600),
                  "diffusion": (50, 100, 200, 400, 800)},
         no_warmup=(5, 10, 25, 50, 100, 200, 400, 800),
-        reference={"plain": (256, 1600), "thermal": (256, 1600), "diffusion": (64, 1600)},
-        reference_large={"plain": (64, 400), "thermal": (64, 400), "diffusion": (32, 200)},
+        reference={"plain": (128, 1600), "thermal": (128, 1600), "diffusion": (64, 800)},
+        reference_large={"plain": (32, 400), "thermal": (32, 400), "diffusion": (16, 200)},
     ),
 }
 
 COLUMNS = ["series", "observable", "nu", "bifo", "dtype", "n", "replicas",
-           "collisions_per_particle", "equilibrate", "wall_seconds", "compile_seconds",
-           "collisions_total", "replicas_ok", "mean", "sem", "rel_sem", "ref_mean", "ref_sem",
+           "collisions_per_particle", "equilibrate", "wall_seconds", "measure_seconds",
+           "compile_seconds", "collisions_total", "replicas_ok", "mean", "sem", "rel_sem", "ref_mean", "ref_sem",
            "rel_dev", "rel_dev_sigma", "ref_large_mean", "ref_large_sem", "rel_dev_large"]
 
 
@@ -111,6 +111,7 @@ def measure(kind, nu, dtype, n, replicas, cpp, equilibrate, seed):
         values["D"] = mean_sem(d, result.healthy)
     info = dict(kind=kind, nu=nu, dtype=dtype, n=n, replicas=replicas, collisions_per_particle=cpp,
                 equilibrate=result.equilibrate, wall_seconds=result.wall_seconds,
+                measure_seconds=getattr(result, "measure_seconds", math.nan),
                 compile_seconds=result.compile_seconds, collisions_total=result.collisions_total,
                 replicas_ok=int(np.sum(result.healthy)))
     return info, values
@@ -163,7 +164,7 @@ def run_all(mode, n, n_large, nus=NUS, dtypes=DTYPES, log=sys.stderr):
 def _row(info, obs, q, ref, ref_large):
     mean, sem = q["mean"], q["sem"]
     row = {k: info[k] for k in ("series", "nu", "dtype", "n", "replicas", "collisions_per_particle",
-                                "equilibrate", "wall_seconds", "compile_seconds",
+                                "equilibrate", "wall_seconds", "measure_seconds", "compile_seconds",
                                 "collisions_total", "replicas_ok")}
     row.update(observable=obs, bifo=float(obs.split("=")[1].rstrip(")")) if obs.startswith("k") else "",
                mean=mean, sem=sem, rel_sem=abs(sem / mean) if mean else math.nan)
@@ -220,14 +221,15 @@ def report(rows, fits, bias, n, n_large, machine, seconds):
     for (obs, nu, dtype, reps), f in fits.items():
         lines.append(f"| {obs} | {nu} | {dtype} | {reps} | {f['slope']:+.2f} | {_t(f['t1'])} | "
                      f"{_t(f['t01'])} |")
-    lines += ["", "Best replica count (fixed exponent -1/2):", ""]
+    lines += ["", "Best replica count (sem = A t^-1/2, A the median of sem sqrt(t) over the grid):", ""]
     for obs, nu, dtype in itertools.product(OBSERVABLES, NUS, DTYPES):
-        cand = [(f["t1"], reps) for (o, v, d, reps), f in fits.items() if (o, v, d) == (obs, nu, dtype)]
+        cand = [(f["t1"], f["t01"], reps) for (o, v, d, reps), f in fits.items()
+                if (o, v, d) == (obs, nu, dtype)]
         if not cand:
             continue
-        t1, reps = min(cand)
-        lines.append(f"  to reach 1 % standard error on {obs} at nu = {nu} takes {_t(t1)} s on this "
-                     f"machine with {reps} replicas of {n} disks ({dtype})")
+        t1, t01, reps = min(cand)
+        lines.append(f"  to reach 1 % (0.1 %) standard error on {obs} at nu = {nu} takes {_t(t1)} s "
+                     f"({_t(t01)} s) on this machine with {reps} replicas of {n} disks ({dtype})")
     lines += ["", f"Finite-N bias (N = {n} reference against N = {n_large}), relative:", ""]
     for (obs, nu), (b, s) in sorted(bias.items(), key=lambda kv: (OBSERVABLES.index(kv[0][0]), kv[0][1])):
         f = fits.get((obs, nu, "float64", max(r for (o, v, d, r) in fits if (o, v, d) == (obs, nu, "float64"))))
@@ -298,9 +300,13 @@ def plot(rows, fits, bias, path, n, n_large):
                     ax.plot(grid_t, np.median(amps) * grid_t**-0.5, "k:", lw=1, label="t^-1/2")
             if (obs, nu) in bias:
                 b, s = bias[(obs, nu)]
-                ax.axhline(abs(b), color="crimson", ls="--", lw=1.2,
-                           label=f"finite-N bias N={n} vs {n_large}")
-                ax.axhspan(max(abs(b) - s, 1e-7), abs(b) + s, color="crimson", alpha=0.08)
+                if abs(b) > 2 * s:   # resolved
+                    ax.axhline(abs(b), color="crimson", ls="--", lw=1.2,
+                               label=f"finite-N bias N={n} vs {n_large}")
+                    ax.axhspan(abs(b) - s, abs(b) + s, color="crimson", alpha=0.08)
+                else:                # only an upper bound
+                    ax.axhline(abs(b) + 2 * s, color="crimson", ls=":", lw=1.2,
+                               label="finite-N bias: 2-sigma upper bound")
             ref = [r for r in sel if r["series"] == "reference"]
             if ref:
                 ax.axhline(ref[0]["rel_sem"], color="gray", ls=":", lw=1, label="reference sem")

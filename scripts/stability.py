@@ -40,8 +40,9 @@ length     (full mode only) 1e7 collisions in one replica, float64 and float32:
            energy drift, momentum, precision of the clock and of the positions.
 
     python scripts/stability.py --quick     # ~1 min on 2 cores
-    python scripts/stability.py             # full mode (adds dense N = 256,
-                                            # nu = 0.001 with N = 4096, 1e7 collisions)
+    python scripts/stability.py             # full mode, ~2-3 min (adds dense N = 256,
+                                            # nu = 0.001 with N = 4096, nu = 1e-4,
+                                            # long float32 runs, 1e7 collisions)
 
 Writes ``stability.csv`` and ``stability.md`` to ``--out`` (default results/)
 and prints the markdown table.  Exit status 0 even when cases fail (the table
@@ -198,18 +199,25 @@ def _ensemble(name, group, scene, replicas, cpp, equilibrate, seed, checks, note
         failures.append(f"|P| {mom:.3g} > {momentum_limit:g}")
     min_sep = float(np.min(pr["min_separation"]))
     final = np.asarray(result.final_state.position)
+    final_ok = ""
     if scene.n_disks <= 1024:
-        min_sep = min(min_sep, min(_all_pairs_min_distance(final[r], scene.box_length)
-                                   for r in range(replicas)))
+        final_min = [_all_pairs_min_distance(final[r], scene.box_length) for r in range(replicas)]
+        min_sep = min(min_sep, min(final_min))
+        if not np.all(healthy):   # did the replicas still OK hide an overlap the events missed?
+            ok_min = min([d for d, h in zip(final_min, healthy) if h], default=math.nan)
+            final_ok = f"; all-pairs r_min of the final state: OK replicas {ok_min:.6g}, " \
+                       f"flagged {min(d for d, h in zip(final_min, healthy) if not h):.4g}"
     in_box = np.all((final >= 0) & (final < scene.box_length))
     if not in_box:
         failures.append("final positions outside [0, L)")
     obs = [pr[k][healthy] for k in ("mean_free_path", "collision_frequency", "pressure")]
     nan_count = _nonfinite(final, result.final_state.velocity, *obs)
     epc = _events_per_collision(scene, result.final_state) if np.any(healthy) else math.nan
-    if not epc < 16:
-        failures.append(f"{epc:.3g} events per collision (stall?)")
-    metrics = checks(result, s, failures)
+    # simulate() allows 64 events per collision (engine._max_events) before it flags
+    # EVENT_BUDGET; more than half of that is reported as a (near-)stall.
+    if not epc < 32:
+        failures.append(f"{epc:.3g} events per collision (stall? the budget is 64)")
+    metrics = checks(result, s, failures) + final_ok
     collisions = int(round(np.mean(pr["collisions"])))
     return _row(name, group, scene, replicas, collisions, _status_string(result.status), drift, mom,
                 min_sep, nan_count, epc, metrics, failures, time.perf_counter() - t0, notes=notes)
@@ -565,15 +573,17 @@ def _f32_checks(nu):
     return checks
 
 
-def _f32(nu, n, replicas, cpp, equilibrate):
+def _f32(nu, n, replicas, cpp, equilibrate, label=""):
     def run():
         scene = jd.Scene(n, nu, dtype="float32")
-        return _ensemble(f"float32 nu={nu} N={n}", "float32", scene, replicas, cpp, equilibrate, 0,
-                         _f32_checks(nu))
+        return _ensemble(f"float32 nu={nu} N={n}{label}", "float32", scene, replicas, cpp,
+                         equilibrate, 0, _f32_checks(nu))
     return run
 
 
 # --------------------------------------------------------------------------- length (full mode)
+
+_LENGTH_OMEGA = {}   # dtype -> (omega, sem) of the long runs, to compare the two clocks
 
 
 def _length(dtype, collisions):
@@ -588,7 +598,7 @@ def _length(dtype, collisions):
         pr = result.per_replica
         drift = float(pr["energy_drift"][0])
         mom = float(pr["momentum"][0])
-        limit = 1e-10 if dtype == "float64" else 1e-2
+        limit = 1e-10 if dtype == "float64" else 1e-4   # the float32 limit of every other case
         if int(result.status[0]) != Status.OK:
             failures.append(f"status {_status_string(result.status)}")
         if abs(drift) > limit:
@@ -608,8 +618,16 @@ def _length(dtype, collisions):
         clock_bound = events_per_chunk * eps / 2
         clock_typical = math.sqrt(events_per_chunk) * eps
         z, omega = s["pressure"], s["collision_frequency"]
+        _LENGTH_OMEGA[dtype] = (omega["mean"], _sem(omega))
+        clock = ""
+        if dtype != "float64" and "float64" in _LENGTH_OMEGA:
+            # a biased clock would bias omega = 2 C / (N T): compare with the float64 run
+            w64, s64 = _LENGTH_OMEGA["float64"]
+            diff = omega["mean"] / w64 - 1.0
+            clock = (f"; omega vs float64 run {100 * diff:+.3f} % "
+                     f"({diff * w64 / max(math.hypot(_sem(omega), s64), 1e-300):+.1f} sigma)")
         metrics = (f"T={total_time:.6g} d/sqrt(psi) over {chunks} chunks; clock rel. error "
-                   f"typ {clock_typical:.1g} (bound {clock_bound:.1g}); position resolution "
+                   f"typ {clock_typical:.1g} (bound {clock_bound:.1g}){clock}; position resolution "
                    f"ulp(L)={np.spacing(np.dtype(dtype).type(scene.box_length)):.2g} d (no growth); "
                    f"Z={_fmt(z, 5)} omega={_fmt(omega, 5)} (block sem)")
         nan_count = _nonfinite(final, result.final_state.velocity)
@@ -637,6 +655,9 @@ def cases() -> list:
         Case("dilute-0.001-4096", "dilute", _dilute(0.001, 4096, 1, 12, 4), quick=False),
         Case("dilute-0.015-50", "dilute", _dilute(0.015, 50, 8, 400, 20)),
         Case("dilute-0.015-1024", "dilute", _dilute(0.015, 1024, 2, 16, 5)),
+        # float64's own dilution limit (same cancellation as float32, r^2 eps64): L ~ 1400-2800 d
+        Case("dilute-0.0001-256", "dilute", _dilute(0.0001, 256, 2, 20, 4), quick=False),
+        Case("dilute-0.0001-1024", "dilute", _dilute(0.0001, 1024, 2, 20, 10), quick=False),
     ]
     # thermal stiffness
     out += [
@@ -664,7 +685,8 @@ def cases() -> list:
         quick = (nu, n) in {(0.001, 256), (0.005, 256), (0.3, 64), (0.72, 86)}
         out.append(Case(f"float32-{nu}-{n}", "float32", _f32(nu, n, r, cpp, eq), quick=quick))
     out += [
-        Case("float32-0.3-64-long", "float32", _f32(0.3, 64, 4, 20_000, 20), quick=False),
+        Case("float32-0.3-64-long", "float32", _f32(0.3, 64, 4, 20_000, 20, label=" (6.4e5 collisions/replica)"),
+             quick=False),
         Case("length-float64", "length", _length("float64", 10_000_000), quick=False),
         Case("length-float32", "length", _length("float32", 10_000_000), quick=False),
     ]
@@ -709,15 +731,17 @@ def markdown(rows) -> str:
 
 def float32_safe_range(rows) -> str:
     """Summarise the float32 sweep: the worst r_min deficit against lambda."""
-    f32 = [r for r in rows if r["dtype"] == "float32" and r["group"] in ("float32", "dense", "dilute")]
+    f32 = [r for r in rows if r["dtype"] == "float32" and r["group"] in ("float32", "length")]
     if not f32:
         return ""
     tol = _tol("float32")
     lines = [f"float32 (overlap tolerance {tol:g} d):"]
     for r in sorted(f32, key=lambda r: r["nu"]):
         lam = _lambda_kt(r["nu"])
+        per = r["energy_drift"] / r["collisions_per_replica"] if r["collisions_per_replica"] else math.nan
         lines.append(f"  nu = {r['nu']:<6g} N = {r['n']:<5d} lambda = {lam:7.3g} d  L = {r['box_length']:7.4g} d"
-                     f"  1 - r_min = {r['min_separation_deficit']:.2g}  drift = {r['energy_drift']:.2g}"
+                     f"  1 - r_min = {r['min_separation_deficit']:.2g}  |drift| = {r['energy_drift']:.2g}"
+                     f" ({per:.2g}/collision over {r['collisions_per_replica']})"
                      f"  status {r['status']:<14s} {r['verdict']}")
     return "\n".join(lines)
 

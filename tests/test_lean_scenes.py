@@ -301,10 +301,11 @@ def test_nothing_at_all_is_compiled_when_only_numbers_change(numeric_change_logs
 
 def test_shape_changes_do_retrace_positive_control():
     """The counter works: a new replica count or channel count traces ``chunk`` anew."""
-    _run(jd.Scene(16, 0.3))
+    # shapes no other test uses (N = 17), so both runs below are new to this process
+    _run(jd.Scene(17, 0.3))
     with CompileLog() as log:
-        _run(jd.Scene(16, 0.3), replicas=5)                                  # R: 3 -> 5
-        _run(jd.Scene(16, 0.3, bifo=(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)))      # C = 7
+        _run(jd.Scene(17, 0.3), replicas=7)                                  # R: 3 -> 7
+        _run(jd.Scene(17, 0.3, bifo=(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)))      # C = 7
     assert log.traced("chunk") == 2, log.events
 
 
@@ -314,7 +315,7 @@ def test_shape_changes_do_retrace_positive_control():
     "traces and compiles run_chunk again (~1-2 s).  Fix: carry the tolerance in "
     "EngineState like box_length (a traced () scalar)."))
 def test_overlap_tolerance_change_does_not_recompile():
-    _run(jd.Scene(16, 0.3, overlap_tolerance=1e-8))
+    _run(jd.Scene(16, 0.3, overlap_tolerance=1.1e-8))
     with CompileLog() as log:
-        _run(jd.Scene(16, 0.3, overlap_tolerance=3e-8))
+        _run(jd.Scene(16, 0.3, overlap_tolerance=3.3e-8))
     assert log.traced("chunk") == 0, log.events
