@@ -1,16 +1,47 @@
 """``jaxdem bench``: aggregate collisions per second, and the NumPy reference beside it.
 
 Contract: timings are taken after compilation (compile time is reported on
-its own as ``compile_seconds``); every case runs from the same kind of initial
+its own as ``compile_seconds``) and after one untimed one-collision warm-up
+run of the same case; every case runs from the same kind of initial
 state as ``jaxdem simulate`` with no equilibration.  The NumPy reference
 (:mod:`jaxdem.reference`, an O(N^2)-per-collision oracle written for clarity)
 runs in the same process on one replica of the same scene, so the ratio is
 measured on the same machine at the same moment.  Speed is never asserted in
 tests; this command prints it.
+
+JSON keys per case (later versions add keys, never rename them): ``n``, ``nu``,
+``replicas``, ``dtype``, ``collisions_per_particle``, ``collisions_total``,
+``wall_seconds``, ``compile_seconds``, ``collisions_per_second``,
+``reference_collisions_per_second``, ``speedup_vs_reference``,
+``healthy_replicas``, ``machine``, and
+
+* ``devices``: devices the replicas were split over (``--devices``, see
+  :mod:`jaxdem.sharding`; on a CPU host they are forced host devices, one thread
+  each);
+* ``events_per_collision``: popped events (collisions + stale + horizon) per
+  collision, over one extra chunk of N collisions per replica after the run;
+* ``state_bytes_per_replica``: the EngineState of one replica;
+  ``memory_bytes_per_replica``: the compiled chunk's arguments + outputs +
+  temporaries (XLA's memory analysis) over the replicas of one device;
+* ``ns_per_collision``: wall time per collision of the ensemble (wall /
+  collisions, i.e. 1e9 / collisions_per_second) and ``ns_per_collision_per_disk``
+  the same over N: the engine's cost per collision is O(N) (one argmin and two
+  rows of N pairs per event), so the latter levels off at large N.
+
+``--growth`` runs the N sweep 16 .. 1024 (``--growth-ns`` to change it) at the
+given nu, replicas and dtype and prints one row per N; each replica does at
+least 5000 collisions (``--collisions`` is raised to 10^4 / N per particle
+where smaller) so that small N are not timing the host loop, and the reference
+is skipped above N = 256, where its O(N^2) collisions take minutes.
+
+The CLI registers the bench flags with :func:`add_bench_arguments`; the module
+also runs on its own: ``python -m jaxdem.bench --devices 2 --n 64 --nu 0.6``.
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import itertools
 import json
 import os
@@ -20,13 +51,62 @@ import time
 
 import numpy as np
 
-__all__ = ["run_bench", "machine_description", "STANDARD_CASES"]
+__all__ = ["run_bench", "machine_description", "STANDARD_CASES", "GROWTH_NS",
+           "add_bench_arguments", "main"]
 
 STANDARD_CASES = [
     dict(n=n, nu=nu, replicas=r, dtype=dt)
     for dt, n, nu, r in itertools.product(("float64", "float32"), (64, 256), (0.3, 0.6),
                                           (1, 64, 1024))
 ]
+
+#: Disk counts of ``--growth``.
+GROWTH_NS = (16, 32, 64, 128, 256, 512, 1024)
+
+
+def add_bench_arguments(bench: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The flags of ``jaxdem bench`` (the CLI's subparser, or a standalone parser)."""
+    bench.add_argument("--n", type=int, help="number of disks (default: standard table)")
+    bench.add_argument("--nu", type=float)
+    bench.add_argument("--replicas", type=int)
+    bench.add_argument("--dtype", choices=["float64", "float32"])
+    bench.add_argument("--collisions", type=float, default=None,
+                       help="collisions per particle per replica (default 20)")
+    bench.add_argument("--reference-collisions", type=int, default=2000,
+                       help="collisions the NumPy reference runs for its rate")
+    bench.add_argument("--devices", type=int, default=None,
+                       help="split the replicas over this many devices (CPU: forced host "
+                            "devices, one per core; must come before anything else uses JAX)")
+    bench.add_argument("--growth", action="store_true",
+                       help="sweep N = 16 .. 1024 at the given nu / replicas / dtype")
+    bench.add_argument("--growth-ns", type=str, default=None,
+                       help="comma-separated N values for --growth")
+    bench.add_argument("--json", action="store_true", help="one JSON object per case on stdout")
+    return bench
+
+
+def _configure_devices(devices):
+    """The devices to split the replicas over (``None`` for one device).
+
+    On a CPU host this asks for ``devices`` host devices, which only works
+    before the JAX backend starts (the first JAX operation of the process).
+    """
+    import jax
+
+    if devices is None or devices == 1:
+        return None
+    if devices < 1:
+        raise ValueError(f"devices must be >= 1, got {devices}")
+    try:
+        jax.config.update("jax_num_cpu_devices", int(devices))
+    except RuntimeError:
+        pass  # backend already up: use what it has, if enough
+    available = jax.devices()
+    if len(available) < devices:
+        raise ValueError(
+            f"devices = {devices} but JAX has {len(available)} device(s) and its backend has "
+            f"already started; set XLA_FLAGS=--xla_force_host_platform_device_count={devices}")
+    return available[:devices]
 
 
 def machine_description() -> str:
@@ -60,33 +140,117 @@ def _reference_rate(n, nu, collisions, seed=0):
     return collisions / (time.perf_counter() - t0)
 
 
-def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_collisions=2000):
+@contextlib.contextmanager
+def _replicas_over(devices):
+    """While active, ``jaxdem.ensemble`` compiles its chunks split over ``devices``.
+
+    (``ensemble`` has no device option yet: this swaps its ``_batched`` for
+    :func:`jaxdem.sharding.sharded` on a mesh of ``devices``.)
+    """
+    if not devices:
+        yield
+        return
+    from . import ensemble, sharding
+
+    mesh = sharding.replica_mesh(devices)
+    original = ensemble._batched
+    ensemble._batched = lambda chunk_fn: sharding.sharded(chunk_fn, mesh)
+    try:
+        yield
+    finally:
+        ensemble._batched = original
+
+
+def _events_per_collision(scene, state, devices):
+    """Events per collision over one more chunk of N collisions per replica from ``state``."""
+    from . import ensemble
+    from .engine import run_chunk
+
+    m = max(scene.n_disks, 16)
+    with _replicas_over(devices):
+        fn = ensemble._batched(run_chunk(scene))
+    _, tally = fn(state, np.int32(m), np.int32(ensemble._max_events(m, scene.n_disks)))
+    events = float(np.sum(np.asarray(tally.events, np.float64)))
+    collisions = float(np.sum(np.asarray(tally.collisions, np.float64)))
+    return events / collisions if collisions else float("nan")
+
+
+def _memory(scene, state, devices):
+    """(state bytes per replica, compiled arguments + outputs + temporaries per replica)."""
+    import jax
+
+    from . import ensemble
+
+    replicas = state.status.shape[0]
+    state_bytes = sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(state)) / replicas
+    try:
+        with _replicas_over(devices):
+            compiled, _ = ensemble.compile_ensemble(scene, state)
+        mem = compiled.memory_analysis()
+        total = mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
+        per_device = replicas / (len(devices) if devices else 1)
+        return state_bytes, total / per_device
+    except Exception:  # memory analysis is backend-dependent
+        return state_bytes, float("nan")
+
+
+def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_collisions=2000,
+               devices=None, reference=True):
     from .ensemble import simulate
     from .scene import Scene
 
     scene = Scene(n, nu, dtype=dtype)
-    result = simulate(scene, replicas=replicas, collisions_per_particle=collisions_per_particle,
-                      equilibrate=0.0, seed=0, progress=False)
-    # The reference is O(N^2) per collision: cap its work to ~ the same few seconds.
-    ref_coll = max(20, min(reference_collisions, int(2000 * (64 / n) ** 2)))
-    ref_rate = _reference_rate(n, nu, ref_coll)
+    with _replicas_over(devices):
+        # Warm-up (not timed): the first execution on several host devices starts
+        # their threads (~0.2 s), which would dominate short cases.
+        warm = simulate(scene, replicas=replicas, collisions_per_particle=2.0 / n,
+                        equilibrate=0.0, seed=1, progress=False)
+        result = simulate(scene, replicas=replicas,
+                          collisions_per_particle=collisions_per_particle,
+                          equilibrate=0.0, seed=0, progress=False)
+    ref_rate = float("nan")
+    if reference:
+        # The reference is O(N^2) per collision: cap its work to ~ the same few seconds.
+        ref_coll = max(20, min(reference_collisions, int(2000 * (64 / n) ** 2)))
+        ref_rate = _reference_rate(n, nu, ref_coll)
     rate = result.collisions_total / result.wall_seconds
+    state_bytes, memory_bytes = _memory(scene, result.final_state, devices)
     return {
         "n": n, "nu": nu, "replicas": replicas, "dtype": dtype,
         "collisions_per_particle": collisions_per_particle,
         "collisions_total": result.collisions_total,
         "wall_seconds": result.wall_seconds,
-        "compile_seconds": result.compile_seconds,
+        "compile_seconds": warm.compile_seconds,   # the first (cold) compilation
         "collisions_per_second": rate,
-        "reference_collisions_per_second": ref_rate,
-        "speedup_vs_reference": rate / ref_rate,
+        "reference_collisions_per_second": ref_rate if reference else None,
+        "speedup_vs_reference": rate / ref_rate if reference else None,
         "healthy_replicas": int(np.sum(result.healthy)),
+        "devices": len(devices) if devices else 1,
+        "events_per_collision": _events_per_collision(scene, result.final_state, devices),
+        "state_bytes_per_replica": state_bytes,
+        "memory_bytes_per_replica": memory_bytes,
+        "ns_per_collision": 1e9 * result.wall_seconds / result.collisions_total,
+        "ns_per_collision_per_disk": 1e9 * result.wall_seconds / result.collisions_total / n,
     }
 
 
+def _fmt(value, spec):
+    return "-" if value is None or (isinstance(value, float) and np.isnan(value)) else \
+        format(value, spec)
+
+
 def run_bench(args) -> int:
+    devices = _configure_devices(getattr(args, "devices", None))
+    growth = getattr(args, "growth", False)
     single = any(v is not None for v in (args.n, args.nu, args.replicas, args.dtype))
-    if single:
+    if growth:
+        ns = GROWTH_NS
+        if getattr(args, "growth_ns", None):
+            ns = tuple(int(v) for v in args.growth_ns.split(",") if v.strip())
+        cases = [dict(n=n, nu=args.nu if args.nu is not None else 0.6,
+                      replicas=args.replicas if args.replicas is not None else 64,
+                      dtype=args.dtype or "float64") for n in ns]
+    elif single:
         cases = [dict(n=args.n if args.n is not None else 64,
                       nu=args.nu if args.nu is not None else 0.6,
                       replicas=args.replicas if args.replicas is not None else 64,
@@ -97,20 +261,43 @@ def run_bench(args) -> int:
     machine = machine_description()
     if not args.json:
         print(f"# machine: {machine}")
-        print(f"# {cpp:g} collisions per particle per replica, no equilibration, timed after compile")
+        print(f"# {cpp:g} collisions per particle per replica, no equilibration, timed after "
+              f"compile; replicas over {len(devices) if devices else 1} device(s)")
         print(f"{'dtype':>8s} {'N':>5s} {'nu':>5s} {'R':>5s} {'collisions':>11s} {'wall s':>8s} "
-              f"{'coll/s':>10s} {'compile s':>9s} {'ref coll/s':>10s} {'ratio':>8s}")
+              f"{'coll/s':>10s} {'compile s':>9s} {'ref coll/s':>10s} {'ratio':>8s} "
+              f"{'ev/coll':>7s} {'ns/coll':>8s} {'ns/c/N':>6s} {'B/replica':>10s}")
     for case in cases:
-        row = bench_case(**case, collisions_per_particle=cpp,
-                         reference_collisions=args.reference_collisions)
+        case_cpp = max(cpp, 1e4 / case["n"]) if growth else cpp
+        row = bench_case(**case, collisions_per_particle=case_cpp,
+                         reference_collisions=args.reference_collisions, devices=devices,
+                         reference=not growth or case["n"] <= 256)
         row["machine"] = machine
         if args.json:
-            print(json.dumps(row))
+            print(json.dumps({k: (None if isinstance(v, float) and np.isnan(v) else v)
+                              for k, v in row.items()}))
         else:
             print(f"{row['dtype']:>8s} {row['n']:5d} {row['nu']:5.2f} {row['replicas']:5d} "
                   f"{row['collisions_total']:11d} {row['wall_seconds']:8.3f} "
                   f"{row['collisions_per_second']:10.3g} {row['compile_seconds']:9.2f} "
-                  f"{row['reference_collisions_per_second']:10.3g} "
-                  f"{row['speedup_vs_reference']:8.1f}")
+                  f"{_fmt(row['reference_collisions_per_second'], '10.3g')} "
+                  f"{_fmt(row['speedup_vs_reference'], '8.1f')} "
+                  f"{row['events_per_collision']:7.3f} {row['ns_per_collision']:8.0f} "
+                  f"{row['ns_per_collision_per_disk']:6.2f} "
+                  f"{_fmt(row['memory_bytes_per_replica'], '10.0f')}")
         sys.stdout.flush()
     return 0
+
+
+def main(argv=None) -> int:
+    parser = add_bench_arguments(argparse.ArgumentParser(
+        prog="python -m jaxdem.bench", description=__doc__.splitlines()[0]))
+    args = parser.parse_args(argv)
+    try:
+        return run_bench(args)
+    except ValueError as exc:
+        sys.stderr.write(f"jaxdem: error: {exc}\n")
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -77,6 +77,15 @@ def _number_list(name):
 
 
 def _simulate(args) -> int:
+    # Host devices must be requested before the JAX backend starts (first array op).
+    devices = None
+    if args.devices is not None:
+        from .bench import _configure_devices
+
+        if args.devices < 0:
+            raise ValueError(f"devices must be >= 0 (0: all local devices), got {args.devices}")
+        devices = args.devices if args.devices == 0 else (
+            _configure_devices(args.devices) or None)
     from .ensemble import simulate
     from .scene import Scene
 
@@ -91,7 +100,7 @@ def _simulate(args) -> int:
     result = simulate(scene, replicas=args.replicas, collisions_per_particle=args.collisions,
                       equilibrate=args.equilibrate, seed=args.seed, positions=positions,
                       progress=args.progress, target_sem=args.target_sem,
-                      target_quantity=args.target_quantity)
+                      target_quantity=args.target_quantity, devices=devices)
     summary = result.summary()
     text = _dumps(summary)
     if args.out:
@@ -214,6 +223,9 @@ def _parser():
                           "(--collisions is then the maximum)")
     sim.add_argument("--target-quantity", default="mean_free_path",
                      help="mean_free_path, collision_frequency, pressure or k_flux (first channel)")
+    sim.add_argument("--devices", type=int, default=None,
+                     help="split the replicas over this many devices (0: all local devices; "
+                          "on a CPU host, that many host devices are created); default one")
     sim.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     sim.add_argument("--out", help="directory for summary.json and replicas.csv")
     sim.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
@@ -221,15 +233,9 @@ def _parser():
     sim.set_defaults(func=_simulate)
 
     bench = sub.add_parser("bench", help="collisions per second, jaxdem vs the NumPy reference")
-    bench.add_argument("--n", type=int, help="number of disks (default: standard table)")
-    bench.add_argument("--nu", type=float)
-    bench.add_argument("--replicas", type=int)
-    bench.add_argument("--dtype", choices=["float64", "float32"])
-    bench.add_argument("--collisions", type=float, default=None,
-                       help="collisions per particle per replica (default 20)")
-    bench.add_argument("--reference-collisions", type=int, default=2000,
-                       help="collisions the NumPy reference runs for its rate")
-    bench.add_argument("--json", action="store_true", help="one JSON object per case on stdout")
+    from .bench import add_bench_arguments
+
+    add_bench_arguments(bench)
     bench.set_defaults(func=_bench)
 
     from .fit import add_fit_subcommand

@@ -1,4 +1,5 @@
-"""Event-driven hard-disk dynamics for ONE replica: ``init_state`` / ``run_chunk``.
+"""Event-driven hard-disk dynamics: ``init_state`` / ``run_chunk`` (one replica) and
+``run_chunk_batched`` (R replicas at once, the fast path ``vmap`` dispatches to).
 
 Contract
 --------
@@ -8,21 +9,25 @@ Contract
   ``chunk(state, n_collisions, max_events) -> (state, ChunkTally)`` that
   advances the replica until it has performed ``n_collisions`` collisions (or
   flagged itself), inside one ``lax.while_loop``.  Batching over replicas is the
-  caller's: ``jax.jit(jax.vmap(chunk, in_axes=(0, None, None)))``.
+  caller's: ``jax.jit(jax.vmap(chunk, in_axes=(0, None, None)))``.  Under
+  ``vmap`` the chunk of a dynamics-only scene dispatches (``custom_vmap``) to
+  :func:`run_chunk_batched`, the same algorithm written on particle-major,
+  replica-minor arrays; it performs the same events in the same order (tested
+  collision by collision in ``tests/test_fast_paths.py``); thermal channels
+  ride along.  Scenes with diffusion or speed bins are batched by plain ``vmap``
+  of the single-replica loop.
 * Exactness: collisions happen in time order and none is missed on any box with
   L > 2 d (the scene enforces it), including dilute boxes where flights exceed
   L/2 (periodic images are handled by *horizon* events, see below).
-* Round-off: event times are stored relative to the replica's current time (all
-  are shifted by the event interval at every event), so no absolute clock ever
-  grows; pairs found overlapping and approaching collide at once, overlapping
-  and receding ones are left to separate -- neither tunnels nor sticks.
-* Per event the work is O(N): one argmin over the event array, two "rows" of N
-  pair predictions (the two disks whose trajectories changed), a min-update of
-  everybody else's prediction, and moving all disks (the dense form is the
-  cheapest under ``vmap``).  No N x N array is carried.  Per-disk reads and
-  writes are plain gathers/scatters on the popped indices: a dense one-hot
-  (masked-sum) variant was measured slower on the 2-core CPU (1.17e5 vs
-  1.45e5 collisions/s, N = 64, nu = 0.6, 64 replicas, float64).
+* Round-off: the single-replica loop stores event times relative to the
+  replica's current time (all are shifted by the event interval at every
+  event), so no absolute clock ever grows; the batched path keeps a clock that
+  is reset every ``_REBASE_EVERY`` events (see there).  Pairs found overlapping
+  and approaching collide at once, overlapping and receding ones are left to
+  separate -- neither tunnels nor sticks.
+* Per event the work is O(N): one argmin over the event array and two "rows"
+  of N pair predictions (the two disks whose trajectories changed).  Nothing
+  N x N is carried, and nobody else's entry is touched (see Algorithm).
 
 Algorithm
 ---------
@@ -30,24 +35,77 @@ Each disk k holds one prediction: ``event_time[k]`` (time from now),
 ``event_partner[k]`` and ``event_stamp[k]`` (the partner's collision count when
 predicted, or -1 for a horizon event).  The smallest entry is popped:
 
-* if its stamp equals the partner's current collision count the pair's
-  trajectories are the ones it was predicted from, and it is a real collision;
+* if its stamp equals the partner's current collision count, neither disk's
+  trajectory changed since the prediction, and it is a real collision;
 * otherwise it is stale (the partner collided meanwhile) or a horizon.
 
 Either way the rows of the popped disk and of its partner are recomputed at
-the current time; a real collision first updates the two velocities.  The
-invariant "the true next collision (a, b) at t* is bounded by the entry of a or
-b" holds because the last row recomputed among a, b contained (a, b), its
-minimum went into that disk's entry, and entries are only lowered afterwards
-(min-update with real collision candidates) or recomputed.  Valid entries are
-real future collisions, so the popped valid entry is the true next collision.
+the current time; a real collision
+first updates the two velocities.  Each recomputed row's minimum *replaces*
+that disk's entry; no other entry is changed.  Invariant: for every pair
+(a, b), the entry of a or of b is <= the pair's true next contact time.  The
+last row recomputed among a, b was computed with both current trajectories
+and its minimum bounds that pair's contact (exactly, or by the horizon below),
+and that entry is only replaced by a recomputation of the same row.  The
+popped entry is the global minimum, hence <= the true next collision; a valid
+entry is a real collision, hence it *is* the true next collision.  (A former
+version also lowered every other disk's entry with the two new rows; it is
+not needed for the invariant, costs a dense pass per event and left more
+stale entries: 1.36 -> 1.23 events per collision at N = 64, nu = 0.6.)
 
-Periodic images (horizons): a pair's row uses the minimum image r (|r_c| <= L/2).
-Any other image must first close a gap of at least L - 1 - sign(v_c) r_c >= L/2 - 1
-along some axis c, so it cannot touch before
+Periodic images (horizons): a pair's prediction uses the minimum image r
+(|r_c| <= L/2).  Any other image must first close a gap of at least
+L - 1 - sign(v_c) r_c >= L/2 - 1 along some axis c, so it cannot touch before
 tau_safe = min_c (L - 1 - sign(v_c) r_c) / |v_c|.  A minimum-image collision
 predicted before tau_safe is exact; otherwise the pair contributes a horizon
 event at tau_safe, where the row is recomputed with the then-nearest image.
+A row's entries are computed with one division per pair (``_row_times``),
+and whether the row's minimum is a collision or a horizon travels in the
+lowest mantissa bit of the time (clear: collision), which rounds the event
+time down by at most one ulp.  (One horizon per *row*, from the replica's velocity
+spread, would save a few operations per pair but was measured to multiply the
+events of small and dilute boxes: 2.5x at N = 2, +50 % at nu = 0.015.)
+
+Batched layout (``run_chunk_batched``)
+-------------------------------------
+Arrays are (field, N, R): particles major, replicas minor, so every row
+operation and every reduction over particles is a vector operation over the
+replica axis.  Inside a chunk each disk's position is kept as its
+extrapolation to the last clock reset, x0 = x(t) - v t, so a row reads
+x_j(t) - x_k(t) = (x0_j - x0_k) + (v_j - v_k) t and nobody is moved per event;
+a collision changes x0 of its two disks only (x0 -= dv t).  Every
+``_REBASE_EVERY`` events all positions are advanced and wrapped and the clock
+reset, which keeps clocks and unwrapped positions small (float32 included).
+Per event: an argmin over the event times, two gathers, one scatter of the two
+disks' new state, the (2, N, R) row pass, its argmin, one scatter of the two
+new entries.  Replicas that are done (or flagged) idle masked until the slowest
+replica of their tile is done; large ensembles are processed in tiles of
+about ``_TILE_ELEMENTS / N`` replicas so that a tile's arrays stay in cache.
+
+Performance notes (2-core Xeon with AVX-512, XLA:CPU; N = 64, nu = 0.6, 64
+replicas, float64, collisions/s on one pinned core unless said;
+``scripts/profile_engine.py`` prints the per-kernel table)
+--------------------------------------------------------------------------------
+* former loop under ``vmap`` (min-update, ``jnp.argmin``, (N, 2) pair
+  arithmetic): 2.0e5.  ``jnp.argmin`` -> min + index-of-min (a variadic
+  reduction is ~7x slower than two plain ones on XLA:CPU): 2.3e5.  No
+  min-update (1.36 -> 1.23 events per collision): 2.6e5.
+* rows written per component (a reduction over a size-2 axis is a kernel of
+  its own), one division per pair, every quotient and square root with a
+  single consumer (otherwise XLA splits the row into several loops): 8.8e5
+  for the same loop under ``vmap``.
+* the (field, N, R) layout with per-disk clocks (no per-event move or wrap of
+  all disks), packed gathers and scatters of the two disks, the per-replica
+  arithmetic materialized before the row loop: 1.46e6; with 512-bit vectors
+  (``compiler_options()``): 1.7e6.  The (2, N, R) row loop then takes ~5
+  cycles per pair slot, about the throughput of one double-precision division
+  plus one square root (the row's floor as written); the rest is ~25 small
+  kernels (the two argmins' reductions, gathers, scatters) of ~0.5 us each.
+  Both cores (``jaxdem.sharding``, two host devices, 1024 replicas): 3.0e6.
+* A dense one-hot (masked-sum) update instead of gathers/scatters was measured
+  slower under ``vmap`` (1.17e5 vs 1.45e5); in the batched layout a dense
+  min-update pass over the event arrays cost 5-10 us per event (int/float
+  mixed selects), more than the row itself.
 
 Units: d = m = 1; velocities in the scene's unit (Hunt's u_m at start).
 """
@@ -73,11 +131,13 @@ __all__ = [
     "Status",
     "init_state",
     "run_chunk",
+    "run_chunk_batched",
     "run_sampled",
     "pair_prediction",
     "SpeedBins",
+    "supports_batched_fast_path",
+    "compiler_options",
 ]
-
 
 class Status:
     """Per-replica status codes (int32).  Anything but OK excludes the replica from averages."""
@@ -87,8 +147,10 @@ class Status:
     NON_FINITE = 2     # NaN/inf in an event time or a velocity update
     NO_EVENT = 3       # nothing will ever happen (e.g. all disks at relative rest)
     EVENT_BUDGET = 4   # too many non-collision events for the collisions asked for
+    PADDING = 5        # not a replica: filler so the replica count divides a tile/device count
 
-    NAMES = {0: "ok", 1: "overlap", 2: "non_finite", 3: "no_event", 4: "event_budget"}
+    NAMES = {0: "ok", 1: "overlap", 2: "non_finite", 3: "no_event", 4: "event_budget",
+             5: "padding"}
 
 
 class EngineState(NamedTuple):
@@ -125,7 +187,8 @@ class ChunkTally(NamedTuple):
     flight_length: jax.Array     # () sum of lengths of completed free flights
     flights: jax.Array           # () int32 completed free flights (both ends at collisions)
     virial: jax.Array            # () sum over collisions of |r_ij . dv| (collisional virial)
-    min_separation_sq: jax.Array  # () smallest squared pair distance seen at events
+    min_separation_sq: jax.Array  # () smallest squared distance of a pair at contact, or of a
+    #                               pair found closer than 1 - tolerance (which flags OVERLAP)
     last_pair: jax.Array         # (2,) int32 the last colliding pair (i < j), -1 if none
     thermal: ThermalTally | None = None
     diffusion: DiffusionTally | None = None
@@ -140,10 +203,13 @@ def pair_prediction(delta, dvel, box_length):
     """Next event of pairs with displacements ``delta`` and relative velocities ``dvel``.
 
     Returns ``(tau, is_collision, dist_sq)``: time to the earliest contact of the
-    minimum image if that precedes the horizon ``tau_safe`` (``is_collision``),
+    minimum image if that precedes the pair's own horizon ``tau_safe`` (``is_collision``),
     otherwise ``tau_safe``; inf if neither ever happens.  Uses the root
     tau = (|r|^2 - 1) / (-b + sqrt(b^2 - |v|^2 (|r|^2 - 1))), b = r . v < 0, which
     has no cancellation for grazing pairs; overlapping approaching pairs get 0.
+    The engine's rows use the same root with one horizon per row instead
+    (:func:`_row_times`, never later than any pair's ``tau_safe``); this
+    per-pair form is kept as the exact reference for tests and tools.
     """
     r = _min_image(delta, box_length)
     b = jnp.sum(r * dvel, axis=-1)
@@ -162,15 +228,82 @@ def pair_prediction(delta, dvel, box_length):
     return jnp.where(is_collision, tau_hit, tau_safe), is_collision, dist_sq
 
 
-def _row(position, velocity, k, box_length):
-    """Predictions of disk k against every disk (self masked to inf)."""
-    n = position.shape[0]
-    tau, is_coll, dist_sq = pair_prediction(
-        position - position[k], velocity - velocity[k], box_length)
-    is_self = jnp.arange(n) == k
-    tau = jnp.where(is_self, jnp.inf, tau)
-    dist_sq = jnp.where(is_self, jnp.inf, dist_sq)
-    return tau, is_coll & ~is_self, dist_sq
+def _row_times(dx, dy, dvx, dvy, box_length, inv_box, tol_sq):
+    """Next event of disk k with each disk j, from x_j - x_k = (dx, dy) (any image)
+    and v_j - v_k = (dvx, dvy).  Elementwise; shared by both layouts.
+
+    Returns the minimum image's contact time where it precedes the pair's
+    horizon tau_safe, tau_safe otherwise (inf if the pair never moves apart or
+    together: the disk itself), with the lowest mantissa bit clear for a contact
+    and set for a finite horizon (see :func:`_is_collision`); for a pair closer than
+    ``sqrt(tol_sq)`` (an overlap) its squared distance minus 2 (< 0).  Same root
+    and horizon as :func:`pair_prediction`, with the two divisions of the
+    horizon and the one of the root merged into one
+    (tau_hit < tau_safe  <=>  num * den_safe < num_safe * q).  Every expensive
+    intermediate has a single consumer: XLA:CPU then emits the row as one
+    vectorized loop (a second use of a quotient splits it into two loops).
+    """
+    rx = dx - box_length * jnp.round(dx * inv_box)
+    ry = dy - box_length * jnp.round(dy * inv_box)
+    b = rx * dvx + ry * dvy
+    dist_sq = rx * rx + ry * ry
+    speed_sq = dvx * dvx + dvy * dvy
+    excess = dist_sq - 1.0
+    disc = b * b - speed_sq * excess
+    hit = (b < 0) & (disc >= 0)
+    q = jnp.sqrt(jnp.where(hit, disc, 1.0)) - b          # contact time = num / q
+    num = jnp.where(excess > 0, excess, 0.0)
+    # tau_safe = min_c gap_c / |v_c| = num_safe / den_safe (inf when v = 0)
+    ax, ay = jnp.abs(dvx), jnp.abs(dvy)
+    gap = box_length - 1.0
+    gx = gap - jnp.where(dvx >= 0, rx, -rx)
+    gy = gap - jnp.where(dvy >= 0, ry, -ry)
+    bx, by = ax > 0, ay > 0
+    both = bx & by
+    num_safe = jnp.where(both, jnp.minimum(gx * ay, gy * ax),
+                         jnp.where(bx, gx, jnp.where(by, gy, 1.0)))
+    den_safe = jnp.where(both, ax * ay, jnp.where(bx, ax, ay))
+    collides = hit & (num * den_safe < num_safe * q)
+    den = jnp.where(collides, q, den_safe)
+    t = jnp.where(collides, num, num_safe) / den
+    # The flag, in the lowest mantissa bit, rounds both kinds of event down by at
+    # most one ulp: clear for a contact (exact for round times; also inf), set for
+    # a finite horizon.  One chain of integer operations on the quotient, because
+    # a second consumer of a division makes XLA:CPU split the row into several
+    # loops (measured 3.5x slower).
+    int_type = jnp.int64 if t.dtype == jnp.float64 else jnp.int32
+    horizon = (~collides & (den > 0)).astype(int_type)
+    bits = jax.lax.bitcast_convert_type(t, int_type)
+    t = jax.lax.bitcast_convert_type(((bits - horizon) | 1) - (1 - horizon), t.dtype)
+    overlap = (excess < tol_sq - 1.0) & (dist_sq > 0)     # dist_sq = 0: the disk itself
+    return jnp.where(overlap, excess - 1.0, t)
+
+
+def _is_collision(t):
+    """Whether a time from :func:`_row_times` is a contact (not a horizon, inf or overlap)."""
+    int_type = jnp.int64 if t.dtype == jnp.float64 else jnp.int32
+    return (t >= 0) & (t < jnp.inf) & ((jax.lax.bitcast_convert_type(t, int_type) & 1) == 0)
+
+
+def _argmin(a):
+    """First index of the minimum of a 1-D array: a min and an index-min reduction,
+    ~7x faster on XLA:CPU than ``jnp.argmin``'s variadic reduction (same result)."""
+    m = jnp.min(a)
+    index = jnp.min(jnp.where(a == m, jnp.arange(a.shape[0], dtype=jnp.int32), a.shape[0]))
+    return jnp.minimum(index, a.shape[0] - 1)        # NaN everywhere: 0 -> last
+
+
+def _own_entry(position, velocity, k, box_length, tol_sq):
+    """Disk k's next event from its row: (time, partner, is_collision).
+
+    A time < 0 marks an overlap in the row (see :func:`_row_times`).
+    """
+    delta = position - position[k]
+    dvel = velocity - velocity[k]
+    s = _row_times(delta[:, 0], delta[:, 1], dvel[:, 0], dvel[:, 1], box_length,
+                   1.0 / box_length, tol_sq)
+    m = _argmin(s)
+    return s[m], m, _is_collision(s[m])
 
 
 def init_state(scene: Scene, positions, velocities) -> EngineState:
@@ -189,19 +322,19 @@ def init_state(scene: Scene, positions, velocities) -> EngineState:
 
 @jax.jit
 def _predict_all(position, velocity, box_length):
+    """Every disk's own entry (overlaps are left to the first event to flag)."""
     n = position.shape[0]
-    tau, is_coll, _ = jax.vmap(lambda k: _row(position, velocity, k, box_length))(jnp.arange(n))
-    partner = jnp.argmin(tau, axis=1).astype(jnp.int32)
-    rows = jnp.arange(n)
-    stamp = jnp.where(is_coll[rows, partner], 0, -1).astype(jnp.int32)
+    time, partner, collision = jax.vmap(
+        lambda k: _own_entry(position, velocity, k, box_length, 0.0))(jnp.arange(n))
+    zeros = jnp.zeros(n, jnp.int32)
     return EngineState(
         position=position,
         velocity=velocity,
         box_length=box_length,
-        event_time=tau[rows, partner],
-        event_partner=partner,
-        event_stamp=stamp,
-        collision_count=jnp.zeros(n, jnp.int32),
+        event_time=time,
+        event_partner=partner.astype(jnp.int32),
+        event_stamp=jnp.where(collision, zeros, -1).astype(jnp.int32),
+        collision_count=zeros,
         flight_age=jnp.full(n, jnp.inf, position.dtype),
         status=jnp.asarray(Status.OK, jnp.int32),
     )
@@ -257,7 +390,7 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
     """Pop the earliest event, apply it if it is a real collision, re-predict."""
     tol_sq = (1.0 - tolerance) ** 2
     L = state.box_length
-    k = jnp.argmin(state.event_time).astype(jnp.int32)
+    k = _argmin(state.event_time)
     dt = state.event_time[k]
     p = state.event_partner[k]
     valid = (state.event_stamp[k] >= 0) & (state.event_stamp[k] == state.collision_count[p])
@@ -269,7 +402,9 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
     # Thermal channels: close the two disks' flights (their velocities may change now).
     thermal, thermal_tally = state.thermal, tally.thermal
     if thermal is not None:
-        pair_idx = jnp.stack([k, p])
+        # If p == k (a row with no event at all) close another disk's flight
+        # instead (closing a flight at any time is exact), never the same one twice.
+        pair_idx = jnp.stack([k, jnp.where(p == k, (k + 1) % state.position.shape[0], p)])
         deviation, thermal_tally = _thermal.close_flights(
             thermal, thermal_tally, thermal.deviation[pair_idx], (thermal.age + dt)[pair_idx],
             state.velocity[pair_idx, 1], position[pair_idx, 1], 1.0 / L)
@@ -309,30 +444,21 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
     flight_age = jnp.where(valid, flight_age.at[k].set(0.0).at[p].set(0.0), flight_age)
     collision_count = state.collision_count.at[k].add(valid).at[p].add(valid)
 
-    # Re-predict the two disks whose trajectories (may have) changed.
-    tau_k, coll_k, dsq_k = _row(position, velocity, k, L)
-    tau_p, coll_p, dsq_p = _row(position, velocity, p, L)
-    # Everyone else: lower their entry where k or p offers an earlier real collision.
-    cand_k = jnp.where(coll_k, tau_k, jnp.inf)
-    cand_p = jnp.where(coll_p, tau_p, jnp.inf)
-    from_p = cand_p < cand_k
-    cand = jnp.where(from_p, cand_p, cand_k)
-    cand_partner = jnp.where(from_p, p, k)
-    lower = cand < event_time
-    event_time = jnp.where(lower, cand, event_time)
-    event_partner = jnp.where(lower, cand_partner, state.event_partner)
-    event_stamp = jnp.where(
-        lower, jnp.where(from_p, collision_count[p], collision_count[k]), state.event_stamp)
-    # The two rows' own minima (exact, so they replace whatever was there).
-    for disk, tau, coll in ((k, tau_k, coll_k), (p, tau_p, coll_p)):
-        m = jnp.argmin(tau).astype(jnp.int32)
-        event_time = event_time.at[disk].set(tau[m])
-        event_partner = event_partner.at[disk].set(m)
-        event_stamp = event_stamp.at[disk].set(jnp.where(coll[m], collision_count[m], -1))
+    # Re-predict the two disks whose trajectories (may have) changed.  Nobody
+    # else's entry changes (see the invariant in the module docstring).
+    event_partner, event_stamp = state.event_partner, state.event_stamp
+    row_min = jnp.asarray(jnp.inf, position.dtype)
+    for disk in (k, p):
+        time, partner, collision = _own_entry(position, velocity, disk, L, tol_sq)
+        event_time = event_time.at[disk].set(time)
+        event_partner = event_partner.at[disk].set(partner)
+        event_stamp = event_stamp.at[disk].set(jnp.where(collision, collision_count[partner], -1))
+        row_min = jnp.minimum(row_min, time)
+    overlap = row_min < 0
+    rr = jnp.dot(r, r)
 
-    min_sq = jnp.minimum(jnp.min(dsq_k), jnp.min(dsq_p))
     status = state.status
-    status = jnp.where((status == Status.OK) & (min_sq < tol_sq), Status.OVERLAP, status)
+    status = jnp.where((status == Status.OK) & overlap, Status.OVERLAP, status)
     finite = jnp.isfinite(dt) & jnp.all(jnp.isfinite(dv))
     status = jnp.where((status == Status.OK) & ~finite & ~jnp.isposinf(dt),
                        Status.NON_FINITE, status)
@@ -361,7 +487,8 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
         flight_length=flight_length,
         flights=flights,
         virial=tally.virial + jnp.where(valid, jnp.abs(b), 0.0),
-        min_separation_sq=jnp.minimum(tally.min_separation_sq, min_sq),
+        min_separation_sq=jnp.minimum(tally.min_separation_sq, jnp.minimum(
+            jnp.where(valid, rr, jnp.inf), jnp.where(overlap, row_min + 2.0, jnp.inf))),
         last_pair=jnp.where(valid, pair, tally.last_pair),
         thermal=thermal_tally,
         diffusion=tally.diffusion,
@@ -384,8 +511,24 @@ def run_chunk(scene: Scene):
     events without reaching ``n_collisions`` gets ``Status.EVENT_BUDGET``.
     At the end of a chunk every disk's thermal flight is closed, so chunks
     tile the run exactly.
+
+    ``jax.vmap`` of the returned function runs :func:`run_chunk_batched`
+    (``custom_vmap``) when the state has no thermal, diffusion or speed-bin
+    parts, and the plain ``vmap`` of this loop otherwise.
     """
     return _functions_for(*_static_key(scene))[0]
+
+
+def run_chunk_batched(scene: Scene):
+    """``batched(state, n_collisions, max_events) -> (state, tally)`` for a batched
+    state (leading replica axis R on every leaf, as ``initial_ensemble`` builds).
+
+    Same semantics as ``jax.vmap(run_chunk(scene), in_axes=(0, None, None))``
+    (which dispatches here); ``n_collisions`` / ``max_events`` may also be (R,)
+    per-replica limits.  Dynamics-only states run the (N, R)-layout loop, others
+    the vmapped single-replica loop.
+    """
+    return _functions_for(*_static_key(scene))[2]
 
 
 def run_sampled(scene: Scene):
@@ -403,6 +546,22 @@ def run_sampled(scene: Scene):
 def _static_key(scene: Scene):
     return (scene.tolerance, scene.slices > 0, scene.speed_bins,
             scene.diffusion_lags if scene.diffusion else 0)
+
+
+def compiler_options() -> dict:
+    """XLA options for compiling batched chunks: ``jax.jit(..., compiler_options=...)``.
+
+    On CPU, 512-bit vectors where the CPU has them (XLA:CPU's default is 256):
+    the row loop is the bulk of the work and runs 16 % faster (N = 64, nu = 0.6,
+    one core).  Results do not change (same IEEE operations, wider registers).
+    """
+    return {"xla_cpu_prefer_vector_width": 512} if jax.default_backend() == "cpu" else {}
+
+
+def supports_batched_fast_path(state: EngineState) -> bool:
+    """Whether ``run_chunk_batched`` runs the (N, R) loop for this (batched) state:
+    dynamics with or without thermal channels; not diffusion or speed bins."""
+    return state.diffusion is None and state.speed_bin_width is None
 
 
 _INT32_MAX = np.iinfo(np.int32).max
@@ -473,7 +632,303 @@ def _functions_for(tolerance: float, slices: bool, speed_bins: int, lags: int):
         state, tally = jax.lax.fori_loop(0, n_samples, one_sample, (state, tally))
         return close(state, tally)
 
-    return chunk, sampled
+    tol_sq = (1.0 - tolerance) ** 2
+
+    def chunk_batched(state: EngineState, n_collisions, max_events):
+        if not supports_batched_fast_path(state):
+            return jax.vmap(chunk, in_axes=(0, 0, 0))(
+                state, *_per_replica(state, n_collisions, max_events))
+        return _chunk_tiles(tol_sq, slices, state, n_collisions, max_events)
+
+    vmappable = jax.custom_batching.custom_vmap(chunk)
+
+    @vmappable.def_vmap
+    def _chunk_vmap_rule(axis_size, in_batched, state, n_collisions, max_events):
+        state_batched, n_batched, m_batched = in_batched
+        if not supports_batched_fast_path(state):
+            axes = jax.tree_util.tree_map(lambda b: 0 if b else None, state_batched)
+            out = jax.vmap(chunk, in_axes=(axes, 0 if n_batched else None,
+                                           0 if m_batched else None))(
+                state, n_collisions, max_events)
+        else:
+            state = jax.tree_util.tree_map(
+                lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)),
+                state, state_batched)
+            out = _chunk_tiles(tol_sq, slices, state, n_collisions, max_events)
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    return vmappable, sampled, chunk_batched, chunk
+
+
+def _plain_chunk(scene: Scene):
+    """The single-replica chunk without the ``custom_vmap`` dispatch: ``jax.vmap``
+    of it is the reference the batched path is tested against."""
+    return _functions_for(*_static_key(scene))[3]
+
+
+# ---------------------------------------------------------------------------
+# Batched fast path: R replicas on (field, N, R) arrays (module docstring)
+# ---------------------------------------------------------------------------
+
+#: Events between two clock resets of the batched loop (positions advanced and wrapped).
+_REBASE_EVERY = 16
+#: N x R elements per array of one tile of replicas (128 KiB in float64; measured
+#: best or level at N = 64 .. 1024 on a 2 MiB-L2 core).
+_TILE_ELEMENTS = 16384
+
+# Rows of the per-disk float array F (5, N, R); positions are x0 = x(t) - v t.
+_X, _Y, _VX, _VY, _FLIGHT_START = range(5)
+# Rows of the per-disk int array I (3, N, R).
+_PARTNER, _STAMP, _COUNT = range(3)
+# Rows of the per-replica tallies: floats TF (5, R) and ints TI (6, R).
+_CLOCK, _ELAPSED, _FLIGHT_LENGTH, _VIRIAL, _MIN_SQ = range(5)
+_STATUS, _COLLISIONS, _EVENTS, _FLIGHTS, _PAIR_I, _PAIR_J = range(6)
+
+_PROMISE = jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS
+# scatter of (C, 2, R) updates at (disk, replica) index pairs of shape (2, R, 2)
+_SCATTER_FIELDS = jax.lax.ScatterDimensionNumbers(
+    update_window_dims=(0,), inserted_window_dims=(1, 2), scatter_dims_to_operand_dims=(1, 2))
+_GATHER_FIELDS = jax.lax.GatherDimensionNumbers(
+    offset_dims=(0,), collapsed_slice_dims=(1, 2), start_index_map=(1, 2))
+_SCATTER_ONE = jax.lax.ScatterDimensionNumbers(
+    update_window_dims=(), inserted_window_dims=(0, 1), scatter_dims_to_operand_dims=(0, 1))
+
+
+def _per_replica(state, n_collisions, max_events):
+    r = state.event_time.shape[0]
+    return (jnp.broadcast_to(jnp.asarray(n_collisions, jnp.int32), (r,)),
+            jnp.broadcast_to(jnp.asarray(max_events, jnp.int32), (r,)))
+
+
+def _tile_shape(replicas: int, n_disks: int):
+    """(tiles, replicas per tile): tiles of about _TILE_ELEMENTS / N replicas."""
+    target = max(16, _TILE_ELEMENTS // n_disks)
+    tiles = max(1, -(-replicas // target))
+    return tiles, -(-replicas // tiles)
+
+
+def _chunk_tiles(tol_sq, slices, state: EngineState, n_collisions, max_events):
+    """The batched chunk: split R replicas into tiles (padded with PADDING
+    replicas that never move), run the tiles one after the other."""
+    n_collisions, max_events = _per_replica(state, n_collisions, max_events)
+    replicas, n_disks = state.event_time.shape
+    tiles, size = _tile_shape(replicas, n_disks)
+    if tiles == 1:
+        return _chunk_nr(tol_sq, slices, state, n_collisions, max_events)
+    pad = tiles * size - replicas
+    args = (state, n_collisions, max_events)
+    if pad:
+        state, n_collisions, max_events = jax.tree_util.tree_map(
+            lambda x: jnp.concatenate([x, jnp.repeat(x[:1], pad, axis=0)]), args)
+        state = state._replace(status=state.status.at[replicas:].set(Status.PADDING))
+        args = (state, n_collisions, max_events)
+    args = jax.tree_util.tree_map(lambda x: x.reshape((tiles, size) + x.shape[1:]), args)
+    out = jax.lax.map(lambda a: _chunk_nr(tol_sq, slices, *a), args)
+    return jax.tree_util.tree_map(lambda x: x.reshape((tiles * size,) + x.shape[2:])[:replicas],
+                                  out)
+
+
+def _indices(disks):
+    """(disk, replica) index pairs (M, R, 2) for :func:`_gather` / ``lax.scatter``."""
+    cols = jax.lax.broadcasted_iota(jnp.int32, disks.shape, disks.ndim - 1)
+    return jnp.stack([disks, cols], axis=-1)
+
+
+def _gather(a, at):
+    """a (C, N, R) at index pairs ``at`` (M, R, 2) -> (C, M, R)."""
+    return jax.lax.gather(a, at, _GATHER_FIELDS, (a.shape[0], 1, 1), mode=_PROMISE)
+
+
+def _argmin_rows(a, axis):
+    """(min, first index of the min) along ``axis``: a min and an index-min
+    reduction (jnp.argmin's variadic reduction is ~7x slower on XLA:CPU)."""
+    m = jnp.min(a, axis=axis, keepdims=True)
+    iota = jax.lax.broadcasted_iota(a.dtype, a.shape, axis)
+    index = jnp.min(jnp.where(a == m, iota, a.shape[axis]), axis=axis)
+    index = jnp.minimum(index, a.shape[axis] - 1)           # all NaN: stay in bounds
+    return jnp.squeeze(m, axis), index.astype(jnp.int32)
+
+
+def _chunk_nr(tol_sq, slices, state: EngineState, n_collisions, max_events):
+    """The batched chunk of one tile; see the module docstring for the layout."""
+    replicas, n = state.event_time.shape
+    dtype = state.position.dtype
+    L = state.box_length.astype(dtype)
+    inv_L = 1.0 / L
+    wrap = lambda x: x - L * jnp.floor(x * inv_L)
+
+    F = jnp.stack([state.position[:, :, 0].T, state.position[:, :, 1].T,
+                   state.velocity[:, :, 0].T, state.velocity[:, :, 1].T, -state.flight_age.T])
+    ET = state.event_time.T
+    I = jnp.stack([state.event_partner.T, state.event_stamp.T, state.collision_count.T])
+    zero = jnp.zeros((replicas,), dtype)
+    TF = jnp.stack([zero, zero, zero, zero, jnp.full((replicas,), jnp.inf, dtype)])
+    izero = jnp.zeros((replicas,), jnp.int32)
+    TI = jnp.stack([state.status, izero, izero, izero, izero - 1, izero - 1])
+    # Thermal channels (passive): deviation (C, N, R), flight start time (1, N, R),
+    # and a ThermalState of per-replica constants in the shapes jaxdem.thermal
+    # broadcasts: rate (R, C), slice spacing (R,), gamma = 1/L as (R, 1).
+    th = state.thermal
+    thermal = ()
+    if th is not None:
+        consts = th._replace(deviation=None, age=None)
+        gamma = inv_L[:, None]
+        channels = jnp.zeros(th.rate.shape, dtype)
+        thermal = (jnp.transpose(th.deviation, (2, 1, 0)), -th.age.T[None],
+                   ThermalTally(flux=channels, slices=channels if slices else None))
+
+    def active_of(TI):
+        return ((TI[_STATUS] == Status.OK) & (TI[_COLLISIONS] < n_collisions)
+                & (TI[_EVENTS] < max_events))
+
+    def event(_, carry):
+        F, ET, I, TF, TI, thermal = carry
+        active = active_of(TI)
+        t, k = _argmin_rows(ET, 0)
+        gk = _gather(I, _indices(k[None]))[:, 0]                 # (3, R) at k
+        p, stamp = gk[_PARTNER], gk[_STAMP]
+        ids = jnp.stack([k, p])                                   # (2, R)
+        at = _indices(ids)                                        # (2, R, 2)
+        old = _gather(F, at)                                      # (5, 2, R)
+        old_i = _gather(I, at)                                    # (3, 2, R)
+        cnt_old = old_i[_COUNT]
+        valid = active & (stamp >= 0) & (stamp == cnt_old[1])
+        clock_old = TF[_CLOCK]
+        clock = jnp.where(active, t, clock_old)
+
+        if thermal:
+            # Close the two disks' thermal flights (another disk's if p == k: closing
+            # a flight at any time is exact, closing one twice is not).
+            TD, TS, ttally = thermal
+            tat = _indices(jnp.stack([k, jnp.where(p == k, (k + 1) % n, p)]))
+            told = _gather(F, tat)
+            ty = wrap(told[_Y] + told[_VY] * clock)
+            tstart = _gather(TS, tat)[0]
+            tau = jnp.where(active, clock - tstart, 0.0)
+            phi0 = jnp.transpose(_gather(TD, tat), (1, 2, 0))     # (2, R, C)
+            phi, ttally = _thermal.close_flights(consts, ttally, phi0, tau, told[_VY], ty, gamma)
+            TD = jax.lax.scatter(TD, tat, jnp.transpose(phi, (2, 0, 1)), _SCATTER_FIELDS,
+                                 mode=_PROMISE)
+            TS = jax.lax.scatter(TS, tat, jnp.where(active, clock, tstart)[None],
+                                 _SCATTER_FIELDS, mode=_PROMISE)
+            thermal = (TD, TS, ttally)
+
+        # Elastic collision (as in the single-replica loop).
+        dvx, dvy = old[_VX, 1] - old[_VX, 0], old[_VY, 1] - old[_VY, 0]
+        rx = (old[_X, 1] - old[_X, 0]) + dvx * clock
+        ry = (old[_Y, 1] - old[_Y, 0]) + dvy * clock
+        rx = rx - L * jnp.round(rx * inv_L)
+        ry = ry - L * jnp.round(ry * inv_L)
+        b = rx * dvx + ry * dvy
+        rr = rx * rx + ry * ry
+        f = jnp.where(valid, b / rr, 0.0)
+        ux, uy = f * rx, f * ry
+        sign = jnp.array([-1.0, 1.0], dtype)[:, None]             # k gains, p loses
+        shift_x = jnp.where(valid, ux * clock, 0.0)               # (not 0 * inf at rest)
+        shift_y = jnp.where(valid, uy * clock, 0.0)
+        new = jnp.stack([old[_X] + sign * shift_x, old[_Y] + sign * shift_y,
+                         old[_VX] - sign * ux, old[_VY] - sign * uy,
+                         jnp.where(valid, clock, old[_FLIGHT_START])])
+        # Materialized: otherwise XLA fuses this per-replica arithmetic into the row
+        # loop and repeats it for every particle slot (measured 4x slower rows).
+        new, clock = jax.lax.optimization_barrier((new, clock))
+        vi = valid.astype(jnp.int32)
+        cnt_new = cnt_old + vi
+        age = clock - old[_FLIGHT_START]
+        closed = valid & jnp.isfinite(age)                        # (2, R)
+        speed = jnp.sqrt(old[_VX] ** 2 + old[_VY] ** 2)
+        lengths = jnp.where(closed, speed * age, 0.0)
+        F = jax.lax.scatter(F, at, new, _SCATTER_FIELDS, mode=_PROMISE)
+
+        # The two rows (2, N, R) against the updated arrays (k's row holds (k, p)).
+        row_dvx = F[_VX][None] - new[_VX][:, None]
+        row_dvy = F[_VY][None] - new[_VY][:, None]
+        c = clock[None, None]
+        s = _row_times((F[_X][None] - new[_X][:, None]) + row_dvx * c,
+                       (F[_Y][None] - new[_Y][:, None]) + row_dvy * c,
+                       row_dvx, row_dvy, L[None, None], inv_L[None, None], tol_sq)
+        s = jax.lax.optimization_barrier(s)                      # one loop, materialized
+        smin, m = _argmin_rows(s, 1)                              # (2, R)
+        collision = _is_collision(smin)
+        cnt_at = jnp.where(m == k[None], cnt_new[0][None],
+                           jnp.where(m == p[None], cnt_new[1][None],
+                                     _gather(I, _indices(m))[_COUNT]))
+
+        row_min = jnp.minimum(smin[0], smin[1])
+        overlap = row_min < 0
+        finite = jnp.isfinite(t) & jnp.isfinite(ux) & jnp.isfinite(uy)
+        status = TI[_STATUS]
+        ok0 = active & (status == Status.OK)
+        status = jnp.where(ok0 & overlap, Status.OVERLAP, status)
+        status = jnp.where(ok0 & ~overlap & ~finite & ~jnp.isposinf(t), Status.NON_FINITE,
+                           status)
+        status = jnp.where((status == Status.OK) & active & jnp.isposinf(t), Status.NO_EVENT,
+                           status)
+        ok = active & (status == Status.OK)
+        # New entries of k and p; an idle replica keeps its own.  (A replica flagged
+        # at this event keeps the event's velocity update in F, where the
+        # single-replica loop keeps the old velocities; flagged replicas are
+        # excluded from every result and never move again.)
+        own_t = jnp.where(active[None], smin + clock[None], _gather(ET[None], at)[0])
+        own_i = jnp.where(active[None, None],
+                          jnp.stack([m, jnp.where(collision, cnt_at, -1), cnt_new]), old_i)
+        ET = jax.lax.scatter(ET, at, own_t, _SCATTER_ONE, mode=_PROMISE)
+        I = jax.lax.scatter(I, at, own_i, _SCATTER_FIELDS, mode=_PROMISE)
+
+        TF = jnp.stack([
+            jnp.where(ok, clock, clock_old),
+            TF[_ELAPSED] + jnp.where(ok, t - clock_old, 0.0),
+            TF[_FLIGHT_LENGTH] + lengths[0] + lengths[1],
+            TF[_VIRIAL] + jnp.where(valid, jnp.abs(b), 0.0),
+            jnp.minimum(TF[_MIN_SQ], jnp.minimum(jnp.where(valid, rr, jnp.inf),
+                                                 jnp.where(overlap & active, row_min + 2.0,
+                                                           jnp.inf)))])
+        TI = jnp.stack([
+            status.astype(jnp.int32), TI[_COLLISIONS] + vi,
+            TI[_EVENTS] + active.astype(jnp.int32),
+            TI[_FLIGHTS] + closed[0].astype(jnp.int32) + closed[1].astype(jnp.int32),
+            jnp.where(valid, jnp.minimum(k, p), TI[_PAIR_I]),
+            jnp.where(valid, jnp.maximum(k, p), TI[_PAIR_J])])
+        return F, ET, I, TF, TI, thermal
+
+    def rebase(carry):
+        """Clock reset: every position advanced to the clock and wrapped."""
+        F, ET, I, TF, TI, thermal = carry
+        clock = TF[_CLOCK][None]
+        F = jnp.stack([wrap(F[_X] + F[_VX] * clock), wrap(F[_Y] + F[_VY] * clock),
+                       F[_VX], F[_VY], F[_FLIGHT_START] - clock])
+        if thermal:
+            thermal = (thermal[0], thermal[1] - clock[None], thermal[2])
+        return F, ET - clock, I, TF.at[_CLOCK].set(0.0), TI, thermal
+
+    def body(carry):
+        return rebase(jax.lax.fori_loop(0, _REBASE_EVERY, event, carry))
+
+    carry = jax.lax.while_loop(lambda c: jnp.any(active_of(c[4])), body,
+                               (F, ET, I, TF, TI, thermal))
+    F, ET, I, TF, TI, thermal = carry
+    status = jnp.where((TI[_STATUS] == Status.OK) & (TI[_COLLISIONS] < n_collisions),
+                       Status.EVENT_BUDGET, TI[_STATUS]).astype(jnp.int32)
+    thermal_state = thermal_tally = None
+    if thermal:
+        # End of chunk: close every disk's thermal flight (the clock is 0 here).
+        TD, TS, ttally = thermal
+        phi, thermal_tally = _thermal.close_flights(
+            consts, ttally, jnp.transpose(TD, (1, 2, 0)), -TS[0], F[_VY], F[_Y], gamma)
+        thermal_state = th._replace(deviation=jnp.transpose(phi, (1, 0, 2)),
+                                    age=jnp.zeros_like(th.age))
+    out = state._replace(
+        position=jnp.stack([F[_X].T, F[_Y].T], axis=-1),
+        velocity=jnp.stack([F[_VX].T, F[_VY].T], axis=-1),
+        event_time=ET.T, event_partner=I[_PARTNER].T, event_stamp=I[_STAMP].T,
+        collision_count=I[_COUNT].T, flight_age=-F[_FLIGHT_START].T, status=status,
+        thermal=thermal_state)
+    tally = ChunkTally(
+        elapsed=TF[_ELAPSED], collisions=TI[_COLLISIONS], events=TI[_EVENTS],
+        flight_length=TF[_FLIGHT_LENGTH], flights=TI[_FLIGHTS], virial=TF[_VIRIAL],
+        min_separation_sq=TF[_MIN_SQ], last_pair=jnp.stack([TI[_PAIR_I], TI[_PAIR_J]], axis=-1),
+        thermal=thermal_tally)
+    return out, tally
 
 
 def as_numpy(tree):

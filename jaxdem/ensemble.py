@@ -35,7 +35,7 @@ import numpy as np
 
 from . import theory
 from . import diffusion as _diffusion
-from .engine import EngineState, Status, _predict_all, run_chunk, run_sampled
+from .engine import EngineState, Status, _predict_all, compiler_options, run_chunk, run_sampled
 from .initial import hunt_velocities, initial_positions, validate_positions
 from .progress import Progress
 from .scene import Scene
@@ -164,20 +164,43 @@ def _initial_thermal(scene, positions, velocities, seed, dtype):
 
 
 @functools.lru_cache(maxsize=None)
-def _batched(chunk_fn):
-    """``jit(vmap(chunk))`` over the leading replica axis; cached per compiled variant."""
-    return jax.jit(jax.vmap(chunk_fn, in_axes=(0, None, None)))
+def _batched(chunk_fn, devices=None):
+    """``jit(vmap(chunk))`` over the leading replica axis, split over ``devices``
+    (a tuple of JAX devices) when more than one is given; cached per variant."""
+    if devices is not None and len(devices) > 1:
+        from .sharding import replica_mesh, sharded
+
+        return sharded(chunk_fn, replica_mesh(devices))
+    return jax.jit(jax.vmap(chunk_fn, in_axes=(0, None, None)),
+                   compiler_options=compiler_options())
 
 
-def compile_ensemble(scene: Scene, state: EngineState, sampled: bool = False):
+def compile_ensemble(scene: Scene, state: EngineState, sampled: bool = False, devices=None):
     """Ahead-of-time compiled batched chunk (or sampled chunk) for ``state``'s shapes.
 
     Returns (fn, seconds).
     """
     t0 = time.perf_counter()
     fn = run_sampled(scene) if sampled else run_chunk(scene)
-    fn = _batched(fn).lower(state, np.int32(1), np.int32(1)).compile()
+    fn = _batched(fn, devices).lower(state, np.int32(1), np.int32(1)).compile()
     return fn, time.perf_counter() - t0
+
+
+def _resolve_devices(devices):
+    """``devices``: None (one device), an int (the first that many local devices,
+    or all of them with 0) or a sequence of devices.  Returns a tuple or None."""
+    if devices is None:
+        return None
+    if isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+        available = jax.local_devices()
+        if devices < 0:
+            raise ValueError(f"devices must be >= 0 (0: all), got {devices}")
+        if devices > len(available):
+            raise ValueError(f"devices = {devices} but {len(available)} local device(s) exist")
+        chosen = tuple(available[: devices or len(available)])
+    else:
+        chosen = tuple(devices)
+    return chosen if len(chosen) > 1 else None
 
 
 def _max_events(n_collisions: int, n_disks: int) -> int:
@@ -430,7 +453,7 @@ def _target_stop(scene, quantity, target, min_chunks=4):
 def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 100.0,
              equilibrate: float = 0.0, seed: int = 0, positions=None,
              progress: bool | None = None, target_sem: float | None = None,
-             target_quantity: str = "mean_free_path") -> EnsembleResult:
+             target_quantity: str = "mean_free_path", devices=None) -> EnsembleResult:
     """Run an ensemble of ``replicas`` independent replicas of ``scene``.
 
     ``collisions_per_particle`` are measured after ``equilibrate`` collisions
@@ -440,6 +463,9 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
     replicas, needs >= 2) of ``target_quantity`` is at or below it, checked
     after every chunk; ``collisions_per_particle`` is then the maximum.  Not
     available for diffusion scenes (their curves are analysed at the end).
+    ``devices``: split the replica axis over several devices (an int: that many
+    local devices, 0 for all; or a list of devices); the replica count is padded
+    to a multiple internally (see :mod:`jaxdem.sharding`), results are the same.
     """
     _check_run_arguments(replicas, collisions_per_particle, equilibrate)
     stop = None
@@ -452,10 +478,11 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
     state, vel0 = initial_ensemble(scene, int(replicas), seed, positions)
     n = scene.n_disks
     bar = Progress(enabled=progress)
+    devices = _resolve_devices(devices)
     # Compiled ahead of time so compile time is reported on its own.
-    batched, compile_seconds = compile_ensemble(scene, state)
+    batched, compile_seconds = compile_ensemble(scene, state, devices=devices)
     if scene.diffusion:
-        sampled, seconds = compile_ensemble(scene, state, sampled=True)
+        sampled, seconds = compile_ensemble(scene, state, sampled=True, devices=devices)
         compile_seconds += seconds
 
     wall0 = time.perf_counter()

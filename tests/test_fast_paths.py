@@ -1,0 +1,226 @@
+"""The batched (N, R)-layout chunk against the single-replica reference loop.
+
+``jax.vmap(run_chunk(scene))`` dispatches to :func:`jaxdem.engine.run_chunk_batched`
+(``custom_vmap``); the reference is ``jax.vmap`` of the plain single-replica loop
+(``engine._plain_chunk``).  Both implement the same algorithm, so they must take the
+same events in the same order.  Chaos amplifies round-off over a few dozen
+collisions, so the strict comparisons advance both paths one collision at a
+time from the *reference's* state (as the oracle test does), and compare every
+field of the chunk tally and the state; longer runs compare whole chunks where
+the dynamics stay close (dense boxes, short chunks).
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdem as jd
+from jaxdem import engine
+from jaxdem.engine import Status
+from jaxdem.ensemble import initial_ensemble
+
+
+def _paths(scene):
+    ref = jax.jit(jax.vmap(engine._plain_chunk(scene), in_axes=(0, None, None)))
+    fast = jax.jit(engine.run_chunk_batched(scene))
+    return ref, fast
+
+
+def _close(a, b, rtol, atol=0.0, what=""):
+    np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b, np.float64),
+                               rtol=rtol, atol=atol, err_msg=what)
+
+
+#: (relative tolerance of times and sums, absolute tolerance of velocities, positions
+#: in units of L, thermal state) per dtype; measured worst cases over these tests are
+#: ~5e-13 / 3e-14 (float64) and ~8e-5 / 2e-6 (float32).
+TOLERANCES = {"float64": (1e-9, 1e-11, 1e-11, 1e-11), "float32": (2e-3, 2e-5, 2e-5, 2e-5)}
+
+
+def _compare_step(scene, ref_out, fast_out, tol=None):
+    (ra, ta), (fa, tb) = ref_out, fast_out
+    tol, vtol, xtol, ttol = TOLERANCES[scene.dtype] if tol is None else (tol,) * 4
+    np.testing.assert_array_equal(np.asarray(ta.last_pair), np.asarray(tb.last_pair))
+    for name in ("collisions", "events", "flights"):
+        np.testing.assert_array_equal(np.asarray(getattr(ta, name)), np.asarray(getattr(tb, name)),
+                                      err_msg=name)
+    np.testing.assert_array_equal(np.asarray(ra.status), np.asarray(fa.status))
+    np.testing.assert_array_equal(np.asarray(ra.collision_count), np.asarray(fa.collision_count))
+    _close(ta.elapsed, tb.elapsed, tol, 1e-300, "elapsed")
+    _close(ta.virial, tb.virial, tol, tol, "virial")
+    _close(ta.flight_length, tb.flight_length, tol, tol, "flight_length")
+    _close(ta.min_separation_sq, tb.min_separation_sq, tol, 0, "min_separation_sq")
+    _close(ra.velocity, fa.velocity, 0, vtol, "velocity")
+    # positions: compare through the periodic box
+    L = np.asarray(ra.box_length)[:, None, None]
+    d = np.asarray(ra.position, np.float64) - np.asarray(fa.position, np.float64)
+    d -= L * np.round(d / L)
+    assert np.max(np.abs(d)) < xtol * np.max(L)
+    if scene.thermal:
+        _close(ta.thermal.flux, tb.thermal.flux, tol, ttol, "flux")
+        if scene.slices:
+            _close(ta.thermal.slices, tb.thermal.slices, tol, ttol, "slices")
+        _close(ra.thermal.deviation, fa.thermal.deviation, tol, ttol, "deviation")
+
+
+SCENES = [
+    jd.Scene(64, 0.6),
+    jd.Scene(86, 0.68),                  # Hunt's densest cell
+    jd.Scene(50, 0.015),                 # most dilute cell: many horizon events
+    jd.Scene(24, 0.35),
+    jd.Scene(3, 0.05),                   # periodic images of the same partner
+    jd.Scene(2, 0.2),
+    jd.Scene(24, 0.3, bifo=(0.1, 3.0), sigma=(0.0, math.inf), slices=3),
+    jd.Scene(64, 0.4, dtype="float32"),
+    jd.Scene(24, 0.3, bifo=(0.5,), dtype="float32"),
+]
+
+
+@pytest.mark.parametrize("scene", SCENES, ids=[
+    f"N{s.n_disks}-nu{s.solid_fraction}-{s.dtype}" + ("-thermal" if s.thermal else "")
+    for s in SCENES])
+def test_same_events_collision_by_collision(scene):
+    state, _ = initial_ensemble(scene, 5, seed=4)
+    ref, fast = _paths(scene)
+    for _ in range(25):
+        ref_out = ref(state, 1, 10_000)
+        fast_out = fast(state, 1, 10_000)
+        _compare_step(scene, ref_out, fast_out)
+        state = ref_out[0]
+
+
+def test_same_collision_sequence_over_whole_chunks_and_tiles():
+    """600 replicas (three tiles of 200 at N = 64) over chunks of 40 collisions in a
+    dense box, where round-off grows slowly: same pairs, same event counts."""
+    scene = jd.Scene(64, 0.6)
+    assert engine._tile_shape(600, 64) == (3, 200)
+    state, _ = initial_ensemble(scene, 600, seed=1)
+    ref, fast = _paths(scene)
+    for _ in range(3):
+        ref_out = ref(state, 40, 100_000)
+        fast_out = fast(state, 40, 100_000)
+        _compare_step(scene, ref_out, fast_out, 1e-8)
+        state = ref_out[0]
+
+
+def test_vmap_dispatches_to_the_batched_path():
+    """vmap of run_chunk is the batched (5, N, R) loop for dynamics and thermal scenes,
+    and the plain vmap of the single-replica loop for diffusion and speed bins."""
+    def field_shapes(scene):
+        state, _ = initial_ensemble(scene, 3, seed=0)
+        jaxpr = jax.make_jaxpr(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
+            state, 2, 100)
+        return (5, scene.n_disks, 3) in {tuple(v.aval.shape) for eqn in _eqns(jaxpr.jaxpr)
+                                          for v in eqn.outvars if hasattr(v.aval, "shape")}
+    assert field_shapes(jd.Scene(13, 0.2))
+    assert field_shapes(jd.Scene(13, 0.2, bifo=(1.0,)))
+    assert not field_shapes(jd.Scene(13, 0.2, diffusion=True, diffusion_lags=7))
+    assert not field_shapes(jd.Scene(13, 0.2, speed_bins=4))
+
+
+def _eqns(jaxpr):
+    for eqn in jaxpr.eqns:
+        yield eqn
+        for param in eqn.params.values():
+            for sub in (param if isinstance(param, (tuple, list)) else (param,)):
+                if hasattr(sub, "jaxpr") and hasattr(sub.jaxpr, "eqns"):
+                    yield from _eqns(sub.jaxpr)
+                elif hasattr(sub, "eqns"):
+                    yield from _eqns(sub)
+
+
+def test_vmap_and_explicit_batched_call_agree_and_per_replica_limits():
+    scene = jd.Scene(20, 0.3)
+    state, _ = initial_ensemble(scene, 4, seed=2)
+    via_vmap = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(state, 30, 5000)
+    direct = jax.jit(engine.run_chunk_batched(scene))(state, 30, 5000)
+    for x, y in zip(jax.tree_util.tree_leaves(via_vmap), jax.tree_util.tree_leaves(direct)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # per-replica collision limits (batched n_collisions) are honoured
+    limits = jnp.array([1, 5, 0, 17], jnp.int32)
+    out, tally = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, 0, None)))(state, limits, 5000)
+    np.testing.assert_array_equal(np.asarray(tally.collisions), np.asarray(limits))
+    assert np.all(np.asarray(out.status) == Status.OK)
+
+
+def test_statuses_in_the_batched_path():
+    scene = jd.Scene(16, 0.2)
+    state, _ = initial_ensemble(scene, 4, seed=0)
+    pos = np.asarray(state.position).copy()
+    pos[1, 1] = pos[1, 0] + np.array([0.5, 0.0])          # replica 1 overlaps
+    vel = np.asarray(state.velocity).copy()
+    vel[2] = 0.0                                           # replica 2 at rest
+    bad = jax.vmap(engine._predict_all)(jnp.asarray(pos), jnp.asarray(vel), state.box_length)
+    bad = bad._replace(status=bad.status.at[3].set(Status.PADDING))   # replica 3: filler
+    _, fast = _paths(scene)
+    out, tally = fast(bad, 50, 5000)
+    assert list(np.asarray(out.status)) == [Status.OK, Status.OVERLAP, Status.NO_EVENT,
+                                            Status.PADDING]
+    assert int(tally.collisions[3]) == 0 and int(tally.events[3]) == 0
+    np.testing.assert_array_equal(np.asarray(out.position[3]), np.asarray(bad.position[3]))
+    # an event budget too small for the collisions asked for
+    out, tally = fast(state, 1000, 10)
+    assert np.all(np.asarray(out.status) == Status.EVENT_BUDGET)
+    assert np.all(np.asarray(tally.events) == 10)
+
+
+def test_three_disks_at_one_instant_and_periodic_boundary_batched():
+    """The symmetric edge cases of test_engine, through the batched path (R = 1)."""
+    L = 20.0
+    scene = jd.Scene(3, 3 * math.pi / (4 * L**2))
+    pos = np.array([[5.0, 10.0], [10.0, 10.0], [15.0, 10.0]])
+    vel = np.array([[1.0, 0.0], [0.0, 0.0], [-1.0, 0.0]])
+    one = jd.init_state(scene, pos, vel)
+    batch = jax.tree_util.tree_map(lambda x: x[None], one)
+    _, fast = _paths(scene)
+    out, tally = fast(batch, 2, 100)
+    assert int(tally.collisions[0]) == 2
+    assert float(tally.elapsed[0]) == pytest.approx(4.0, abs=1e-12)
+    v = np.asarray(out.velocity[0])
+    np.testing.assert_allclose(v.sum(axis=0), 0.0, atol=1e-15)
+    L = 10.0
+    scene = jd.Scene(2, 2 * math.pi / (4 * L**2))
+    one = jd.init_state(scene, np.array([[0.0, 5.0], [L - 3.0, 5.0]]),
+                        np.array([[-1.0, 0.0], [1.0, 0.0]]))
+    _, fast = _paths(scene)
+    _, tally = fast(jax.tree_util.tree_map(lambda x: x[None], one), 1, 100)
+    assert float(tally.elapsed[0]) == pytest.approx(1.0, rel=1e-12)
+
+
+def test_long_run_conserves_and_keeps_positions_in_the_box():
+    """Many clock resets: energy and momentum to round-off, positions wrapped, float32 too."""
+    for dtype, drift, sep in (("float64", 1e-12, 1e-9), ("float32", 1e-4, 2e-3)):
+        scene = jd.Scene(64, 0.5, dtype=dtype)
+        state, _ = initial_ensemble(scene, 8, seed=3)
+        e0 = np.sum(np.asarray(state.velocity, np.float64) ** 2, axis=(1, 2))
+        out, tally = jax.jit(engine.run_chunk_batched(scene))(state, 20_000, 10**7)
+        assert np.all(np.asarray(out.status) == Status.OK)
+        e1 = np.sum(np.asarray(out.velocity, np.float64) ** 2, axis=(1, 2))
+        assert np.max(np.abs(e1 / e0 - 1)) < drift
+        assert np.max(np.abs(np.asarray(out.velocity, np.float64).sum(axis=1))) < 1e3 * drift
+        pos = np.asarray(out.position)
+        assert pos.min() >= 0.0 and pos.max() <= scene.box_length
+        assert np.sqrt(np.min(np.asarray(tally.min_separation_sq))) > 1 - sep
+
+
+@pytest.mark.parametrize("n,nu", [(86, 0.68), (50, 0.015), (3, 0.05)])
+def test_batched_path_matches_numpy_oracle(n, nu):
+    """The batched path (3 replicas) against the independent NumPy oracle, collision
+    by collision from its own state, as tests/test_engine.py does for one replica."""
+    from jaxdem.reference import reference_run
+    scene = jd.Scene(n, nu)
+    state, _ = initial_ensemble(scene, 3, seed=1)
+    fast = jax.jit(engine.run_chunk_batched(scene))
+    for _ in range(60):
+        after, tally = fast(state, 1, 10_000)
+        for r in range(3):
+            ref = reference_run(np.asarray(state.position[r]), np.asarray(state.velocity[r]),
+                                scene.box_length, 1)
+            assert tuple(np.asarray(tally.last_pair[r])) == tuple(ref["pairs"][0])
+            assert float(tally.elapsed[r]) == pytest.approx(ref["times"][0], rel=1e-9, abs=1e-12)
+            np.testing.assert_allclose(np.asarray(after.velocity[r]), ref["vel"], atol=1e-9)
+        assert np.all(np.asarray(after.status) == Status.OK)
+        state = after
