@@ -41,7 +41,6 @@ also runs on its own: ``python -m jaxdem.bench --devices 2 --n 64 --nu 0.6``.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import itertools
 import json
 import os
@@ -140,35 +139,13 @@ def _reference_rate(n, nu, collisions, seed=0):
     return collisions / (time.perf_counter() - t0)
 
 
-@contextlib.contextmanager
-def _replicas_over(devices):
-    """While active, ``jaxdem.ensemble`` compiles its chunks split over ``devices``.
-
-    (``ensemble`` has no device option yet: this swaps its ``_batched`` for
-    :func:`jaxdem.sharding.sharded` on a mesh of ``devices``.)
-    """
-    if not devices:
-        yield
-        return
-    from . import ensemble, sharding
-
-    mesh = sharding.replica_mesh(devices)
-    original = ensemble._batched
-    ensemble._batched = lambda chunk_fn: sharding.sharded(chunk_fn, mesh)
-    try:
-        yield
-    finally:
-        ensemble._batched = original
-
-
 def _events_per_collision(scene, state, devices):
     """Events per collision over one more chunk of N collisions per replica from ``state``."""
     from . import ensemble
     from .engine import run_chunk
 
     m = max(scene.n_disks, 16)
-    with _replicas_over(devices):
-        fn = ensemble._batched(run_chunk(scene))
+    fn = ensemble._batched(run_chunk(scene), tuple(devices) if devices else None)
     _, tally = fn(state, np.int32(m), np.int32(ensemble._max_events(m, scene.n_disks)))
     events = float(np.sum(np.asarray(tally.events, np.float64)))
     collisions = float(np.sum(np.asarray(tally.collisions, np.float64)))
@@ -184,8 +161,8 @@ def _memory(scene, state, devices):
     replicas = state.status.shape[0]
     state_bytes = sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(state)) / replicas
     try:
-        with _replicas_over(devices):
-            compiled, _ = ensemble.compile_ensemble(scene, state)
+        compiled, _ = ensemble.compile_ensemble(scene, state,
+                                                devices=tuple(devices) if devices else None)
         mem = compiled.memory_analysis()
         total = mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
         per_device = replicas / (len(devices) if devices else 1)
@@ -200,20 +177,19 @@ def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_c
     from .scene import Scene
 
     scene = Scene(n, nu, dtype=dtype)
-    with _replicas_over(devices):
-        # Warm-up (not timed): the first execution on several host devices starts
-        # their threads (~0.2 s), which would dominate short cases.
-        warm = simulate(scene, replicas=replicas, collisions_per_particle=2.0 / n,
-                        equilibrate=0.0, seed=1, progress=False)
-        result = simulate(scene, replicas=replicas,
-                          collisions_per_particle=collisions_per_particle,
-                          equilibrate=0.0, seed=0, progress=False)
+    devices = tuple(devices) if devices else None
+    # Warm-up (not timed): the first execution on several host devices starts
+    # their threads (~0.2 s), which would dominate short cases.
+    warm = simulate(scene, replicas=replicas, collisions_per_particle=2.0 / n,
+                    equilibrate=0.0, seed=1, progress=False, devices=devices)
+    result = simulate(scene, replicas=replicas, collisions_per_particle=collisions_per_particle,
+                      equilibrate=0.0, seed=0, progress=False, devices=devices)
     ref_rate = float("nan")
     if reference:
         # The reference is O(N^2) per collision: cap its work to ~ the same few seconds.
         ref_coll = max(20, min(reference_collisions, int(2000 * (64 / n) ** 2)))
         ref_rate = _reference_rate(n, nu, ref_coll)
-    rate = result.collisions_total / result.wall_seconds
+    rate = result.collisions_total / result.measure_seconds
     state_bytes, memory_bytes = _memory(scene, result.final_state, devices)
     return {
         "n": n, "nu": nu, "replicas": replicas, "dtype": dtype,
