@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 import os
 import sys
@@ -26,31 +25,7 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"jaxdem: error: {message}\n")
 
 
-def _json_default(value):
-    import numpy as np
-
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (np.floating,)):
-        return float(value)
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"not JSON serialisable: {type(value)}")
-
-
-def _clean(obj):
-    """NaN/inf -> None so the output is strict JSON."""
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def _dumps(obj) -> str:
-    return json.dumps(_clean(json.loads(json.dumps(obj, default=_json_default))), indent=2)
+from .jsonio import dumps as _dumps  # noqa: E402
 
 
 def _load_positions(path, diameter):

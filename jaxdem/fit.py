@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 import math
 import os
 import sys
@@ -691,18 +690,7 @@ def read_fit_csv(path) -> dict:
     return out
 
 
-def _json_clean(obj):
-    if isinstance(obj, dict):
-        return {k: _json_clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_clean(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def _dumps(obj) -> str:
-    return json.dumps(_json_clean(obj), indent=2)
+from .jsonio import dumps as _dumps  # noqa: E402
 
 
 def _format_human(result: FitResult) -> str:

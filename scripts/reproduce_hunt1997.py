@@ -35,7 +35,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jaxdem as jd  # noqa: E402
-from jaxdem import fit, theory  # noqa: E402
+from jaxdem import fit, jsonio, theory  # noqa: E402
 from jaxdem.ensemble import simulate  # noqa: E402
 
 # (nu, N): Hunt's cells at 0.015 (50 disks, L ~ 50 d), 0.55 (70), 0.63 (80), 0.68 (86, L ~ 10 d)
@@ -248,7 +248,7 @@ def fits(rows, fig5_rows, out):
         record(f"conductivity_ratio_gamma_nu{nu_k}_bifo_ge_0.5", "conductivity_ratio_gamma",
                x[big], y[big], e[big])
     with open(os.path.join(out, "fits.json"), "w") as fh:
-        json.dump(fit._json_clean(results), fh, indent=2)
+        json.dump(jsonio.strict(results), fh, indent=2)
     return results
 
 
@@ -279,14 +279,14 @@ def statements(rows, fig5_rows, cells, fit_results, out, settings):
         f"| simulated lambda follows eq. 13 exactly (Fig. 2) | within {100 * worst_dilute:.1f} % for "
         f"nu <= 0.4; above: " + ", ".join(f"{100 * v:+.1f} +- {100 * e:.1f} % at {nu}" for nu, v, e in dense)
         + " (the g0 of eq. 11 overestimates the contact value near freezing) |",
-        f"| D_xx and D_yy agree with eq. 17 (Fig. 4) | D/D_eq17 = " + ", ".join(
+        "| D_xx and D_yy agree with eq. 17 (Fig. 4) | D/D_eq17 = " + ", ".join(
             f"{v:.3f} ({nu})" for nu, v in d_ratio) + " |",
         f"| D_xx ~ D_yy | (D_xx - D_yy)/sem within +-{max(abs(v) for v in iso):.1f} over all cells |",
         f"| D_xy an order of magnitude smaller than D_xx, tending to 0 | |D_xy|/D <= {max(dxy):.3f} "
         f"(median {np.median(dxy):.4f}), consistent with 0 within its error |",
-        f"| k ratio independent of nu (Fig. 5) | spread across nu = 0.1, 0.3, 0.5: "
+        "| k ratio independent of nu (Fig. 5) | spread across nu = 0.1, 0.3, 0.5: "
         + ", ".join(f"{spread[b]:.3f} at BiFo {b:g}" for b in sorted(spread)) + " |",
-        f"| for BiFo > 0.1 k falls below the BiFo<<1 theory | k ratio at BiFo = 1: "
+        "| for BiFo > 0.1 k falls below the BiFo<<1 theory | k ratio at BiFo = 1: "
         + ", ".join(f"{r['k_ratio']:.4f} +- {r['k_ratio_sem']:.4f} (nu {r['nu']})" for r in at1)
         + "; eq. 22 gives 0.6321 |",
         "| simulation slightly below eq. 22, because l/C is not t_c (Fig. 6) | "

@@ -6,7 +6,6 @@ carry no outputs (it is executed here, not stored executed).
 """
 
 import json
-import os
 import pathlib
 
 import pytest
