@@ -177,7 +177,9 @@ def _ensemble(name, group, scene, replicas, cpp, equilibrate, seed, checks, note
     try:
         result = simulate(scene, replicas=replicas, collisions_per_particle=cpp,
                           equilibrate=equilibrate, seed=seed, progress=False)
-    except ValueError as exc:  # e.g. the initial state cannot be reached
+    except ValueError as exc:  # refused up front (float32 range) or unreachable state
+        if "float32" in str(exc):
+            raise  # reported by run_cases as REJECTED up front
         failures.append(f"simulate raised ValueError: {exc}")
         return _row(name, group, scene, replicas, 0, "not run", math.nan, math.nan, math.nan, 0,
                     math.nan, "", failures, time.perf_counter() - t0, notes=notes)
@@ -697,7 +699,19 @@ def run_cases(selected, log=sys.stderr) -> list:
     rows = []
     for case in selected:
         t0 = time.perf_counter()
-        row = case.run()
+        try:
+            row = case.run()
+        except ValueError as exc:
+            # The scene or run is refused before anything compiles (e.g. float32
+            # outside its safe range): that is the intended outcome for a case
+            # the engine cannot run accurately, so it is reported, not hidden.
+            row = {"case": case.name, "group": case.group, "dtype": "", "n": "", "nu": "",
+                   "box_length": math.nan, "box_over_lambda": math.nan, "replicas": 0,
+                   "collisions_per_replica": 0, "status": "rejected", "energy_drift": math.nan,
+                   "momentum": math.nan, "min_separation_deficit": math.nan, "nan_count": 0,
+                   "events_per_collision": math.nan, "metrics": "",
+                   "verdict": "REJECTED up front", "notes": str(exc),
+                   "seconds": time.perf_counter() - t0}
         row["id"] = case.name
         rows.append(row)
         print(f"[{time.perf_counter() - t0:6.1f} s] {row['verdict']:<28s} {row['case']}", file=log,

@@ -23,7 +23,10 @@ SCRIPT = textwrap.dedent("""
     import numpy as np
     import jaxdem as jd
     from jaxdem import engine, sharding
-    from jaxdem.ensemble import _batched, initial_ensemble
+    from jaxdem.ensemble import initial_ensemble
+
+    def _batched(fn):  # the untuned jit(vmap(chunk)), to compare bitwise with tuned=False
+        return jax.jit(jax.vmap(fn, in_axes=(0, None, None)))
 
     assert len(jax.devices()) == 2, jax.devices()
     mesh = sharding.replica_mesh()
