@@ -930,7 +930,3 @@ def _chunk_nr(tol_sq, slices, state: EngineState, n_collisions, max_events):
         thermal=thermal_tally)
     return out, tally
 
-
-def as_numpy(tree):
-    """Device pytree -> NumPy pytree (host copies)."""
-    return jax.tree_util.tree_map(np.asarray, tree)
