@@ -38,13 +38,16 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["DiffusionState", "DiffusionTally", "initial_state", "empty_tally",
-           "record_sample", "analyse", "fit_line"]
+           "record_sample", "record_sample_batched", "analyse", "fit_line"]
 
 
 class DiffusionState(NamedTuple):
     image: jax.Array            # (N, 2) int32 periodic images crossed (unwrapped = pos + L image)
-    origin_position: jax.Array  # (O, N, 2) unwrapped positions at the stored origins
-    origin_velocity: jax.Array  # (O, N, 2)
+    # Origins are stored component-major, (O, 2, N): the correlator's sums run
+    # over disks, the minor axis, so they vectorize (the (O, N, 2) layout was 3x
+    # slower per sample under vmap; see record_sample).
+    origin_position: jax.Array  # (O, 2, N) unwrapped positions at the stored origins
+    origin_velocity: jax.Array  # (O, 2, N)
     origin_sample: jax.Array    # (O,) int32 sample index of each origin, -1 = empty
     sample: jax.Array           # () int32 samples taken since the measurement started
     interval: jax.Array         # () sample interval in the simulation's time unit
@@ -59,8 +62,8 @@ class DiffusionTally(NamedTuple):
 def initial_state(n_disks, lags, origins, interval, dtype):
     return DiffusionState(
         image=jnp.zeros((n_disks, 2), jnp.int32),
-        origin_position=jnp.zeros((origins, n_disks, 2), dtype),
-        origin_velocity=jnp.zeros((origins, n_disks, 2), dtype),
+        origin_position=jnp.zeros((origins, 2, n_disks), dtype),
+        origin_velocity=jnp.zeros((origins, 2, n_disks), dtype),
         origin_sample=jnp.full((origins,), -1, jnp.int32),
         sample=jnp.zeros((), jnp.int32),
         interval=jnp.asarray(interval, dtype),
@@ -79,24 +82,38 @@ def empty_tally(lags, dtype):
 
 
 def record_sample(state: DiffusionState, tally: DiffusionTally, unwrapped, velocity):
-    """Take one sample: maybe store it as an origin, then correlate with every live origin."""
+    """Take one sample: maybe store it as an origin, then correlate with every live origin.
+
+    ``unwrapped`` and ``velocity`` are (N, 2).  Cost per sample: O x N for the
+    sums, which read the whole origin buffer (O x 2 x N x 2 numbers): for an
+    ensemble that buffer, not the dynamics, sets the price of a diffusion
+    scene (``scripts/bench_scenes.py``), so only the new origin's slot is
+    written (an in-place update; selecting over the whole buffer every sample
+    tripled its memory traffic).
+    """
     lags = tally.pairs.shape[0]
     origins = state.origin_sample.shape[0]
     stride = -(-lags // origins)  # ceil: an origin lives `lags` samples before its slot is reused
     s = state.sample
     slot = (s // stride) % origins
     new_origin = (s % stride) == 0
-    is_slot = (jnp.arange(origins) == slot) & new_origin
-    origin_position = jnp.where(is_slot[:, None, None], unwrapped[None], state.origin_position)
-    origin_velocity = jnp.where(is_slot[:, None, None], velocity[None], state.origin_velocity)
-    origin_sample = jnp.where(is_slot, s, state.origin_sample)
+    u, v = unwrapped.T, velocity.T                            # (2, N)
+
+    def store(buffer, value):
+        current = jax.lax.dynamic_index_in_dim(buffer, slot, 0, keepdims=False)
+        return jax.lax.dynamic_update_index_in_dim(
+            buffer, jnp.where(new_origin, value, current), slot, 0)
+
+    origin_position = store(state.origin_position, u)
+    origin_velocity = store(state.origin_velocity, v)
+    origin_sample = jnp.where((jnp.arange(origins) == slot) & new_origin, s, state.origin_sample)
 
     lag = s - origin_sample
     live = (origin_sample >= 0) & (lag < lags)
-    d = unwrapped[None] - origin_position                    # (O, N, 2)
-    msd = jnp.stack([jnp.sum(d[..., 0] ** 2, -1), jnp.sum(d[..., 1] ** 2, -1),
-                     jnp.sum(d[..., 0] * d[..., 1], -1)], -1)   # (O, 3)
-    vv = jnp.sum(velocity[None] * origin_velocity, axis=1)   # (O, 2)
+    d = u[None] - origin_position                             # (O, 2, N)
+    msd = jnp.stack([jnp.sum(d[:, 0] ** 2, -1), jnp.sum(d[:, 1] ** 2, -1),
+                     jnp.sum(d[:, 0] * d[:, 1], -1)], -1)     # (O, 3)
+    vv = jnp.sum(v[None] * origin_velocity, axis=-1)          # (O, 2)
     index = jnp.where(live, lag, 0)
     weight = live.astype(msd.dtype)[:, None]
     tally = DiffusionTally(
@@ -106,6 +123,91 @@ def record_sample(state: DiffusionState, tally: DiffusionTally, unwrapped, veloc
     )
     state = state._replace(origin_position=origin_position, origin_velocity=origin_velocity,
                            origin_sample=origin_sample, sample=s + 1)
+    return state, tally
+
+# Scatter of (C, M, R) updates at (index, replica) pairs (M, R, 2) into (C, G, R).
+_SCATTER_LAGS = jax.lax.ScatterDimensionNumbers(
+    update_window_dims=(0,), inserted_window_dims=(1, 2), scatter_dims_to_operand_dims=(1, 2))
+# Scatter of (R, 2, N) updates at (slot, replica) pairs (R, 2) into (O, 2, N, R).
+_SCATTER_SLOT = jax.lax.ScatterDimensionNumbers(
+    update_window_dims=(1, 2), inserted_window_dims=(0, 3), scatter_dims_to_operand_dims=(0, 3))
+
+
+def record_sample_batched(state: DiffusionState, tally: DiffusionTally, unwrapped, velocity, ok):
+    """:func:`record_sample` for R replicas at once, in the engine's batched layout.
+
+    Layout (replicas minor): ``state.origin_position`` / ``origin_velocity``
+    (O, 2, N, R), ``origin_sample`` (O, R), ``sample`` (R,); ``tally.msd``
+    (3, G, R), ``vacf`` (2, G, R), ``pairs`` (1, G, R); ``unwrapped`` and
+    ``velocity`` (2, N, R); ``ok`` (R,) which replicas take the sample (the
+    others keep state and tally unchanged, as ``record_sample`` results are
+    discarded for a flagged replica).  Same sums per replica as
+    :func:`record_sample`; the sums over disks run along axis 2 with replicas
+    as the vector lanes.
+    """
+    lags = tally.pairs.shape[1]
+    origins, _, _, replicas = state.origin_position.shape
+    stride = -(-lags // origins)
+    s = state.sample
+    slot = (s // stride) % origins
+    new_origin = ((s % stride) == 0) & ok
+    cols = jnp.arange(replicas, dtype=jnp.int32)
+    # Only the new origins' slots are written (the others are dropped out of bounds).
+    at = jnp.stack([jnp.where(new_origin, slot, origins), cols], axis=-1)          # (R, 2)
+    drop = jax.lax.GatherScatterMode.FILL_OR_DROP
+    origin_position = jax.lax.scatter(state.origin_position, at,
+                                      jnp.transpose(unwrapped, (2, 0, 1)), _SCATTER_SLOT,
+                                      mode=drop)
+    origin_velocity = jax.lax.scatter(state.origin_velocity, at,
+                                      jnp.transpose(velocity, (2, 0, 1)), _SCATTER_SLOT,
+                                      mode=drop)
+    is_slot = (jnp.arange(origins)[:, None] == slot[None]) & new_origin[None]
+    origin_sample = jnp.where(is_slot, s[None], state.origin_sample)               # (O, R)
+
+    lag = s[None] - origin_sample
+    live = (origin_sample >= 0) & (lag < lags) & ok[None]
+    d = unwrapped[None] - origin_position                                         # (O, 2, N, R)
+    msd = jnp.stack([jnp.sum(d[:, 0] ** 2, 1), jnp.sum(d[:, 1] ** 2, 1),
+                     jnp.sum(d[:, 0] * d[:, 1], 1)])                              # (3, O, R)
+    vv = jnp.sum(velocity[None] * origin_velocity, axis=2)                        # (O, 2, R)
+    index = jnp.stack([jnp.where(live, lag, 0), jnp.broadcast_to(cols, lag.shape)], -1)
+    weight = live.astype(msd.dtype)[None]
+    tally = DiffusionTally(
+        msd=jax.lax.scatter_add(tally.msd, index, msd * weight, _SCATTER_LAGS),
+        vacf=jax.lax.scatter_add(tally.vacf, index, jnp.transpose(vv, (1, 0, 2)) * weight,
+                                 _SCATTER_LAGS),
+        pairs=jax.lax.scatter_add(tally.pairs, index, live.astype(jnp.int32)[None],
+                                  _SCATTER_LAGS),
+    )
+    state = state._replace(origin_position=origin_position, origin_velocity=origin_velocity,
+                           origin_sample=origin_sample, sample=s + ok.astype(s.dtype))
+    return state, tally
+
+
+def to_batched_layout(state: DiffusionState, tally: DiffusionTally):
+    """(R, ...) pytrees as ``vmap`` batches them -> the layout of
+    :func:`record_sample_batched` (``image`` becomes (2, N, R))."""
+    state = state._replace(
+        image=jnp.transpose(state.image, (2, 1, 0)),
+        origin_position=jnp.transpose(state.origin_position, (1, 2, 3, 0)),
+        origin_velocity=jnp.transpose(state.origin_velocity, (1, 2, 3, 0)),
+        origin_sample=state.origin_sample.T)
+    tally = DiffusionTally(msd=jnp.transpose(tally.msd, (2, 1, 0)),
+                           vacf=jnp.transpose(tally.vacf, (2, 1, 0)),
+                           pairs=tally.pairs.T[None])
+    return state, tally
+
+
+def from_batched_layout(state: DiffusionState, tally: DiffusionTally):
+    """Inverse of :func:`to_batched_layout`."""
+    state = state._replace(
+        image=jnp.transpose(state.image, (2, 1, 0)),
+        origin_position=jnp.transpose(state.origin_position, (3, 0, 1, 2)),
+        origin_velocity=jnp.transpose(state.origin_velocity, (3, 0, 1, 2)),
+        origin_sample=state.origin_sample.T)
+    tally = DiffusionTally(msd=jnp.transpose(tally.msd, (2, 1, 0)),
+                           vacf=jnp.transpose(tally.vacf, (2, 1, 0)),
+                           pairs=tally.pairs[0].T)
     return state, tally
 
 

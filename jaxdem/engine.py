@@ -13,9 +13,12 @@ Contract
   ``vmap`` the chunk of a dynamics-only scene dispatches (``custom_vmap``) to
   :func:`run_chunk_batched`, the same algorithm written on particle-major,
   replica-minor arrays; it performs the same events in the same order (tested
-  collision by collision in ``tests/test_fast_paths.py``); thermal channels
-  ride along.  Scenes with diffusion or speed bins are batched by plain ``vmap``
-  of the single-replica loop.
+  collision by collision in ``tests/test_fast_paths.py``); thermal channels,
+  speed bins and the periodic images of diffusion scenes ride along.
+  ``run_sampled(scene)`` (diffusion scenes: advance by sample intervals of
+  simulated time, correlate at each sample) dispatches the same way; in the
+  batched loop a replica idles once its next event lies past its sample time
+  until the whole tile has got there, then all take the sample together.
 * Exactness: collisions happen in time order and none is missed on any box with
   L > 2 d (the scene enforces it), including dilute boxes where flights exceed
   L/2 (periodic images are handled by *horizon* events, see below).
@@ -135,7 +138,6 @@ __all__ = [
     "run_sampled",
     "pair_prediction",
     "SpeedBins",
-    "supports_batched_fast_path",
     "compiler_options",
 ]
 
@@ -558,12 +560,6 @@ def compiler_options() -> dict:
     return {"xla_cpu_prefer_vector_width": 512} if jax.default_backend() == "cpu" else {}
 
 
-def supports_batched_fast_path(state: EngineState) -> bool:
-    """Whether ``run_chunk_batched`` runs the (N, R) loop for this (batched) state:
-    dynamics with or without thermal channels; not diffusion or speed bins."""
-    return state.diffusion is None and state.speed_bin_width is None
-
-
 _INT32_MAX = np.iinfo(np.int32).max
 
 
@@ -632,38 +628,47 @@ def _functions_for(tolerance: float, slices: bool, speed_bins: int, lags: int):
         state, tally = jax.lax.fori_loop(0, n_samples, one_sample, (state, tally))
         return close(state, tally)
 
-    tol_sq = (1.0 - tolerance) ** 2
+    cfg = ((1.0 - tolerance) ** 2, slices, speed_bins, lags)
 
     def chunk_batched(state: EngineState, n_collisions, max_events):
-        if not supports_batched_fast_path(state):
-            return jax.vmap(chunk, in_axes=(0, 0, 0))(
-                state, *_per_replica(state, n_collisions, max_events))
-        return _chunk_tiles(tol_sq, slices, state, n_collisions, max_events)
+        return _chunk_tiles(cfg, state, n_collisions, max_events)
+
+    def broadcast(state, state_batched, axis_size):
+        return jax.tree_util.tree_map(
+            lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)),
+            state, state_batched)
 
     vmappable = jax.custom_batching.custom_vmap(chunk)
 
     @vmappable.def_vmap
     def _chunk_vmap_rule(axis_size, in_batched, state, n_collisions, max_events):
-        state_batched, n_batched, m_batched = in_batched
-        if not supports_batched_fast_path(state):
-            axes = jax.tree_util.tree_map(lambda b: 0 if b else None, state_batched)
-            out = jax.vmap(chunk, in_axes=(axes, 0 if n_batched else None,
-                                           0 if m_batched else None))(
-                state, n_collisions, max_events)
-        else:
-            state = jax.tree_util.tree_map(
-                lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)),
-                state, state_batched)
-            out = _chunk_tiles(tol_sq, slices, state, n_collisions, max_events)
+        out = _chunk_tiles(cfg, broadcast(state, in_batched[0], axis_size), n_collisions,
+                           max_events)
         return out, jax.tree_util.tree_map(lambda _: True, out)
 
-    return vmappable, sampled, chunk_batched, chunk
+    sampled_vmappable = jax.custom_batching.custom_vmap(sampled)
+
+    @sampled_vmappable.def_vmap
+    def _sampled_vmap_rule(axis_size, in_batched, state, n_samples, max_events_per_sample):
+        if in_batched[1]:
+            raise ValueError("the number of samples must be the same for every replica")
+        out = _chunk_tiles(cfg, broadcast(state, in_batched[0], axis_size), _INT32_MAX,
+                           max_events_per_sample, n_samples)
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    return vmappable, sampled_vmappable, chunk_batched, chunk, sampled
 
 
 def _plain_chunk(scene: Scene):
     """The single-replica chunk without the ``custom_vmap`` dispatch: ``jax.vmap``
     of it is the reference the batched path is tested against."""
     return _functions_for(*_static_key(scene))[3]
+
+
+def _plain_sampled(scene: Scene):
+    """The single-replica sampled chunk without the ``custom_vmap`` dispatch
+    (the reference for the batched sampled loop)."""
+    return _functions_for(*_static_key(scene))[4]
 
 
 # ---------------------------------------------------------------------------
@@ -685,6 +690,7 @@ _CLOCK, _ELAPSED, _FLIGHT_LENGTH, _VIRIAL, _MIN_SQ = range(5)
 _STATUS, _COLLISIONS, _EVENTS, _FLIGHTS, _PAIR_I, _PAIR_J = range(6)
 
 _PROMISE = jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS
+_DROP = jax.lax.GatherScatterMode.FILL_OR_DROP
 # scatter of (C, 2, R) updates at (disk, replica) index pairs of shape (2, R, 2)
 _SCATTER_FIELDS = jax.lax.ScatterDimensionNumbers(
     update_window_dims=(0,), inserted_window_dims=(1, 2), scatter_dims_to_operand_dims=(1, 2))
@@ -707,14 +713,16 @@ def _tile_shape(replicas: int, n_disks: int):
     return tiles, -(-replicas // tiles)
 
 
-def _chunk_tiles(tol_sq, slices, state: EngineState, n_collisions, max_events):
+def _chunk_tiles(cfg, state: EngineState, n_collisions, max_events, n_samples=None):
     """The batched chunk: split R replicas into tiles (padded with PADDING
-    replicas that never move), run the tiles one after the other."""
+    replicas that never move), run the tiles one after the other.  ``cfg`` is
+    ``(tol_sq, slices, speed_bins, lags)``; with ``n_samples`` it is the sampled
+    chunk (``max_events`` then counts per sample interval)."""
     n_collisions, max_events = _per_replica(state, n_collisions, max_events)
     replicas, n_disks = state.event_time.shape
     tiles, size = _tile_shape(replicas, n_disks)
     if tiles == 1:
-        return _chunk_nr(tol_sq, slices, state, n_collisions, max_events)
+        return _chunk_nr(cfg, state, n_collisions, max_events, n_samples)
     pad = tiles * size - replicas
     args = (state, n_collisions, max_events)
     if pad:
@@ -723,7 +731,7 @@ def _chunk_tiles(tol_sq, slices, state: EngineState, n_collisions, max_events):
         state = state._replace(status=state.status.at[replicas:].set(Status.PADDING))
         args = (state, n_collisions, max_events)
     args = jax.tree_util.tree_map(lambda x: x.reshape((tiles, size) + x.shape[1:]), args)
-    out = jax.lax.map(lambda a: _chunk_nr(tol_sq, slices, *a), args)
+    out = jax.lax.map(lambda a: _chunk_nr(cfg, *a, n_samples), args)
     return jax.tree_util.tree_map(lambda x: x.reshape((tiles * size,) + x.shape[2:])[:replicas],
                                   out)
 
@@ -749,8 +757,19 @@ def _argmin_rows(a, axis):
     return jnp.squeeze(m, axis), index.astype(jnp.int32)
 
 
-def _chunk_nr(tol_sq, slices, state: EngineState, n_collisions, max_events):
-    """The batched chunk of one tile; see the module docstring for the layout."""
+def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None):
+    """The batched chunk of one tile; see the module docstring for the layout.
+
+    Without ``n_samples``: events until each replica has ``n_collisions``
+    collisions (or ``max_events`` events).  With it (diffusion scenes): that
+    many sample intervals of each replica's own simulated time; inside one
+    interval a replica takes the events that precede its sample time (at most
+    ``max_events`` of them) and then idles until every replica of the tile has
+    reached its sample time, when all are advanced to it exactly and the
+    correlator (:func:`jaxdem.diffusion.record_sample_batched`) takes the sample.
+    """
+    tol_sq, slices, n_bins, lags = cfg
+    sampled = n_samples is not None
     replicas, n = state.event_time.shape
     dtype = state.position.dtype
     L = state.box_length.astype(dtype)
@@ -777,14 +796,33 @@ def _chunk_nr(tol_sq, slices, state: EngineState, n_collisions, max_events):
         thermal = (jnp.transpose(th.deviation, (2, 1, 0)), -th.age.T[None],
                    ThermalTally(flux=channels, slices=channels if slices else None))
 
-    def active_of(TI):
+    # Optional parts of the loop carry (only what the scene has is traced):
+    # periodic images (2, N, R) for unwrapped positions, speed-bin sums (1, B, R)
+    # int and (2, B, R) float, and in sampled chunks the per-replica event limit
+    # and sample time (relative to the clock reset) of the current interval.
+    extra = {"limit": max_events}
+    dstate = dtally = None
+    if state.diffusion is not None:
+        dstate, dtally = _diffusion.to_batched_layout(
+            state.diffusion, jax.vmap(lambda _: _diffusion.empty_tally(lags, dtype))(zero))
+        extra["image"] = dstate.image
+    if n_bins:
+        width = state.speed_bin_width.astype(dtype)[None]                 # (1, R)
+        extra["bins_i"] = jnp.zeros((1, n_bins, replicas), jnp.int32)
+        extra["bins_f"] = jnp.zeros((2, n_bins, replicas), dtype)
+    if sampled:
+        extra["deadline"] = jnp.zeros((replicas,), dtype)
+
+    def active_of(TI, extra):
         return ((TI[_STATUS] == Status.OK) & (TI[_COLLISIONS] < n_collisions)
-                & (TI[_EVENTS] < max_events))
+                & (TI[_EVENTS] < extra["limit"]))
 
     def event(_, carry):
-        F, ET, I, TF, TI, thermal = carry
-        active = active_of(TI)
+        F, ET, I, TF, TI, thermal, extra = carry
         t, k = _argmin_rows(ET, 0)
+        active = active_of(TI, extra)
+        if sampled:
+            active = active & (t <= extra["deadline"])
         gk = _gather(I, _indices(k[None]))[:, 0]                 # (3, R) at k
         p, stamp = gk[_PARTNER], gk[_STAMP]
         ids = jnp.stack([k, p])                                   # (2, R)
@@ -839,6 +877,18 @@ def _chunk_nr(tol_sq, slices, state: EngineState, n_collisions, max_events):
         speed = jnp.sqrt(old[_VX] ** 2 + old[_VY] ** 2)
         lengths = jnp.where(closed, speed * age, 0.0)
         F = jax.lax.scatter(F, at, new, _SCATTER_FIELDS, mode=_PROMISE)
+        if n_bins:
+            # Fig. 6: flight time l/C against the speed C, as in the single-replica loop
+            # (NaN speeds, in replicas flagged at this event, land in the last bin).
+            scaled = speed / width
+            index = jnp.maximum(jnp.where(scaled < n_bins, jnp.floor(scaled), n_bins - 1), 0)
+            bat = _indices(index.astype(jnp.int32))
+            safe_age = jnp.where(closed, age, 0.0)
+            extra = dict(extra, bins_i=jax.lax.scatter_add(
+                extra["bins_i"], bat, closed.astype(jnp.int32)[None], _SCATTER_FIELDS,
+                mode=_DROP), bins_f=jax.lax.scatter_add(
+                extra["bins_f"], bat, jnp.stack([safe_age, safe_age * speed]), _SCATTER_FIELDS,
+                mode=_DROP))
 
         # The two rows (2, N, R) against the updated arrays (k's row holds (k, p)).
         row_dvx = F[_VX][None] - new[_VX][:, None]
@@ -889,26 +939,71 @@ def _chunk_nr(tol_sq, slices, state: EngineState, n_collisions, max_events):
             TI[_FLIGHTS] + closed[0].astype(jnp.int32) + closed[1].astype(jnp.int32),
             jnp.where(valid, jnp.minimum(k, p), TI[_PAIR_I]),
             jnp.where(valid, jnp.maximum(k, p), TI[_PAIR_J])])
-        return F, ET, I, TF, TI, thermal
+        return F, ET, I, TF, TI, thermal, extra
 
     def rebase(carry):
         """Clock reset: every position advanced to the clock and wrapped."""
-        F, ET, I, TF, TI, thermal = carry
+        F, ET, I, TF, TI, thermal, extra = carry
         clock = TF[_CLOCK][None]
-        F = jnp.stack([wrap(F[_X] + F[_VX] * clock), wrap(F[_Y] + F[_VY] * clock),
-                       F[_VX], F[_VY], F[_FLIGHT_START] - clock])
+        x, y = F[_X] + F[_VX] * clock, F[_Y] + F[_VY] * clock
+        if "image" in extra:
+            # the images crossed, for unwrapped positions (x + L image is continuous)
+            sx, sy = jnp.floor(x * inv_L), jnp.floor(y * inv_L)
+            x, y = x - L * sx, y - L * sy
+            extra = dict(extra, image=extra["image"] + jnp.stack([sx, sy]).astype(jnp.int32))
+        else:
+            x, y = wrap(x), wrap(y)
+        F = jnp.stack([x, y, F[_VX], F[_VY], F[_FLIGHT_START] - clock])
         if thermal:
             thermal = (thermal[0], thermal[1] - clock[None], thermal[2])
-        return F, ET - clock, I, TF.at[_CLOCK].set(0.0), TI, thermal
+        if sampled:
+            extra = dict(extra, deadline=extra["deadline"] - clock[0])
+        return F, ET - clock, I, TF.at[_CLOCK].set(0.0), TI, thermal, extra
 
     def body(carry):
         return rebase(jax.lax.fori_loop(0, _REBASE_EVERY, event, carry))
 
-    carry = jax.lax.while_loop(lambda c: jnp.any(active_of(c[4])), body,
-                               (F, ET, I, TF, TI, thermal))
-    F, ET, I, TF, TI, thermal = carry
-    status = jnp.where((TI[_STATUS] == Status.OK) & (TI[_COLLISIONS] < n_collisions),
-                       Status.EVENT_BUDGET, TI[_STATUS]).astype(jnp.int32)
+    def pending(carry):
+        active = active_of(carry[4], carry[6])
+        if sampled:
+            active = active & (jnp.min(carry[1], axis=0) <= carry[6]["deadline"])
+        return jnp.any(active)
+
+    carry = (F, ET, I, TF, TI, thermal, extra)
+    if not sampled:
+        carry = jax.lax.while_loop(pending, body, carry)
+    else:
+        def one_sample(_, c):
+            carry, dstate, dtally = c
+            F, ET, I, TF, TI, thermal, extra = carry
+            extra = dict(extra, limit=TI[_EVENTS] + max_events, deadline=dstate.interval)
+            carry = jax.lax.while_loop(pending, body, (F, ET, I, TF, TI, thermal, extra))
+            F, ET, I, TF, TI, thermal, extra = carry
+            # Every replica of the tile is past its events before its sample time
+            # (or flagged, or out of events: EVENT_BUDGET); advance the good ones to it.
+            status = TI[_STATUS]
+            ok = status == Status.OK
+            reached = jnp.min(ET, axis=0) > extra["deadline"]
+            status = jnp.where(ok & ~reached, Status.EVENT_BUDGET, status)
+            ok = ok & reached
+            clock_old = TF[_CLOCK]
+            TF = TF.at[_CLOCK].set(jnp.where(ok, extra["deadline"], clock_old))
+            TF = TF.at[_ELAPSED].add(jnp.where(ok, extra["deadline"] - clock_old, 0.0))
+            carry = rebase((F, ET, I, TF, TI.at[_STATUS].set(status), thermal, extra))
+            F, image = carry[0], carry[6]["image"]
+            unwrapped = jnp.stack([F[_X] + L * image[0], F[_Y] + L * image[1]])
+            dstate, dtally = _diffusion.record_sample_batched(
+                dstate, dtally, unwrapped, jnp.stack([F[_VX], F[_VY]]), ok)
+            return carry, dstate, dtally
+
+        carry, dstate, dtally = jax.lax.fori_loop(0, n_samples, one_sample,
+                                                  (carry, dstate, dtally))
+    F, ET, I, TF, TI, thermal, extra = carry
+    status = TI[_STATUS]
+    if not sampled:
+        status = jnp.where((status == Status.OK) & (TI[_COLLISIONS] < n_collisions),
+                           Status.EVENT_BUDGET, status)
+    status = status.astype(jnp.int32)
     thermal_state = thermal_tally = None
     if thermal:
         # End of chunk: close every disk's thermal flight (the clock is 0 here).
@@ -917,7 +1012,15 @@ def _chunk_nr(tol_sq, slices, state: EngineState, n_collisions, max_events):
             consts, ttally, jnp.transpose(TD, (1, 2, 0)), -TS[0], F[_VY], F[_Y], gamma)
         thermal_state = th._replace(deviation=jnp.transpose(phi, (1, 0, 2)),
                                     age=jnp.zeros_like(th.age))
+    diffusion_state = diffusion_tally = speed_bins = None
+    if dstate is not None:
+        diffusion_state, diffusion_tally = _diffusion.from_batched_layout(
+            dstate._replace(image=extra["image"]), dtally)
+    if n_bins:
+        speed_bins = SpeedBins(flights=extra["bins_i"][0].T, time=extra["bins_f"][0].T,
+                               length=extra["bins_f"][1].T)
     out = state._replace(
+        diffusion=diffusion_state,
         position=jnp.stack([F[_X].T, F[_Y].T], axis=-1),
         velocity=jnp.stack([F[_VX].T, F[_VY].T], axis=-1),
         event_time=ET.T, event_partner=I[_PARTNER].T, event_stamp=I[_STAMP].T,
@@ -927,6 +1030,6 @@ def _chunk_nr(tol_sq, slices, state: EngineState, n_collisions, max_events):
         elapsed=TF[_ELAPSED], collisions=TI[_COLLISIONS], events=TI[_EVENTS],
         flight_length=TF[_FLIGHT_LENGTH], flights=TI[_FLIGHTS], virial=TF[_VIRIAL],
         min_separation_sq=TF[_MIN_SQ], last_pair=jnp.stack([TI[_PAIR_I], TI[_PAIR_J]], axis=-1),
-        thermal=thermal_tally)
+        thermal=thermal_tally, diffusion=diffusion_tally, speed_bins=speed_bins)
     return out, tally
 

@@ -69,6 +69,10 @@ class Scene:
         t_c/8 with t_c the kinetic-theory collision interval (eq. 9).
       diffusion_lags: number of lags G of the MSD/VACF grid (max lag (G-1) x interval).
       diffusion_origins: time origins kept at once (a new one every ceil(G/O) samples).
+        The correlator's cost is O x N per sample; the default 20 (an origin every
+        ~2 t_c) halves the cost of 40 at the same MSD error and +4 % Green-Kubo
+        error (``scripts/diffusion_origins.py``: below ~16 the Green-Kubo error
+        grows, the MSD error does not change from 80 down to 5).
       fit_window: (t_min, t_max) of the MSD line in units of t_c; None: (G-1) x
         interval x (1/4, 1), skipping the ballistic start.
       speed_bins: B > 0 bins of C/C_bar in [0, 3) for the time between
@@ -85,7 +89,7 @@ class Scene:
     diffusion: bool = False
     sample_interval: float | None = None
     diffusion_lags: int = 321
-    diffusion_origins: int = 40
+    diffusion_origins: int = 20
     fit_window: tuple | None = None
     speed_bins: int = 0
 

@@ -107,8 +107,8 @@ def test_same_collision_sequence_over_whole_chunks_and_tiles():
 
 
 def test_vmap_dispatches_to_the_batched_path():
-    """vmap of run_chunk is the batched (5, N, R) loop for dynamics and thermal scenes,
-    and the plain vmap of the single-replica loop for diffusion and speed bins."""
+    """vmap of run_chunk is the batched (5, N, R) loop for every scene: dynamics,
+    thermal channels, diffusion (images carried) and speed bins."""
     def field_shapes(scene):
         state, _ = initial_ensemble(scene, 3, seed=0)
         jaxpr = jax.make_jaxpr(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
@@ -117,8 +117,15 @@ def test_vmap_dispatches_to_the_batched_path():
                                           for v in eqn.outvars if hasattr(v.aval, "shape")}
     assert field_shapes(jd.Scene(13, 0.2))
     assert field_shapes(jd.Scene(13, 0.2, bifo=(1.0,)))
-    assert not field_shapes(jd.Scene(13, 0.2, diffusion=True, diffusion_lags=7))
-    assert not field_shapes(jd.Scene(13, 0.2, speed_bins=4))
+    assert field_shapes(jd.Scene(13, 0.2, diffusion=True, diffusion_lags=7))
+    assert field_shapes(jd.Scene(13, 0.2, speed_bins=4))
+    scene = jd.Scene(13, 0.2, diffusion=True, diffusion_lags=7, diffusion_origins=3)
+    state, _ = initial_ensemble(scene, 3, seed=0)
+    jaxpr = jax.make_jaxpr(jax.vmap(engine.run_sampled(scene), in_axes=(0, None, None)))(
+        state, 2, 100)
+    shapes = {tuple(v.aval.shape) for eqn in _eqns(jaxpr.jaxpr) for v in eqn.outvars
+              if hasattr(v.aval, "shape")}
+    assert (5, 13, 3) in shapes and (3, 2, 13, 3) in shapes    # F and the origin buffer
 
 
 def _eqns(jaxpr):
@@ -224,3 +231,87 @@ def test_batched_path_matches_numpy_oracle(n, nu):
             np.testing.assert_allclose(np.asarray(after.velocity[r]), ref["vel"], atol=1e-9)
         assert np.all(np.asarray(after.status) == Status.OK)
         state = after
+
+
+SAMPLED_SCENES = [
+    jd.Scene(24, 0.3, diffusion=True, diffusion_lags=17, diffusion_origins=4),
+    jd.Scene(24, 0.3, diffusion=True, diffusion_lags=17, diffusion_origins=4, speed_bins=5,
+             bifo=(1.0,), slices=2),
+    jd.Scene(50, 0.015, diffusion=True, diffusion_lags=9, diffusion_origins=3),   # dilute
+    jd.Scene(3, 0.05, diffusion=True, diffusion_lags=9, diffusion_origins=9),     # images
+    jd.Scene(64, 0.4, diffusion=True, diffusion_lags=17, diffusion_origins=4, dtype="float32"),
+]
+
+
+def _compare_trees(a, b, tol, what):
+    """Every leaf of two (state, tally) outputs: integers equal, floats to ``tol``
+    relative to the leaf's largest magnitude (positions through the box)."""
+    for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(a)[0],
+                            jax.tree_util.tree_leaves(b)):
+        name = what + jax.tree_util.keystr(path)
+        x, y = np.asarray(x), np.asarray(y)
+        if x.dtype.kind in "iub":
+            np.testing.assert_array_equal(x, y, err_msg=name)
+            continue
+        x, y = x.astype(np.float64), y.astype(np.float64)
+        finite = np.isfinite(x)
+        np.testing.assert_array_equal(finite, np.isfinite(y), err_msg=name)
+        scale = max(1.0, float(np.max(np.abs(x[finite]), initial=0.0)))
+        diff = np.abs(x[finite] - y[finite])
+        if ".position" in name:
+            diff = np.minimum(diff, np.abs(diff - np.asarray(a[0].box_length).max()))
+        assert float(np.max(diff, initial=0.0)) <= tol * scale, name
+
+
+@pytest.mark.parametrize("scene", SAMPLED_SCENES, ids=[
+    f"N{s.n_disks}-nu{s.solid_fraction}-{s.dtype}" + ("-bins-thermal" if s.speed_bins else "")
+    for s in SAMPLED_SCENES])
+def test_sampled_batched_path_matches_vmapped_reference(scene):
+    """The batched sampled loop (samples at each replica's own times, correlator
+    in the (O, 2, N, R) layout, images, speed bins, thermal channels) against
+    ``vmap`` of the single-replica sampled loop: same events, same sample sums,
+    sample by sample from the reference's state (chaos amplifies round-off)."""
+    tol = 1e-9 if scene.dtype == "float64" else 3e-4
+    state, _ = initial_ensemble(scene, 5, seed=4)
+    ref = jax.jit(jax.vmap(engine._plain_sampled(scene), in_axes=(0, None, None)))
+    fast = jax.jit(jax.vmap(engine.run_sampled(scene), in_axes=(0, None, None)))
+    for step in range(6):
+        a, b = ref(state, 3, 10_000), fast(state, 3, 10_000)
+        _compare_trees(a, b, tol, f"step {step}: ")
+        state = a[0]
+    assert np.all(np.asarray(state.status) == Status.OK)
+    assert int(np.asarray(state.diffusion.sample).min()) == 18
+
+
+def test_speed_bins_batched_path_matches_vmapped_reference():
+    scene = jd.Scene(24, 0.3, speed_bins=6)
+    state, _ = initial_ensemble(scene, 5, seed=2)
+    ref, fast = _paths(scene)
+    for step in range(4):
+        a, b = ref(state, 10, 10_000), fast(state, 10, 10_000)
+        _compare_trees(a, b, 1e-9, f"step {step}: ")
+        state = a[0]
+    assert int(np.asarray(a[1].speed_bins.flights).sum()) > 0
+
+
+def test_sampled_batched_statuses_and_budget():
+    """A replica flagged inside a sample interval keeps its correlator untouched;
+    a per-sample event budget too small flags EVENT_BUDGET and stops sampling."""
+    scene = jd.Scene(16, 0.2, diffusion=True, diffusion_lags=5, diffusion_origins=5)
+    state, _ = initial_ensemble(scene, 3, seed=0)
+    pos = np.asarray(state.position).copy()
+    pos[1, 1] = pos[1, 0] + np.array([0.5, 0.0])          # replica 1 overlaps
+    bad = jax.vmap(engine._predict_all)(jnp.asarray(pos), state.velocity, state.box_length)
+    bad = bad._replace(diffusion=state.diffusion, speed_bin_width=None)
+    fast = jax.jit(jax.vmap(engine.run_sampled(scene), in_axes=(0, None, None)))
+    out, tally = fast(bad, 4, 10_000)
+    assert list(np.asarray(out.status)) == [Status.OK, Status.OVERLAP, Status.OK]
+    assert list(np.asarray(out.diffusion.sample)) == [4, 0, 4]
+    assert int(np.asarray(tally.diffusion.pairs)[1].sum()) == 0
+    ref = jax.jit(jax.vmap(engine._plain_sampled(scene), in_axes=(0, None, None)))
+    out, tally = fast(state, 4, 1)                 # one event per sample interval
+    status = np.asarray(out.status)
+    assert np.any(status == Status.EVENT_BUDGET)
+    samples = np.asarray(out.diffusion.sample)
+    assert np.all(samples[status == Status.EVENT_BUDGET] < 4)
+    _compare_trees(ref(state, 4, 1), (out, tally), 1e-9, "budget: ")

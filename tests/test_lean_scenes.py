@@ -166,8 +166,8 @@ def test_diffusion_alone_adds_only_its_buffers():
         assert state.thermal is None and state.speed_bin_width is None
         assert tally.thermal is None and tally.speed_bins is None
         d = state.diffusion
-        assert d.image.shape == (N, 2) and d.origin_position.shape == (O, N, 2)
-        assert d.origin_velocity.shape == (O, N, 2) and d.origin_sample.shape == (O,)
+        assert d.image.shape == (N, 2) and d.origin_position.shape == (O, 2, N)
+        assert d.origin_velocity.shape == (O, 2, N) and d.origin_sample.shape == (O,)
         assert tally.diffusion.msd.shape == (G, 3) and tally.diffusion.vacf.shape == (G, 2)
         assert not set(prims) & (THERMAL_PRIMS | SLICE_PRIMS), sorted(prims)
         assert _optional_dims_present(shapes) <= {"diffusion"}, sorted(shapes)
