@@ -677,6 +677,11 @@ def _plain_sampled(scene: Scene):
 
 #: Events between two clock resets of the batched loop (positions advanced and wrapped).
 _REBASE_EVERY = 16
+#: The same inside a sample interval of a diffusion scene (t_c/8 by default: about
+#: N/16 collisions per replica), where a tile waits for its slowest replica before
+#: the sample: blocks of 4 waste fewer idle events than 16 (N = 64, nu = 0.3,
+#: 64 replicas, one core: 0.78 s against 0.90 s with 4 origins; 2 is no better).
+_SAMPLED_BLOCK = 4
 #: N x R elements per array of one tile of replicas (128 KiB in float64; measured
 #: best or level at N = 64 .. 1024 on a 2 MiB-L2 core).
 _TILE_ELEMENTS = 16384
@@ -960,8 +965,10 @@ def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None)
             extra = dict(extra, deadline=extra["deadline"] - clock[0])
         return F, ET - clock, I, TF.at[_CLOCK].set(0.0), TI, thermal, extra
 
+    block = _SAMPLED_BLOCK if sampled else _REBASE_EVERY
+
     def body(carry):
-        return rebase(jax.lax.fori_loop(0, _REBASE_EVERY, event, carry))
+        return rebase(jax.lax.fori_loop(0, block, event, carry))
 
     def pending(carry):
         active = active_of(carry[4], carry[6])
