@@ -208,7 +208,10 @@ def pair_prediction(delta, dvel, box_length):
     minimum image if that precedes the pair's own horizon ``tau_safe`` (``is_collision``),
     otherwise ``tau_safe``; inf if neither ever happens.  Uses the root
     tau = (|r|^2 - 1) / (-b + sqrt(b^2 - |v|^2 (|r|^2 - 1))), b = r . v < 0, which
-    has no cancellation for grazing pairs; overlapping approaching pairs get 0.
+    has no cancellation for grazing pairs, with the discriminant evaluated as
+    |v|^2 - (r x v)^2 (equal by Lagrange's identity, and free of the |r|^2-sized
+    terms that cancel in the first form for distant pairs); overlapping
+    approaching pairs get 0.
     The engine's rows use the same root with one horizon per row instead
     (:func:`_row_times`, never later than any pair's ``tau_safe``); this
     per-pair form is kept as the exact reference for tests and tools.
@@ -218,7 +221,8 @@ def pair_prediction(delta, dvel, box_length):
     dist_sq = jnp.sum(r * r, axis=-1)
     speed_sq = jnp.sum(dvel * dvel, axis=-1)
     excess = dist_sq - 1.0
-    disc = b * b - speed_sq * excess
+    cross = r[..., 0] * dvel[..., 1] - r[..., 1] * dvel[..., 0]
+    disc = speed_sq - cross * cross               # = b^2 - speed_sq excess, no r^2 terms
     hit = (b < 0) & (disc >= 0)
     root = excess / (-b + jnp.sqrt(jnp.where(hit, disc, 1.0)))
     tau_hit = jnp.where(hit, jnp.maximum(root, 0.0), jnp.inf)
@@ -251,7 +255,11 @@ def _row_times(dx, dy, dvx, dvy, box_length, inv_box, tol_sq):
     dist_sq = rx * rx + ry * ry
     speed_sq = dvx * dvx + dvy * dvy
     excess = dist_sq - 1.0
-    disc = b * b - speed_sq * excess
+    # b^2 - |v|^2 (|r|^2 - 1) = |v|^2 - (r x v)^2 (Lagrange's identity): the right
+    # side has no |r|^2-sized terms to cancel, so a pair predicted from a distance
+    # r keeps an impact parameter good to ~ r eps, not r^2 eps.
+    cross = rx * dvy - ry * dvx
+    disc = speed_sq - cross * cross
     hit = (b < 0) & (disc >= 0)
     q = jnp.sqrt(jnp.where(hit, disc, 1.0)) - b          # contact time = num / q
     num = jnp.where(excess > 0, excess, 0.0)

@@ -25,7 +25,10 @@ MAX_SOLID_FRACTION = 0.75
 DTYPES = ("float64", "float32")
 
 #: Longest typical free flight (min(lambda, L/sqrt 2), in d) accepted in float32.
-FLOAT32_MAX_FLIGHT = 120.0
+#: With the cancellation-free discriminant (jaxdem/engine.py::_row_times) the
+#: contact deficit 1 - r_min was measured 1.2e-4 at 317 d, 3.1e-4 at 1000 d and
+#: 2.0e-3 (the overlap tolerance) at 2000 d; 500 d keeps a margin of ~10.
+FLOAT32_MAX_FLIGHT = 500.0
 
 # Overlap tolerated before a replica is flagged, relative to d.  Contacts are
 # resolved at the predicted time, so round-off leaves pairs a few ulps of the
@@ -117,17 +120,17 @@ class Scene:
                 f"box length L = {self.box_length:.4g} d must exceed 2 d: for n_disks = "
                 f"{self.n_disks} the solid_fraction (nu) must be below {nu_max:.4g}, got {nu}")
         if self.dtype == "float32":
-            # Contact times of a pair d_sep apart carry an error ~ d_sep^2 eps32 (the
-            # root's numerator |r|^2 - 1); measured 1 - r_min ~ (0.6-1.1) x^2 eps32 with
-            # x = min(lambda, L/sqrt 2), past the 2e-3 tolerance at x ~ 280 d
-            # (scripts/stability.py).  Reject before anything runs, with margin.
+            # Positions, and with them contacts, are resolved to ~ L eps32; the
+            # contact deficit grows with the flight length x = min(lambda, L/sqrt 2)
+            # and reaches the 2e-3 overlap tolerance at x ~ 2000 d (measured, see
+            # FLOAT32_MAX_FLIGHT).  Reject before anything runs, with margin.
             from . import theory
 
             reach = min(float(theory.mean_free_path(nu)), self.box_length / math.sqrt(2.0))
             if reach > FLOAT32_MAX_FLIGHT:
                 raise ValueError(
                     f"dtype float32 is unsafe here: free flights of ~{reach:.0f} d exceed "
-                    f"{FLOAT32_MAX_FLIGHT:.0f} d (contact precision ~ flight^2 x 6e-8); use "
+                    f"{FLOAT32_MAX_FLIGHT:.0f} d (contact precision degrades with flight length); use "
                     f"float64, or a denser/smaller scene (solid_fraction (nu) = {nu})")
         if self.overlap_tolerance is not None:
             tol = _finite_number("overlap_tolerance", self.overlap_tolerance)

@@ -567,11 +567,11 @@ def _f32_checks(nu):
             failures.append(f"Z = {z['mean']:.4g} ({ref})")
         lam = _lambda_kt(nu)
         deficit = 1.0 - float(np.min(result.per_replica["min_separation"]))
-        # the cancellation in b^2 - v^2 (|r|^2 - 1) for pairs predicted from a distance r:
-        # resolution of the impact parameter ~ r^2 eps / 2, r ~ min(lambda, L/sqrt 2)
-        scale = min(lam, result.scene.box_length / math.sqrt(2.0)) ** 2 * 2.0**-24
+        # contacts are resolved to ~ x eps32 with x = min(lambda, L/sqrt 2) the flight
+        # length (the discriminant |v|^2 - (r x v)^2 has no r^2-sized cancellation)
+        scale = min(lam, result.scene.box_length / math.sqrt(2.0)) * 2.0**-24
         return (f"Z={_fmt(z)} ({ref}); lambda={lam:.3g} d; 1-r_min={deficit:.2g} "
-                f"= {deficit / scale:.2g} x min(lambda, L/sqrt2)^2 eps32")
+                f"= {deficit / scale:.2g} x min(lambda, L/sqrt2) eps32")
     return checks
 
 
@@ -657,7 +657,7 @@ def cases() -> list:
         Case("dilute-0.001-4096", "dilute", _dilute(0.001, 4096, 1, 12, 4), quick=False),
         Case("dilute-0.015-50", "dilute", _dilute(0.015, 50, 8, 400, 20)),
         Case("dilute-0.015-1024", "dilute", _dilute(0.015, 1024, 2, 16, 5)),
-        # float64's own dilution limit (same cancellation as float32, r^2 eps64): L ~ 1400-2800 d
+        # float64 at L ~ 1400-2800 d (positions resolved to L eps64)
         Case("dilute-0.0001-256", "dilute", _dilute(0.0001, 256, 2, 20, 4), quick=False),
         Case("dilute-0.0001-1024", "dilute", _dilute(0.0001, 1024, 2, 20, 10), quick=False),
     ]
@@ -681,7 +681,7 @@ def cases() -> list:
     # float32 across densities (float64 counterparts: the dense and dilute groups)
     for nu, n, r, cpp, eq in ((0.001, 64, 4, 200, 20), (0.001, 256, 4, 20, 5),
                               (0.002, 256, 4, 60, 5), (0.005, 256, 4, 60, 10),
-                              (0.015, 1024, 2, 20, 5), (0.1, 64, 4, 400, 20),
+                              (0.015, 1024, 2, 20, 5), (0.0001, 256, 2, 20, 4), (0.1, 64, 4, 400, 20),
                               (0.3, 64, 4, 400, 20), (0.5, 64, 4, 400, 20),
                               (0.68, 86, 4, 150, 100), (0.72, 86, 4, 150, 100)):
         quick = (nu, n) in {(0.001, 256), (0.005, 256), (0.3, 64), (0.72, 86)}

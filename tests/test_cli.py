@@ -119,5 +119,5 @@ def test_target_sem_bad_input(argv, fragment, capsys):
 
 
 def test_float32_rejected_where_contact_precision_is_lost(capsys):
-    assert main(["simulate", "--n", "256", "--nu", "0.001", "--dtype", "float32"]) == 2
+    assert main(["simulate", "--n", "256", "--nu", "0.0001", "--dtype", "float32"]) == 2
     assert "float32" in capsys.readouterr().err

@@ -23,14 +23,11 @@ _spec.loader.exec_module(stability)
 
 QUICK = [c for c in stability.cases() if c.quick]
 
-# Known limit, documented (not hidden): float32 resolves the impact parameter of a
-# pair predicted from a distance r only to ~2.4 r^2 eps32 (cancellation in
-# b^2 - v^2 (|r|^2 - 1), jaxdem/engine.py::pair_prediction), so with flights of
-# lambda = 277 d (nu = 0.001) pairs overlap by ~4e-3 d > the 2e-3 tolerance and
-# are flagged OVERLAP.  float32 is safe for lambda <~ 60 d (nu >~ 0.005).
-KNOWN_FAILURES = {
-    "float32-0.001-256": "float32 impact-parameter cancellation at lambda = 277 d (see module comment)",
-}
+# Known limits that a quick case exercises would be listed here with a strict
+# xfail (case name -> reason).  The former one, float32 at nu = 0.001 (flights of
+# 277 d overlapping by 0.5 d through the r^2 eps32 cancellation of the
+# discriminant), passes since the discriminant is computed as |v|^2 - (r x v)^2.
+KNOWN_FAILURES: dict = {}
 
 
 def _param(case):
