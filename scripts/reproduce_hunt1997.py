@@ -204,7 +204,7 @@ def fig6(cells, out):
             label="Enskog, molecular chaos (theory.flight_time_ratio)")
     ax.set_xlabel("C / C_bar"), ax.set_ylabel("(l/C) / (lambda / C_bar)")
     ax.set_title("Hunt (1997) Fig. 6: time between collisions against speed")
-    ax.legend(), ax.grid(alpha=0.3)
+    ax.legend(loc="lower left", fontsize=8), ax.grid(alpha=0.3)   # the data run top left to bottom right
     fig.tight_layout(), fig.savefig(os.path.join(out, "fig6_flight_time.png"), dpi=120)
     plt.close(fig)
     _write_rows(os.path.join(out, "fig6_flight_time.csv"), rows)
