@@ -80,6 +80,8 @@ def add_bench_arguments(bench: argparse.ArgumentParser) -> argparse.ArgumentPars
                        help="sweep N = 16 .. 1024 at the given nu / replicas / dtype")
     bench.add_argument("--growth-ns", type=str, default=None,
                        help="comma-separated N values for --growth")
+    bench.add_argument("--horizons", choices=["auto", "pair", "row"], default="auto",
+                       help="periodic-image horizons per pair or per row (Scene.horizons)")
     bench.add_argument("--json", action="store_true", help="one JSON object per case on stdout")
     return bench
 
@@ -172,11 +174,11 @@ def _memory(scene, state, devices):
 
 
 def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_collisions=2000,
-               devices=None, reference=True):
+               devices=None, reference=True, horizons="auto"):
     from .ensemble import simulate
     from .scene import Scene
 
-    scene = Scene(n, nu, dtype=dtype)
+    scene = Scene(n, nu, dtype=dtype, horizons=horizons)
     devices = tuple(devices) if devices else None
     # Warm-up (not timed): the first execution on several host devices starts
     # their threads (~0.2 s), which would dominate short cases.
@@ -193,6 +195,7 @@ def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_c
     state_bytes, memory_bytes = _memory(scene, result.final_state, devices)
     return {
         "n": n, "nu": nu, "replicas": replicas, "dtype": dtype,
+        "horizons": "row" if scene.row_horizons else "pair",
         "collisions_per_particle": collisions_per_particle,
         "collisions_total": result.collisions_total,
         "wall_seconds": result.wall_seconds,
@@ -239,20 +242,22 @@ def run_bench(args) -> int:
         print(f"# machine: {machine}")
         print(f"# {cpp:g} collisions per particle per replica, no equilibration, timed after "
               f"compile; replicas over {len(devices) if devices else 1} device(s)")
-        print(f"{'dtype':>8s} {'N':>5s} {'nu':>5s} {'R':>5s} {'collisions':>11s} {'wall s':>8s} "
+        print(f"{'dtype':>8s} {'hz':>4s} {'N':>5s} {'nu':>5s} {'R':>5s} {'collisions':>11s} {'wall s':>8s} "
               f"{'coll/s':>10s} {'compile s':>9s} {'ref coll/s':>10s} {'ratio':>8s} "
               f"{'ev/coll':>7s} {'ns/coll':>8s} {'ns/c/N':>6s} {'B/replica':>10s}")
     for case in cases:
         case_cpp = max(cpp, 1e4 / case["n"]) if growth else cpp
         row = bench_case(**case, collisions_per_particle=case_cpp,
                          reference_collisions=args.reference_collisions, devices=devices,
-                         reference=not growth or case["n"] <= 256)
+                         reference=not growth or case["n"] <= 256,
+                         horizons=getattr(args, "horizons", "auto"))
         row["machine"] = machine
         if args.json:
             print(json.dumps({k: (None if isinstance(v, float) and np.isnan(v) else v)
                               for k, v in row.items()}))
         else:
-            print(f"{row['dtype']:>8s} {row['n']:5d} {row['nu']:5.2f} {row['replicas']:5d} "
+            print(f"{row['dtype']:>8s} {row['horizons']:>4s} {row['n']:5d} {row['nu']:5.2f} "
+                  f"{row['replicas']:5d} "
                   f"{row['collisions_total']:11d} {row['wall_seconds']:8.3f} "
                   f"{row['collisions_per_second']:10.3g} {row['compile_seconds']:9.2f} "
                   f"{_fmt(row['reference_collisions_per_second'], '10.3g')} "

@@ -70,7 +70,8 @@ def _simulate(args) -> int:
         raise ValueError(f"slices must be an integer >= 1, got {args.slices}")
     scene = Scene(n_disks=args.n, solid_fraction=args.nu, dtype=args.dtype,
                   bifo=args.bifo, sigma=args.sigma, slices=args.slices or 0,
-                  diffusion=args.diffusion, speed_bins=args.speed_bins)
+                  diffusion=args.diffusion, speed_bins=args.speed_bins,
+                  horizons=args.horizons)
     positions = _load_positions(args.positions, args.diameter) if args.positions else None
     result = simulate(scene, replicas=args.replicas, collisions_per_particle=args.collisions,
                       equilibrate=args.equilibrate, seed=args.seed, positions=positions,
@@ -180,6 +181,9 @@ def _parser():
                      help="collisions per particle discarded first")
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--dtype", choices=["float64", "float32"], default="float64")
+    sim.add_argument("--horizons", choices=["auto", "pair", "row"], default="auto",
+                     help="periodic-image horizons per pair (dilute boxes) or per row (dense "
+                          "boxes; cheaper rows); auto: row when (L/2 - 1) >= 8 lambda")
     sim.add_argument("--positions", help="CSV (x,y per line) or .npy of initial positions")
     sim.add_argument("--diameter", type=float, default=1.0,
                      help="disk diameter in the units of --positions (default 1)")

@@ -65,9 +65,19 @@ event at tau_safe, where the row is recomputed with the then-nearest image.
 A row's entries are computed with one division per pair (``_row_times``),
 and whether the row's minimum is a collision or a horizon travels in the
 lowest mantissa bit of the time (clear: collision), which rounds the event
-time down by at most one ulp.  (One horizon per *row*, from the replica's velocity
-spread, would save a few operations per pair but was measured to multiply the
-events of small and dilute boxes: 2.5x at N = 2, +50 % at nu = 0.015.)
+time down by at most one ulp.
+
+Row horizons (``Scene.horizons``): alternatively a row has one horizon,
+(L/2 - 1) / (|v_k|_inf + V) with V a bound on every disk's |v|_inf (exact at
+the start of each chunk or sample interval, raised by each collision's new
+velocities; :func:`_row_horizon`).  It is never later than any pair's tau_safe,
+so the invariant holds, and a row is then only contact times
+(:func:`_row_contacts`, ~40 % cheaper).  Contact times are the same
+bit for bit; only horizon events differ: in dense boxes there are hardly any
+more (1.230 against 1.235 events per collision at N = 64, nu = 0.6), in dilute
+and small ones many more (1.48 -> 1.77 at nu = 0.1), so ``"auto"`` takes row
+horizons when (L/2 - 1) >= 8 mean free paths.  Initial predictions are always
+per pair (either kind satisfies the invariant, so they mix safely).
 
 Batched layout (``run_chunk_batched``)
 -------------------------------------
@@ -109,6 +119,15 @@ replicas, float64, collisions/s on one pinned core unless said;
   slower under ``vmap`` (1.17e5 vs 1.45e5); in the batched layout a dense
   min-update pass over the event arrays cost 5-10 us per event (int/float
   mixed selects), more than the row itself.
+* Tried and dropped (same machine, R = 256): a float32 screen of the row
+  (float64 up to the discriminant, square root and division in float32, the
+  contact/horizon choice decided without a square root, the exact float64
+  time recomputed for the winner) ran no faster: the conversions and the extra
+  float64 products cost what the cheaper division and root saved (105 us
+  against 92 us per row pair in isolation).  Switching off XLA's YNNPACK
+  reductions (``--xla_cpu_experimental_ynn_fusion_type=``) made the argmins
+  slower (1.22e6 against 1.38e6).  Tiles of 8 192 to 16 384 elements are level
+  (1.35-1.39e6); 32 768 and 65 536 drop to 1.18e6 and 0.99e6 (cache).
 
 Units: d = m = 1; velocities in the scene's unit (Hunt's u_m at start).
 """
@@ -289,6 +308,48 @@ def _row_times(dx, dy, dvx, dvy, box_length, inv_box, tol_sq):
     return jnp.where(overlap, excess - 1.0, t)
 
 
+def _row_contacts(dx, dy, dvx, dvy, box_length, inv_box, tol_sq):
+    """Minimum-image contact times of disk k with each disk j (inf: none), for rows
+    whose horizon is one per row (:func:`_row_horizon`); overlaps as in
+    :func:`_row_times`.  Same root, discriminant and overlap rule as
+    :func:`_row_times`, so a contact time is bit-identical in both; without the
+    per-pair horizon a row costs ~40 % less (N = 64, float64)."""
+    rx = dx - box_length * jnp.round(dx * inv_box)
+    ry = dy - box_length * jnp.round(dy * inv_box)
+    b = rx * dvx + ry * dvy
+    dist_sq = rx * rx + ry * ry
+    speed_sq = dvx * dvx + dvy * dvy
+    excess = dist_sq - 1.0
+    cross = rx * dvy - ry * dvx
+    disc = speed_sq - cross * cross
+    hit = (b < 0) & (disc >= 0)
+    # sqrt(disc) - b for a hit (b < 0), and >= 1 otherwise, so inf / q stays +inf
+    q = jnp.sqrt(jnp.where(hit, disc, 1.0)) + jnp.abs(b)
+    t = jnp.where(hit, jnp.where(excess > 0, excess, 0.0), jnp.inf) / q
+    overlap = (excess < tol_sq - 1.0) & (dist_sq > 0)     # dist_sq = 0: the disk itself
+    return jnp.where(overlap, excess - 1.0, t)
+
+
+def _row_horizon(box_length, speed_k, speed_max):
+    """One horizon for disk k's whole row: no image but the minimum one of any pair
+    (k, j) can touch before (L/2 - 1) / (|v_k|_inf + max_j |v_j|_inf).
+
+    Any other image of j lies at least L/2 away from k along some axis c (the
+    minimum image has |r_c| <= L/2) and must close to 1 along it, at a speed
+    |v_j,c - v_k,c| <= |v_k|_inf + max_j |v_j|_inf.  It is never later than the
+    per-pair tau_safe of :func:`_row_times`, so it costs extra horizon events
+    when flights are long compared with L (dilute or tiny boxes) and almost
+    none in dense ones.  inf when every disk is at rest.
+    """
+    return (0.5 * box_length - 1.0) / (speed_k + speed_max)
+
+
+def _entry_with_row_horizon(t_min, horizon):
+    """(time, is_collision) of a row from its earliest contact and its horizon."""
+    collision = (t_min >= 0) & (t_min < horizon)
+    return jnp.where(t_min < horizon, t_min, horizon), collision
+
+
 def _is_collision(t):
     """Whether a time from :func:`_row_times` is a contact (not a horizon, inf or overlap)."""
     int_type = jnp.int64 if t.dtype == jnp.float64 else jnp.int32
@@ -303,13 +364,22 @@ def _argmin(a):
     return jnp.minimum(index, a.shape[0] - 1)        # NaN everywhere: 0 -> last
 
 
-def _own_entry(position, velocity, k, box_length, tol_sq):
+def _own_entry(position, velocity, k, box_length, tol_sq, speed_bound=None):
     """Disk k's next event from its row: (time, partner, is_collision).
 
-    A time < 0 marks an overlap in the row (see :func:`_row_times`).
+    A time < 0 marks an overlap in the row (see :func:`_row_times`).  Given
+    ``speed_bound`` (>= every |v_j|_inf) the row has one horizon
+    (:func:`_row_horizon`) instead of one per pair.
     """
     delta = position - position[k]
     dvel = velocity - velocity[k]
+    if speed_bound is not None:
+        s = _row_contacts(delta[:, 0], delta[:, 1], dvel[:, 0], dvel[:, 1], box_length,
+                          1.0 / box_length, tol_sq)
+        m = _argmin(s)
+        horizon = _row_horizon(box_length, jnp.max(jnp.abs(velocity[k])), speed_bound)
+        time, collision = _entry_with_row_horizon(s[m], horizon)
+        return time, m, collision
     s = _row_times(delta[:, 0], delta[:, 1], dvel[:, 0], dvel[:, 1], box_length,
                    1.0 / box_length, tol_sq)
     m = _argmin(s)
@@ -396,7 +466,8 @@ def _drift(state: EngineState, tally: ChunkTally, dt):
     return state, tally._replace(elapsed=tally.elapsed + dt)
 
 
-def _event(tolerance: float, state: EngineState, tally: ChunkTally):
+def _event(tolerance: float, row_horizon: bool, state: EngineState, tally: ChunkTally,
+           speed_bound=None):
     """Pop the earliest event, apply it if it is a real collision, re-predict."""
     tol_sq = (1.0 - tolerance) ** 2
     L = state.box_length
@@ -428,6 +499,9 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
     b = jnp.dot(r, dv_rel)
     dv = jnp.where(valid, (b / jnp.dot(r, r)) * r, 0.0)
     velocity = state.velocity.at[k].add(dv).at[p].add(-dv)
+    if row_horizon:
+        speed_bound = jnp.maximum(speed_bound, jnp.maximum(jnp.max(jnp.abs(velocity[k])),
+                                                           jnp.max(jnp.abs(velocity[p]))))
 
     # Free flights closed by this collision (only those that began at a collision).
     speed_k = jnp.linalg.norm(state.velocity[k])
@@ -459,7 +533,8 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
     event_partner, event_stamp = state.event_partner, state.event_stamp
     row_min = jnp.asarray(jnp.inf, position.dtype)
     for disk in (k, p):
-        time, partner, collision = _own_entry(position, velocity, disk, L, tol_sq)
+        time, partner, collision = _own_entry(position, velocity, disk, L, tol_sq,
+                                              speed_bound)
         event_time = event_time.at[disk].set(time)
         event_partner = event_partner.at[disk].set(partner)
         event_stamp = event_stamp.at[disk].set(jnp.where(collision, collision_count[partner], -1))
@@ -504,7 +579,7 @@ def _event(tolerance: float, state: EngineState, tally: ChunkTally):
         diffusion=tally.diffusion,
         speed_bins=speed_bins,
     )
-    return state, tally
+    return state, tally, speed_bound
 
 
 def run_chunk(scene: Scene):
@@ -555,7 +630,7 @@ def run_sampled(scene: Scene):
 
 def _static_key(scene: Scene):
     return (scene.tolerance, scene.slices > 0, scene.speed_bins,
-            scene.diffusion_lags if scene.diffusion else 0)
+            scene.diffusion_lags if scene.diffusion else 0, scene.row_horizons)
 
 
 def compiler_options() -> dict:
@@ -572,7 +647,8 @@ _INT32_MAX = np.iinfo(np.int32).max
 
 
 @functools.lru_cache(maxsize=None)
-def _functions_for(tolerance: float, slices: bool, speed_bins: int, lags: int):
+def _functions_for(tolerance: float, slices: bool, speed_bins: int, lags: int,
+                   row_horizon: bool = False):
     def advance(state, tally, collision_limit, event_limit, duration):
         """Events until a limit or until the next event lies beyond ``duration``
         from the start of this call; then drift to exactly ``duration`` if finite."""
@@ -584,10 +660,17 @@ def _functions_for(tolerance: float, slices: bool, speed_bins: int, lags: int):
             return ((st.status == Status.OK) & (ta.collisions < collision_limit)
                     & (ta.events < event_limit) & (jnp.min(st.event_time) <= remaining))
 
-        def body(carry):
-            return _event(tolerance, *carry)
+        def cond3(carry):
+            return cond(carry[:2])
 
-        state, tally = jax.lax.while_loop(cond, body, (state, tally))
+        def body(carry):
+            return _event(tolerance, row_horizon, *carry)
+
+        # Row horizons need a bound on every disk's speed: exact at the start of
+        # each call, then raised by each collision's new velocities (a bound, not
+        # the running max, so the batched loop can keep the same numbers cheaply).
+        bound = jnp.max(jnp.abs(state.velocity)) if row_horizon else None
+        state, tally, _ = jax.lax.while_loop(cond3, body, (state, tally, bound))
         remaining = duration - (tally.elapsed - start)
         reached = jnp.min(state.event_time) > remaining
         rest = jnp.where((state.status == Status.OK) & reached & jnp.isfinite(remaining),
@@ -636,7 +719,7 @@ def _functions_for(tolerance: float, slices: bool, speed_bins: int, lags: int):
         state, tally = jax.lax.fori_loop(0, n_samples, one_sample, (state, tally))
         return close(state, tally)
 
-    cfg = ((1.0 - tolerance) ** 2, slices, speed_bins, lags)
+    cfg = ((1.0 - tolerance) ** 2, slices, speed_bins, lags, row_horizon)
 
     def chunk_batched(state: EngineState, n_collisions, max_events):
         return _chunk_tiles(cfg, state, n_collisions, max_events)
@@ -781,7 +864,7 @@ def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None)
     reached its sample time, when all are advanced to it exactly and the
     correlator (:func:`jaxdem.diffusion.record_sample_batched`) takes the sample.
     """
-    tol_sq, slices, n_bins, lags = cfg
+    tol_sq, slices, n_bins, lags, row_horizon = cfg
     sampled = n_samples is not None
     replicas, n = state.event_time.shape
     dtype = state.position.dtype
@@ -825,6 +908,9 @@ def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None)
         extra["bins_f"] = jnp.zeros((2, n_bins, replicas), dtype)
     if sampled:
         extra["deadline"] = jnp.zeros((replicas,), dtype)
+    if row_horizon:
+        # bound on |v_j|_inf for the row horizons, as in the single-replica loop
+        extra["vbound"] = jnp.max(jnp.abs(state.velocity), axis=(1, 2)).astype(dtype)
 
     def active_of(TI, extra):
         return ((TI[_STATUS] == Status.OK) & (TI[_COLLISIONS] < n_collisions)
@@ -903,16 +989,25 @@ def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None)
                 extra["bins_f"], bat, jnp.stack([safe_age, safe_age * speed]), _SCATTER_FIELDS,
                 mode=_DROP))
 
+        if row_horizon:
+            speed_k = jnp.maximum(jnp.abs(new[_VX]), jnp.abs(new[_VY]))       # (2, R)
+            extra = dict(extra, vbound=jnp.maximum(extra["vbound"],
+                                                   jnp.maximum(speed_k[0], speed_k[1])))
         # The two rows (2, N, R) against the updated arrays (k's row holds (k, p)).
         row_dvx = F[_VX][None] - new[_VX][:, None]
         row_dvy = F[_VY][None] - new[_VY][:, None]
         c = clock[None, None]
-        s = _row_times((F[_X][None] - new[_X][:, None]) + row_dvx * c,
-                       (F[_Y][None] - new[_Y][:, None]) + row_dvy * c,
-                       row_dvx, row_dvy, L[None, None], inv_L[None, None], tol_sq)
+        row = _row_contacts if row_horizon else _row_times
+        s = row((F[_X][None] - new[_X][:, None]) + row_dvx * c,
+                (F[_Y][None] - new[_Y][:, None]) + row_dvy * c,
+                row_dvx, row_dvy, L[None, None], inv_L[None, None], tol_sq)
         s = jax.lax.optimization_barrier(s)                      # one loop, materialized
         smin, m = _argmin_rows(s, 1)                              # (2, R)
-        collision = _is_collision(smin)
+        if row_horizon:
+            smin, collision = _entry_with_row_horizon(
+                smin, _row_horizon(L[None], speed_k, extra["vbound"][None]))
+        else:
+            collision = _is_collision(smin)
         cnt_at = jnp.where(m == k[None], cnt_new[0][None],
                            jnp.where(m == p[None], cnt_new[1][None],
                                      _gather(I, _indices(m))[_COUNT]))
@@ -992,6 +1087,8 @@ def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None)
             carry, dstate, dtally = c
             F, ET, I, TF, TI, thermal, extra = carry
             extra = dict(extra, limit=TI[_EVENTS] + max_events, deadline=dstate.interval)
+            if row_horizon:
+                extra["vbound"] = jnp.max(jnp.maximum(jnp.abs(F[_VX]), jnp.abs(F[_VY])), axis=0)
             carry = jax.lax.while_loop(pending, body, (F, ET, I, TF, TI, thermal, extra))
             F, ET, I, TF, TI, thermal, extra = carry
             # Every replica of the tile is past its events before its sample time

@@ -24,6 +24,15 @@ MAX_SOLID_FRACTION = 0.75
 
 DTYPES = ("float64", "float32")
 
+HORIZONS = ("auto", "pair", "row")
+
+#: ``horizons="auto"`` takes one horizon per row when the box's half width exceeds
+#: this many kinetic mean free paths: (L/2 - 1) >= ROW_HORIZON_MIN_PATHS lambda.
+#: Measured (256 replicas, float64, one core), row against pair throughput:
+#: 0.79x and 0.90x at 4.3 paths (N = 16, nu = 0.3; N = 64, nu = 0.1), 1.02x at
+#: 7.1, 1.05-1.09x at 10-13, 1.15-1.21x from 15 to 67 (nu = 0.2-0.68).
+ROW_HORIZON_MIN_PATHS = 8.0
+
 #: Longest typical free flight (min(lambda, L/sqrt 2), in d) accepted in float32.
 #: With the cancellation-free discriminant (jaxdem/engine.py::_row_times) the
 #: contact deficit 1 - r_min was measured 1.2e-4 at 317 d, 3.1e-4 at 1000 d and
@@ -80,6 +89,12 @@ class Scene:
         interval x (1/4, 1), skipping the ballistic start.
       speed_bins: B > 0 bins of C/C_bar in [0, 3) for the time between
         collisions against speed (Fig. 6); the last bin takes the overflow.
+      horizons: how periodic images are kept exact: "pair" (a horizon per pair,
+        fewest events: for dilute or small boxes), "row" (one per row, cheaper
+        rows: for dense boxes) or "auto" (row when (L/2 - 1) >= 8 lambda).
+        The collision sequence is the same; only non-collision events differ.
+        The kind is compiled in (like ``dtype``): with "auto", a change of nu or
+        N across the threshold compiles once more.
     """
 
     n_disks: int
@@ -95,6 +110,7 @@ class Scene:
     diffusion_origins: int = 20
     fit_window: tuple | None = None
     speed_bins: int = 0
+    horizons: str = "auto"
 
     def __post_init__(self):
         if isinstance(self.n_disks, bool) or not isinstance(self.n_disks, int):
@@ -114,6 +130,9 @@ class Scene:
         object.__setattr__(self, "solid_fraction", nu)
         if self.dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+        if self.horizons not in HORIZONS:
+            raise ValueError(
+                f"horizons must be one of {', '.join(HORIZONS)}, got {self.horizons!r}")
         if self.box_length <= 2.0:
             nu_max = self.n_disks * math.pi / 16.0
             raise ValueError(
@@ -223,6 +242,20 @@ class Scene:
             return (0.25 * max_lag, max_lag)
         t_c = self.collision_interval
         return (self.fit_window[0] * t_c, min(self.fit_window[1] * t_c, max_lag))
+
+    @property
+    def row_horizons(self) -> bool:
+        """Whether the event loop uses one periodic-image horizon per row
+        (``engine._row_horizon``) rather than one per pair: ``horizons="row"``,
+        or ``"auto"`` in boxes more than ROW_HORIZON_MIN_PATHS mean free paths
+        across (half width), where the cheaper rows win and the extra horizon
+        events are rare.  Collisions are the same either way."""
+        if self.horizons != "auto":
+            return self.horizons == "row"
+        from . import theory
+
+        paths = (0.5 * self.box_length - 1.0) / float(theory.mean_free_path(self.solid_fraction))
+        return paths >= ROW_HORIZON_MIN_PATHS
 
     @property
     def tolerance(self) -> float:

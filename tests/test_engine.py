@@ -14,8 +14,8 @@ from jaxdem.ensemble import initial_ensemble, simulate
 from jaxdem.reference import pair_collision_time, reference_run
 
 
-def _state(n, nu, seed=1, dtype="float64"):
-    scene = jd.Scene(n, nu, dtype=dtype)
+def _state(n, nu, seed=1, dtype="float64", horizons="auto"):
+    scene = jd.Scene(n, nu, dtype=dtype, horizons=horizons)
     rng = np.random.default_rng(seed)
     pos = initial.initial_positions(n, scene.box_length, rng)
     vel = initial.hunt_velocities(n, rng)
@@ -36,13 +36,15 @@ def _one_collision_at_a_time(scene, state, steps):
 CASES = [(86, 0.68), (50, 0.015), (20, 0.3), (3, 0.05), (2, 0.2)]
 
 
+@pytest.mark.parametrize("horizons", ["pair", "row"])
 @pytest.mark.parametrize("n,nu", CASES)
-def test_every_collision_matches_reference_oracle(n, nu):
+def test_every_collision_matches_reference_oracle(n, nu, horizons):
     """From the engine's state at each collision, the NumPy oracle (all pairs, 3x3
     images) must predict exactly the pair and the interval the engine then takes.
     Chaos makes whole trajectories diverge after a few dozen collisions at any
-    round-off, so every collision is checked from the engine's own state."""
-    scene, pos, vel = _state(n, nu)
+    round-off, so every collision is checked from the engine's own state.  Both
+    horizon kinds (per pair, per row) must give the oracle's collisions."""
+    scene, pos, vel = _state(n, nu, horizons=horizons)
     state = jd.init_state(scene, pos, vel)
     for before, after, tally in _one_collision_at_a_time(scene, state, 250):
         ref = reference_run(np.asarray(before.position), np.asarray(before.velocity),
@@ -245,3 +247,34 @@ def test_dense_initial_state_reaches_nu_072_and_melts():
     assert np.min(result.per_replica["min_separation"]) > 1 - 1e-9
     z = result.summary()["pressure"]["mean"]
     assert 8.0 < z < 20.0  # hard-disk Z near the fluid-solid transition is ~ 9-11
+
+
+@pytest.mark.parametrize("n,nu", [(64, 0.6), (50, 0.015), (3, 0.05)])
+def test_row_and_pair_horizons_take_the_same_collisions(n, nu):
+    """One horizon per row instead of one per pair changes only non-collision
+    events: from the same state, the next collision is the same pair at the same
+    time with the same velocities (to round-off), and the row kind never takes
+    fewer events."""
+    _, pos, vel = _state(n, nu)
+    chunks = {h: jax.jit(jd.run_chunk(jd.Scene(n, nu, horizons=h))) for h in ("pair", "row")}
+    state = jd.init_state(jd.Scene(n, nu), pos, vel)
+    events = {"pair": 0, "row": 0}
+    for _ in range(120):
+        out = {h: f(state, 1, 10_000) for h, f in chunks.items()}
+        (a, ta), (b, tb) = out["pair"], out["row"]
+        assert tuple(np.asarray(ta.last_pair)) == tuple(np.asarray(tb.last_pair))
+        assert float(tb.elapsed) == pytest.approx(float(ta.elapsed), rel=1e-11, abs=1e-13)
+        np.testing.assert_allclose(np.asarray(b.velocity), np.asarray(a.velocity), atol=1e-11)
+        for h, (_, t) in out.items():
+            events[h] += int(t.events)
+        state = a
+    assert events["row"] >= events["pair"]
+
+
+def test_horizons_option_and_auto_rule():
+    assert not jd.Scene(64, 0.1).row_horizons           # (L/2 - 1) = 4.3 lambda
+    assert jd.Scene(64, 0.6).row_horizons               # 36 lambda
+    assert jd.Scene(64, 0.6, horizons="pair").row_horizons is False
+    assert jd.Scene(64, 0.1, horizons="row").row_horizons is True
+    with pytest.raises(ValueError, match="horizons must be one of"):
+        jd.Scene(64, 0.3, horizons="cell")

@@ -67,21 +67,27 @@ def _compare_step(scene, ref_out, fast_out, tol=None):
 
 
 SCENES = [
-    jd.Scene(64, 0.6),
+    jd.Scene(64, 0.6),                   # auto: one horizon per row
+    jd.Scene(64, 0.6, horizons="pair"),
     jd.Scene(86, 0.68),                  # Hunt's densest cell
     jd.Scene(50, 0.015),                 # most dilute cell: many horizon events
+    jd.Scene(50, 0.015, horizons="row"),
     jd.Scene(24, 0.35),
     jd.Scene(3, 0.05),                   # periodic images of the same partner
     jd.Scene(2, 0.2),
+    jd.Scene(3, 0.05, horizons="row"),
+    jd.Scene(2, 0.2, horizons="row"),
     jd.Scene(24, 0.3, bifo=(0.1, 3.0), sigma=(0.0, math.inf), slices=3),
+    jd.Scene(24, 0.3, bifo=(0.1,), slices=2, horizons="row"),
     jd.Scene(64, 0.4, dtype="float32"),
+    jd.Scene(64, 0.4, dtype="float32", horizons="pair"),
     jd.Scene(24, 0.3, bifo=(0.5,), dtype="float32"),
 ]
 
 
 @pytest.mark.parametrize("scene", SCENES, ids=[
     f"N{s.n_disks}-nu{s.solid_fraction}-{s.dtype}" + ("-thermal" if s.thermal else "")
-    for s in SCENES])
+    + ("-row" if s.row_horizons else "-pair") for s in SCENES])
 def test_same_events_collision_by_collision(scene):
     state, _ = initial_ensemble(scene, 5, seed=4)
     ref, fast = _paths(scene)
@@ -240,6 +246,8 @@ SAMPLED_SCENES = [
     jd.Scene(50, 0.015, diffusion=True, diffusion_lags=9, diffusion_origins=3),   # dilute
     jd.Scene(3, 0.05, diffusion=True, diffusion_lags=9, diffusion_origins=9),     # images
     jd.Scene(64, 0.4, diffusion=True, diffusion_lags=17, diffusion_origins=4, dtype="float32"),
+    jd.Scene(64, 0.6, diffusion=True, diffusion_lags=17, diffusion_origins=4, speed_bins=4,
+             horizons="row"),
 ]
 
 
@@ -264,8 +272,8 @@ def _compare_trees(a, b, tol, what):
 
 
 @pytest.mark.parametrize("scene", SAMPLED_SCENES, ids=[
-    f"N{s.n_disks}-nu{s.solid_fraction}-{s.dtype}" + ("-bins-thermal" if s.speed_bins else "")
-    for s in SAMPLED_SCENES])
+    f"N{s.n_disks}-nu{s.solid_fraction}-{s.dtype}" + ("-bins" if s.speed_bins else "")
+    + ("-row" if s.row_horizons else "-pair") for s in SAMPLED_SCENES])
 def test_sampled_batched_path_matches_vmapped_reference(scene):
     """The batched sampled loop (samples at each replica's own times, correlator
     in the (O, 2, N, R) layout, images, speed bins, thermal channels) against

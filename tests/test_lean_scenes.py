@@ -255,8 +255,13 @@ NUMERIC_CHANGES = {
     "speed_bins": (jd.Scene(16, 0.3, speed_bins=4), [
         (jd.Scene(16, 0.22, speed_bins=4), dict(seed=2)),
     ]),
-    "float32": (jd.Scene(16, 0.3, dtype="float32"), [
-        (jd.Scene(16, 0.5, dtype="float32"), {}),
+    # (horizons fixed: with "auto", nu = 0.3 -> 0.5 at N = 16 crosses the rule's
+    # threshold, and the horizon kind is compiled in, like the dtype)
+    "float32": (jd.Scene(16, 0.3, dtype="float32", horizons="pair"), [
+        (jd.Scene(16, 0.5, dtype="float32", horizons="pair"), {}),
+    ]),
+    "row horizons": (jd.Scene(16, 0.6, horizons="row"), [
+        (jd.Scene(16, 0.5, horizons="row"), {}),
     ]),
 }
 
