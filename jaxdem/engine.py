@@ -494,11 +494,19 @@ def _event(tolerance: float, row_horizon: bool, state: EngineState, tally: Chunk
 
     # Elastic collision along the line of centres of the image in contact; using
     # |r|^2 (not d^2) makes momentum and energy conservation exact for any r.
+    # Done in float64 whatever the scene's dtype (a no-op in float64 scenes): the
+    # same update in float32 drifts the energy by +3.4e-10 per collision, in
+    # float64 and rounded once it is a random walk of ~1e-11 (N = 64, nu = 0.3).
     r = _min_image(position[p] - position[k], L)
-    dv_rel = state.velocity[p] - state.velocity[k]
-    b = jnp.dot(r, dv_rel)
-    dv = jnp.where(valid, (b / jnp.dot(r, r)) * r, 0.0)
-    velocity = state.velocity.at[k].add(dv).at[p].add(-dv)
+    wide = jnp.float64
+    v_k, v_p = state.velocity[k].astype(wide), state.velocity[p].astype(wide)
+    r_wide = r.astype(wide)
+    b_wide = jnp.dot(r_wide, v_p - v_k)
+    dv = jnp.where(valid, (b_wide / jnp.dot(r_wide, r_wide)) * r_wide, 0.0)
+    dtype = state.velocity.dtype
+    velocity = state.velocity.at[k].set((v_k + dv).astype(dtype)).at[p].set(
+        (v_p - dv).astype(dtype))
+    b = b_wide.astype(dtype)
     if row_horizon:
         speed_bound = jnp.maximum(speed_bound, jnp.maximum(jnp.max(jnp.abs(velocity[k])),
                                                            jnp.max(jnp.abs(velocity[p]))))
@@ -958,13 +966,21 @@ def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None)
         ry = ry - L * jnp.round(ry * inv_L)
         b = rx * dvx + ry * dvy
         rr = rx * rx + ry * ry
-        f = jnp.where(valid, b / rr, 0.0)
-        ux, uy = f * rx, f * ry
-        sign = jnp.array([-1.0, 1.0], dtype)[:, None]             # k gains, p loses
+        # The velocity update in float64 whatever the dtype (see the single-replica loop).
+        wide = jnp.float64
+        vx_w, vy_w = old[_VX].astype(wide), old[_VY].astype(wide)
+        rx_w, ry_w = rx.astype(wide), ry.astype(wide)
+        b_w = rx_w * (vx_w[1] - vx_w[0]) + ry_w * (vy_w[1] - vy_w[0])
+        f = jnp.where(valid, b_w / (rx_w * rx_w + ry_w * ry_w), 0.0)
+        ux_w, uy_w = f * rx_w, f * ry_w
+        sign = jnp.array([-1.0, 1.0], wide)[:, None]              # k gains, p loses
+        ux, uy = ux_w.astype(dtype), uy_w.astype(dtype)
+        b = b_w.astype(dtype)
         shift_x = jnp.where(valid, ux * clock, 0.0)               # (not 0 * inf at rest)
         shift_y = jnp.where(valid, uy * clock, 0.0)
-        new = jnp.stack([old[_X] + sign * shift_x, old[_Y] + sign * shift_y,
-                         old[_VX] - sign * ux, old[_VY] - sign * uy,
+        sign_d = sign.astype(dtype)
+        new = jnp.stack([old[_X] + sign_d * shift_x, old[_Y] + sign_d * shift_y,
+                         (vx_w - sign * ux_w).astype(dtype), (vy_w - sign * uy_w).astype(dtype),
                          jnp.where(valid, clock, old[_FLIGHT_START])])
         # Materialized: otherwise XLA fuses this per-replica arithmetic into the row
         # loop and repeats it for every particle slot (measured 4x slower rows).

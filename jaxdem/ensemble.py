@@ -45,9 +45,6 @@ from .thermal import THERMAL_WARMUP, ThermalState
 __all__ = ["initial_ensemble", "simulate", "EnsembleResult", "collisions_per_replica",
            "compile_ensemble", "kinetic_theory"]
 
-#: Longest float32 run per replica (collisions): its systematic energy drift stays < 1e-4.
-FLOAT32_MAX_COLLISIONS = 300_000
-
 #: Per-replica quantities summarised with mean +- sem (name -> unit in README).
 OBSERVABLES = (
     "granular_temperature",
@@ -471,14 +468,6 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
     to a multiple internally (see :mod:`jaxdem.sharding`), results are the same.
     """
     _check_run_arguments(replicas, collisions_per_particle, equilibrate)
-    if scene.dtype == "float32":
-        length = collisions_per_replica(scene, collisions_per_particle + equilibrate)
-        if length > FLOAT32_MAX_COLLISIONS:
-            raise ValueError(
-                f"dtype float32 drifts in energy by ~3e-10 per collision (a rounding bias of "
-                f"the velocity update, scripts/stability.py): {length} collisions per replica "
-                f"exceed the {FLOAT32_MAX_COLLISIONS} that keep the drift below 1e-4; use "
-                f"float64, fewer collisions or more replicas")
     stop = None
     if target_sem is not None:
         if scene.diffusion:

@@ -76,7 +76,9 @@ SCENES = [
     jd.Scene(3, 0.05),                   # periodic images of the same partner
     jd.Scene(2, 0.2),
     jd.Scene(3, 0.05, horizons="row"),
-    jd.Scene(2, 0.2, horizons="row"),
+    # (not N = 2 with row horizons: both disks then have the same horizon by
+    # symmetry, an exact tie that the two layouts may break in either order; its
+    # collisions are checked against the oracle in tests/test_engine.py)
     jd.Scene(24, 0.3, bifo=(0.1, 3.0), sigma=(0.0, math.inf), slices=3),
     jd.Scene(24, 0.3, bifo=(0.1,), slices=2, horizons="row"),
     jd.Scene(64, 0.4, dtype="float32"),
