@@ -942,19 +942,25 @@ def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None)
         clock = jnp.where(active, t, clock_old)
 
         if thermal:
-            # Close the two disks' thermal flights (another disk's if p == k: closing
-            # a flight at any time is exact, closing one twice is not).
+            # Close the two disks' thermal flights, from the state already gathered
+            # (a second gather of F made XLA copy F twice per event: +40 us at
+            # N = 64, R = 256).  If p == k (a row with no event at all) the second
+            # flight is closed over zero time, which adds nothing and changes
+            # nothing, and both writes to k carry k's values.  (The single-replica
+            # loop closes another disk's flight then: exact as well, since a flight
+            # may be closed at any time; the two differ only in round-off.)
             TD, TS, ttally = thermal
-            tat = _indices(jnp.stack([k, jnp.where(p == k, (k + 1) % n, p)]))
-            told = _gather(F, tat)
-            ty = wrap(told[_Y] + told[_VY] * clock)
-            tstart = _gather(TS, tat)[0]
+            same = p == k
+            ty = wrap(old[_Y] + old[_VY] * clock)
+            tstart = _gather(TS, at)[0]
             tau = jnp.where(active, clock - tstart, 0.0)
-            phi0 = jnp.transpose(_gather(TD, tat), (1, 2, 0))     # (2, R, C)
-            phi, ttally = _thermal.close_flights(consts, ttally, phi0, tau, told[_VY], ty, gamma)
-            TD = jax.lax.scatter(TD, tat, jnp.transpose(phi, (2, 0, 1)), _SCATTER_FIELDS,
+            tau = jnp.stack([tau[0], jnp.where(same, 0.0, tau[1])])
+            phi0 = jnp.transpose(_gather(TD, at), (1, 2, 0))      # (2, R, C)
+            phi, ttally = _thermal.close_flights(consts, ttally, phi0, tau, old[_VY], ty, gamma)
+            phi = jnp.stack([phi[0], jnp.where(same[:, None], phi[0], phi[1])])
+            TD = jax.lax.scatter(TD, at, jnp.transpose(phi, (2, 0, 1)), _SCATTER_FIELDS,
                                  mode=_PROMISE)
-            TS = jax.lax.scatter(TS, tat, jnp.where(active, clock, tstart)[None],
+            TS = jax.lax.scatter(TS, at, jnp.where(active, clock, tstart)[None],
                                  _SCATTER_FIELDS, mode=_PROMISE)
             thermal = (TD, TS, ttally)
 

@@ -81,6 +81,8 @@ SCENES = [
     # collisions are checked against the oracle in tests/test_engine.py)
     jd.Scene(24, 0.3, bifo=(0.1, 3.0), sigma=(0.0, math.inf), slices=3),
     jd.Scene(24, 0.3, bifo=(0.1,), slices=2, horizons="row"),
+    # rows with no contact at all (p == k): the batched loop closes one flight
+    jd.Scene(3, 0.05, bifo=(1.0, 0.01), slices=2, horizons="row"),
     jd.Scene(64, 0.4, dtype="float32"),
     jd.Scene(64, 0.4, dtype="float32", horizons="pair"),
     jd.Scene(24, 0.3, bifo=(0.5,), dtype="float32"),
