@@ -56,13 +56,15 @@ def main(argv=None):
     base = None
     for name, extra in variants():
         scene = jd.Scene(args.n, args.nu, dtype=args.dtype, **extra)
-        best = None
+        best = compile_seconds = None
         for _ in range(args.repeats):
             r = simulate(scene, replicas=args.replicas, collisions_per_particle=args.collisions,
                          equilibrate=0.0 if not scene.thermal else 20.0, seed=0, progress=False)
             rate = r.collisions_total / r.measure_seconds
+            if compile_seconds is None:
+                compile_seconds = r.compile_seconds       # the first (cold) compilation
             if best is None or rate > best[0]:
-                best = (rate, r.compile_seconds)
+                best = (rate, compile_seconds)
         base = base or best[0]
         row = {"scene": name, "collisions_per_second": best[0], "relative": best[0] / base,
                "compile_seconds": best[1], "n": args.n, "nu": args.nu, "replicas": args.replicas,
