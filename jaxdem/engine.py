@@ -345,9 +345,10 @@ def _row_horizon(box_length, speed_k, speed_max):
 
 
 def _entry_with_row_horizon(t_min, horizon):
-    """(time, is_collision) of a row from its earliest contact and its horizon."""
+    """(time, is_collision) of a row from its earliest contact and its horizon
+    (a NaN contact time stays NaN, so the replica is flagged as in a per-pair row)."""
     collision = (t_min >= 0) & (t_min < horizon)
-    return jnp.where(t_min < horizon, t_min, horizon), collision
+    return jnp.where((t_min < horizon) | jnp.isnan(t_min), t_min, horizon), collision
 
 
 def _is_collision(t):
@@ -636,6 +637,16 @@ def run_sampled(scene: Scene):
     return _functions_for(*_static_key(scene))[1]
 
 
+def _flag_non_finite(state: EngineState) -> EngineState:
+    """End of a chunk: a replica with a non-finite position or velocity is flagged
+    NON_FINITE.  A NaN velocity component does not always reach an event time (the
+    per-pair horizon treats it like a zero component), so without this check such
+    a replica could finish "ok" with NaN in its tallies."""
+    finite = jnp.all(jnp.isfinite(state.position)) & jnp.all(jnp.isfinite(state.velocity))
+    status = jnp.where((state.status == Status.OK) & ~finite, Status.NON_FINITE, state.status)
+    return state._replace(status=status.astype(jnp.int32))
+
+
 def _static_key(scene: Scene):
     return (scene.tolerance, scene.slices > 0, scene.speed_bins,
             scene.diffusion_lags if scene.diffusion else 0, scene.row_horizons)
@@ -665,8 +676,10 @@ def _functions_for(tolerance: float, slices: bool, speed_bins: int, lags: int,
         def cond(carry):
             st, ta = carry
             remaining = duration - (ta.elapsed - start)
+            # ~(t > remaining), not t <= remaining: a NaN event time must be popped
+            # (and flagged NON_FINITE by _event), not taken for "nothing to do".
             return ((st.status == Status.OK) & (ta.collisions < collision_limit)
-                    & (ta.events < event_limit) & (jnp.min(st.event_time) <= remaining))
+                    & (ta.events < event_limit) & ~(jnp.min(st.event_time) > remaining))
 
         def cond3(carry):
             return cond(carry[:2])
@@ -695,7 +708,7 @@ def _functions_for(tolerance: float, slices: bool, speed_bins: int, lags: int,
             state = state._replace(thermal=th._replace(
                 deviation=deviation, age=jnp.zeros_like(th.age)))
             tally = tally._replace(thermal=thermal_tally)
-        return state, tally
+        return _flag_non_finite(state), tally
 
     def flag_budget(state, short):
         status = jnp.where((state.status == Status.OK) & short, Status.EVENT_BUDGET, state.status)
@@ -929,7 +942,7 @@ def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None)
         t, k = _argmin_rows(ET, 0)
         active = active_of(TI, extra)
         if sampled:
-            active = active & (t <= extra["deadline"])
+            active = active & ~(t > extra["deadline"])           # NaN: pop it and flag it
         gk = _gather(I, _indices(k[None]))[:, 0]                 # (3, R) at k
         p, stamp = gk[_PARTNER], gk[_STAMP]
         ids = jnp.stack([k, p])                                   # (2, R)
@@ -1098,7 +1111,7 @@ def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None)
     def pending(carry):
         active = active_of(carry[4], carry[6])
         if sampled:
-            active = active & (jnp.min(carry[1], axis=0) <= carry[6]["deadline"])
+            active = active & ~(jnp.min(carry[1], axis=0) > carry[6]["deadline"])
         return jnp.any(active)
 
     carry = (F, ET, I, TF, TI, thermal, extra)
@@ -1137,7 +1150,9 @@ def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None)
     if not sampled:
         status = jnp.where((status == Status.OK) & (TI[_COLLISIONS] < n_collisions),
                            Status.EVENT_BUDGET, status)
-    status = status.astype(jnp.int32)
+    finite = jnp.all(jnp.isfinite(F[:_FLIGHT_START]), axis=(0, 1))   # as _flag_non_finite
+    status = jnp.where((status == Status.OK) & ~finite, Status.NON_FINITE,
+                       status).astype(jnp.int32)
     thermal_state = thermal_tally = None
     if thermal:
         # End of chunk: close every disk's thermal flight (the clock is 0 here).

@@ -327,3 +327,30 @@ def test_sampled_batched_statuses_and_budget():
     samples = np.asarray(out.diffusion.sample)
     assert np.all(samples[status == Status.EVENT_BUDGET] < 4)
     _compare_trees(ref(state, 4, 1), (out, tally), 1e-9, "budget: ")
+
+
+@pytest.mark.parametrize("horizons", ["pair", "row"])
+def test_a_nan_replica_is_flagged_not_averaged(horizons):
+    """A replica whose state holds a NaN is flagged NON_FINITE by both paths and
+    both horizon kinds, at its first event that meets the NaN or at the end of the
+    chunk at the latest; the others run on untouched."""
+    scene = jd.Scene(16, 0.5, horizons=horizons)
+    state, _ = initial_ensemble(scene, 3, seed=0)
+    vel = np.asarray(state.velocity).copy()
+    vel[1, 3, 0] = np.nan
+    bad = jax.vmap(engine._predict_all)(state.position, jnp.asarray(vel), state.box_length)
+    ref, fast = _paths(scene)
+    for fn in (ref, fast):
+        out, tally = fn(bad, 40, 5000)
+        assert list(np.asarray(out.status)) == [Status.OK, Status.NON_FINITE, Status.OK]
+        assert list(np.asarray(tally.collisions)[[0, 2]]) == [40, 40]
+    # the same in a sampled (diffusion) chunk
+    scene = jd.Scene(16, 0.5, horizons=horizons, diffusion=True, diffusion_lags=5,
+                     diffusion_origins=5)
+    state, _ = initial_ensemble(scene, 3, seed=0)
+    bad = bad._replace(diffusion=state.diffusion)
+    for fn in (engine._plain_sampled(scene), engine.run_sampled(scene)):
+        out, tally = jax.jit(jax.vmap(fn, in_axes=(0, None, None)))(bad, 4, 10_000)
+        assert list(np.asarray(out.status)) == [Status.OK, Status.NON_FINITE, Status.OK]
+        samples = np.asarray(out.diffusion.sample)
+        assert samples[0] == samples[2] == 4
