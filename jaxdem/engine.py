@@ -253,6 +253,25 @@ def pair_prediction(delta, dvel, box_length):
     return jnp.where(is_collision, tau_hit, tau_safe), is_collision, dist_sq
 
 
+def _pair_geometry(dx, dy, dvx, dvy, box_length, inv_box):
+    """The minimum image r of x_j - x_k = (dx, dy) and what both row kinds need:
+    (rx, ry, b = r . v, |r|^2, |r|^2 - 1, discriminant, hit = approaching and
+    touching some time)."""
+    rx = dx - box_length * jnp.round(dx * inv_box)
+    ry = dy - box_length * jnp.round(dy * inv_box)
+    b = rx * dvx + ry * dvy
+    dist_sq = rx * rx + ry * ry
+    speed_sq = dvx * dvx + dvy * dvy
+    excess = dist_sq - 1.0
+    # b^2 - |v|^2 (|r|^2 - 1) = |v|^2 - (r x v)^2 (Lagrange's identity): the right
+    # side has no |r|^2-sized terms to cancel, so a pair predicted from a distance
+    # r keeps an impact parameter good to ~ r eps, not r^2 eps.
+    cross = rx * dvy - ry * dvx
+    disc = speed_sq - cross * cross
+    hit = (b < 0) & (disc >= 0)
+    return rx, ry, b, dist_sq, excess, disc, hit
+
+
 def _row_times(dx, dy, dvx, dvy, box_length, inv_box, tol_sq):
     """Next event of disk k with each disk j, from x_j - x_k = (dx, dy) (any image)
     and v_j - v_k = (dvx, dvy).  Elementwise; shared by both layouts.
@@ -268,18 +287,8 @@ def _row_times(dx, dy, dvx, dvy, box_length, inv_box, tol_sq):
     intermediate has a single consumer: XLA:CPU then emits the row as one
     vectorized loop (a second use of a quotient splits it into two loops).
     """
-    rx = dx - box_length * jnp.round(dx * inv_box)
-    ry = dy - box_length * jnp.round(dy * inv_box)
-    b = rx * dvx + ry * dvy
-    dist_sq = rx * rx + ry * ry
-    speed_sq = dvx * dvx + dvy * dvy
-    excess = dist_sq - 1.0
-    # b^2 - |v|^2 (|r|^2 - 1) = |v|^2 - (r x v)^2 (Lagrange's identity): the right
-    # side has no |r|^2-sized terms to cancel, so a pair predicted from a distance
-    # r keeps an impact parameter good to ~ r eps, not r^2 eps.
-    cross = rx * dvy - ry * dvx
-    disc = speed_sq - cross * cross
-    hit = (b < 0) & (disc >= 0)
+    rx, ry, b, dist_sq, excess, disc, hit = _pair_geometry(dx, dy, dvx, dvy, box_length,
+                                                           inv_box)
     q = jnp.sqrt(jnp.where(hit, disc, 1.0)) - b          # contact time = num / q
     num = jnp.where(excess > 0, excess, 0.0)
     # tau_safe = min_c gap_c / |v_c| = num_safe / den_safe (inf when v = 0)
@@ -314,15 +323,7 @@ def _row_contacts(dx, dy, dvx, dvy, box_length, inv_box, tol_sq):
     :func:`_row_times`.  Same root, discriminant and overlap rule as
     :func:`_row_times`, so a contact time is bit-identical in both; without the
     per-pair horizon a row costs ~40 % less (N = 64, float64)."""
-    rx = dx - box_length * jnp.round(dx * inv_box)
-    ry = dy - box_length * jnp.round(dy * inv_box)
-    b = rx * dvx + ry * dvy
-    dist_sq = rx * rx + ry * ry
-    speed_sq = dvx * dvx + dvy * dvy
-    excess = dist_sq - 1.0
-    cross = rx * dvy - ry * dvx
-    disc = speed_sq - cross * cross
-    hit = (b < 0) & (disc >= 0)
+    _, _, b, dist_sq, excess, disc, hit = _pair_geometry(dx, dy, dvx, dvy, box_length, inv_box)
     # sqrt(disc) - b for a hit (b < 0), and >= 1 otherwise, so inf / q stays +inf
     q = jnp.sqrt(jnp.where(hit, disc, 1.0)) + jnp.abs(b)
     t = jnp.where(hit, jnp.where(excess > 0, excess, 0.0), jnp.inf) / q
