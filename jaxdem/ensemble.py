@@ -154,12 +154,12 @@ def _initial_thermal(scene, positions, velocities, seed, dtype):
     with np.errstate(divide="ignore"):
         inv_sigma = 1.0 / np.asarray(scene.channel_sigma)
     rate = sqrt_psi[:, None] * inv_sigma[None, :]
-    spacing = L / scene.slices if scene.slices else L
     return ThermalState(
         deviation=jnp.asarray(np.repeat(deviation[:, :, None], channels, axis=2), dtype),
         age=jnp.zeros((replicas, n), dtype),
         rate=jnp.asarray(rate, dtype),
-        slice_spacing=jnp.full((replicas,), spacing, dtype),
+        # only scenes with slices carry the slice spacing
+        slice_spacing=jnp.full((replicas,), L / scene.slices, dtype) if scene.slices else None,
     )
 
 

@@ -86,7 +86,7 @@ class ThermalState(NamedTuple):
     deviation: jax.Array   # (N, C) phi = theta - y/L at the disk's last thermal update
     age: jax.Array         # (N,) time since that update
     rate: jax.Array        # (C,) 1/sigma in the simulation's time unit (0 .. inf)
-    slice_spacing: jax.Array  # () L/K (unused when the scene has no slices)
+    slice_spacing: jax.Array | None = None  # () L/K; None when the scene has no slices
 
 
 class ThermalTally(NamedTuple):

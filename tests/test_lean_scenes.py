@@ -124,37 +124,20 @@ def test_thermal_alone_adds_only_channel_arrays():
     assert set(prims) & THERMAL_PRIMS and not set(prims) & SLICE_PRIMS, sorted(prims)
 
 
-def test_thermal_without_slices_never_uses_the_slice_spacing():
-    """The thermal state of a slice-free scene still carries ``slice_spacing`` (see the
-    xfail below); at least the compiled code must ignore it."""
-    scene = SCENES["thermal"]
-    state = _one_replica(scene)
-    chunk = jax.jit(run_chunk(scene))
-    a, ta = chunk(state, 40, 4000)
-    other = state._replace(thermal=state.thermal._replace(
-        slice_spacing=jnp.asarray(123.456, state.thermal.slice_spacing.dtype)))
-    b, tb = chunk(other, 40, 4000)
-    for x, y in zip(jax.tree_util.tree_leaves((a._replace(thermal=None), ta)),
-                    jax.tree_util.tree_leaves((b._replace(thermal=None), tb))):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    np.testing.assert_array_equal(np.asarray(a.thermal.deviation), np.asarray(b.thermal.deviation))
-
-
-@pytest.mark.xfail(strict=True, reason=(
-    "jaxdem.thermal.ThermalState always has a slice_spacing leaf (() per replica, set by "
-    "ensemble._initial_thermal), also when scene.slices == 0, where it is unused: slice "
-    "bookkeeping carried by a scene that has no slices.  Fix: slice_spacing=None without "
-    "slices (close_flights already skips slices when tally.slices is None)."))
 def test_thermal_without_slices_carries_no_slice_bookkeeping():
+    """A thermal scene without slices has no slice spacing in its state (and no
+    slice tally, no crossing code: see test_thermal_adds_only_channel_arrays)."""
     state = _one_replica(SCENES["thermal"])
     assert state.thermal.slice_spacing is None
+    assert _one_replica(SCENES["slices"]).thermal.slice_spacing is not None
 
 
 def test_slices_add_only_the_slice_tally_and_crossing_code():
     base_state, base_shapes, base_prims, base_tally = _traced(SCENES["thermal"])
     state, shapes, prims, tally = _traced(SCENES["slices"])
     assert tally.thermal.slices is not None and tally.thermal.slices.shape == (C,)
-    assert len(jax.tree_util.tree_leaves(state)) == len(jax.tree_util.tree_leaves(base_state))
+    # slices add the slice spacing to the state and the slice sums to the tally
+    assert len(jax.tree_util.tree_leaves(state)) == len(jax.tree_util.tree_leaves(base_state)) + 1
     assert len(jax.tree_util.tree_leaves(tally)) == len(jax.tree_util.tree_leaves(base_tally)) + 1
     assert set(prims) & SLICE_PRIMS, sorted(prims)
     assert _optional_dims_present(shapes) == {"thermal"}
@@ -189,9 +172,10 @@ def test_each_part_adds_leaves_only_for_itself():
     plain = len(jax.tree_util.tree_leaves(_one_replica(SCENES["dynamics"])))
     added = {name: len(jax.tree_util.tree_leaves(_one_replica(SCENES[name]))) - plain
              for name in ("thermal", "diffusion", "speed_bins")}
-    # ThermalState: deviation, age, rate, slice_spacing; DiffusionState: image, origin
-    # position / velocity / sample, sample, interval; speed bins: the bin width.
-    assert added == {"thermal": 4, "diffusion": 6, "speed_bins": 1}
+    # ThermalState: deviation, age, rate (slice_spacing only with slices);
+    # DiffusionState: image, origin position / velocity / sample, sample, interval;
+    # speed bins: the bin width.
+    assert added == {"thermal": 3, "diffusion": 6, "speed_bins": 1}
 
 
 # --------------------------------------------------------------------------- recompilation

@@ -131,7 +131,7 @@ def test_scene_without_channels_carries_no_thermal_state():
     thermal_scene = jd.Scene(16, 0.3, bifo=(1.0,))
     th_state, _ = initial_ensemble(thermal_scene, 2)
     n_plain = len(jax.tree_util.tree_leaves(state))
-    assert len(jax.tree_util.tree_leaves(th_state)) == n_plain + 4
+    assert len(jax.tree_util.tree_leaves(th_state)) == n_plain + 3   # deviation, age, rate
     # the compiled loop of the plain scene has no exp/expm1 (thermal relaxation) in it
     jaxpr = str(jax.make_jaxpr(jd.run_chunk(scene))(
         jax.tree_util.tree_map(lambda x: x[0], state), 5, 500))
