@@ -144,6 +144,7 @@ import numpy as np
 from . import diffusion as _diffusion
 from . import thermal as _thermal
 from .diffusion import DiffusionState, DiffusionTally
+from .scene import _OVERLAP_TOLERANCE as _DEFAULT_TOLERANCE
 from .scene import Scene
 from .thermal import ThermalState, ThermalTally
 
@@ -180,6 +181,7 @@ class EngineState(NamedTuple):
     position: jax.Array          # (N, 2) at the present time, in [0, L) after each chunk
     velocity: jax.Array          # (N, 2)
     box_length: jax.Array        # () traced, so changing nu does not recompile
+    overlap_tol_sq: jax.Array    # () (1 - overlap tolerance)^2, traced for the same reason
     event_time: jax.Array        # (N,) time from now to disk k's predicted event
     event_partner: jax.Array     # (N,) int32
     event_stamp: jax.Array       # (N,) int32 partner's collision count at prediction, -1: horizon
@@ -399,12 +401,20 @@ def init_state(scene: Scene, positions, velocities) -> EngineState:
             f"positions and velocities must have shape ({n}, 2), got "
             f"{position.shape} and {velocity.shape}")
     box_length = jnp.asarray(scene.box_length, dtype=dtype)
-    return _predict_all(position, velocity, box_length)
+    return with_tolerance(_predict_all(position, velocity, box_length), scene)
+
+
+def with_tolerance(state: EngineState, scene: Scene) -> EngineState:
+    """``state`` (one replica or a batch) with the scene's overlap tolerance."""
+    tol_sq = jnp.full(jnp.shape(state.box_length), (1.0 - scene.tolerance) ** 2,
+                      state.position.dtype)
+    return state._replace(overlap_tol_sq=tol_sq)
 
 
 @jax.jit
 def _predict_all(position, velocity, box_length):
-    """Every disk's own entry (overlaps are left to the first event to flag)."""
+    """Every disk's own entry (overlaps are left to the first event to flag), with
+    the dtype's default overlap tolerance (:func:`with_tolerance` sets a scene's)."""
     n = position.shape[0]
     time, partner, collision = jax.vmap(
         lambda k: _own_entry(position, velocity, k, box_length, 0.0))(jnp.arange(n))
@@ -413,6 +423,8 @@ def _predict_all(position, velocity, box_length):
         position=position,
         velocity=velocity,
         box_length=box_length,
+        overlap_tol_sq=jnp.asarray((1.0 - _DEFAULT_TOLERANCE[position.dtype.name]) ** 2,
+                                   position.dtype),
         event_time=time,
         event_partner=partner.astype(jnp.int32),
         event_stamp=jnp.where(collision, zeros, -1).astype(jnp.int32),
@@ -468,10 +480,9 @@ def _drift(state: EngineState, tally: ChunkTally, dt):
     return state, tally._replace(elapsed=tally.elapsed + dt)
 
 
-def _event(tolerance: float, row_horizon: bool, state: EngineState, tally: ChunkTally,
-           speed_bound=None):
+def _event(row_horizon: bool, state: EngineState, tally: ChunkTally, speed_bound=None):
     """Pop the earliest event, apply it if it is a real collision, re-predict."""
-    tol_sq = (1.0 - tolerance) ** 2
+    tol_sq = state.overlap_tol_sq
     L = state.box_length
     k = _argmin(state.event_time)
     dt = state.event_time[k]
@@ -564,6 +575,7 @@ def _event(tolerance: float, row_horizon: bool, state: EngineState, tally: Chunk
         position=jnp.where(ok, position, state.position),
         velocity=jnp.where(ok, velocity, state.velocity),
         box_length=L,
+        overlap_tol_sq=tol_sq,
         event_time=event_time,
         event_partner=event_partner,
         event_stamp=event_stamp,
@@ -595,12 +607,12 @@ def _event(tolerance: float, row_horizon: bool, state: EngineState, tally: Chunk
 def run_chunk(scene: Scene):
     """``chunk(state, n_collisions, max_events) -> (state, tally)`` for one replica.
 
-    Only what changes the compiled code is captured: the overlap tolerance,
-    whether the scene has slices, the number of speed bins and of diffusion
-    lags (thermal channels and diffusion are also seen in the state's pytree:
+    Only what changes the compiled code is captured: whether the scene has
+    slices, the number of speed bins and of diffusion lags, and the horizon
+    kind (thermal channels and diffusion are also seen in the state's pytree:
     a scene without them carries ``None`` and compiles none of that code).
-    Shapes and dtype come from the state, the box length, thermal rates and
-    sample interval travel in the state, ``n_collisions`` / ``max_events`` are
+    Shapes and dtype come from the state, the box length, overlap tolerance,
+    thermal rates and sample interval travel in the state, ``n_collisions`` / ``max_events`` are
     traced, so scenes that differ only in numbers share one compilation.  A
     replica stops early with a non-OK status; one that spends ``max_events``
     events without reaching ``n_collisions`` gets ``Status.EVENT_BUDGET``.
@@ -649,7 +661,7 @@ def _flag_non_finite(state: EngineState) -> EngineState:
 
 
 def _static_key(scene: Scene):
-    return (scene.tolerance, scene.slices > 0, scene.speed_bins,
+    return (scene.slices > 0, scene.speed_bins,
             scene.diffusion_lags if scene.diffusion else 0, scene.row_horizons)
 
 
@@ -667,8 +679,7 @@ _INT32_MAX = np.iinfo(np.int32).max
 
 
 @functools.lru_cache(maxsize=None)
-def _functions_for(tolerance: float, slices: bool, speed_bins: int, lags: int,
-                   row_horizon: bool = False):
+def _functions_for(slices: bool, speed_bins: int, lags: int, row_horizon: bool = False):
     def advance(state, tally, collision_limit, event_limit, duration):
         """Events until a limit or until the next event lies beyond ``duration``
         from the start of this call; then drift to exactly ``duration`` if finite."""
@@ -686,7 +697,7 @@ def _functions_for(tolerance: float, slices: bool, speed_bins: int, lags: int,
             return cond(carry[:2])
 
         def body(carry):
-            return _event(tolerance, row_horizon, *carry)
+            return _event(row_horizon, *carry)
 
         # Row horizons need a bound on every disk's speed: exact at the start of
         # each call, then raised by each collision's new velocities (a bound, not
@@ -741,7 +752,7 @@ def _functions_for(tolerance: float, slices: bool, speed_bins: int, lags: int,
         state, tally = jax.lax.fori_loop(0, n_samples, one_sample, (state, tally))
         return close(state, tally)
 
-    cfg = ((1.0 - tolerance) ** 2, slices, speed_bins, lags, row_horizon)
+    cfg = (slices, speed_bins, lags, row_horizon)
 
     def chunk_batched(state: EngineState, n_collisions, max_events):
         return _chunk_tiles(cfg, state, n_collisions, max_events)
@@ -834,7 +845,7 @@ def _tile_shape(replicas: int, n_disks: int):
 def _chunk_tiles(cfg, state: EngineState, n_collisions, max_events, n_samples=None):
     """The batched chunk: split R replicas into tiles (padded with PADDING
     replicas that never move), run the tiles one after the other.  ``cfg`` is
-    ``(tol_sq, slices, speed_bins, lags)``; with ``n_samples`` it is the sampled
+    ``(slices, speed_bins, lags, row_horizon)``; with ``n_samples`` it is the sampled
     chunk (``max_events`` then counts per sample interval)."""
     n_collisions, max_events = _per_replica(state, n_collisions, max_events)
     replicas, n_disks = state.event_time.shape
@@ -886,7 +897,7 @@ def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None)
     reached its sample time, when all are advanced to it exactly and the
     correlator (:func:`jaxdem.diffusion.record_sample_batched`) takes the sample.
     """
-    tol_sq, slices, n_bins, lags, row_horizon = cfg
+    slices, n_bins, lags, row_horizon = cfg
     sampled = n_samples is not None
     replicas, n = state.event_time.shape
     dtype = state.position.dtype
@@ -1036,7 +1047,8 @@ def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None)
         row = _row_contacts if row_horizon else _row_times
         s = row((F[_X][None] - new[_X][:, None]) + row_dvx * c,
                 (F[_Y][None] - new[_Y][:, None]) + row_dvy * c,
-                row_dvx, row_dvy, L[None, None], inv_L[None, None], tol_sq)
+                row_dvx, row_dvy, L[None, None], inv_L[None, None],
+                state.overlap_tol_sq.astype(dtype)[None, None])
         s = jax.lax.optimization_barrier(s)                      # one loop, materialized
         smin, m = _argmin_rows(s, 1)                              # (2, R)
         if row_horizon:

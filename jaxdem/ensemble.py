@@ -35,7 +35,8 @@ import numpy as np
 
 from . import theory
 from . import diffusion as _diffusion
-from .engine import EngineState, Status, _predict_all, compiler_options, run_chunk, run_sampled
+from .engine import (EngineState, Status, _predict_all, compiler_options, run_chunk, run_sampled,
+                     with_tolerance)
 from .initial import hunt_velocities, initial_positions, validate_positions
 from .progress import Progress
 from .scene import Scene
@@ -107,8 +108,9 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     # The first prediction is O(N^2) per replica: map over replicas in batches so
     # the temporaries stay ~2^22 pairs whatever R is.
     batch = max(1, min(replicas, 2**22 // (n * n)))
-    state = _predict_ensemble(jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box,
-                              batch_size=batch)
+    state = with_tolerance(_predict_ensemble(jnp.asarray(pos_all, dtype),
+                                             jnp.asarray(vel_all, dtype), box,
+                                             batch_size=batch), scene)
     if scene.thermal:
         state = state._replace(thermal=_initial_thermal(scene, pos_all, vel_all, seed, dtype))
     sqrt_psi = np.sqrt(np.sum(vel_all**2, axis=(1, 2)) / (2.0 * n))

@@ -40,8 +40,8 @@ N, C, O, G, B = 13, 4, 5, 7, 11
 OPTIONAL_DIMS = {"thermal": {C}, "diffusion": {O, G}, "speed_bins": {B}}
 THERMAL_PRIMS = {"exp", "expm1"}
 SLICE_PRIMS = {"ceil"}
-CORE_FIELDS = ("position", "velocity", "box_length", "event_time", "event_partner",
-               "event_stamp", "collision_count", "flight_age", "status")
+CORE_FIELDS = ("position", "velocity", "box_length", "overlap_tol_sq", "event_time",
+               "event_partner", "event_stamp", "collision_count", "flight_age", "status")
 
 
 def _scene(**kw):
@@ -298,12 +298,9 @@ def test_shape_changes_do_retrace_positive_control():
     assert log.traced("chunk") == 2, log.events
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "overlap_tolerance is compiled in: engine._static_key(scene) includes scene.tolerance "
-    "and _event closes over (1 - tolerance)^2 as a Python constant, so every new value "
-    "traces and compiles run_chunk again (~1-2 s).  Fix: carry the tolerance in "
-    "EngineState like box_length (a traced () scalar)."))
 def test_overlap_tolerance_change_does_not_recompile():
+    """The overlap tolerance travels in the state (EngineState.overlap_tol_sq), like
+    the box length: a new value traces nothing."""
     _run(jd.Scene(16, 0.3, overlap_tolerance=1.1e-8))
     with CompileLog() as log:
         _run(jd.Scene(16, 0.3, overlap_tolerance=3.3e-8))
