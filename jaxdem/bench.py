@@ -50,6 +50,8 @@ import time
 
 import numpy as np
 
+from .scene import HORIZONS
+
 __all__ = ["run_bench", "machine_description", "STANDARD_CASES", "GROWTH_NS",
            "add_bench_arguments", "main"]
 
@@ -80,7 +82,7 @@ def add_bench_arguments(bench: argparse.ArgumentParser) -> argparse.ArgumentPars
                        help="sweep N = 16 .. 1024 at the given nu / replicas / dtype")
     bench.add_argument("--growth-ns", type=str, default=None,
                        help="comma-separated N values for --growth")
-    bench.add_argument("--horizons", choices=["auto", "pair", "row"], default="auto",
+    bench.add_argument("--horizons", choices=HORIZONS, default="auto",
                        help="periodic-image horizons per pair or per row (Scene.horizons)")
     bench.add_argument("--json", action="store_true", help="one JSON object per case on stdout")
     return bench

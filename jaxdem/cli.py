@@ -26,6 +26,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 from .jsonio import dumps as _dumps  # noqa: E402
+from .scene import HORIZONS  # noqa: E402
 
 
 def _load_positions(path, diameter):
@@ -181,7 +182,7 @@ def _parser():
                      help="collisions per particle discarded first")
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--dtype", choices=["float64", "float32"], default="float64")
-    sim.add_argument("--horizons", choices=["auto", "pair", "row"], default="auto",
+    sim.add_argument("--horizons", choices=HORIZONS, default="auto",
                      help="periodic-image horizons per pair (dilute boxes) or per row (dense "
                           "boxes; cheaper rows); auto: row when (L/2 - 1) >= 8 lambda")
     sim.add_argument("--positions", help="CSV (x,y per line) or .npy of initial positions")

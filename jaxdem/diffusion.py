@@ -184,31 +184,35 @@ def record_sample_batched(state: DiffusionState, tally: DiffusionTally, unwrappe
     return state, tally
 
 
+# Axis order of each field in the batched layout, from the vmapped (R, ...) one;
+# ``pairs`` (R, G) also gains a leading size-1 axis there, (1, G, R).
+_BATCHED_AXES = {"image": (2, 1, 0), "origin_position": (1, 2, 3, 0),
+                 "origin_velocity": (1, 2, 3, 0), "origin_sample": (1, 0),
+                 "msd": (2, 1, 0), "vacf": (2, 1, 0), "pairs": (1, 0)}
+
+
+def _relayout(state: DiffusionState, tally: DiffusionTally, inverse: bool):
+    def move(name, x):
+        axes = _BATCHED_AXES[name]
+        return jnp.transpose(x, np.argsort(axes) if inverse else axes)
+
+    state = state._replace(**{f: move(f, getattr(state, f)) for f in
+                              ("image", "origin_position", "origin_velocity", "origin_sample")})
+    pairs = move("pairs", tally.pairs[0] if inverse else tally.pairs)
+    tally = DiffusionTally(msd=move("msd", tally.msd), vacf=move("vacf", tally.vacf),
+                           pairs=pairs if inverse else pairs[None])
+    return state, tally
+
+
 def to_batched_layout(state: DiffusionState, tally: DiffusionTally):
     """(R, ...) pytrees as ``vmap`` batches them -> the layout of
     :func:`record_sample_batched` (``image`` becomes (2, N, R))."""
-    state = state._replace(
-        image=jnp.transpose(state.image, (2, 1, 0)),
-        origin_position=jnp.transpose(state.origin_position, (1, 2, 3, 0)),
-        origin_velocity=jnp.transpose(state.origin_velocity, (1, 2, 3, 0)),
-        origin_sample=state.origin_sample.T)
-    tally = DiffusionTally(msd=jnp.transpose(tally.msd, (2, 1, 0)),
-                           vacf=jnp.transpose(tally.vacf, (2, 1, 0)),
-                           pairs=tally.pairs.T[None])
-    return state, tally
+    return _relayout(state, tally, inverse=False)
 
 
 def from_batched_layout(state: DiffusionState, tally: DiffusionTally):
     """Inverse of :func:`to_batched_layout`."""
-    state = state._replace(
-        image=jnp.transpose(state.image, (2, 1, 0)),
-        origin_position=jnp.transpose(state.origin_position, (3, 0, 1, 2)),
-        origin_velocity=jnp.transpose(state.origin_velocity, (3, 0, 1, 2)),
-        origin_sample=state.origin_sample.T)
-    tally = DiffusionTally(msd=jnp.transpose(tally.msd, (2, 1, 0)),
-                           vacf=jnp.transpose(tally.vacf, (2, 1, 0)),
-                           pairs=tally.pairs[0].T)
-    return state, tally
+    return _relayout(state, tally, inverse=True)
 
 
 def fit_line(t, y, weights=None):

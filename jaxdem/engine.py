@@ -144,7 +144,6 @@ import numpy as np
 from . import diffusion as _diffusion
 from . import thermal as _thermal
 from .diffusion import DiffusionState, DiffusionTally
-from .scene import _OVERLAP_TOLERANCE as _DEFAULT_TOLERANCE
 from .scene import Scene
 from .thermal import ThermalState, ThermalTally
 
@@ -401,20 +400,17 @@ def init_state(scene: Scene, positions, velocities) -> EngineState:
             f"positions and velocities must have shape ({n}, 2), got "
             f"{position.shape} and {velocity.shape}")
     box_length = jnp.asarray(scene.box_length, dtype=dtype)
-    return with_tolerance(_predict_all(position, velocity, box_length), scene)
+    return _predict_all(position, velocity, box_length, overlap_tol_sq(scene))
 
 
-def with_tolerance(state: EngineState, scene: Scene) -> EngineState:
-    """``state`` (one replica or a batch) with the scene's overlap tolerance."""
-    tol_sq = jnp.full(jnp.shape(state.box_length), (1.0 - scene.tolerance) ** 2,
-                      state.position.dtype)
-    return state._replace(overlap_tol_sq=tol_sq)
+def overlap_tol_sq(scene: Scene) -> float:
+    """(1 - overlap tolerance)^2 of ``scene``, as ``EngineState.overlap_tol_sq`` holds it."""
+    return (1.0 - scene.tolerance) ** 2
 
 
 @jax.jit
-def _predict_all(position, velocity, box_length):
-    """Every disk's own entry (overlaps are left to the first event to flag), with
-    the dtype's default overlap tolerance (:func:`with_tolerance` sets a scene's)."""
+def _predict_all(position, velocity, box_length, overlap_tol_sq):
+    """Every disk's own entry (overlaps are left to the first event to flag)."""
     n = position.shape[0]
     time, partner, collision = jax.vmap(
         lambda k: _own_entry(position, velocity, k, box_length, 0.0))(jnp.arange(n))
@@ -423,8 +419,7 @@ def _predict_all(position, velocity, box_length):
         position=position,
         velocity=velocity,
         box_length=box_length,
-        overlap_tol_sq=jnp.asarray((1.0 - _DEFAULT_TOLERANCE[position.dtype.name]) ** 2,
-                                   position.dtype),
+        overlap_tol_sq=jnp.asarray(overlap_tol_sq, position.dtype),
         event_time=time,
         event_partner=partner.astype(jnp.int32),
         event_stamp=jnp.where(collision, zeros, -1).astype(jnp.int32),
@@ -515,11 +510,12 @@ def _event(row_horizon: bool, state: EngineState, tally: ChunkTally, speed_bound
     v_k, v_p = state.velocity[k].astype(wide), state.velocity[p].astype(wide)
     r_wide = r.astype(wide)
     b_wide = jnp.dot(r_wide, v_p - v_k)
-    dv = jnp.where(valid, (b_wide / jnp.dot(r_wide, r_wide)) * r_wide, 0.0)
+    rr_wide = jnp.dot(r_wide, r_wide)
+    dv = jnp.where(valid, (b_wide / rr_wide) * r_wide, 0.0)
     dtype = state.velocity.dtype
     velocity = state.velocity.at[k].set((v_k + dv).astype(dtype)).at[p].set(
         (v_p - dv).astype(dtype))
-    b = b_wide.astype(dtype)
+    b, rr = b_wide.astype(dtype), rr_wide.astype(dtype)
     if row_horizon:
         speed_bound = jnp.maximum(speed_bound, jnp.maximum(jnp.max(jnp.abs(velocity[k])),
                                                            jnp.max(jnp.abs(velocity[p]))))
@@ -561,7 +557,6 @@ def _event(row_horizon: bool, state: EngineState, tally: ChunkTally, speed_bound
         event_stamp = event_stamp.at[disk].set(jnp.where(collision, collision_count[partner], -1))
         row_min = jnp.minimum(row_min, time)
     overlap = row_min < 0
-    rr = jnp.dot(r, r)
 
     status = state.status
     status = jnp.where((status == Status.OK) & overlap, Status.OVERLAP, status)
@@ -990,23 +985,22 @@ def _chunk_nr(cfg, state: EngineState, n_collisions, max_events, n_samples=None)
             thermal = (TD, TS, ttally)
 
         # Elastic collision (as in the single-replica loop).
-        dvx, dvy = old[_VX, 1] - old[_VX, 0], old[_VY, 1] - old[_VY, 0]
+        dvx, dvy = old[_VX, 1] - old[_VX, 0], old[_VY, 1] - old[_VY, 0]    # for r only
         rx = (old[_X, 1] - old[_X, 0]) + dvx * clock
         ry = (old[_Y, 1] - old[_Y, 0]) + dvy * clock
         rx = rx - L * jnp.round(rx * inv_L)
         ry = ry - L * jnp.round(ry * inv_L)
-        b = rx * dvx + ry * dvy
-        rr = rx * rx + ry * ry
         # The velocity update in float64 whatever the dtype (see the single-replica loop).
         wide = jnp.float64
         vx_w, vy_w = old[_VX].astype(wide), old[_VY].astype(wide)
         rx_w, ry_w = rx.astype(wide), ry.astype(wide)
         b_w = rx_w * (vx_w[1] - vx_w[0]) + ry_w * (vy_w[1] - vy_w[0])
-        f = jnp.where(valid, b_w / (rx_w * rx_w + ry_w * ry_w), 0.0)
+        rr_w = rx_w * rx_w + ry_w * ry_w
+        f = jnp.where(valid, b_w / rr_w, 0.0)
         ux_w, uy_w = f * rx_w, f * ry_w
         sign = jnp.array([-1.0, 1.0], wide)[:, None]              # k gains, p loses
         ux, uy = ux_w.astype(dtype), uy_w.astype(dtype)
-        b = b_w.astype(dtype)
+        b, rr = b_w.astype(dtype), rr_w.astype(dtype)
         shift_x = jnp.where(valid, ux * clock, 0.0)               # (not 0 * inf at rest)
         shift_y = jnp.where(valid, uy * clock, 0.0)
         sign_d = sign.astype(dtype)

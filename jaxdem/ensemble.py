@@ -35,8 +35,8 @@ import numpy as np
 
 from . import theory
 from . import diffusion as _diffusion
-from .engine import (EngineState, Status, _predict_all, compiler_options, run_chunk, run_sampled,
-                     with_tolerance)
+from .engine import (EngineState, Status, _predict_all, compiler_options, overlap_tol_sq,
+                     run_chunk, run_sampled)
 from .initial import hunt_velocities, initial_positions, validate_positions
 from .progress import Progress
 from .scene import Scene
@@ -108,9 +108,9 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     # The first prediction is O(N^2) per replica: map over replicas in batches so
     # the temporaries stay ~2^22 pairs whatever R is.
     batch = max(1, min(replicas, 2**22 // (n * n)))
-    state = with_tolerance(_predict_ensemble(jnp.asarray(pos_all, dtype),
-                                             jnp.asarray(vel_all, dtype), box,
-                                             batch_size=batch), scene)
+    tol_sq = jnp.full((replicas,), overlap_tol_sq(scene), dtype)
+    state = _predict_ensemble(jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box,
+                              tol_sq, batch_size=batch)
     if scene.thermal:
         state = state._replace(thermal=_initial_thermal(scene, pos_all, vel_all, seed, dtype))
     sqrt_psi = np.sqrt(np.sum(vel_all**2, axis=(1, 2)) / (2.0 * n))
@@ -133,10 +133,11 @@ def _predict_one(args):
 
 
 @functools.partial(jax.jit, static_argnames="batch_size")
-def _predict_ensemble(positions, velocities, box, batch_size):
+def _predict_ensemble(positions, velocities, box, tol_sq, batch_size):
     """First predictions of every replica; jitted at module level so repeated
     ``simulate`` calls with the same shapes reuse one compilation."""
-    return jax.lax.map(_predict_one, (positions, velocities, box), batch_size=batch_size)
+    return jax.lax.map(_predict_one, (positions, velocities, box, tol_sq),
+                       batch_size=batch_size)
 
 
 def _initial_thermal(scene, positions, velocities, seed, dtype):

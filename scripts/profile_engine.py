@@ -65,7 +65,7 @@ def main(argv=None):
     ap.add_argument("--nu", type=float, default=0.6)
     ap.add_argument("--replicas", type=int, default=64)
     ap.add_argument("--dtype", default="float64", choices=["float64", "float32"])
-    ap.add_argument("--horizons", default="auto", choices=["auto", "pair", "row"])
+    ap.add_argument("--horizons", default="auto", choices=jd.scene.HORIZONS)
     ap.add_argument("--bifo", type=float, nargs="*", default=(), help="thermal channels")
     ap.add_argument("--collisions", type=int, default=300, help="collisions per replica profiled")
     ap.add_argument("--plain", action="store_true",

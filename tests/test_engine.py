@@ -185,7 +185,8 @@ def test_bad_replica_is_flagged_and_excluded():
     pos = np.asarray(state.position).copy()
     pos[1, 1] = pos[1, 0] + np.array([0.5, 0.0])
     from jaxdem.engine import _predict_all
-    bad = jax.vmap(_predict_all)(jnp.asarray(pos), state.velocity, state.box_length)
+    bad = jax.vmap(_predict_all)(jnp.asarray(pos), state.velocity, state.box_length,
+        state.overlap_tol_sq)
     out, _ = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(bad, 50, 5000)
     assert list(np.asarray(out.status)) == [Status.OK, Status.OVERLAP, Status.OK]
 

@@ -170,7 +170,8 @@ def test_statuses_in_the_batched_path():
     pos[1, 1] = pos[1, 0] + np.array([0.5, 0.0])          # replica 1 overlaps
     vel = np.asarray(state.velocity).copy()
     vel[2] = 0.0                                           # replica 2 at rest
-    bad = jax.vmap(engine._predict_all)(jnp.asarray(pos), jnp.asarray(vel), state.box_length)
+    bad = jax.vmap(engine._predict_all)(jnp.asarray(pos), jnp.asarray(vel), state.box_length,
+        state.overlap_tol_sq)
     bad = bad._replace(status=bad.status.at[3].set(Status.PADDING))   # replica 3: filler
     _, fast = _paths(scene)
     out, tally = fast(bad, 50, 5000)
@@ -313,7 +314,8 @@ def test_sampled_batched_statuses_and_budget():
     state, _ = initial_ensemble(scene, 3, seed=0)
     pos = np.asarray(state.position).copy()
     pos[1, 1] = pos[1, 0] + np.array([0.5, 0.0])          # replica 1 overlaps
-    bad = jax.vmap(engine._predict_all)(jnp.asarray(pos), state.velocity, state.box_length)
+    bad = jax.vmap(engine._predict_all)(jnp.asarray(pos), state.velocity, state.box_length,
+        state.overlap_tol_sq)
     bad = bad._replace(diffusion=state.diffusion, speed_bin_width=None)
     fast = jax.jit(jax.vmap(engine.run_sampled(scene), in_axes=(0, None, None)))
     out, tally = fast(bad, 4, 10_000)
@@ -338,7 +340,8 @@ def test_a_nan_replica_is_flagged_not_averaged(horizons):
     state, _ = initial_ensemble(scene, 3, seed=0)
     vel = np.asarray(state.velocity).copy()
     vel[1, 3, 0] = np.nan
-    bad = jax.vmap(engine._predict_all)(state.position, jnp.asarray(vel), state.box_length)
+    bad = jax.vmap(engine._predict_all)(state.position, jnp.asarray(vel), state.box_length,
+        state.overlap_tol_sq)
     ref, fast = _paths(scene)
     for fn in (ref, fast):
         out, tally = fn(bad, 40, 5000)
@@ -354,3 +357,22 @@ def test_a_nan_replica_is_flagged_not_averaged(horizons):
         assert list(np.asarray(out.status)) == [Status.OK, Status.NON_FINITE, Status.OK]
         samples = np.asarray(out.diffusion.sample)
         assert samples[0] == samples[2] == 4
+
+
+@pytest.mark.parametrize("horizons", ["pair", "row"])
+def test_overlap_tolerance_in_the_state_decides_the_flag(horizons):
+    """The tolerance travels in the state: a pair 0.8 d apart is an overlap with
+    a tolerance of 0.1 d and not with 0.3 d, in both paths, from one compilation."""
+    flags = {}
+    for tol in (0.1, 0.3):
+        scene = jd.Scene(16, 0.2, horizons=horizons, overlap_tolerance=tol)
+        state, _ = initial_ensemble(scene, 2, seed=0)
+        assert np.allclose(np.asarray(state.overlap_tol_sq), (1.0 - tol) ** 2)
+        pos = np.asarray(state.position).copy()
+        pos[1, 1] = pos[1, 0] + np.array([0.8, 0.0])          # replica 1: 0.8 d apart
+        bad = jax.vmap(engine._predict_all)(jnp.asarray(pos), state.velocity,
+                                            state.box_length, state.overlap_tol_sq)
+        ref, fast = _paths(scene)
+        flags[tol] = [list(np.asarray(fn(bad, 20, 5000)[0].status)) for fn in (ref, fast)]
+    assert flags[0.1] == [[Status.OK, Status.OVERLAP]] * 2
+    assert flags[0.3] == [[Status.OK, Status.OK]] * 2
