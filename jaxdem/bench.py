@@ -52,7 +52,7 @@ import numpy as np
 
 from .scene import HORIZONS
 
-__all__ = ["run_bench", "machine_description", "STANDARD_CASES", "GROWTH_NS",
+__all__ = ["run_bench", "machine_description", "event_kernels", "STANDARD_CASES", "GROWTH_NS",
            "add_bench_arguments", "main"]
 
 STANDARD_CASES = [
@@ -88,30 +88,6 @@ def add_bench_arguments(bench: argparse.ArgumentParser) -> argparse.ArgumentPars
     return bench
 
 
-def _configure_devices(devices):
-    """The devices to split the replicas over (``None`` for one device).
-
-    On a CPU host this asks for ``devices`` host devices, which only works
-    before the JAX backend starts (the first JAX operation of the process).
-    """
-    import jax
-
-    if devices is None or devices == 1:
-        return None
-    if devices < 1:
-        raise ValueError(f"devices must be >= 1, got {devices}")
-    try:
-        jax.config.update("jax_num_cpu_devices", int(devices))
-    except RuntimeError:
-        pass  # backend already up: use what it has, if enough
-    available = jax.devices()
-    if len(available) < devices:
-        raise ValueError(
-            f"devices = {devices} but JAX has {len(available)} device(s) and its backend has "
-            f"already started; set XLA_FLAGS=--xla_force_host_platform_device_count={devices}")
-    return available[:devices]
-
-
 def machine_description() -> str:
     import jax
 
@@ -145,12 +121,12 @@ def _reference_rate(n, nu, collisions, seed=0):
 
 def _events_per_collision(scene, state, devices):
     """Events per collision over one more chunk of N collisions per replica from ``state``."""
-    from . import ensemble
+    from .driver import batched, event_budget
     from .engine import run_chunk
 
     m = max(scene.n_disks, 16)
-    fn = ensemble._batched(run_chunk(scene), tuple(devices) if devices else None)
-    _, tally = fn(state, np.int32(m), np.int32(ensemble._max_events(m, scene.n_disks)))
+    fn = batched(run_chunk(scene), tuple(devices) if devices else None)
+    _, tally = fn(state, np.int32(m), np.int32(event_budget(m, scene.n_disks)))
     events = float(np.sum(np.asarray(tally.events, np.float64)))
     collisions = float(np.sum(np.asarray(tally.collisions, np.float64)))
     return events / collisions if collisions else float("nan")
@@ -160,12 +136,12 @@ def _memory(scene, state, devices):
     """(state bytes per replica, compiled arguments + outputs + temporaries per replica)."""
     import jax
 
-    from . import ensemble
+    from .driver import compile_ensemble
 
     replicas = state.status.shape[0]
     state_bytes = sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(state)) / replicas
     try:
-        compiled, _ = ensemble.compile_ensemble(scene, state,
+        compiled, _ = compile_ensemble(scene, state,
                                                 devices=tuple(devices) if devices else None)
         mem = compiled.memory_analysis()
         total = mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
@@ -177,7 +153,7 @@ def _memory(scene, state, devices):
 
 def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_collisions=2000,
                devices=None, reference=True, horizons="auto"):
-    from .ensemble import simulate
+    from .driver import simulate
     from .scene import Scene
 
     scene = Scene(n, nu, dtype=dtype, horizons=horizons)
@@ -221,7 +197,9 @@ def _fmt(value, spec):
 
 
 def run_bench(args) -> int:
-    devices = _configure_devices(getattr(args, "devices", None))
+    from .sharding import configure_host_devices
+
+    devices = configure_host_devices(getattr(args, "devices", None))
     growth = getattr(args, "growth", False)
     single = any(v is not None for v in (args.n, args.nu, args.replicas, args.dtype))
     if growth:
@@ -284,3 +262,63 @@ def main(argv=None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def event_kernels(scene, replicas: int = 64, sampled: bool = False) -> dict:
+    """The kernels XLA emits for one event of the batched loop of ``scene``.
+
+    Compiles ``jit(vmap(run_chunk(scene)))`` (or the sampled chunk) with the
+    engine's compiler options for ``replicas`` replicas and reads the optimized
+    HLO: the event is the body of the innermost ``while`` whose body holds the
+    row (the fusion with a (2, N, R) output that divides).  Returns
+    ``{"kernels": n, "row_fusions": m, "kinds": {op: count}}`` where a kernel is
+    any instruction of that body other than parameters, constants, tuples,
+    get-tuple-element and bitcasts (each becomes a call of its own on XLA:CPU).
+    A refactor that splits the row into several loops (``row_fusions`` > 1) or
+    adds per-event kernels shows up here without timing anything
+    (``tests/test_kernel_budget.py`` holds the counts against a budget).
+    """
+    import re
+    from collections import Counter
+
+    from .driver import batched
+    from .engine import run_chunk, run_sampled
+    from .ensemble import initial_ensemble
+
+    state, _ = initial_ensemble(scene, replicas, seed=0)
+    fn = batched(run_sampled(scene) if sampled else run_chunk(scene))
+    text = fn.lower(state, np.int32(1), np.int32(1)).compile().as_text()
+    computations, current = {}, None
+    for line in text.splitlines():
+        if line and not line.startswith(" ") and line.rstrip().endswith("{"):
+            words = line.split()
+            current = (words[1] if words[0] == "ENTRY" else words[0]).lstrip("%")
+            computations[current] = []
+        elif line.startswith("}"):
+            current = None
+        elif current is not None and line.strip():
+            computations[current].append(line.strip())
+    instruction = re.compile(r"= (\S+) ([a-z][\w-]*)\(")
+    fused = re.compile(r"calls=%([\w.\-]+)")
+    from .layout import tile_shape
+
+    row_shape = f"[2,{scene.n_disks},{tile_shape(replicas, scene.n_disks)[1]}]"
+    ignore = {"parameter", "constant", "tuple", "get-tuple-element", "bitcast"}
+    for body in re.findall(r"body=%([\w.\-]+)", text):
+        lines = computations.get(body, [])
+        if any(" while(" in line for line in lines):
+            continue
+        kinds, rows = Counter(), 0
+        for line in lines:
+            match = instruction.search(line)
+            if not match or match.group(2) in ignore:
+                continue
+            kinds[match.group(2)] += 1
+            callee = fused.search(line)
+            if (match.group(2) == "fusion" and match.group(1).startswith(("f64" + row_shape,
+                                                                          "f32" + row_shape))
+                    and callee and any(" divide(" in x for x in computations.get(callee.group(1), []))):
+                rows += 1
+        if rows:
+            return {"kernels": sum(kinds.values()), "row_fusions": rows, "kinds": dict(kinds)}
+    raise RuntimeError("no event loop body with a row fusion found in the optimized HLO")

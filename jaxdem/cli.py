@@ -56,13 +56,13 @@ def _simulate(args) -> int:
     # Host devices must be requested before the JAX backend starts (first array op).
     devices = None
     if args.devices is not None:
-        from .bench import _configure_devices
+        from .sharding import configure_host_devices
 
         if args.devices < 0:
             raise ValueError(f"devices must be >= 0 (0: all local devices), got {args.devices}")
         devices = args.devices if args.devices == 0 else (
-            _configure_devices(args.devices) or None)
-    from .ensemble import simulate
+            configure_host_devices(args.devices) or None)
+    from .driver import simulate
     from .scene import Scene
 
     if not (math.isfinite(args.diameter) and args.diameter > 0):
@@ -95,7 +95,7 @@ def _simulate(args) -> int:
 
 
 def _write_replicas_csv(path, result):
-    from .engine import Status
+    from .status import status_name
 
     columns = []  # (header, values over replicas); per-channel arrays get a _c<i> suffix
     for name, values in result.per_replica.items():
@@ -107,7 +107,7 @@ def _write_replicas_csv(path, result):
         writer = csv.writer(fh)
         writer.writerow(["replica", "status"] + [h for h, _ in columns])
         for r in range(result.replicas):
-            writer.writerow([r, Status.NAMES.get(int(result.status[r]), int(result.status[r]))]
+            writer.writerow([r, status_name(result.status[r])]
                             + [repr(float(v[r])) for _, v in columns])
 
 

@@ -37,8 +37,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["DiffusionState", "DiffusionTally", "initial_state", "empty_tally",
-           "record_sample", "record_sample_batched", "analyse", "fit_line"]
+from .layout import SINGLE, from_loop, to_loop
+
+__all__ = ["DiffusionState", "DiffusionTally", "initial_state", "reset", "empty_tally",
+           "correlate", "record_sample", "to_loop_layout", "from_loop_layout", "analyse",
+           "fit_line"]
 
 
 class DiffusionState(NamedTuple):
@@ -81,138 +84,89 @@ def empty_tally(lags, dtype):
                           pairs=jnp.zeros((lags,), jnp.int32))
 
 
-def record_sample(state: DiffusionState, tally: DiffusionTally, unwrapped, velocity):
+def correlate(layout, state: DiffusionState, tally: DiffusionTally, unwrapped, velocity, ok):
     """Take one sample: maybe store it as an origin, then correlate with every live origin.
 
-    ``unwrapped`` and ``velocity`` are (N, 2).  Cost per sample: O x N for the
-    sums, which read the whole origin buffer (O x 2 x N x 2 numbers): for an
-    ensemble that buffer, not the dynamics, sets the price of a diffusion
+    Written once for both layouts (:mod:`jaxdem.layout`; batch axes B last):
+    ``state.origin_position`` / ``origin_velocity`` (O, 2, N, *B),
+    ``origin_sample`` (O, *B), ``sample`` (*B); ``tally.msd`` (3, G, *B),
+    ``vacf`` (2, G, *B), ``pairs`` (1, G, *B); ``unwrapped`` and ``velocity``
+    (2, N, *B); ``ok`` (*B) which replicas take the sample (the others keep
+    state and tally unchanged).  The sums over disks run along the disk axis,
+    with replicas as the vector lanes in the batched layout.
+
+    Cost per sample: O x N for the sums, which read the whole origin buffer: for
+    an ensemble that buffer, not the dynamics, sets the price of a diffusion
     scene (``scripts/bench_scenes.py``), so only the new origin's slot is
-    written (an in-place update; selecting over the whole buffer every sample
-    tripled its memory traffic).
+    written (selecting over the whole buffer every sample tripled its memory
+    traffic), in the component-major (O, 2, N) layout (the (O, N, 2) layout was
+    3x slower per sample).
     """
-    lags = tally.pairs.shape[0]
-    origins = state.origin_sample.shape[0]
+    lags = tally.pairs.shape[1]
+    origins = state.origin_position.shape[0]
     stride = -(-lags // origins)  # ceil: an origin lives `lags` samples before its slot is reused
     s = state.sample
     slot = (s // stride) % origins
-    new_origin = (s % stride) == 0
-    u, v = unwrapped.T, velocity.T                            # (2, N)
-
-    def store(buffer, value):
-        current = jax.lax.dynamic_index_in_dim(buffer, slot, 0, keepdims=False)
-        return jax.lax.dynamic_update_index_in_dim(
-            buffer, jnp.where(new_origin, value, current), slot, 0)
-
-    origin_position = store(state.origin_position, u)
-    origin_velocity = store(state.origin_velocity, v)
-    origin_sample = jnp.where((jnp.arange(origins) == slot) & new_origin, s, state.origin_sample)
-
-    lag = s - origin_sample
-    live = (origin_sample >= 0) & (lag < lags)
-    d = u[None] - origin_position                             # (O, 2, N)
-    msd = jnp.stack([jnp.sum(d[:, 0] ** 2, -1), jnp.sum(d[:, 1] ** 2, -1),
-                     jnp.sum(d[:, 0] * d[:, 1], -1)], -1)     # (O, 3)
-    vv = jnp.sum(v[None] * origin_velocity, axis=-1)          # (O, 2)
-    index = jnp.where(live, lag, 0)
-    weight = live.astype(msd.dtype)[:, None]
-    tally = DiffusionTally(
-        msd=tally.msd.at[index].add(msd * weight),
-        vacf=tally.vacf.at[index].add(vv * weight),
-        pairs=tally.pairs.at[index].add(live.astype(jnp.int32)),
-    )
-    state = state._replace(origin_position=origin_position, origin_velocity=origin_velocity,
-                           origin_sample=origin_sample, sample=s + 1)
-    return state, tally
-
-# Scatter of (C, M, R) updates at (index, replica) pairs (M, R, 2) into (C, G, R).
-_SCATTER_LAGS = jax.lax.ScatterDimensionNumbers(
-    update_window_dims=(0,), inserted_window_dims=(1, 2), scatter_dims_to_operand_dims=(1, 2))
-# Scatter of (R, 2, N) updates at (slot, replica) pairs (R, 2) into (O, 2, N, R).
-_SCATTER_SLOT = jax.lax.ScatterDimensionNumbers(
-    update_window_dims=(1, 2), inserted_window_dims=(0, 3), scatter_dims_to_operand_dims=(0, 3))
-
-
-def record_sample_batched(state: DiffusionState, tally: DiffusionTally, unwrapped, velocity, ok):
-    """:func:`record_sample` for R replicas at once, in the engine's batched layout.
-
-    Layout (replicas minor): ``state.origin_position`` / ``origin_velocity``
-    (O, 2, N, R), ``origin_sample`` (O, R), ``sample`` (R,); ``tally.msd``
-    (3, G, R), ``vacf`` (2, G, R), ``pairs`` (1, G, R); ``unwrapped`` and
-    ``velocity`` (2, N, R); ``ok`` (R,) which replicas take the sample (the
-    others keep state and tally unchanged, as ``record_sample`` results are
-    discarded for a flagged replica).  Same sums per replica as
-    :func:`record_sample`; the sums over disks run along axis 2 with replicas
-    as the vector lanes.
-    """
-    lags = tally.pairs.shape[1]
-    origins, _, _, replicas = state.origin_position.shape
-    stride = -(-lags // origins)
-    s = state.sample
-    slot = (s // stride) % origins
     new_origin = ((s % stride) == 0) & ok
-    cols = jnp.arange(replicas, dtype=jnp.int32)
-    # Only the new origins' slots are written (the others are dropped out of bounds).
-    at = jnp.stack([jnp.where(new_origin, slot, origins), cols], axis=-1)          # (R, 2)
-    drop = jax.lax.GatherScatterMode.FILL_OR_DROP
-    origin_position = jax.lax.scatter(state.origin_position, at,
-                                      jnp.transpose(unwrapped, (2, 0, 1)), _SCATTER_SLOT,
-                                      mode=drop)
-    origin_velocity = jax.lax.scatter(state.origin_velocity, at,
-                                      jnp.transpose(velocity, (2, 0, 1)), _SCATTER_SLOT,
-                                      mode=drop)
-    is_slot = (jnp.arange(origins)[:, None] == slot[None]) & new_origin[None]
-    origin_sample = jnp.where(is_slot, s[None], state.origin_sample)               # (O, R)
+    write = jnp.where(new_origin, slot, origins)              # out of range: no write
+    origin_position = layout.write_slot(state.origin_position, write, unwrapped)
+    origin_velocity = layout.write_slot(state.origin_velocity, write, velocity)
+    slots = jnp.arange(origins).reshape((origins,) + (1,) * s.ndim)
+    origin_sample = jnp.where((slots == slot[None]) & new_origin[None], s[None],
+                              state.origin_sample)            # (O, *B)
 
     lag = s[None] - origin_sample
     live = (origin_sample >= 0) & (lag < lags) & ok[None]
-    d = unwrapped[None] - origin_position                                         # (O, 2, N, R)
+    d = unwrapped[None] - origin_position                     # (O, 2, N, *B)
     msd = jnp.stack([jnp.sum(d[:, 0] ** 2, 1), jnp.sum(d[:, 1] ** 2, 1),
-                     jnp.sum(d[:, 0] * d[:, 1], 1)])                              # (3, O, R)
-    vv = jnp.sum(velocity[None] * origin_velocity, axis=2)                        # (O, 2, R)
-    index = jnp.stack([jnp.where(live, lag, 0), jnp.broadcast_to(cols, lag.shape)], -1)
+                     jnp.sum(d[:, 0] * d[:, 1], 1)])          # (3, O, *B)
+    vv = jnp.sum(velocity[None] * origin_velocity, axis=2)    # (O, 2, *B)
+    index = jnp.where(live, lag, 0)
     weight = live.astype(msd.dtype)[None]
     tally = DiffusionTally(
-        msd=jax.lax.scatter_add(tally.msd, index, msd * weight, _SCATTER_LAGS),
-        vacf=jax.lax.scatter_add(tally.vacf, index, jnp.transpose(vv, (1, 0, 2)) * weight,
-                                 _SCATTER_LAGS),
-        pairs=jax.lax.scatter_add(tally.pairs, index, live.astype(jnp.int32)[None],
-                                  _SCATTER_LAGS),
+        msd=layout.scatter_add(tally.msd, index, msd * weight),
+        vacf=layout.scatter_add(tally.vacf, index, jnp.moveaxis(vv, 1, 0) * weight),
+        pairs=layout.scatter_add(tally.pairs, index, live.astype(jnp.int32)[None]),
     )
     state = state._replace(origin_position=origin_position, origin_velocity=origin_velocity,
                            origin_sample=origin_sample, sample=s + ok.astype(s.dtype))
     return state, tally
 
 
-# Axis order of each field in the batched layout, from the vmapped (R, ...) one;
-# ``pairs`` (R, G) also gains a leading size-1 axis there, (1, G, R).
-_BATCHED_AXES = {"image": (2, 1, 0), "origin_position": (1, 2, 3, 0),
-                 "origin_velocity": (1, 2, 3, 0), "origin_sample": (1, 0),
-                 "msd": (2, 1, 0), "vacf": (2, 1, 0), "pairs": (1, 0)}
+#: Axis permutations (over the non-batch axes) from the public layout to the loop
+#: layout (:func:`jaxdem.layout.to_loop`); ``pairs`` also gains a leading size-1 axis.
+_LOOP_AXES = {"image": (1, 0), "origin_position": None, "origin_velocity": None,
+              "origin_sample": None, "sample": None, "interval": None,
+              "msd": (1, 0), "vacf": (1, 0), "pairs": None}
 
 
-def _relayout(state: DiffusionState, tally: DiffusionTally, inverse: bool):
-    def move(name, x):
-        axes = _BATCHED_AXES[name]
-        return jnp.transpose(x, np.argsort(axes) if inverse else axes)
-
-    state = state._replace(**{f: move(f, getattr(state, f)) for f in
-                              ("image", "origin_position", "origin_velocity", "origin_sample")})
-    pairs = move("pairs", tally.pairs[0] if inverse else tally.pairs)
+def to_loop_layout(state: DiffusionState, tally: DiffusionTally, batch_dims: int):
+    """Public pytrees (leading batch axes, ``image`` (N, 2), ``msd`` (G, 3)) ->
+    the layout of :func:`correlate` (batch axes last, component-major)."""
+    move = lambda name, x: to_loop(x, batch_dims, _LOOP_AXES[name])
+    state = DiffusionState(**{f: move(f, getattr(state, f)) for f in DiffusionState._fields})
     tally = DiffusionTally(msd=move("msd", tally.msd), vacf=move("vacf", tally.vacf),
-                           pairs=pairs if inverse else pairs[None])
+                           pairs=move("pairs", tally.pairs)[None])
     return state, tally
 
 
-def to_batched_layout(state: DiffusionState, tally: DiffusionTally):
-    """(R, ...) pytrees as ``vmap`` batches them -> the layout of
-    :func:`record_sample_batched` (``image`` becomes (2, N, R))."""
-    return _relayout(state, tally, inverse=False)
+def from_loop_layout(state: DiffusionState, tally: DiffusionTally, batch_dims: int):
+    """Inverse of :func:`to_loop_layout`."""
+    move = lambda name, x: from_loop(x, batch_dims, _LOOP_AXES[name])
+    state = DiffusionState(**{f: move(f, getattr(state, f)) for f in DiffusionState._fields})
+    tally = DiffusionTally(msd=move("msd", tally.msd), vacf=move("vacf", tally.vacf),
+                           pairs=move("pairs", tally.pairs[0]))
+    return state, tally
 
 
-def from_batched_layout(state: DiffusionState, tally: DiffusionTally):
-    """Inverse of :func:`to_batched_layout`."""
-    return _relayout(state, tally, inverse=True)
+def record_sample(state: DiffusionState, tally: DiffusionTally, unwrapped, velocity):
+    """:func:`correlate` for one replica in the public layout: ``unwrapped`` and
+    ``velocity`` (N, 2), ``state`` and ``tally`` as :func:`initial_state` and
+    :func:`empty_tally` build them."""
+    state, tally = to_loop_layout(state, tally, 0)
+    state, tally = correlate(SINGLE, state, tally, jnp.asarray(unwrapped).T,
+                             jnp.asarray(velocity).T, jnp.asarray(True))
+    return from_loop_layout(state, tally, 0)
 
 
 def fit_line(t, y, weights=None):

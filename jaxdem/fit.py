@@ -46,6 +46,7 @@ import numpy as np
 import optax
 
 from . import theory
+from .status import DESCRIPTIONS, Status, merge_status
 
 __all__ = [
     "FitModel",
@@ -63,6 +64,8 @@ __all__ = [
     "read_fit_csv",
     "add_fit_subcommand",
     "fit_command",
+    "model_nu",
+    "plot_fit",
     "DEFAULT_TOL",
     "DEFAULT_MAX_STEPS",
 ]
@@ -118,10 +121,12 @@ class FitModel:
 
     def __call__(self, params, x, nu=None):
         x = jnp.asarray(x, dtype=jnp.float64)
-        return self.fn(jnp.asarray(params, dtype=jnp.float64), x, _default_nu(self, x, nu))
+        return self.fn(jnp.asarray(params, dtype=jnp.float64), x, model_nu(self, x, nu))
 
 
-def _default_nu(model, x, nu):
+def model_nu(model, x, nu):
+    """The solid fraction a model is evaluated at: ``nu`` broadcast to ``x``; ``x``
+    itself for models whose x is nu; NaN otherwise."""
     if nu is not None:
         return jnp.broadcast_to(jnp.asarray(nu, dtype=jnp.float64), jnp.shape(x))
     if model.x_name == "nu":
@@ -336,9 +341,9 @@ def _check_tol(tol, max_steps):
 def _solve_one(fn, p0, x, nu, y, yerr, tol, max_steps):
     """L-BFGS on a diagonally preconditioned chi^2; pure JAX, vmappable.
 
-    Returns (params, chi2, gn_decrement, steps, status) with status
-    0 = converged, 1 = max_steps reached, 2 = stalled (no decrease possible),
-    3 = non-finite chi^2 or parameters.
+    Returns (params, chi2, gn_decrement, steps, status) with a :class:`Status`
+    code: OK (converged), MAX_STEPS, STALLED (no decrease possible) or
+    NON_FINITE (chi^2 or parameters), merged with :func:`merge_status`.
     """
     def residuals_p(p):
         return (y - fn(p, x, nu)) / yerr
@@ -372,9 +377,12 @@ def _solve_one(fn, p0, x, nu, y, yerr, tol, max_steps):
     dec0 = decrement(z0)
     v0 = chi2(z0)
 
+    def converged(dec):
+        return dec <= tol
+
     def cond(carry):
         z, state, value, dec, k, stall, status = carry
-        return (status < 0) & (k < max_steps)
+        return (status == Status.OK) & ~converged(dec) & (k < max_steps)
 
     def body(carry):
         z, state, value, dec, k, stall, status = carry
@@ -391,15 +399,16 @@ def _solve_one(fn, p0, x, nu, y, yerr, tol, max_steps):
         value = jnp.where(finite, v_new, value)
         dec = jnp.where(finite, decrement(z), dec)
         stall = jnp.where(improved, 0, stall + 1)
-        status = jnp.where(dec <= tol, 0,
-                           jnp.where(stall >= _MAX_STALL,
-                                     jnp.where(finite, 2, 3), -1))
+        stuck = (stall >= _MAX_STALL) & ~converged(dec)
+        status = merge_status(status, stuck & finite, Status.STALLED)
+        status = merge_status(status, stuck & ~finite, Status.NON_FINITE)
         return z, state, value, dec, k + 1, stall, status
 
-    status0 = jnp.where(dec0 <= tol, 0, jnp.where(jnp.isfinite(v0), -1, 3))
+    status0 = merge_status(jnp.asarray(Status.OK, jnp.int32),
+                           ~converged(dec0) & ~jnp.isfinite(v0), Status.NON_FINITE)
     carry = (z0, opt.init(z0), v0, dec0, jnp.asarray(0), jnp.asarray(0), status0)
     z, _, value, dec, steps, _, status = jax.lax.while_loop(cond, body, carry)
-    status = jnp.where(status < 0, 1, status)
+    status = merge_status(status, ~converged(dec), Status.MAX_STEPS)
     return p0 + scale * z, value, dec, steps, status
 
 
@@ -407,8 +416,7 @@ _solve = jax.jit(_solve_one, static_argnums=(0,))
 _solve_batch = jax.jit(jax.vmap(_solve_one, in_axes=(None, None, None, None, 0, None, None, None)),
                        static_argnums=(0,))
 
-_STATUS = {0: "converged", 1: "max_steps reached", 2: "stalled: linesearch found no decrease",
-           3: "non-finite chi^2 or parameters"}
+
 
 
 # --------------------------------------------------------------------------- results
@@ -549,8 +557,8 @@ def fit(model, x, y, yerr, nu=None, *, initial=None, tol: float = DEFAULT_TOL,
     return FitResult(
         model=model, params=params, sem=np.sqrt(np.diag(cov)), covariance=cov,
         covariance_scaled=bool(scale_covariance), chi2=chi2, dof=int(dof),
-        chi2_per_dof=chi2 / dof, p_value=_p_value(chi2, dof), converged=status == 0,
-        status=_STATUS[status], steps=int(steps), n_points=int(x.size), gn_decrement=float(dec),
+        chi2_per_dof=chi2 / dof, p_value=_p_value(chi2, dof), converged=status == Status.OK,
+        status=DESCRIPTIONS[Status(status)], steps=int(steps), n_points=int(x.size), gn_decrement=float(dec),
         grad_norm=float(jnp.linalg.norm(grad)), x=x, y=y, yerr=yerr, nu=nu)
 
 
@@ -590,7 +598,7 @@ def fit_batch(model, x, ys, yerr, nu=None, *, initial=None, tol: float = DEFAULT
                                                   jnp.asarray(nu), jnp.asarray(ys), jnp.asarray(yerr),
                                                   float(tol), int(max_steps))
     return BatchFitResult(model=model, params=np.asarray(params), chi2=np.asarray(chi2),
-                          converged=np.asarray(status) == 0, steps=np.asarray(steps),
+                          converged=np.asarray(status) == Status.OK, steps=np.asarray(steps),
                           dof=int(x.size - p0.size))
 
 
@@ -707,7 +715,7 @@ def _format_human(result: FitResult) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _plot(result: FitResult, path):
+def plot_fit(result: FitResult, path):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -771,7 +779,7 @@ def fit_command(args) -> int:
             raise ValueError(f"out: cannot create directory {args.out!r} ({exc.strerror or exc})") from None
         summary["plot"] = os.path.join(args.out, "fit.png")
         summary["json"] = os.path.join(args.out, "fit.json")
-        _plot(result, summary["plot"])
+        plot_fit(result, summary["plot"])
         with open(summary["json"], "w") as fh:
             fh.write(_dumps(summary) + "\n")
     if args.json:

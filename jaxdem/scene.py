@@ -246,7 +246,7 @@ class Scene:
     @property
     def row_horizons(self) -> bool:
         """Whether the event loop uses one periodic-image horizon per row
-        (``engine._row_horizon``) rather than one per pair: ``horizons="row"``,
+        (``space.Periodic.row_horizon``) rather than one per pair: ``horizons="row"``,
         or ``"auto"`` in boxes more than ROW_HORIZON_MIN_PATHS mean free paths
         across (half width), where the cheaper rows win and the extra horizon
         events are rare.  Collisions are the same either way."""

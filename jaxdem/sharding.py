@@ -68,13 +68,36 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .engine import Status, compiler_options
+from .engine import compiler_options
+from .status import Status
 
-__all__ = ["REPLICA_AXIS", "replica_mesh", "padded_size", "pad_replicas", "unpad",
+__all__ = ["REPLICA_AXIS", "configure_host_devices", "replica_mesh", "padded_size", "pad_replicas", "unpad",
            "shard_state", "sharded"]
 
 #: Name of the mesh axis the replicas are split over.
 REPLICA_AXIS = "replicas"
+
+
+def configure_host_devices(devices):
+    """The devices to split the replicas over (``None`` for one device).
+
+    On a CPU host this asks for ``devices`` host devices, which only works
+    before the JAX backend starts (the first JAX operation of the process).
+    """
+    if devices is None or devices == 1:
+        return None
+    if devices < 1:
+        raise ValueError(f"devices must be >= 1, got {devices}")
+    try:
+        jax.config.update("jax_num_cpu_devices", int(devices))
+    except RuntimeError:
+        pass  # backend already up: use what it has, if enough
+    available = jax.devices()
+    if len(available) < devices:
+        raise ValueError(
+            f"devices = {devices} but JAX has {len(available)} device(s) and its backend has "
+            f"already started; set XLA_FLAGS=--xla_force_host_platform_device_count={devices}")
+    return available[:devices]
 
 
 def replica_mesh(devices=None) -> Mesh:

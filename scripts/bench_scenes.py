@@ -17,7 +17,7 @@ import json
 
 import jaxdem as jd
 from jaxdem.bench import machine_description
-from jaxdem.ensemble import simulate
+from jaxdem import simulate
 
 BIFO16 = tuple(float(b) for b in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100,
                                   200, 500, 1000))

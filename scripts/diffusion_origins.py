@@ -27,7 +27,7 @@ import math
 
 import jaxdem as jd
 from jaxdem.bench import machine_description
-from jaxdem.ensemble import simulate
+from jaxdem import simulate
 
 
 def main(argv=None):

@@ -48,7 +48,7 @@ import time
 import numpy as np
 
 import jaxdem as jd
-from jaxdem.ensemble import simulate
+from jaxdem import simulate
 from jaxdem.stats import mean_sem
 
 NUS = (0.1, 0.3)

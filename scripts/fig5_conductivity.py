@@ -26,7 +26,7 @@ import numpy as np
 
 import jaxdem as jd
 from jaxdem import theory
-from jaxdem.ensemble import simulate
+from jaxdem import simulate
 
 BIFO = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
 NUS = (0.1, 0.3, 0.5)

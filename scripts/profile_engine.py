@@ -42,8 +42,8 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxdem as jd  # noqa: E402
-from jaxdem import engine  # noqa: E402
-from jaxdem.ensemble import _max_events, initial_ensemble  # noqa: E402
+from jaxdem import event_budget, initial_ensemble  # noqa: E402
+from jaxdem.engine import compiler_options  # noqa: E402
 
 SKIP = ("while", "ThunkExecutor", "end:", "$", "Pjit", "PjRt", "ThreadpoolListener")
 
@@ -78,9 +78,9 @@ def main(argv=None):
 
     scene = jd.Scene(args.n, args.nu, dtype=args.dtype, bifo=tuple(args.bifo), horizons=args.horizons)
     state, _ = initial_ensemble(scene, args.replicas, seed=0)
-    chunk = engine._plain_chunk(scene) if args.plain else engine.run_chunk(scene)
+    chunk = jd.run_chunk(scene, fast_batching=not args.plain)
     fn = jax.jit(jax.vmap(chunk, in_axes=(0, None, None)),
-                 compiler_options=engine.compiler_options() if args.tuned else None)
+                 compiler_options=compiler_options() if args.tuned else None)
     lowered = fn.lower(state, np.int32(1), np.int32(1))
     t0 = time.perf_counter()
     compiled = lowered.compile()
@@ -93,7 +93,7 @@ def main(argv=None):
             fh.write(lowered.as_text())
 
     m = args.collisions
-    budget = np.int32(_max_events(m, args.n))
+    budget = np.int32(event_budget(m, args.n))
     state, _ = compiled(state, np.int32(max(1, m // 3)), budget)      # warm-up
     jax.block_until_ready(state)
     t0 = time.perf_counter()
@@ -134,7 +134,7 @@ def main(argv=None):
         print(f"{ns / calls[name] / 1e3:9.2f} {calls[name]:7d} {100 * ns / loop_ns:5.1f}%  {name}")
     if kernels and not args.plain:
         name, ns = kernels[0]
-        slots = 2 * args.n * min(args.replicas, engine._tile_shape(args.replicas, args.n)[1])
+        slots = 2 * args.n * min(args.replicas, jd.layout.tile_shape(args.replicas, args.n)[1])
         per_call = ns / calls[name]
         print(f"# largest kernel {name!r}: {per_call / slots:.2f} ns = "
               f"{per_call / slots * 1e-9 * _clock_hz():.1f} cycles per pair slot "

@@ -36,7 +36,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jaxdem as jd  # noqa: E402
 from jaxdem import fit, jsonio, theory  # noqa: E402
-from jaxdem.ensemble import simulate  # noqa: E402
+from jaxdem import simulate  # noqa: E402
 
 # (nu, N): Hunt's cells at 0.015 (50 disks, L ~ 50 d), 0.55 (70), 0.63 (80), 0.68 (86, L ~ 10 d)
 CELLS = [(0.015, 50), (0.05, 50), (0.098, 50), (0.2, 56), (0.3, 64), (0.4, 64),
@@ -225,7 +225,7 @@ def fits(rows, fig5_rows, out):
     def record(name, model, x, y, yerr, nu_arg=None):
         res = fit.fit(fit.get_model(model), x, y, yerr, nu=nu_arg)
         results[name] = res.to_dict()
-        fit._plot(res, os.path.join(out, f"fit_{name}.png"))
+        fit.plot_fit(res, os.path.join(out, f"fit_{name}.png"))
         return res
 
     d = 0.5 * (np.array([r["D_xx"] for r in rows]) + np.array([r["D_yy"] for r in rows]))

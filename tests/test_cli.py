@@ -55,7 +55,7 @@ def test_simulate_json_contract(capsys, tmp_path):
     (["--seed", "-3"], "seed"),
 ])
 def test_bad_input_one_line_error(argv, fragment, capsys, monkeypatch):
-    import jaxdem.ensemble as ens
+    import jaxdem.driver as ens
 
     def no_compile(*a, **k):  # nothing may be compiled before the input is checked
         raise AssertionError("compiled before validating input")

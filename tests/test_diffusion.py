@@ -10,7 +10,7 @@ import pytest
 
 import jaxdem as jd
 from jaxdem import diffusion as dif
-from jaxdem.ensemble import simulate
+from jaxdem import simulate
 
 
 def _run_correlator(positions, velocities, lags, origins):

@@ -9,8 +9,9 @@ import pytest
 
 import jaxdem as jd
 from jaxdem import initial
-from jaxdem.engine import Status, pair_prediction
-from jaxdem.ensemble import initial_ensemble, simulate
+from jaxdem import Status
+from jaxdem.events import pair_prediction
+from jaxdem import initial_ensemble, simulate
 from jaxdem.reference import pair_collision_time, reference_run
 
 
@@ -82,7 +83,8 @@ def test_pair_prediction_matches_reference_root_and_horizon():
     gap = L - 1 - np.sign(dvel) * delta
     tau_safe = np.min(np.where(dvel != 0, gap / np.abs(dvel), np.inf), axis=1)
     assert np.all(exact[is_coll] < tau_safe[is_coll])
-    assert np.all(tau[~is_coll] == tau_safe[~is_coll])
+    # (the engine merges the two axis divisions into one: equal to a few ulps)
+    np.testing.assert_allclose(tau[~is_coll], tau_safe[~is_coll], rtol=1e-15)
 
 
 def test_grazing_pair_collides_below_and_misses_above_contact():
@@ -184,8 +186,7 @@ def test_bad_replica_is_flagged_and_excluded():
     state, _ = initial_ensemble(scene, 3, seed=0)
     pos = np.asarray(state.position).copy()
     pos[1, 1] = pos[1, 0] + np.array([0.5, 0.0])
-    from jaxdem.engine import _predict_all
-    bad = jax.vmap(_predict_all)(jnp.asarray(pos), state.velocity, state.box_length,
+    bad = jax.vmap(jd.predict_all)(jnp.asarray(pos), state.velocity, state.box_length,
         state.overlap_tol_sq)
     out, _ = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(bad, 50, 5000)
     assert list(np.asarray(out.status)) == [Status.OK, Status.OVERLAP, Status.OK]

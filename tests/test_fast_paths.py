@@ -1,9 +1,13 @@
-"""The batched (N, R)-layout chunk against the single-replica reference loop.
+"""The batched (N, R)-layout chunk against JAX's generic batching of the one-replica loop.
 
-``jax.vmap(run_chunk(scene))`` dispatches to :func:`jaxdem.engine.run_chunk_batched`
-(``custom_vmap``); the reference is ``jax.vmap`` of the plain single-replica loop
-(``engine._plain_chunk``).  Both implement the same algorithm, so they must take the
-same events in the same order.  Chaos amplifies round-off over a few dozen
+``jax.vmap(run_chunk(scene))`` dispatches to :func:`jaxdem.run_chunk_batched`
+(``custom_vmap``): the event loop run on (field, N, R) arrays through
+:data:`jaxdem.layout.BATCHED`.  The reference is ``jax.vmap`` of the same loop on
+one replica's arrays without that dispatch (``run_chunk(scene, fast_batching=False)``),
+which JAX batches with its own rules.  Both run the same physics code, so these
+tests check the data movement of the batched layout (gathers, scatters, tiles,
+padding, idle masking): they must take the same events in the same order.  The
+physics of both layouts is checked against the NumPy oracle in tests/test_engine.py.  Chaos amplifies round-off over a few dozen
 collisions, so the strict comparisons advance both paths one collision at a
 time from the *reference's* state (as the oracle test does), and compare every
 field of the chunk tally and the state; longer runs compare whole chunks where
@@ -19,13 +23,13 @@ import pytest
 
 import jaxdem as jd
 from jaxdem import engine
-from jaxdem.engine import Status
-from jaxdem.ensemble import initial_ensemble
+from jaxdem import Status
+from jaxdem import initial_ensemble
 
 
 def _paths(scene):
-    ref = jax.jit(jax.vmap(engine._plain_chunk(scene), in_axes=(0, None, None)))
-    fast = jax.jit(engine.run_chunk_batched(scene))
+    ref = jax.jit(jax.vmap(jd.run_chunk(scene, fast_batching=False), in_axes=(0, None, None)))
+    fast = jax.jit(jd.run_chunk_batched(scene))
     return ref, fast
 
 
@@ -106,7 +110,7 @@ def test_same_collision_sequence_over_whole_chunks_and_tiles():
     """600 replicas (three tiles of 200 at N = 64) over chunks of 40 collisions in a
     dense box, where round-off grows slowly: same pairs, same event counts."""
     scene = jd.Scene(64, 0.6)
-    assert engine._tile_shape(600, 64) == (3, 200)
+    assert jd.layout.tile_shape(600, 64) == (3, 200)
     state, _ = initial_ensemble(scene, 600, seed=1)
     ref, fast = _paths(scene)
     for _ in range(3):
@@ -131,7 +135,7 @@ def test_vmap_dispatches_to_the_batched_path():
     assert field_shapes(jd.Scene(13, 0.2, speed_bins=4))
     scene = jd.Scene(13, 0.2, diffusion=True, diffusion_lags=7, diffusion_origins=3)
     state, _ = initial_ensemble(scene, 3, seed=0)
-    jaxpr = jax.make_jaxpr(jax.vmap(engine.run_sampled(scene), in_axes=(0, None, None)))(
+    jaxpr = jax.make_jaxpr(jax.vmap(jd.run_sampled(scene), in_axes=(0, None, None)))(
         state, 2, 100)
     shapes = {tuple(v.aval.shape) for eqn in _eqns(jaxpr.jaxpr) for v in eqn.outvars
               if hasattr(v.aval, "shape")}
@@ -153,7 +157,7 @@ def test_vmap_and_explicit_batched_call_agree_and_per_replica_limits():
     scene = jd.Scene(20, 0.3)
     state, _ = initial_ensemble(scene, 4, seed=2)
     via_vmap = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(state, 30, 5000)
-    direct = jax.jit(engine.run_chunk_batched(scene))(state, 30, 5000)
+    direct = jax.jit(jd.run_chunk_batched(scene))(state, 30, 5000)
     for x, y in zip(jax.tree_util.tree_leaves(via_vmap), jax.tree_util.tree_leaves(direct)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     # per-replica collision limits (batched n_collisions) are honoured
@@ -170,7 +174,7 @@ def test_statuses_in_the_batched_path():
     pos[1, 1] = pos[1, 0] + np.array([0.5, 0.0])          # replica 1 overlaps
     vel = np.asarray(state.velocity).copy()
     vel[2] = 0.0                                           # replica 2 at rest
-    bad = jax.vmap(engine._predict_all)(jnp.asarray(pos), jnp.asarray(vel), state.box_length,
+    bad = jax.vmap(jd.predict_all)(jnp.asarray(pos), jnp.asarray(vel), state.box_length,
         state.overlap_tol_sq)
     bad = bad._replace(status=bad.status.at[3].set(Status.PADDING))   # replica 3: filler
     _, fast = _paths(scene)
@@ -214,7 +218,7 @@ def test_long_run_conserves_and_keeps_positions_in_the_box():
         scene = jd.Scene(64, 0.5, dtype=dtype)
         state, _ = initial_ensemble(scene, 8, seed=3)
         e0 = np.sum(np.asarray(state.velocity, np.float64) ** 2, axis=(1, 2))
-        out, tally = jax.jit(engine.run_chunk_batched(scene))(state, 20_000, 10**7)
+        out, tally = jax.jit(jd.run_chunk_batched(scene))(state, 20_000, 10**7)
         assert np.all(np.asarray(out.status) == Status.OK)
         e1 = np.sum(np.asarray(out.velocity, np.float64) ** 2, axis=(1, 2))
         assert np.max(np.abs(e1 / e0 - 1)) < drift
@@ -231,7 +235,7 @@ def test_batched_path_matches_numpy_oracle(n, nu):
     from jaxdem.reference import reference_run
     scene = jd.Scene(n, nu)
     state, _ = initial_ensemble(scene, 3, seed=1)
-    fast = jax.jit(engine.run_chunk_batched(scene))
+    fast = jax.jit(jd.run_chunk_batched(scene))
     for _ in range(60):
         after, tally = fast(state, 1, 10_000)
         for r in range(3):
@@ -286,8 +290,8 @@ def test_sampled_batched_path_matches_vmapped_reference(scene):
     sample by sample from the reference's state (chaos amplifies round-off)."""
     tol = 1e-9 if scene.dtype == "float64" else 3e-4
     state, _ = initial_ensemble(scene, 5, seed=4)
-    ref = jax.jit(jax.vmap(engine._plain_sampled(scene), in_axes=(0, None, None)))
-    fast = jax.jit(jax.vmap(engine.run_sampled(scene), in_axes=(0, None, None)))
+    ref = jax.jit(jax.vmap(jd.run_sampled(scene, fast_batching=False), in_axes=(0, None, None)))
+    fast = jax.jit(jax.vmap(jd.run_sampled(scene), in_axes=(0, None, None)))
     for step in range(6):
         a, b = ref(state, 3, 10_000), fast(state, 3, 10_000)
         _compare_trees(a, b, tol, f"step {step}: ")
@@ -314,15 +318,15 @@ def test_sampled_batched_statuses_and_budget():
     state, _ = initial_ensemble(scene, 3, seed=0)
     pos = np.asarray(state.position).copy()
     pos[1, 1] = pos[1, 0] + np.array([0.5, 0.0])          # replica 1 overlaps
-    bad = jax.vmap(engine._predict_all)(jnp.asarray(pos), state.velocity, state.box_length,
+    bad = jax.vmap(jd.predict_all)(jnp.asarray(pos), state.velocity, state.box_length,
         state.overlap_tol_sq)
     bad = bad._replace(diffusion=state.diffusion, speed_bin_width=None)
-    fast = jax.jit(jax.vmap(engine.run_sampled(scene), in_axes=(0, None, None)))
+    fast = jax.jit(jax.vmap(jd.run_sampled(scene), in_axes=(0, None, None)))
     out, tally = fast(bad, 4, 10_000)
     assert list(np.asarray(out.status)) == [Status.OK, Status.OVERLAP, Status.OK]
     assert list(np.asarray(out.diffusion.sample)) == [4, 0, 4]
     assert int(np.asarray(tally.diffusion.pairs)[1].sum()) == 0
-    ref = jax.jit(jax.vmap(engine._plain_sampled(scene), in_axes=(0, None, None)))
+    ref = jax.jit(jax.vmap(jd.run_sampled(scene, fast_batching=False), in_axes=(0, None, None)))
     out, tally = fast(state, 4, 1)                 # one event per sample interval
     status = np.asarray(out.status)
     assert np.any(status == Status.EVENT_BUDGET)
@@ -340,7 +344,7 @@ def test_a_nan_replica_is_flagged_not_averaged(horizons):
     state, _ = initial_ensemble(scene, 3, seed=0)
     vel = np.asarray(state.velocity).copy()
     vel[1, 3, 0] = np.nan
-    bad = jax.vmap(engine._predict_all)(state.position, jnp.asarray(vel), state.box_length,
+    bad = jax.vmap(jd.predict_all)(state.position, jnp.asarray(vel), state.box_length,
         state.overlap_tol_sq)
     ref, fast = _paths(scene)
     for fn in (ref, fast):
@@ -352,7 +356,7 @@ def test_a_nan_replica_is_flagged_not_averaged(horizons):
                      diffusion_origins=5)
     state, _ = initial_ensemble(scene, 3, seed=0)
     bad = bad._replace(diffusion=state.diffusion)
-    for fn in (engine._plain_sampled(scene), engine.run_sampled(scene)):
+    for fn in (jd.run_sampled(scene, fast_batching=False), jd.run_sampled(scene)):
         out, tally = jax.jit(jax.vmap(fn, in_axes=(0, None, None)))(bad, 4, 10_000)
         assert list(np.asarray(out.status)) == [Status.OK, Status.NON_FINITE, Status.OK]
         samples = np.asarray(out.diffusion.sample)
@@ -370,7 +374,7 @@ def test_overlap_tolerance_in_the_state_decides_the_flag(horizons):
         assert np.allclose(np.asarray(state.overlap_tol_sq), (1.0 - tol) ** 2)
         pos = np.asarray(state.position).copy()
         pos[1, 1] = pos[1, 0] + np.array([0.8, 0.0])          # replica 1: 0.8 d apart
-        bad = jax.vmap(engine._predict_all)(jnp.asarray(pos), state.velocity,
+        bad = jax.vmap(jd.predict_all)(jnp.asarray(pos), state.velocity,
                                             state.box_length, state.overlap_tol_sq)
         ref, fast = _paths(scene)
         flags[tol] = [list(np.asarray(fn(bad, 20, 5000)[0].status)) for fn in (ref, fast)]

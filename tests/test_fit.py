@@ -127,7 +127,7 @@ def _central_fd(fun, p, h=1e-6):
 def test_model_and_chi2_gradients_match_finite_differences(name):
     x, nu, truth, _, y, yerr = synthetic(name, seed=1)
     m = F.MODELS[name]
-    nu_arr = np.asarray(F._default_nu(m, jnp.asarray(x), nu))
+    nu_arr = np.asarray(F.model_nu(m, jnp.asarray(x), nu))
     p = np.asarray(truth) * 1.3 + 0.05   # away from the optimum and from the theory point
 
     def model(q):

@@ -9,9 +9,11 @@ How it is checked
   its own leaves.
 * Jaxpr: the traced ``run_chunk`` / ``run_sampled`` of one replica is walked
   recursively (inside ``while``/``scan``/``jit``) collecting every array shape
-  and primitive.  The optional sizes are chosen distinct (N = 13 disks,
-  C = 4 channels, O = 5 origins, G = 7 lags, B = 11 speed bins), so a shape
-  with 3, 5, 7 or 11 in it can only come from that part; ``exp``/``expm1`` are
+  and primitive.  The optional sizes are chosen distinct from each other and
+  from the loop's own packing sizes (its per-disk field rows and per-replica
+  accumulator rows: :data:`LOOP_DIMS`): N = 13 disks, C = 7 channels, O = 9
+  origins, G = 11 lags, B = 17 speed bins, so a shape with 7, 9, 11 or 17 in
+  it can only come from that part; ``exp``/``expm1`` are
   the thermal relaxation, ``ceil`` the slice-crossing count, ``rem`` the
   origin ring buffer of the correlator.
 * Recompilation: ``jax.monitoring`` duration events are recorded while
@@ -34,9 +36,15 @@ import pytest
 
 import jaxdem as jd
 from jaxdem.engine import run_chunk, run_sampled
-from jaxdem.ensemble import initial_ensemble, simulate
+from jaxdem import initial_ensemble, simulate
 
-N, C, O, G, B = 13, 4, 5, 7, 11
+N, C, O, G, B = 13, 7, 9, 11, 17
+#: Sizes of the event loop's own packed arrays (jaxdem.engine): 1 and 2 (pairs),
+#: 3 int rows per disk (partner, stamp, count), 4 and 5 float rows per disk
+#: (positions, velocities, flight start), 5 float and 6 int accumulator rows per
+#: replica (clock, elapsed, flight length, virial, min separation; status,
+#: collisions, events, last pair i, j, flights).
+LOOP_DIMS = {1, 2, 3, 4, 5, 6}
 OPTIONAL_DIMS = {"thermal": {C}, "diffusion": {O, G}, "speed_bins": {B}}
 THERMAL_PRIMS = {"exp", "expm1"}
 SLICE_PRIMS = {"ceil"}
@@ -50,8 +58,8 @@ def _scene(**kw):
 
 SCENES = {
     "dynamics": _scene(),
-    "thermal": _scene(bifo=(0.1, 1.0, 10.0), sigma=(math.inf,)),
-    "slices": _scene(bifo=(0.1, 1.0, 10.0), sigma=(math.inf,), slices=3),
+    "thermal": _scene(bifo=(0.1, 0.3, 1.0, 3.0, 10.0, 30.0), sigma=(math.inf,)),
+    "slices": _scene(bifo=(0.1, 0.3, 1.0, 3.0, 10.0, 30.0), sigma=(math.inf,), slices=3),
     "diffusion": _scene(diffusion=True, diffusion_lags=G, diffusion_origins=O),
     "speed_bins": _scene(speed_bins=B),
 }
@@ -107,8 +115,8 @@ def test_dynamics_only_scene_has_none_of_the_optional_parts():
     assert tally.thermal is None and tally.diffusion is None and tally.speed_bins is None
     assert len(jax.tree_util.tree_leaves(state)) == len(CORE_FIELDS)
     assert _optional_dims_present(shapes) == set(), sorted(shapes)
-    # only disk-, pair- and scalar-shaped arrays: (), (1,), (2,), (N,), (1, 2), (N, 2)
-    assert _dims(shapes) <= {1, 2, N}, sorted(shapes)
+    # only disk-, pair-, field- and scalar-shaped arrays
+    assert _dims(shapes) <= LOOP_DIMS | {N}, sorted(shapes)
     assert not (set(prims) & (THERMAL_PRIMS | SLICE_PRIMS | {"rem"})), sorted(prims)
 
 
@@ -270,9 +278,9 @@ def test_engine_is_not_retraced_when_only_numbers_change(numeric_change_logs, va
     included), the number of slices K, the sample interval and fit window, the run
     length, equilibration and seed all travel as traced values."""
     log = numeric_change_logs[variant]
-    for name in ("chunk", "sampled", "_predict_all"):
+    for name in ("chunk", "sampled", "predict_all"):
         assert log.traced(name) == 0, f"{name} retraced: {log.events}"
-    assert not [f for f in log.compiles if f in ("jit(chunk)", "jit(sampled)", "jit(_predict_all)")]
+    assert not [f for f in log.compiles if f in ("jit(chunk)", "jit(sampled)", "jit(predict_all)")]
 
 
 def test_nothing_at_all_is_compiled_when_only_numbers_change(numeric_change_logs):

@@ -14,8 +14,8 @@ import pytest
 
 import jaxdem as jd
 from jaxdem import sharding
-from jaxdem.engine import Status
-from jaxdem.ensemble import initial_ensemble
+from jaxdem import Status
+from jaxdem import initial_ensemble
 
 SCRIPT = textwrap.dedent("""
     import json
@@ -23,7 +23,7 @@ SCRIPT = textwrap.dedent("""
     import numpy as np
     import jaxdem as jd
     from jaxdem import engine, sharding
-    from jaxdem.ensemble import initial_ensemble
+    from jaxdem import initial_ensemble
 
     def _batched(fn):  # the untuned jit(vmap(chunk)), to compare bitwise with tuned=False
         return jax.jit(jax.vmap(fn, in_axes=(0, None, None)))

@@ -1,25 +1,17 @@
-"""Quick stability cases of scripts/stability.py (dense, dilute, stiff thermal, geometry, float32).
+"""Quick stability cases of jaxdem.stability (dense, dilute, stiff thermal, geometry, float32).
 
 Each case runs the engine on a stiff or extreme configuration and checks status
 codes, energy and momentum conservation, the smallest separation, NaN counts and
-the case's physics (see the script's docstring).  The full set (dense N = 256,
+the case's physics (see the module docstring).  The full set (dense N = 256,
 nu = 0.001 with N = 4096, 1e7 collisions in one replica) is script-only:
 ``python scripts/stability.py``.  Cases already covered by tests/test_engine.py
 (collinear three-disk collision, disks at rest, disk on the boundary, N = 2
 against the oracle) are referenced there, not repeated.
 """
 
-import importlib.util
-import pathlib
-import sys
-
 import pytest
 
-_PATH = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "stability.py"
-_spec = importlib.util.spec_from_file_location("jaxdem_stability_script", _PATH)
-stability = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = stability  # dataclasses look their module up there
-_spec.loader.exec_module(stability)
+from jaxdem import stability
 
 QUICK = [c for c in stability.cases() if c.quick]
 

@@ -11,7 +11,7 @@ import pytest
 
 import jaxdem as jd
 from jaxdem import theory
-from jaxdem.ensemble import initial_ensemble, simulate
+from jaxdem import initial_ensemble, simulate
 from jaxdem.thermal import flux_integral, relax, slice_crossing_sum
 
 getcontext().prec = 90

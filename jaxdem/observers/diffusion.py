@@ -1,0 +1,97 @@
+"""Self-diffusion (Hunt 1997, eq. 21, and Green-Kubo): the observer of the correlator.
+
+The correlator itself (origins ring buffer, MSD and VACF sums on a fixed lag
+grid) and the host analysis are in :mod:`jaxdem.diffusion`.  This observer
+
+* keeps the periodic image counters of every disk (updated whenever the loop
+  wraps positions), so displacements are unwrapped across the box;
+* takes a sample at each sample time of a sampled chunk (``at_sample``), from
+  the positions and velocities the loop has just brought to that time.
+
+* Device: ``EngineState.diffusion`` (images, origins) and ``ChunkTally.diffusion``.
+* Host: ``D_xx``, ``D_yy``, ``D_xy`` (MSD slopes) and ``D_green_kubo`` per
+  replica in d psi^(1/2), the curves ``lag_time``, ``msd``, ``vacf``; the
+  summary key ``diffusion``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from .. import diffusion as _diffusion
+from .. import theory
+from ..stats import mean_sem
+from .base import Observer
+
+__all__ = ["DiffusionObserver"]
+
+
+@dataclasses.dataclass(frozen=True)
+class DiffusionObserver(Observer):
+    lags: int = 2
+    name: str = "diffusion"
+
+    def init(self, ctx, state):
+        empty = _diffusion.empty_tally(self.lags, ctx.dtype)
+        empty = _diffusion.DiffusionTally(*(jnp.broadcast_to(x, ctx.batch_shape + x.shape)
+                                            for x in empty))
+        dstate, dtally = _diffusion.to_loop_layout(state.diffusion, empty,
+                                                   ctx.layout.batch_dims)
+        return {"state": dstate, "tally": dtally}
+
+    def on_rebase(self, ctx, carry, shift):
+        image = carry["state"].image + jnp.stack([shift.sx, shift.sy]).astype(jnp.int32)
+        return dict(carry, state=carry["state"]._replace(image=image))
+
+    def at_sample(self, ctx, carry, F, ok):
+        image = carry["state"].image
+        L = ctx.geometry.box_length
+        unwrapped = jnp.stack([F.x + L * image[0], F.y + L * image[1]])
+        state, tally = _diffusion.correlate(ctx.layout, carry["state"], carry["tally"],
+                                            unwrapped, jnp.stack([F.vx, F.vy]), ok)
+        return {"state": state, "tally": tally}
+
+    def finish(self, ctx, carry, acc, F):
+        state, tally = _diffusion.from_loop_layout(carry["state"], carry["tally"],
+                                                   ctx.layout.batch_dims)
+        return {"diffusion": state}, {"diffusion": tally}
+
+    def measure(self, run, per_replica, per_chunk, curves):
+        """Per-replica D (MSD slopes, Green-Kubo) and curves in d, psi^(1/2) units; each
+        replica's sample interval (its own time unit) is read from its state."""
+        scene = run.scene
+        msd = sum(np.asarray(t.diffusion.msd, np.float64) for t in run.tallies)    # (R, G, 3)
+        vacf = sum(np.asarray(t.diffusion.vacf, np.float64) for t in run.tallies)  # (R, G, 2)
+        pairs = sum(np.asarray(t.diffusion.pairs, np.float64) for t in run.tallies)
+        interval = np.asarray(run.final_state.diffusion.interval, np.float64)     # (R,)
+        replicas = msd.shape[0]
+        out = {name: np.empty(replicas) for name in ("D_xx", "D_yy", "D_xy", "D_green_kubo")}
+        msd_curves, vacf_curves = np.empty_like(msd), np.empty_like(vacf)
+        window = scene.fit_window_time
+        for r in range(replicas):
+            sqrt_psi = math.sqrt(run.psi[r])
+            # in each replica's units t_sim = t / psi^(1/2); converted back after the fit
+            res = _diffusion.analyse(msd[r], vacf[r], pairs[r], scene.n_disks, interval[r],
+                                     (window[0] / sqrt_psi, window[1] / sqrt_psi))
+            for name in out:
+                out[name][r] = res[name] / sqrt_psi
+            msd_curves[r] = res["msd"]
+            vacf_curves[r] = res["vacf"] / run.psi[r]
+        per_replica.update(out)
+        curves.update(lag_time=np.arange(scene.diffusion_lags) * scene.sample_time,
+                      msd=msd_curves, vacf=vacf_curves)
+
+    def summary(self, result):
+        scene, healthy = result.scene, result.healthy
+        q = {name: mean_sem(result.per_replica[f"D_{name}"], healthy)
+             for name in ("xx", "yy", "xy")}
+        q["green_kubo"] = mean_sem(result.per_replica["D_green_kubo"], healthy)
+        q["theory"] = float(theory.self_diffusion(scene.solid_fraction))
+        q["fit_window"] = list(scene.fit_window_time)
+        q["sample_interval"] = scene.sample_time
+        q["max_lag"] = float(result.curves["lag_time"][-1])
+        return {"diffusion": q}

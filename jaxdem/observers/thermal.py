@@ -1,0 +1,140 @@
+"""Thermal channels (Hunt 1997, eqs. 1-3, 18-20): the observer that carries them.
+
+The physics (exact flight update, flux integral, slice crossings) is in
+:mod:`jaxdem.thermal`; this observer keeps, per disk and channel, the deviation
+phi = theta - y/L at the disk's last thermal update and the time of that
+update, and closes flights:
+
+* at every event, the flights of the two disks involved (their velocities may
+  change now).  If p == k (a row with no event at all) the second flight is
+  closed over zero time, which adds nothing, and both writes to k carry k's
+  values;
+* at the end of a chunk, every disk's flight, so chunks tile the run exactly.
+
+Closing reuses the pair state the loop already gathered (a second gather of
+the particle array made XLA copy it twice per event: +40 us at N = 64, R = 256).
+
+* Device: ``ThermalTally`` per replica and chunk, ``flux`` (C,) and, with
+  slices, ``slices`` (C,).
+* Host: ``k_flux`` and ``k_slices`` (R, C) in rho c d psi^(1/2) (eq. 20, see
+  :func:`conductivity`), per replica and per chunk; the summary key ``conductivity``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from .. import theory
+from .. import thermal as _thermal
+from ..layout import from_loop, to_loop
+from ..stats import mean_sem
+from .base import Observer
+
+__all__ = ["ThermalObserver", "conductivity"]
+
+
+def conductivity(energy, elapsed, psi, norm):
+    """k / (rho c d psi^(1/2)) = -(pi/4) Q / (norm T psi^(1/2))  (eq. 20, see jaxdem.thermal).
+
+    ``energy`` is the summed slice crossings (norm = K slices) or the summed
+    u_y phi integral (norm = L, the slice average); T is in the simulation's
+    time unit and psi in its velocity unit, so T psi^(1/2) is nondimensional.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return -(math.pi / 4.0) * energy / (norm * elapsed * np.sqrt(psi))
+
+
+@dataclasses.dataclass(frozen=True)
+class ThermalObserver(Observer):
+    slices: bool = False
+    name: str = "thermal"
+    targets: tuple = ("k_flux",)
+
+    def init(self, ctx, state):
+        th = state.thermal
+        nb = ctx.layout.batch_dims
+        channels = jnp.zeros(th.rate.shape, ctx.dtype)
+        return {
+            # per-replica constants in the shapes jaxdem.thermal broadcasts:
+            # rate (*B, C), slice spacing (*B), gamma = 1/L as (*B, 1)
+            "consts": th._replace(deviation=None, age=None),
+            "gamma": ctx.geometry.inv_box[..., None],
+            "deviation": to_loop(th.deviation, nb, (1, 0)),                 # (C, N, *B)
+            "start": -to_loop(th.age, nb)[None],                           # (1, N, *B)
+            "tally": _thermal.ThermalTally(flux=channels,
+                                           slices=channels if self.slices else None),
+        }
+
+    def on_event(self, ctx, ev, acc, carry):
+        lay, at = ctx.layout, ev.at
+        same = ev.p == ev.k
+        y_now = ctx.boundary.wrap_coordinate(ctx.pair_geometry, ev.old.y + ev.old.vy * ev.clock)
+        start = lay.gather(carry["start"], at)[0]                          # (2, *B)
+        tau = jnp.where(ev.active, ev.clock - start, 0.0)
+        tau = jnp.stack([tau[0], jnp.where(same, 0.0, tau[1])])
+        phi0 = jnp.moveaxis(lay.gather(carry["deviation"], at), 0, -1)    # (2, *B, C)
+        phi, tally = _thermal.close_flights(carry["consts"], carry["tally"], phi0, tau,
+                                            ev.old.vy, y_now, carry["gamma"])
+        phi = jnp.stack([phi[0], jnp.where(same[..., None], phi[0], phi[1])])
+        return acc, dict(
+            carry, tally=tally,
+            deviation=lay.scatter(carry["deviation"], at, jnp.moveaxis(phi, -1, 0)),
+            start=lay.scatter(carry["start"], at, jnp.where(ev.active, ev.clock, start)[None]))
+
+    def on_rebase(self, ctx, carry, shift):
+        return dict(carry, start=carry["start"] - shift.clock[None])
+
+    def finish(self, ctx, carry, acc, F):
+        # the clock is 0 here (after the last rebase): every flight closes now
+        phi, tally = _thermal.close_flights(
+            carry["consts"], carry["tally"], jnp.moveaxis(carry["deviation"], 0, -1),
+            -carry["start"][0], F.vy, F.y, carry["gamma"])
+        deviation = from_loop(jnp.moveaxis(phi, -1, 0), ctx.layout.batch_dims, (1, 0))
+        state = carry["consts"]._replace(deviation=deviation,
+                                         age=jnp.zeros(deviation.shape[:-1], deviation.dtype))
+        return {"thermal": state}, {"thermal": tally}
+
+    def measure(self, run, per_replica, per_chunk, curves):
+        scene = run.scene
+        for name, field in (("k_flux", "flux"), ("k_slices", "slices")):
+            if field == "slices" and not scene.slices:
+                continue
+            series = np.stack([np.asarray(getattr(t.thermal, field), np.float64)
+                               for t in run.tallies])                     # (chunks, R, C)
+            norm = scene.box_length if field == "flux" else scene.slices
+            per_chunk[name] = conductivity(series, run.series["elapsed"][..., None],
+                                           run.psi_chunks[..., None], norm)
+            per_replica[name] = conductivity(series.sum(axis=0), run.totals["elapsed"][:, None],
+                                             run.psi[:, None], norm)
+
+    def summary(self, result):
+        scene, healthy = result.scene, result.healthy
+        nu = scene.solid_fraction
+        k_small = float(theory.conductivity_small_bifo(nu))
+        sqrt_psi = np.sqrt(result.per_replica["granular_temperature"])
+        entries = []
+        for c, (bifo, sigma) in enumerate(zip(scene.channel_bifo, scene.channel_sigma)):
+            def channel(name, scale=1.0):
+                series = result.per_chunk.get(name)
+                return mean_sem(result.per_replica[name][:, c] / scale, healthy,
+                                None if series is None else series[:, :, c] / scale)
+            entries.append({
+                "bifo": bifo,
+                "sigma": sigma,
+                # beta = u_m sigma / L with u_m = 1 and sigma in the simulation's time unit
+                "beta": mean_sem(sigma / sqrt_psi / scene.box_length, healthy),
+                "k_flux": channel("k_flux"),
+                "k_slices": channel("k_slices") if scene.slices else None,
+                "k_ratio": channel("k_flux", k_small),
+                "theory": {
+                    "k_eq15": float(theory.conductivity(nu, bifo)),
+                    "k_ratio_eq22": float(theory.conductivity_ratio(bifo)),
+                    "k_small_bifo_eq16": k_small,
+                    "k_eq12": float(theory.conductivity_kt(nu)),
+                },
+            })
+        return {"conductivity": entries}

@@ -1,0 +1,186 @@
+"""Results of an ensemble run: per-replica values, units, the JSON summary.
+
+Contract
+--------
+* :func:`measure` turns the chunk tallies of a run (:class:`RunData`, host
+  NumPy float64) into per-replica values (R,), per-chunk series (chunks, R)
+  for blocking, and curves; each observer of the scene adds its own
+  (:mod:`jaxdem.observers`), the core adds ``granular_temperature``,
+  ``energy_drift``, ``momentum``, ``min_separation`` and ``collisions``.
+* Units come from the measured state, not from an assumed-conserved energy:
+  the driver measures each replica's kinetic energy at the start of every
+  chunk (host, float64), so each chunk's psi is measured (psi = E/N, m = 1,
+  2D), and a replica's psi over the run is the time average of its chunks'
+  psi.  For energy-conserving laws this equals the initial psi to round-off.
+* :class:`EnsembleResult` holds all of it; ``summary()`` is the JSON object of
+  ``jaxdem simulate --json``: keys are a contract (later versions add keys,
+  never rename them).  Every statistical quantity is ``{"mean", "sem", "n"}``
+  over healthy replicas (:func:`jaxdem.stats.mean_sem`); replicas whose status
+  is not OK are excluded from every mean and counted in ``status``.
+
+Units of the summary (README): lengths in d, velocities in sqrt(psi), times
+in d / sqrt(psi); ``granular_temperature`` itself is in each replica's
+velocity unit, its initial mean speed u_m (Hunt's scaling).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from . import theory
+from .engine import EngineConfig, EngineState
+from .status import Status, status_name
+from .stats import mean_sem
+
+__all__ = ["RunData", "EnsembleResult", "measure", "kinetic_theory", "OBSERVABLES",
+           "TALLY_FIELDS"]
+
+#: Per-replica quantities summarised with mean +- sem at the top level of the summary.
+OBSERVABLES = (
+    "granular_temperature",
+    "mean_free_path",
+    "collision_frequency",
+    "pressure",
+    "energy_drift",
+    "momentum",
+    "min_separation",
+    "collisions",
+)
+
+#: Scalar per-replica fields of a ChunkTally that are summed over chunks.
+TALLY_FIELDS = ("elapsed", "collisions", "events", "flight_length", "flights", "virial")
+
+
+@dataclasses.dataclass
+class RunData:
+    """The chunk tallies of one measurement phase, on the host (float64)."""
+
+    scene: object
+    tallies: list                   # ChunkTally of NumPy arrays, one per chunk
+    energies: list                  # (R,) kinetic energy sum m|v|^2/2 at each chunk's start
+    final_state: EngineState
+
+    def __post_init__(self):
+        self.series = {f: np.stack([np.asarray(getattr(t, f), np.float64) for t in self.tallies])
+                       for f in TALLY_FIELDS + ("min_separation_sq",)}
+        self.totals = {f: self.series[f].sum(axis=0) for f in TALLY_FIELDS}
+        #: psi of each chunk, measured at its start: (chunks, R)
+        self.psi_chunks = np.stack([np.asarray(e, np.float64) for e in self.energies]) \
+            / self.scene.n_disks
+        elapsed = self.series["elapsed"]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            weighted = np.sum(self.psi_chunks * elapsed, axis=0) / elapsed.sum(axis=0)
+        #: psi of each replica over the run (time average of its chunks): (R,)
+        self.psi = np.where(np.isfinite(weighted), weighted, self.psi_chunks[0])
+
+
+def measure(run: RunData, velocities_initial, velocities_end):
+    """(per_replica, per_chunk, curves) of a run; see the module docstring."""
+    per_replica, per_chunk, curves = {}, {}, {}
+    for observer in EngineConfig.from_scene(run.scene).observers:
+        observer.measure(run, per_replica, per_chunk, curves)
+    energy0 = 0.5 * np.sum(np.asarray(velocities_initial, np.float64) ** 2, axis=(1, 2))
+    vel_end = np.asarray(velocities_end, np.float64)
+    energy_end = 0.5 * np.sum(vel_end**2, axis=(1, 2))
+    per_replica.update(
+        granular_temperature=run.psi,
+        energy_drift=(energy_end - energy0) / energy0,
+        momentum=np.linalg.norm(vel_end.sum(axis=1), axis=-1) / np.sqrt(run.psi),
+        min_separation=np.sqrt(run.series["min_separation_sq"].min(axis=0)),
+        collisions=run.totals["collisions"],
+    )
+    return per_replica, per_chunk, curves
+
+
+def kinetic_theory(nu: float, g0_model: str = "henderson", alternative: bool = True) -> dict:
+    """Kinetic-theory values under the summary's key names and units (eqs. 8-11, 13).
+
+    With the paper's g0 (eq. 11); ``g0_virial`` repeats the g0-dependent values
+    with the virial contact value, to show how much of a deviation is g0.
+    """
+    g0 = theory.contact_value(nu, g0_model)
+    out = {
+        "mean_free_path": float(theory.mean_free_path(nu, g0)),
+        "collision_frequency": float(theory.collision_frequency(nu, 1.0, g0)),
+        "collision_interval": float(theory.collision_interval(nu, 1.0, g0)),
+        "mean_speed": float(theory.mean_speed()),
+        "pressure": float(theory.compressibility_factor(nu, g0)),
+        "contact_value": float(g0),
+    }
+    if alternative:
+        alt = kinetic_theory(nu, "virial", alternative=False)
+        out["g0_virial"] = {k: alt[k] for k in ("mean_free_path", "collision_frequency",
+                                                 "pressure", "contact_value")}
+    return out
+
+
+@dataclasses.dataclass
+class EnsembleResult:
+    """Outcome of :func:`jaxdem.simulate`: per-replica values and the ensemble summary."""
+
+    scene: object
+    replicas: int
+    collisions_per_particle: float
+    equilibrate: float
+    seed: int
+    wall_seconds: float                # equilibration + measurement, after compilation
+    compile_seconds: float
+    status: np.ndarray                 # (R,) int status codes
+    per_replica: dict                  # name -> (R,) float64
+    per_chunk: dict                    # name -> (chunks, R) float64, for blocking
+    final_state: EngineState
+    curves: dict = dataclasses.field(default_factory=dict)  # diffusion: lag_time, msd, vacf
+    measure_seconds: float = math.nan  # the measurement phase alone
+
+    @property
+    def healthy(self) -> np.ndarray:
+        return self.status == Status.OK
+
+    @property
+    def collisions_total(self) -> int:
+        return int(np.sum(self.per_replica["collisions"]))
+
+    def status_counts(self) -> dict:
+        codes, counts = np.unique(np.asarray(self.status, np.int64), return_counts=True)
+        out = {"ok": 0}
+        out.update({status_name(c): int(k) for c, k in zip(codes, counts)})
+        return out
+
+    def summary(self) -> dict:
+        """The JSON object of ``jaxdem simulate --json`` (keys are a contract)."""
+        healthy = self.healthy
+        out = {
+            "n": self.scene.n_disks,
+            "nu": self.scene.solid_fraction,
+            "replicas": self.replicas,
+            "box_length": self.scene.box_length,
+            "collisions_per_particle": self.collisions_per_particle,
+            "equilibrate": self.equilibrate,
+            "dtype": self.scene.dtype,
+            "seed": self.seed,
+            "wall_seconds": self.wall_seconds,
+            "compile_seconds": self.compile_seconds,
+            "collisions_total": self.collisions_total,
+            # realised run length (differs from the request for diffusion scenes,
+            # whose length is in time, and for runs stopped by target_sem)
+            "collisions_per_particle_measured": 2.0 * self.collisions_total
+            / (self.replicas * self.scene.n_disks),
+            # measured collisions over the measurement phase's wall time
+            "collisions_per_second": (self.collisions_total / self.measure_seconds
+                                      if self.measure_seconds > 0 else math.nan),
+            "measure_seconds": self.measure_seconds,
+        }
+        for name in OBSERVABLES:
+            if name == "collisions":
+                continue
+            out[name] = mean_sem(self.per_replica[name], healthy, self.per_chunk.get(name))
+        out["min_separation"]["min"] = float(np.min(
+            np.where(healthy, self.per_replica["min_separation"], np.inf), initial=np.inf))
+        out["status"] = self.status_counts()
+        out["theory"] = kinetic_theory(self.scene.solid_fraction)
+        for observer in EngineConfig.from_scene(self.scene).observers:
+            out.update(observer.summary(self))
+        return out

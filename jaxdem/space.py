@@ -1,0 +1,130 @@
+"""Boundaries: where disks live and how their images are found (the periodic box first).
+
+Contract
+--------
+A boundary is a small frozen object whose methods are elementwise functions of
+arrays of any shape (a scalar, a row of N partners, an (N, R) block): the
+one-replica loop and the batched (N, R) loop call the same methods, and the
+boundary holds all of the geometry the event loop knows about.  Per-replica
+numbers (the box length L) are *traced* and passed in as a :class:`Geometry`,
+so changing them does not recompile; the boundary object itself is static and
+decides what is compiled (like jax-md's ``space.periodic``, which returns the
+displacement and shift functions the simulation then calls).
+
+Methods every boundary provides (d = 1: lengths in disk diameters)
+
+* ``minimum_image(g, dx, dy) -> (rx, ry)``: the displacement of the image of
+  a partner that the pair prediction uses.
+* ``wrap(g, x, y) -> (x, y, sx, sy)``: positions brought back into the cell
+  and the image shifts (whole box lengths, as floats) that did it; unwrapped
+  position = wrapped + L (sx, sy).
+* ``pair_horizon(g, rx, ry, dvx, dvy) -> (num, den)``: a time num/den before
+  which no image but the minimum one of the pair can touch (the per-pair
+  ``tau_safe``; ``den = 0`` when the pair does not move).  Used by
+  :func:`jaxdem.events.row_times`.
+* ``row_horizon(g, speed_k, speed_max)``: one such time for a whole row, given
+  disk k's |v|_inf and a bound on every disk's |v|_inf (never later than any
+  pair's ``tau_safe``; :func:`jaxdem.events.entry_with_row_horizon`).
+* ``disk_event_kinds``: the number of event kinds the boundary contributes to
+  a disk's own entry besides pair contacts and horizons (0 here).  A boundary
+  with walls returns their contact times from ``disk_event(g, x, y, vx, vy)
+  -> (time, kind)`` and applies them with ``apply_disk_event(g, kind, x, y,
+  vx, vy) -> (vx, vy)``; the event loop encodes the kind in the entry's stamp
+  (:mod:`jaxdem.events`) and never traces either method when the count is 0.
+  A sheared periodic box (Lees-Edwards) changes ``minimum_image`` and the
+  horizons (the image offset grows with time, carried in the geometry) and
+  changes a velocity at an image crossing, which ``wrap`` reports.
+
+:class:`Periodic` is the square periodic box of side L > 2 of Hunt (1997).
+:func:`minimum_image_np` is the same minimum image for host-side NumPy code
+(initial states, position checks).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["Geometry", "Periodic", "PERIODIC", "minimum_image_np"]
+
+
+class Geometry(NamedTuple):
+    """Traced per-replica numbers of a boundary (any shape that broadcasts)."""
+
+    box_length: jax.Array    # L in d
+    inv_box: jax.Array       # 1 / L (multiplying is cheaper than dividing per pair)
+
+
+@dataclasses.dataclass(frozen=True)
+class Periodic:
+    """Square periodic box of side L (Hunt 1997, Fig. 1); exact for L > 2 d.
+
+    Minimum image: |r_c| <= L/2 per component.  Any other image of a partner lies
+    at least L - 1 - sign(v_c) r_c >= L/2 - 1 away along some axis c (to contact
+    distance 1) and cannot touch before that gap closes at speed |v_c|, which
+    gives the horizons below.
+    """
+
+    name: str = "periodic"
+    disk_event_kinds: int = 0
+
+    @staticmethod
+    def geometry(box_length) -> Geometry:
+        box_length = jnp.asarray(box_length)
+        return Geometry(box_length, 1.0 / box_length)
+
+    @staticmethod
+    def minimum_image(g: Geometry, dx, dy):
+        return (dx - g.box_length * jnp.round(dx * g.inv_box),
+                dy - g.box_length * jnp.round(dy * g.inv_box))
+
+    @staticmethod
+    def wrap(g: Geometry, x, y):
+        sx, sy = jnp.floor(x * g.inv_box), jnp.floor(y * g.inv_box)
+        return x - g.box_length * sx, y - g.box_length * sy, sx, sy
+
+    @staticmethod
+    def wrap_coordinate(g: Geometry, x):
+        """One coordinate into [0, L) (no image count)."""
+        return x - g.box_length * jnp.floor(x * g.inv_box)
+
+    @staticmethod
+    def pair_horizon(g: Geometry, rx, ry, dvx, dvy):
+        """tau_safe = min_c (L - 1 - sign(v_c) r_c) / |v_c| as num / den.
+
+        Both divisions merged into one (min(gx/ax, gy/ay) = min(gx ay, gy ax)/(ax ay))
+        so a row keeps one division per pair (see :func:`jaxdem.events.row_times`).
+        """
+        ax, ay = jnp.abs(dvx), jnp.abs(dvy)
+        gap = g.box_length - 1.0
+        gx = gap - jnp.where(dvx >= 0, rx, -rx)
+        gy = gap - jnp.where(dvy >= 0, ry, -ry)
+        bx, by = ax > 0, ay > 0
+        both = bx & by
+        num = jnp.where(both, jnp.minimum(gx * ay, gy * ax),
+                        jnp.where(bx, gx, jnp.where(by, gy, 1.0)))
+        den = jnp.where(both, ax * ay, jnp.where(bx, ax, ay))
+        return num, den
+
+    @staticmethod
+    def row_horizon(g: Geometry, speed_k, speed_max):
+        """(L/2 - 1) / (|v_k|_inf + max_j |v_j|_inf): no image but the minimum one of
+        any pair (k, j) touches before it (inf when every disk is at rest).
+
+        Any other image of j lies at least L/2 away from k along some axis and must
+        close to 1 along it at a speed <= |v_k|_inf + max_j |v_j|_inf, so this is
+        never later than the per-pair :meth:`pair_horizon`."""
+        return (0.5 * g.box_length - 1.0) / (speed_k + speed_max)
+
+
+#: The periodic box (the boundary of every scene so far).
+PERIODIC = Periodic()
+
+
+def minimum_image_np(delta, box_length):
+    """NumPy minimum image, for host-side checks (same convention as :class:`Periodic`)."""
+    return delta - box_length * np.round(delta / box_length)
