@@ -14,10 +14,19 @@ The public API (everything a script, test or notebook needs):
   :mod:`jaxdem.diffusion`, :mod:`jaxdem.fit`, :mod:`jaxdem.stats`;
   the independent NumPy oracle :mod:`jaxdem.reference`.
 """
+import os as _os
+
 import jax as _jax
 
 # float64 is the default dtype of a scene; float32 scenes cast explicitly.
 _jax.config.update("jax_enable_x64", True)
+
+from . import config  # noqa: E402
+
+# All local cores, the fastest measured way (see jaxdem.config), unless
+# JAXDEM_AUTOCONFIG=0; it changes nothing if JAX's backend has already started.
+if _os.environ.get(config.AUTOCONFIG_ENV, "1") != "0":
+    config.configure_cpu()
 
 
 from . import theory  # noqa: E402
@@ -36,5 +45,5 @@ __all__ = [
     "EngineConfig", "init_state", "predict_all", "run_chunk", "run_chunk_batched", "run_sampled",
     "initial_ensemble", "collisions_per_replica", "EnsembleResult", "simulate", "event_budget",
     "compile_ensemble", "batched", "ThermalState", "theory", "fit", "events", "law", "layout",
-    "space", "observers",
+    "space", "observers", "config",
 ]

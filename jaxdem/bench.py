@@ -76,8 +76,8 @@ def add_bench_arguments(bench: argparse.ArgumentParser) -> argparse.ArgumentPars
     bench.add_argument("--reference-collisions", type=int, default=2000,
                        help="collisions the NumPy reference runs for its rate")
     bench.add_argument("--devices", type=int, default=None,
-                       help="split the replicas over this many devices (CPU: forced host "
-                            "devices, one per core; must come before anything else uses JAX)")
+                       help="split the replicas over this many devices (default and 0: all "
+                            "local devices, on a CPU one per core; 1: one device)")
     bench.add_argument("--growth", action="store_true",
                        help="sweep N = 16 .. 1024 at the given nu / replicas / dtype")
     bench.add_argument("--growth-ns", type=str, default=None,
@@ -197,9 +197,10 @@ def _fmt(value, spec):
 
 
 def run_bench(args) -> int:
-    from .sharding import configure_host_devices
+    from .driver import resolve_devices
+    from .sharding import device_request
 
-    devices = configure_host_devices(getattr(args, "devices", None))
+    requested = device_request(getattr(args, "devices", None))
     growth = getattr(args, "growth", False)
     single = any(v is not None for v in (args.n, args.nu, args.replicas, args.dtype))
     if growth:
@@ -221,12 +222,14 @@ def run_bench(args) -> int:
     if not args.json:
         print(f"# machine: {machine}")
         print(f"# {cpp:g} collisions per particle per replica, no equilibration, timed after "
-              f"compile; replicas over {len(devices) if devices else 1} device(s)")
-        print(f"{'dtype':>8s} {'hz':>4s} {'N':>5s} {'nu':>5s} {'R':>5s} {'collisions':>11s} {'wall s':>8s} "
+              f"compile; replicas over the devices of column dev")
+        print(f"{'dtype':>8s} {'hz':>4s} {'N':>5s} {'nu':>5s} {'R':>5s} {'dev':>3s} "
+              f"{'collisions':>11s} {'wall s':>8s} "
               f"{'coll/s':>10s} {'compile s':>9s} {'ref coll/s':>10s} {'ratio':>8s} "
               f"{'ev/coll':>7s} {'ns/coll':>8s} {'ns/c/N':>6s} {'B/replica':>10s}")
     for case in cases:
         case_cpp = max(cpp, 1e4 / case["n"]) if growth else cpp
+        devices = resolve_devices(requested, case["replicas"])
         row = bench_case(**case, collisions_per_particle=case_cpp,
                          reference_collisions=args.reference_collisions, devices=devices,
                          reference=not growth or case["n"] <= 256,
@@ -237,7 +240,7 @@ def run_bench(args) -> int:
                               for k, v in row.items()}))
         else:
             print(f"{row['dtype']:>8s} {row['horizons']:>4s} {row['n']:5d} {row['nu']:5.2f} "
-                  f"{row['replicas']:5d} "
+                  f"{row['replicas']:5d} {row['devices']:3d} "
                   f"{row['collisions_total']:11d} {row['wall_seconds']:8.3f} "
                   f"{row['collisions_per_second']:10.3g} {row['compile_seconds']:9.2f} "
                   f"{_fmt(row['reference_collisions_per_second'], '10.3g')} "

@@ -53,15 +53,9 @@ def _number_list(name):
 
 
 def _simulate(args) -> int:
-    # Host devices must be requested before the JAX backend starts (first array op).
-    devices = None
-    if args.devices is not None:
-        from .sharding import configure_host_devices
+    from .sharding import device_request
 
-        if args.devices < 0:
-            raise ValueError(f"devices must be >= 0 (0: all local devices), got {args.devices}")
-        devices = args.devices if args.devices == 0 else (
-            configure_host_devices(args.devices) or None)
+    devices = device_request(args.devices)
     from .driver import simulate
     from .scene import Scene
 
@@ -168,6 +162,13 @@ def _bench(args) -> int:
     return run_bench(args)
 
 
+def _add_cache_argument(parser):
+    parser.add_argument(
+        "--compile-cache", metavar="DIR|off", default=None,
+        help="JAX's persistent compilation cache (default: $JAXDEM_COMPILE_CACHE, else "
+             "~/.cache/jaxdem/xla; 'off': none): a repeated scene skips its compile")
+
+
 def _parser():
     parser = _Parser(prog="jaxdem", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -204,18 +205,20 @@ def _parser():
     sim.add_argument("--target-quantity", default="mean_free_path",
                      help="mean_free_path, collision_frequency, pressure or k_flux (first channel)")
     sim.add_argument("--devices", type=int, default=None,
-                     help="split the replicas over this many devices (0: all local devices; "
-                          "on a CPU host, that many host devices are created); default one")
+                     help="split the replicas over this many devices (default and 0: all local "
+                          "devices, on a CPU one per core; 1: one device)")
     sim.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     sim.add_argument("--out", help="directory for summary.json and replicas.csv")
     sim.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                      help="progress bar on stderr (default: when stderr is a terminal)")
+    _add_cache_argument(sim)
     sim.set_defaults(func=_simulate)
 
     bench = sub.add_parser("bench", help="collisions per second, jaxdem vs the NumPy reference")
     from .bench import add_bench_arguments
 
     add_bench_arguments(bench)
+    _add_cache_argument(bench)
     bench.set_defaults(func=_bench)
 
     from .fit import add_fit_subcommand
@@ -227,6 +230,10 @@ def _parser():
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
+        if hasattr(args, "compile_cache"):
+            from .config import compile_cache
+
+            compile_cache(args.compile_cache)
         return args.func(args)
     except ValueError as exc:
         sys.stderr.write(f"jaxdem: error: {exc}\n")

@@ -79,20 +79,30 @@ def compile_ensemble(scene: Scene, state: EngineState, sampled: bool = False, de
     return fn, time.perf_counter() - t0
 
 
-def resolve_devices(devices):
-    """``devices``: None (one device), an int (the first that many local devices,
-    or all of them with 0) or a sequence of devices.  Returns a tuple or None."""
+def resolve_devices(devices, replicas: int | None = None):
+    """The devices to split ``replicas`` over: a tuple of two or more devices, or
+    None for one device.
+
+    ``devices``: None (default: every local device, at most one per replica --
+    with :mod:`jaxdem.config` these are one host device per core on a CPU), an
+    int (the first that many local devices; 0: all of them; 1: one device), or
+    a sequence of JAX devices.
+    """
+    available = jax.local_devices()
     if devices is None:
-        return None
-    if isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
-        available = jax.local_devices()
+        chosen = tuple(available[: max(1, min(len(available), replicas or len(available)))])
+    elif isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
         if devices < 0:
-            raise ValueError(f"devices must be >= 0 (0: all), got {devices}")
+            raise ValueError(f"devices must be >= 0 (0: all local devices), got {devices}")
         if devices > len(available):
             raise ValueError(f"devices = {devices} but {len(available)} local device(s) exist")
         chosen = tuple(available[: devices or len(available)])
-    else:
+    elif isinstance(devices, (list, tuple)) and devices and all(
+            isinstance(d, jax.Device) for d in devices):
         chosen = tuple(devices)
+    else:
+        raise ValueError(f"devices must be None, an integer >= 0 or a list of JAX devices, "
+                         f"got {devices!r}")
     return chosen if len(chosen) > 1 else None
 
 
@@ -198,9 +208,11 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
     replicas, needs >= 2) of ``target_quantity`` is at or below it, checked
     after every chunk; ``collisions_per_particle`` is then the maximum.  Not
     available for diffusion scenes (their curves are analysed at the end).
-    ``devices``: split the replica axis over several devices (an int: that many
-    local devices, 0 for all; or a list of devices); the replica count is padded
-    to a multiple internally (see :mod:`jaxdem.sharding`), results are the same.
+    ``devices``: how to split the replica axis over devices (default: every
+    local device -- one per core on a CPU, :mod:`jaxdem.config` -- at most one per
+    replica; an int: that many local devices, 0 for all, 1 for one; or a list of
+    devices); the replica count is padded to a multiple internally (see
+    :mod:`jaxdem.sharding`), results are the same bit for bit.
     """
     _check_run_arguments(replicas, collisions_per_particle, equilibrate)
     stop = None
@@ -210,7 +222,7 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
         if replicas < 2:
             raise ValueError("target_sem needs replicas >= 2 (its error is over replicas)")
         stop = _target_stop(scene, target_quantity, target_sem)
-    devices = resolve_devices(devices)
+    devices = resolve_devices(devices, int(replicas))
     state, vel0 = initial_ensemble(scene, int(replicas), seed, positions)
     n = scene.n_disks
     bar = Progress(enabled=progress)

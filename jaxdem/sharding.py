@@ -71,7 +71,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from .engine import compiler_options
 from .status import Status
 
-__all__ = ["REPLICA_AXIS", "configure_host_devices", "replica_mesh", "padded_size", "pad_replicas", "unpad",
+__all__ = ["REPLICA_AXIS", "configure_host_devices", "device_request", "replica_mesh", "padded_size", "pad_replicas", "unpad",
            "shard_state", "sharded"]
 
 #: Name of the mesh axis the replicas are split over.
@@ -98,6 +98,23 @@ def configure_host_devices(devices):
             f"devices = {devices} but JAX has {len(available)} device(s) and its backend has "
             f"already started; set XLA_FLAGS=--xla_force_host_platform_device_count={devices}")
     return available[:devices]
+
+
+def device_request(devices):
+    """A ``--devices`` value (None, or an int >= 0) checked for :func:`jaxdem.simulate`.
+
+    ``import jaxdem`` already made one CPU host device per core
+    (:mod:`jaxdem.config`); with that turned off (``JAXDEM_AUTOCONFIG=0``) host
+    devices are requested here, which works while no array exists yet."""
+    import os
+
+    if devices is None:
+        return None
+    if devices < 0:
+        raise ValueError(f"devices must be >= 0 (0: all local devices), got {devices}")
+    if devices > 1 and os.environ.get("JAXDEM_AUTOCONFIG", "1") == "0":
+        configure_host_devices(devices)
+    return devices
 
 
 def replica_mesh(devices=None) -> Mesh:

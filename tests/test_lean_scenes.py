@@ -211,7 +211,10 @@ class CompileLog:
         jax.monitoring.unregister_event_duration_listener(self)
 
     def traced(self, name):
-        return sum(1 for kind, fun in self.events if kind == "trace" and fun == name)
+        """Traces of ``name`` (or of its sharded wrapper ``name_sharded``, which
+        simulate() compiles when the replicas are split over several devices)."""
+        return sum(1 for kind, fun in self.events
+                   if kind == "trace" and fun in (name, f"{name}_sharded"))
 
     @property
     def compiles(self):
@@ -280,7 +283,8 @@ def test_engine_is_not_retraced_when_only_numbers_change(numeric_change_logs, va
     log = numeric_change_logs[variant]
     for name in ("chunk", "sampled", "predict_all"):
         assert log.traced(name) == 0, f"{name} retraced: {log.events}"
-    assert not [f for f in log.compiles if f in ("jit(chunk)", "jit(sampled)", "jit(predict_all)")]
+    assert not [f for f in log.compiles if f in ("jit(chunk)", "jit(sampled)", "jit(predict_all)",
+                                                 "jit(chunk_sharded)", "jit(sampled_sharded)")]
 
 
 def test_nothing_at_all_is_compiled_when_only_numbers_change(numeric_change_logs):
