@@ -30,6 +30,8 @@ import math
 
 import numpy as np
 
+from .space import minimum_image_np
+
 __all__ = [
     "random_positions",
     "lattice_positions",
@@ -39,10 +41,6 @@ __all__ = [
 ]
 
 RSA_MAX_SOLID_FRACTION = 0.3
-
-
-def _min_image(delta, box_length):
-    return delta - box_length * np.round(delta / box_length)
 
 
 def validate_positions(positions, box_length, tolerance=0.0):
@@ -57,7 +55,7 @@ def validate_positions(positions, box_length, tolerance=0.0):
         raise ValueError("positions must be finite")
     if np.any(positions < 0.0) or np.any(positions >= box_length):
         raise ValueError(f"positions must lie in [0, L) with L = {box_length:.6g}")
-    delta = _min_image(positions[:, None, :] - positions[None, :, :], box_length)
+    delta = minimum_image_np(positions[:, None, :] - positions[None, :, :], box_length)
     dist2 = np.sum(delta**2, axis=-1)
     np.fill_diagonal(dist2, np.inf)
     closest = math.sqrt(dist2.min())
@@ -84,7 +82,7 @@ def random_positions(n_disks, box_length, rng, max_trials_per_disk=20000):
         trials += batch
         for c in candidates:
             if placed:
-                d = _min_image(positions[:placed] - c, box_length)
+                d = minimum_image_np(positions[:placed] - c, box_length)
                 if np.min(np.einsum("ij,ij->i", d, d)) < 1.0:
                     continue
             positions[placed] = c
