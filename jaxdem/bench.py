@@ -126,7 +126,7 @@ def _events_per_collision(scene, state, devices):
 
     m = max(scene.n_disks, 16)
     fn = batched(run_chunk(scene), tuple(devices) if devices else None)
-    _, tally = fn(state, np.int32(m), np.int32(event_budget(m, scene.n_disks)))
+    _, tally = fn(state, np.int32(m), np.int32(event_budget(m, scene)))
     events = float(np.sum(np.asarray(tally.events, np.float64)))
     collisions = float(np.sum(np.asarray(tally.collisions, np.float64)))
     return events / collisions if collisions else float("nan")

@@ -1,4 +1,4 @@
-"""Command line: ``jaxdem simulate``, ``jaxdem bench`` and ``jaxdem fit``.
+"""Command line: ``jaxdem simulate``, ``resume``, ``render``, ``bench`` and ``fit``.
 
 Contract: with ``--json`` exactly one JSON object goes to stdout (progress and
 logs go to stderr).  Bad input exits with status 2 and one line
@@ -19,7 +19,12 @@ __all__ = ["main"]
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (no usage dump), exit status 2."""
+    """argparse with one-line errors (no usage dump), exit status 2, and no
+    abbreviated flags (``--rep`` is not ``--replicas``)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         self.exit(2, f"jaxdem: error: {message}\n")
@@ -30,14 +35,26 @@ from .scene import HORIZONS  # noqa: E402
 
 
 def _load_positions(path, diameter):
+    """Positions from CSV (``x,y`` per line), ``.npy`` or a GSD frame (``FILE.gsd`` for
+    the last frame, ``FILE.gsd:K`` for frame K), divided by ``diameter``."""
     import numpy as np
 
+    base, _, frame = path.rpartition(":") if ".gsd:" in path else (path, "", "")
+    if base.endswith(".gsd"):
+        from .trajectory import read_frame
+
+        try:
+            index = int(frame) if frame else -1
+        except ValueError:
+            raise ValueError(f"positions: frame of {path!r} must be an integer") from None
+        positions, _, _ = read_frame(base, index)
+        return positions / diameter
     try:
         if path.endswith(".npy"):
-            positions = np.load(path)
+            positions = np.load(path, allow_pickle=False)
         else:
             positions = np.loadtxt(path, delimiter=",", ndmin=2)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise ValueError(f"positions: cannot read {path!r} ({exc})") from None
     return np.asarray(positions, dtype=float) / diameter
 
@@ -52,43 +69,145 @@ def _number_list(name):
     return parse
 
 
+#: ``jaxdem simulate`` flags that define a run (recorded in summary.json's
+#: ``provenance.arguments``; ``--config`` reads them back).
+RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dtype", "horizons",
+                 "positions", "diameter", "bifo", "sigma", "slices", "diffusion", "speed_bins",
+                 "target_sem", "target_quantity", "devices", "trajectory", "every",
+                 "trajectory_replica", "chunk_seconds")
+
+#: Exit status of a run that ended with no healthy replica, and of interrupted runs.
+EXIT_NO_HEALTHY = 3
+EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143}
+
+
+def _arguments(args) -> dict:
+    out = {}
+    for name in RUN_ARGUMENTS:
+        value = getattr(args, name, None)
+        out[name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def _scene_from(args):
+    from .scene import Scene
+
+    if not (math.isfinite(args.diameter) and args.diameter > 0):
+        raise ValueError(f"diameter must be a finite number > 0, got {args.diameter}")
+    if args.diameter != 1.0 and not args.positions:
+        raise ValueError("diameter only scales --positions: give --positions too")
+    if args.slices is not None and args.slices < 1:
+        raise ValueError(f"slices must be an integer >= 1, got {args.slices}")
+    return Scene(n_disks=args.n, solid_fraction=args.nu, dtype=args.dtype,
+                 bifo=args.bifo, sigma=args.sigma, slices=args.slices or 0,
+                 diffusion=args.diffusion, speed_bins=args.speed_bins,
+                 horizons=args.horizons)
+
+
+def _trajectory_from(args, append=False):
+    if args.trajectory is None:
+        if args.every is not None:
+            raise ValueError("every: needs --trajectory FILE.gsd")
+        return None
+    from .trajectory import GSDTrajectory
+
+    if not args.trajectory.endswith(".gsd"):
+        raise ValueError(f"trajectory: the file must end in .gsd, got {args.trajectory!r}")
+    if args.every is None:
+        raise ValueError("trajectory: give --every T (collisions per particle between frames)")
+    folder = os.path.dirname(os.path.abspath(args.trajectory))
+    if not os.path.isdir(folder) or not os.access(folder, os.W_OK):
+        raise ValueError(f"trajectory: cannot write into {folder!r}")
+    return GSDTrajectory(args.trajectory, args.every, args.trajectory_replica, append=append)
+
+
 def _simulate(args) -> int:
     from .sharding import device_request
 
     devices = device_request(args.devices)
     from .driver import simulate
-    from .scene import Scene
+    from .outputs import check_output_dir
 
-    if not (math.isfinite(args.diameter) and args.diameter > 0):
-        raise ValueError(f"diameter must be a finite number > 0, got {args.diameter}")
-    if args.slices is not None and args.slices < 1:
-        raise ValueError(f"slices must be an integer >= 1, got {args.slices}")
-    scene = Scene(n_disks=args.n, solid_fraction=args.nu, dtype=args.dtype,
-                  bifo=args.bifo, sigma=args.sigma, slices=args.slices or 0,
-                  diffusion=args.diffusion, speed_bins=args.speed_bins,
-                  horizons=args.horizons)
+    scene = _scene_from(args)
+    if args.checkpoint_every is not None and not args.out:
+        raise ValueError("checkpoint-every: checkpoints go to the output directory; give --out DIR")
+    out = check_output_dir(args.out, force=args.force) if args.out else None
+    trajectory = _trajectory_from(args)
     positions = _load_positions(args.positions, args.diameter) if args.positions else None
     result = simulate(scene, replicas=args.replicas, collisions_per_particle=args.collisions,
                       equilibrate=args.equilibrate, seed=args.seed, positions=positions,
                       progress=args.progress, target_sem=args.target_sem,
-                      target_quantity=args.target_quantity, devices=devices)
+                      target_quantity=args.target_quantity, devices=devices,
+                      checkpoint=os.path.join(out, "checkpoint.npz") if out else None,
+                      checkpoint_every=args.checkpoint_every, trajectory=trajectory,
+                      chunk_seconds=args.chunk_seconds,
+                      run_info={"command_line": sys.argv, "arguments": _arguments(args)})
+    return _report(args, result, out)
+
+
+def _report(args, result, out) -> int:
+    """Print and write a result; the exit status."""
     summary = result.summary()
-    text = _dumps(summary)
-    if args.out:
-        os.makedirs(args.out, exist_ok=True)
-        with open(os.path.join(args.out, "summary.json"), "w") as fh:
-            fh.write(text + "\n")
-        _write_replicas_csv(os.path.join(args.out, "replicas.csv"), result)
+    files = {}
+    if out:
+        from .outputs import file_manifest
+
+        files = {"replicas.csv": _replicas_csv(result).encode()}
         if result.curves:
-            _write_curves_csv(os.path.join(args.out, "diffusion_curves.csv"), result)
+            files["diffusion_curves.csv"] = _curves_csv(result).encode()
+        summary["files"] = file_manifest(files)
+    text = _dumps(summary)
     if args.json:
         print(text)
+        sys.stdout.flush()
     else:
         _print_human(summary)
+    if out:
+        from .outputs import write_set
+
+        files["summary.json"] = (text + "\n").encode()
+        write_set(out, files, keep=("checkpoint.npz",))
+    if result.interrupted:
+        where = (f"partial results and a checkpoint in {out}; continue with: jaxdem resume {out}"
+                 if out else "nothing saved (no --out)")
+        sys.stderr.write(f"jaxdem: interrupted ({result.interrupted}): {where}\n")
+        return EXIT_SIGNAL.get(result.interrupted, 1)
+    if not summary["status"].get("ok"):
+        bad = ", ".join(f"{k} {v}" for k, v in summary["status"].items() if v and k != "ok")
+        sys.stderr.write(f"jaxdem: error: no healthy replica ({bad} of {result.replicas}); "
+                         "nothing was measured\n")
+        return EXIT_NO_HEALTHY
     return 0
 
 
-def _write_replicas_csv(path, result):
+def _resume(args) -> int:
+    from .checkpoint import load
+    from .driver import simulate
+    from .outputs import check_output_dir
+    from .sharding import device_request
+
+    path = os.path.join(os.path.abspath(args.dir), "checkpoint.npz")
+    if not os.path.isfile(path):
+        raise ValueError(f"resume: no checkpoint.npz in {args.dir!r}")
+    out = check_output_dir(args.dir, force=True)
+    meta = load(path).meta
+    arguments = meta["info"].get("run_info", {}).get("arguments") or {}
+    trajectory = None
+    if arguments.get("trajectory"):
+        ns = argparse.Namespace(**{k: arguments.get(k) for k in ("trajectory", "every",
+                                                                  "trajectory_replica")})
+        trajectory = _trajectory_from(ns, append=True)
+    result = simulate(resume=path, progress=args.progress, devices=device_request(args.devices),
+                      checkpoint=path, checkpoint_every=args.checkpoint_every,
+                      trajectory=trajectory,
+                      run_info={"command_line": sys.argv, "arguments": arguments,
+                                "resumed_from": path})
+    return _report(args, result, out)
+
+
+def _replicas_csv(result) -> str:
+    import io
+
     from .status import status_name
 
     columns = []  # (header, values over replicas); per-channel arrays get a _c<i> suffix
@@ -97,30 +216,34 @@ def _write_replicas_csv(path, result):
             columns.append((name, values))
         else:
             columns.extend((f"{name}_c{c}", values[:, c]) for c in range(values.shape[1]))
-    with open(path, "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["replica", "status"] + [h for h, _ in columns])
-        for r in range(result.replicas):
-            writer.writerow([r, status_name(result.status[r])]
-                            + [repr(float(v[r])) for _, v in columns])
+    fh = io.StringIO()
+    writer = csv.writer(fh)
+    writer.writerow(["replica", "status"] + [h for h, _ in columns])
+    for r in range(result.replicas):
+        writer.writerow([r, status_name(result.status[r])]
+                        + [repr(float(v[r])) for _, v in columns])
+    return fh.getvalue()
 
 
-def _write_curves_csv(path, result):
+def _curves_csv(result) -> str:
     """Ensemble MSD and VACF against lag time (d, d/sqrt(psi), psi units), mean and sem."""
+    import io
+
     from .stats import mean_sem
 
     curves, healthy = result.curves, result.healthy
     names = ["msd_xx", "msd_yy", "msd_xy", "vacf_xx", "vacf_yy"]
     data = [curves["msd"][:, :, c] for c in range(3)] + [curves["vacf"][:, :, c] for c in range(2)]
-    with open(path, "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["lag_time"] + [f"{n}{s}" for n in names for s in ("", "_sem")])
-        for g, t in enumerate(curves["lag_time"]):
-            row = [repr(float(t))]
-            for values in data:
-                q = mean_sem(values[:, g], healthy)
-                row += [repr(q["mean"]), repr(q["sem"])]
-            writer.writerow(row)
+    fh = io.StringIO()
+    writer = csv.writer(fh)
+    writer.writerow(["lag_time"] + [f"{n}{s}" for n in names for s in ("", "_sem")])
+    for g, t in enumerate(curves["lag_time"]):
+        row = [repr(float(t))]
+        for values in data:
+            q = mean_sem(values[:, g], healthy)
+            row += [repr(q["mean"]), repr(q["sem"])]
+        writer.writerow(row)
+    return fh.getvalue()
 
 
 def _print_human(summary):
@@ -156,6 +279,14 @@ def _print_human(summary):
         out.write(line + "\n")
 
 
+def _render(args) -> int:
+    from .render import render
+
+    print(render(args.file, args.out, args.frame, args.color, args.channel, args.animate,
+                 args.fps))
+    return 0
+
+
 def _bench(args) -> int:
     from .bench import run_bench
 
@@ -186,7 +317,9 @@ def _parser():
     sim.add_argument("--horizons", choices=HORIZONS, default="auto",
                      help="periodic-image horizons per pair (dilute boxes) or per row (dense "
                           "boxes; cheaper rows); auto: row when (L/2 - 1) >= 8 lambda")
-    sim.add_argument("--positions", help="CSV (x,y per line) or .npy of initial positions")
+    sim.add_argument("--positions",
+                     help="initial positions: CSV (x,y per line), .npy, or a GSD frame "
+                          "(FILE.gsd: the last frame; FILE.gsd:K: frame K)")
     sim.add_argument("--diameter", type=float, default=1.0,
                      help="disk diameter in the units of --positions (default 1)")
     sim.add_argument("--bifo", type=_number_list("bifo"), default=(),
@@ -208,11 +341,39 @@ def _parser():
                      help="split the replicas over this many devices (default and 0: all local "
                           "devices, on a CPU one per core; 1: one device)")
     sim.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    sim.add_argument("--out", help="directory for summary.json and replicas.csv")
+    sim.add_argument("--out", help="directory for summary.json, replicas.csv, "
+                                   "diffusion_curves.csv and checkpoint.npz (checked first)")
+    sim.add_argument("--force", action="store_true",
+                     help="replace an earlier run's results in --out (default: refuse a "
+                          "non-empty directory)")
+    sim.add_argument("--checkpoint-every", type=float, default=None, metavar="SECONDS",
+                     help="write --out/checkpoint.npz every SECONDS (always: on SIGINT/SIGTERM "
+                          "and at the end); continue with jaxdem resume DIR")
+    sim.add_argument("--trajectory", metavar="FILE.gsd", default=None,
+                     help="write frames of one replica in GSD (HOOMD-blue; OVITO, freud)")
+    sim.add_argument("--every", type=float, default=None, metavar="T",
+                     help="collisions per particle between trajectory frames")
+    sim.add_argument("--trajectory-replica", type=int, default=0,
+                     help="the replica --trajectory writes (default 0)")
+    sim.add_argument("--chunk-seconds", type=float, default=1.0, metavar="S",
+                     help="wall time a chunk aims at (progress, interrupts and checkpoints come "
+                          "between chunks; the chunk schedule decides a result's last bits)")
+    sim.add_argument("--config", metavar="FILE.json", default=None,
+                     help="take the run's flags from a summary.json (its provenance) or a JSON "
+                          "object of flag names; flags given here override them")
     sim.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                      help="progress bar on stderr (default: when stderr is a terminal)")
     _add_cache_argument(sim)
     sim.set_defaults(func=_simulate)
+
+    res = sub.add_parser("resume", help="continue an interrupted or checkpointed run")
+    res.add_argument("dir", help="the run's output directory (with checkpoint.npz)")
+    res.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    res.add_argument("--checkpoint-every", type=float, default=None, metavar="SECONDS")
+    res.add_argument("--devices", type=int, default=None)
+    res.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None)
+    _add_cache_argument(res)
+    res.set_defaults(func=_resume)
 
     bench = sub.add_parser("bench", help="collisions per second, jaxdem vs the NumPy reference")
     from .bench import add_bench_arguments
@@ -221,14 +382,64 @@ def _parser():
     _add_cache_argument(bench)
     bench.set_defaults(func=_bench)
 
+    ren = sub.add_parser("render", help="draw a frame of a GSD trajectory (PNG) or all (GIF)")
+    ren.add_argument("file", metavar="FILE.gsd")
+    ren.add_argument("--frame", type=int, default=-1, help="frame index (default: the last)")
+    ren.add_argument("--color", choices=("speed", "theta", "psi6"), default="speed",
+                     help="colour disks by speed, a channel's theta, or |psi6|")
+    ren.add_argument("--channel", type=int, default=0, help="thermal channel for --color theta")
+    ren.add_argument("--animate", action="store_true", help="every frame, as a GIF")
+    ren.add_argument("--fps", type=float, default=10.0)
+    ren.add_argument("--out", help="output file (default: FILE.png or FILE.gif)")
+    ren.set_defaults(func=_render)
+
     from .fit import add_fit_subcommand
 
     add_fit_subcommand(sub)
+    parser.simulate = sim          # --config sets its defaults
     return parser
 
 
+def _config_defaults(path) -> dict:
+    """Flag values from ``--config FILE``: a summary.json (``provenance.arguments``)
+    or a JSON object of ``jaxdem simulate`` flag names (dashes or underscores)."""
+    import json
+
+    try:
+        with open(path, encoding="utf-8-sig") as fh:
+            data = json.load(fh)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"config: cannot read {path!r} as JSON ({exc})") from None
+    if isinstance(data, dict) and "provenance" in data:
+        data = data["provenance"].get("arguments") or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"config: {path!r} must hold a JSON object of flags")
+    values = {}
+    for key, value in data.items():
+        name = key.lstrip("-").replace("-", "_")
+        if name not in RUN_ARGUMENTS:
+            raise ValueError(f"config: {path!r} names an unknown flag {key!r}")
+        values[name] = tuple(value) if isinstance(value, list) else value
+    return values
+
+
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
+    import warnings
+
+    # NaN results (a flagged replica, an empty bin) are reported as null in the
+    # JSON; NumPy's RuntimeWarnings about them would only clutter stderr.
+    warnings.filterwarnings("ignore", category=RuntimeWarning, module="numpy")
+    parser = _parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parser.parse_args(argv)
+    if getattr(args, "config", None):
+        try:
+            defaults = _config_defaults(args.config)
+        except ValueError as exc:
+            sys.stderr.write(f"jaxdem: error: {exc}\n")
+            return 2
+        parser.simulate.set_defaults(**defaults)
+        args = parser.parse_args(argv)
     try:
         if hasattr(args, "compile_cache"):
             from .config import compile_cache

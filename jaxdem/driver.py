@@ -1,52 +1,88 @@
-"""The host loop: compile, equilibrate, measure in chunks, with progress and stop rules.
+"""The host loop: compile, equilibrate, measure in chunks; checkpoints, interrupts, frames.
 
 Contract
 --------
 * ``simulate(scene, replicas, collisions_per_particle, equilibrate, seed)``
-  builds the initial ensemble (:mod:`jaxdem.ensemble`), compiles
+  checks the run's resources (:mod:`jaxdem.resources`) and devices, builds the
+  initial ensemble (:mod:`jaxdem.ensemble`), compiles
   ``jit(vmap(run_chunk(scene)))`` ahead of time (:func:`compile_ensemble`,
-  split over devices with :mod:`jaxdem.sharding` when asked) and runs it in
-  chunks from the host: every replica does the same number of collisions per
-  chunk (so no replica idles inside the batched ``while_loop`` for long),
+  split over devices with :mod:`jaxdem.sharding`) and runs it in chunks from
+  the host: every replica does the same number of collisions per chunk,
   progress goes to stderr between chunks, the chunk tallies are summed on the
   host in float64, and :mod:`jaxdem.results` turns them into the result.
+* The chunk schedule is deterministic: chunk sizes come from the scene, the
+  replica count and the device count (:func:`chunk_size`, aiming at about a
+  second per chunk on this project's CPU), never from a measured wall time.
+  Chunk boundaries round positions (every chunk returns them at the present
+  time), so this is what makes a run repeat bit for bit -- and a run stopped
+  at a chunk boundary and resumed from its checkpoint give the same
+  collisions and the same numbers as the run done in one go.
+* ``checkpoint=PATH`` writes the whole run (state, tallies, where it stands)
+  atomically (:mod:`jaxdem.checkpoint`) every ``checkpoint_every`` seconds, at
+  ``stop_after_chunks``, when interrupted, and at the end; ``resume=PATH``
+  continues such a run.  SIGINT and SIGTERM (in the main thread) finish the
+  current chunk, write the checkpoint and return a *partial* result
+  (``result.partial``, ``result.interrupted``); a second SIGINT abandons the
+  chunk (``KeyboardInterrupt``) after the checkpoint of the last finished one.
+* ``trajectory=GSDTrajectory(...)`` writes frames of one replica between
+  chunks, every ``trajectory.every`` collisions per particle (the schedule
+  ends chunks on frame times).
 * Run length is counted as in Hunt (1997): collisions per particle
-  = 2 x (collisions) / N; a replica performs
-  ``round(collisions_per_particle * N / 2)`` collisions.  Diffusion scenes
-  advance in sample intervals of simulated time instead.
-* Replicas whose status is not OK are excluded from every mean and counted
-  in ``status``; nothing they measured is averaged in.
+  = 2 x (collisions) / N.  Diffusion scenes advance in sample intervals of
+  simulated time instead.  Replicas whose status is not OK are excluded from
+  every mean and counted in ``status``.
 * Nothing here holds physics: the engine and the observers do.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
+import os
+import platform
+import signal
+import sys
+import threading
 import time
+import uuid
 
 import jax
 import numpy as np
 
+from . import checkpoint as _checkpoint
 from . import diffusion as _diffusion
+from . import theory
 from .engine import EngineConfig, EngineState, Status, compiler_options, run_chunk, run_sampled
 from .ensemble import collisions_per_replica, initial_ensemble
 from .progress import Progress
+from .resources import check_run
 from .results import EnsembleResult, RunData, measure
-from .scene import Scene
+from .scene import Scene, integer, is_number, number
 from .stats import mean_sem
 from .thermal import THERMAL_WARMUP
 
 __all__ = ["simulate", "compile_ensemble", "batched", "resolve_devices", "event_budget",
-           "kinetic_energy", "TARGETS"]
+           "kinetic_energy", "chunk_size", "provenance", "TARGETS", "CHUNK_SECONDS"]
+
+#: Wall time a chunk aims at (progress, interrupts, checkpoints happen between chunks).
+CHUNK_SECONDS = 1.0
+#: Cost model of the chunk schedule (this project's 2-core Xeon, XLA:CPU): a batched
+#: event costs about EVENT_SECONDS plus SLOT_SECONDS per pair slot of a device's
+#: replicas (2 N per replica), 1.25 events per collision.  Only the chunk *sizes*
+#: depend on it, never a result.
+EVENT_SECONDS = 4e-6
+SLOT_SECONDS = 4e-9
+EVENTS_PER_COLLISION = 1.25
 
 
-def _check_run_arguments(replicas, collisions_per_particle, equilibrate):
-    if isinstance(replicas, bool) or int(replicas) != replicas or replicas < 1:
-        raise ValueError(f"replicas must be an integer >= 1, got {replicas!r}")
+def _check_run_arguments(replicas, collisions_per_particle, equilibrate, seed):
+    integer("replicas", replicas, 1)
+    integer("seed", seed, 0)
     for name, value in (("collisions", collisions_per_particle), ("equilibrate", equilibrate)):
-        if not isinstance(value, (int, float, np.integer, np.floating)) or not math.isfinite(value):
-            raise ValueError(f"{name} (collisions per particle) must be a finite number, got {value!r}")
+        if not is_number(value) or not math.isfinite(value):
+            raise ValueError(f"{name} (collisions per particle) must be a finite number, "
+                             f"got {value!r}")
     if collisions_per_particle <= 0:
         raise ValueError(
             f"collisions (collisions per particle) must be > 0, got {collisions_per_particle}")
@@ -106,54 +142,19 @@ def resolve_devices(devices, replicas: int | None = None):
     return chosen if len(chosen) > 1 else None
 
 
-def event_budget(n_collisions: int, n_disks: int) -> int:
+def event_budget(n_collisions: int, scene: Scene) -> int:
     """Events a replica may spend on ``n_collisions`` collisions before it is flagged
-    EVENT_BUDGET.  Stale and horizon events are O(1) per collision (measured
-    1.4-3.6 events per collision from nu = 0.68 to a 3-disk dilute box); 64x is a
-    generous cap that still stops a replica stuck in zero-time events."""
-    return int(min(64 * n_collisions + 16 * n_disks + 1024, 2**31 - 1))
+    EVENT_BUDGET.
 
-
-def _run_phase(step, state, amount, progress, label, record, budget, first_chunk, stop=None,
-               conserves_energy=True):
-    """Advance all replicas by ``amount`` units each, in chunks of about a second.
-
-    A unit is a collision for ``run_chunk`` and a sample interval for
-    ``run_sampled``; ``budget(chunk)`` gives the event budget of a chunk.
-    Returns the state and, if ``record``, the list of chunk tallies and the
-    replicas' kinetic energies at the start of each chunk (the units of the
-    chunk, :class:`~jaxdem.results.RunData`): measured from the state before
-    every chunk, or once at the start when the collision law conserves energy
-    (the same number to round-off, without a transfer per chunk).  ``stop``
-    (optional) is called with the state, the tallies and the energies so far
-    after each chunk and ends the phase early when it returns True.
-    """
-    done = 0
-    chunk = max(1, min(amount, first_chunk))  # a short first chunk calibrates the rest
-    tallies, energies = [], []
-    energy = kinetic_energy(state) if record else None
-    while done < amount:
-        chunk = min(chunk, amount - done)
-        if record:
-            if not conserves_energy and tallies:
-                energy = kinetic_energy(state)
-            energies.append(energy)
-        t0 = time.perf_counter()
-        state, tally = step(state, np.int32(chunk), np.int32(budget(chunk)))
-        tally = jax.tree_util.tree_map(np.asarray, tally)
-        seconds = time.perf_counter() - t0
-        if record:
-            tallies.append(tally)
-        done += chunk
-        progress.update(label, done, amount)
-        # Aim at ~1 s chunks (progress and status checks), at least 8 chunks for blocking.
-        rate = chunk / max(seconds, 1e-6)
-        chunk = int(max(1, min(rate * 1.0, max(amount // 8, 1), 2**24)))
-        if not np.any(np.asarray(state.status) == Status.OK):
-            break
-        if stop is not None and stop(state, tallies, energies):
-            break
-    return state, tallies, energies
+    Stale events are O(1) per collision; horizon events grow with the number of
+    half boxes a disk crosses per free flight, lambda / (L/2 - 1): measured 2.7
+    events per collision at nu = 0.015 (0.74 half boxes per flight), 24.7 at
+    nu = 1e-4, N = 64 (7.9), 126 at nu = 1e-5, N = 16 (50).  The budget is 64
+    times 1 + that ratio per collision: generous for every box, and it still
+    stops a replica stuck in zero-time events."""
+    lam = float(theory.mean_free_path(scene.solid_fraction))
+    per_collision = 64.0 * (1.0 + lam / (0.5 * scene.box_length - 1.0))
+    return int(min(per_collision * n_collisions + 16 * scene.n_disks + 1024, 2**31 - 1))
 
 
 def kinetic_energy(state) -> np.ndarray:
@@ -161,11 +162,25 @@ def kinetic_energy(state) -> np.ndarray:
     return 0.5 * np.sum(np.asarray(state.velocity, np.float64) ** 2, axis=(-2, -1))
 
 
-def _targets(scene: Scene) -> dict:
-    """{quantity: observer} of what ``target_sem`` may watch in this scene."""
-    return {q: o for o in EngineConfig.from_scene(scene).observers for q in o.targets}
+def chunk_size(scene: Scene, replicas: int, n_devices: int = 1, sampled: bool = False,
+               seconds: float = CHUNK_SECONDS) -> int:
+    """Collisions (or, with ``sampled``, sample intervals) per replica per chunk.
+
+    Deterministic: from the scene, the replica count and the device count only
+    (module docstring), about ``seconds`` of this project's CPU, at most 2^24
+    collisions per replica."""
+    per_device = -(-replicas // max(1, n_devices))
+    cost = EVENT_SECONDS + SLOT_SECONDS * 2 * scene.n_disks * per_device
+    cost *= 1.0 + 0.25 * len(scene.channel_sigma) + (3.0 if scene.diffusion else 0.0)
+    collisions = int(max(1, min(seconds / (EVENTS_PER_COLLISION * cost), 2**24)))
+    if not sampled:
+        return collisions
+    per_sample = scene.n_disks / 2.0 * scene.sample_time / scene.collision_interval
+    return int(max(1, collisions / max(per_sample, 1.0)))
 
 
+#: Chunks of a measurement watched by ``target_sem`` (at most 1/TARGET_CHECKS of it each).
+TARGET_CHECKS = 32
 #: Quantities ``simulate(target_sem=...)`` can watch (``k_flux``: first thermal channel).
 TARGETS = ("mean_free_path", "collision_frequency", "pressure", "k_flux")
 
@@ -176,10 +191,11 @@ def _target_stop(scene, quantity, target, min_chunks=4):
     the final result will be."""
     if quantity not in TARGETS:
         raise ValueError(f"target_quantity must be one of {', '.join(TARGETS)}, got {quantity!r}")
-    observer = _targets(scene).get(quantity)
+    observer = {q: o for o in EngineConfig.from_scene(scene).observers
+                for q in o.targets}.get(quantity)
     if observer is None:
         raise ValueError(f"target_quantity {quantity} needs thermal channels (bifo or sigma)")
-    if not (isinstance(target, (int, float)) and math.isfinite(target) and target > 0):
+    if not (is_number(target) and math.isfinite(target) and target > 0):
         raise ValueError(f"target_sem must be a finite relative error > 0, got {target!r}")
 
     def stop(state, tallies, energies):
@@ -195,10 +211,259 @@ def _target_stop(scene, quantity, target, min_chunks=4):
     return stop
 
 
-def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 100.0,
-             equilibrate: float = 0.0, seed: int = 0, positions=None,
-             progress: bool | None = None, target_sem: float | None = None,
-             target_quantity: str = "mean_free_path", devices=None) -> EnsembleResult:
+def provenance(extra: dict | None = None) -> dict:
+    """Versions and machine of this process (``summary.json``'s ``provenance``)."""
+    from importlib import metadata
+
+    def version(name):
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return None
+
+    out = {"jaxdem_version": version("jaxdem"), "jax_version": jax.__version__,
+           "jaxlib_version": version("jaxlib"), "numpy_version": np.__version__,
+           "python": platform.python_version(), "platform": platform.platform(),
+           "backend": jax.default_backend(), "local_devices": len(jax.local_devices())}
+    out.update(extra or {})
+    return out
+
+
+class _Signals:
+    """SIGINT/SIGTERM while a run is in a chunk: remember, finish the chunk, stop.
+    A second SIGINT abandons the chunk (KeyboardInterrupt)."""
+
+    def __init__(self):
+        self.caught = None
+        self.previous = {}
+
+    def _handle(self, signum, frame):
+        name = signal.Signals(signum).name
+        if self.caught is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.caught = name
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+        return False
+
+
+@dataclasses.dataclass
+class _Phase:
+    name: str                  # "equilibrate" or "measure"
+    amount: int                # units per replica (collisions, or samples)
+    chunk: int                 # units per chunk
+    sampled: bool
+
+
+class _Run:
+    """One run's host-side state: what a checkpoint saves and a resume restores."""
+
+    def __init__(self, scene, settings, state, velocities_initial, devices, progress,
+                 checkpoint, checkpoint_every, trajectory, info):
+        self.scene, self.settings, self.state = scene, settings, state
+        self.velocities_initial = velocities_initial
+        self.devices = devices
+        self.bar = Progress(enabled=progress)
+        self.checkpoint_path, self.checkpoint_every = checkpoint, checkpoint_every
+        self.trajectory = trajectory
+        self.info = info                 # phase, done, chunks, tallies, timing (checkpointed)
+        self.tallies = []
+        self.energies = []
+        self.last_checkpoint = time.perf_counter()
+
+    # -------------------------------------------------------------- phases
+    def phases(self):
+        """The run's phases; computed once and kept in ``info`` (checkpointed), so a
+        resumed run keeps its chunk schedule whatever devices it resumes on."""
+        if "phases" not in self.info:
+            self.info["phases"] = [dataclasses.asdict(p) for p in self._plan()]
+        return [_Phase(**p) for p in self.info["phases"]]
+
+    def _plan(self):
+        s, scene = self.settings, self.scene
+        n_dev = len(self.devices) if self.devices else 1
+        replicas = s["replicas"]
+        equilibrate = collisions_per_replica(scene, s["equilibrate"])
+        seconds = s.get("chunk_seconds", CHUNK_SECONDS)
+        chunk = chunk_size(scene, replicas, n_dev, seconds=seconds)
+        out = []
+        if equilibrate:
+            out.append(_Phase("equilibrate", equilibrate, min(chunk, equilibrate), False))
+        if scene.diffusion:
+            n_samples = max(2, int(math.ceil(
+                s["collisions_per_particle"] * scene.collision_interval / scene.sample_time)))
+            sample_chunk = chunk_size(scene, replicas, n_dev, sampled=True, seconds=seconds)
+            if replicas == 1:    # blocking errors of a single replica need >= 8 chunks
+                sample_chunk = min(sample_chunk, max(1, n_samples // 8))
+            out.append(_Phase("measure", n_samples, min(sample_chunk, n_samples), True))
+        else:
+            measure = max(1, collisions_per_replica(scene, s["collisions_per_particle"]))
+            if replicas == 1:
+                chunk = min(chunk, max(1, measure // 8))
+            if s["target_sem"] is not None:     # check the stop rule at least 32 times
+                chunk = min(chunk, max(1, measure // TARGET_CHECKS))
+            out.append(_Phase("measure", measure, min(chunk, measure), False))
+        return out
+
+    def step_for(self, phase):
+        return self.sampled_fn if phase.sampled else self.chunk_fn
+
+    def budget(self, phase, units):
+        n = self.scene.n_disks
+        if phase.sampled:
+            per_sample = int(math.ceil(n / 2.0 * self.scene.sample_time
+                                       / self.scene.collision_interval))
+            return event_budget(per_sample, self.scene)
+        return event_budget(units, self.scene)
+
+    # -------------------------------------------------------------- checkpoints
+    def meta(self):
+        return {"scene": self.scene.to_dict(), "settings": self.settings, "info": self.info,
+                "chunks_measured": len(self.tallies)}
+
+    def save_checkpoint(self):
+        if self.checkpoint_path is None:
+            return
+        _checkpoint.save(self.checkpoint_path, self.meta(), self.state, self.tallies,
+                         self.energies, self.velocities_initial)
+        self.info["checkpoints"] = self.info.get("checkpoints", 0) + 1
+        self.last_checkpoint = time.perf_counter()
+
+    # -------------------------------------------------------------- the loop
+    def run(self, stop_rule=None, stop_after_chunks=None):
+        """Run the remaining phases; returns the reason it stopped early, or None."""
+        info = self.info
+        conserves = EngineConfig.from_scene(self.scene).law.conserves_energy
+        phases = self.phases()
+        with _Signals() as signals:
+            for index, phase in enumerate(phases):
+                if index < info["phase_index"]:
+                    continue
+                if phase.name == "measure" and info["done"] == 0 and not info["measure_started"]:
+                    if self.scene.diffusion:
+                        self.state = self.state._replace(
+                            diffusion=jax.vmap(_diffusion.reset)(self.state.diffusion))
+                    info["measure_started"] = True
+                step = self.step_for(phase)
+                energy = None
+                if phase.name == "measure":
+                    # an energy-conserving law keeps the energy of the measurement's
+                    # start (also after a resume, so the numbers repeat bit for bit)
+                    energy = self.energies[0] if (self.energies and conserves) \
+                        else kinetic_energy(self.state)
+                while info["done"] < phase.amount:
+                    t0 = time.perf_counter()
+                    units = min(phase.chunk, phase.amount - info["done"])
+                    units = self._align_to_frame(phase, units)
+                    if phase.name == "measure":
+                        if not conserves and self.tallies:
+                            energy = kinetic_energy(self.state)
+                        self.energies.append(energy)
+                    self.state, tally = step(self.state, np.int32(units),
+                                             np.int32(self.budget(phase, units)))
+                    tally = jax.tree_util.tree_map(np.asarray, tally)
+                    if phase.name == "measure":
+                        self.tallies.append(tally)
+                    info["done"] += units
+                    info["chunks"] += 1
+                    collisions = np.asarray(tally.collisions, np.int64)
+                    info["collisions"] = (np.asarray(info["collisions"], np.int64)
+                                          + collisions).tolist()
+                    info["time"] = (np.asarray(info["time"], np.float64)
+                                    + np.asarray(tally.elapsed, np.float64)).tolist()
+                    self._write_frame(force=False, at_collision=not phase.sampled)
+                    self.bar.update(phase.name, info["done"], phase.amount)
+                    seconds = time.perf_counter() - t0      # the chunk and its host work
+                    info["wall_seconds"] += seconds
+                    if phase.name == "measure":
+                        info["measure_seconds"] += seconds
+                    if not np.any(np.asarray(self.state.status) == Status.OK):
+                        info["done"] = phase.amount
+                        return self._finish_phases("no healthy replica")
+                    if phase.name == "measure" and stop_rule is not None and stop_rule(
+                            self.state, self.tallies, self.energies):
+                        return self._finish_phases("target_sem")
+                    if info["done"] >= phase.amount and index == len(phases) - 1:
+                        break                          # the run is complete: nothing to stop
+                    if signals.caught:
+                        info["interrupted"] = signals.caught
+                        self.save_checkpoint()
+                        return "interrupted"
+                    if stop_after_chunks is not None and info["chunks"] >= stop_after_chunks:
+                        self.save_checkpoint()
+                        return "stop_after_chunks"
+                    if (self.checkpoint_every is not None and time.perf_counter()
+                            - self.last_checkpoint >= self.checkpoint_every):
+                        self.save_checkpoint()
+                info["phase_index"] = index + 1
+                info["done"] = 0
+        info["complete"] = True
+        self.save_checkpoint()
+        return None
+
+    def _finish_phases(self, reason):
+        self.info["phase_index"] = len(self.phases())
+        self.info["done"] = 0
+        self.info["complete"] = True
+        self.info["stopped"] = reason
+        self.save_checkpoint()
+        return None
+
+    # -------------------------------------------------------------- trajectory
+    def _frame_every(self):
+        if self.trajectory is None:
+            return None
+        return max(1, collisions_per_replica(self.scene, self.trajectory.every))
+
+    def _align_to_frame(self, phase, units):
+        """End the chunk on the next frame time (collision chunks only)."""
+        every = self._frame_every()
+        if every is None or phase.sampled:
+            return units
+        r = self.trajectory.replica
+        done = int(self.info["collisions"][r]) if self.info["collisions"] else 0
+        to_next = every - done % every
+        return max(1, min(units, to_next))
+
+    def _write_frame(self, force, at_collision=False):
+        every = self._frame_every()
+        if every is None:
+            return
+        r = self.trajectory.replica
+        done = int(self.info["collisions"][r])
+        if force or done >= self.info.get("next_frame", 0):
+            self.trajectory.write(self.scene, self.state, done, float(self.info["time"][r]),
+                                  at_collision)
+            self.info["frames"] = self.info.get("frames", 0) + 1
+            self.info["next_frame"] = (done // every + 1) * every
+
+
+def _settings(scene, replicas, collisions_per_particle, equilibrate, seed, target_sem,
+              target_quantity, chunk_seconds):
+    if scene.thermal:
+        # Warm-up of the heat flux (see jaxdem.thermal): at least THERMAL_WARMUP
+        # collisions per particle, whatever sigma is.
+        equilibrate = max(float(equilibrate), THERMAL_WARMUP)
+    return {"replicas": int(replicas), "collisions_per_particle": float(collisions_per_particle),
+            "equilibrate": float(equilibrate), "seed": int(seed), "target_sem": target_sem,
+            "target_quantity": target_quantity, "chunk_seconds": float(chunk_seconds)}
+
+
+def simulate(scene: Scene | None = None, replicas: int = 1,
+             collisions_per_particle: float = 100.0, equilibrate: float = 0.0, seed: int = 0,
+             positions=None, progress: bool | None = None, target_sem: float | None = None,
+             target_quantity: str = "mean_free_path", devices=None, *,
+             checkpoint=None, checkpoint_every: float | None = None, resume=None,
+             stop_after_chunks: int | None = None, trajectory=None,
+             chunk_seconds: float = CHUNK_SECONDS, run_info: dict | None = None) -> EnsembleResult:
     """Run an ensemble of ``replicas`` independent replicas of ``scene``.
 
     ``collisions_per_particle`` are measured after ``equilibrate`` collisions
@@ -213,61 +478,122 @@ def simulate(scene: Scene, replicas: int = 1, collisions_per_particle: float = 1
     replica; an int: that many local devices, 0 for all, 1 for one; or a list of
     devices); the replica count is padded to a multiple internally (see
     :mod:`jaxdem.sharding`), results are the same bit for bit.
+
+    ``checkpoint``: a file to write the whole run to (every ``checkpoint_every``
+    seconds, at ``stop_after_chunks`` chunks, when interrupted, at the end);
+    ``resume``: a checkpoint to continue (the scene and the run's settings come
+    from it; a ``scene`` given too must be the same); ``stop_after_chunks``:
+    stop there, as a partial result; ``trajectory``: a
+    :class:`jaxdem.trajectory.GSDTrajectory`; ``chunk_seconds``: the wall time
+    a chunk aims at under :func:`chunk_size`'s cost model (progress, interrupts
+    and checkpoints happen between chunks; chunk boundaries decide the last
+    bits of a result, so a run repeats bit for bit only with the same value);
+    ``run_info``: extra provenance (the command line) for
+    ``summary()["provenance"]``.
     """
-    _check_run_arguments(replicas, collisions_per_particle, equilibrate)
-    stop = None
-    if target_sem is not None:
-        if scene.diffusion:
-            raise ValueError("target_sem is not available for diffusion scenes; give a run length")
-        if replicas < 2:
-            raise ValueError("target_sem needs replicas >= 2 (its error is over replicas)")
-        stop = _target_stop(scene, target_quantity, target_sem)
-    devices = resolve_devices(devices, int(replicas))
-    state, vel0 = initial_ensemble(scene, int(replicas), seed, positions)
-    n = scene.n_disks
-    bar = Progress(enabled=progress)
-    # Compiled ahead of time so compile time is reported on its own.
-    step, compile_seconds = compile_ensemble(scene, state, devices=devices)
-    if scene.diffusion:
-        sampled, seconds = compile_ensemble(scene, state, sampled=True, devices=devices)
-        compile_seconds += seconds
-
-    wall0 = time.perf_counter()
-    if scene.thermal:
-        # Warm-up of the heat flux (see jaxdem.thermal): at least THERMAL_WARMUP
-        # collisions per particle, whatever sigma is.
-        equilibrate = max(float(equilibrate), THERMAL_WARMUP)
-    n_equil = collisions_per_replica(scene, equilibrate)
-    conserves = EngineConfig.from_scene(scene).law.conserves_energy
-    by_collisions = dict(budget=lambda chunk: event_budget(chunk, n), first_chunk=25 * n,
-                         conserves_energy=conserves)
-    if n_equil:
-        state, _, _ = _run_phase(step, state, n_equil, bar, "equilibrate", False,
-                                 **by_collisions)
-    measure0 = time.perf_counter()
-    if scene.diffusion:
-        # Diffusion runs advance in sample intervals of simulated time; the run
-        # length in collisions per particle is converted with the kinetic t_c.
-        state = state._replace(diffusion=jax.vmap(_diffusion.reset)(state.diffusion))
-        n_samples = max(2, int(math.ceil(
-            collisions_per_particle * scene.collision_interval / scene.sample_time)))
-        per_sample = int(math.ceil(n / 2.0 * scene.sample_time / scene.collision_interval))
-        state, tallies, energies = _run_phase(sampled, state, n_samples, bar, "measure", True,
-                                    budget=lambda chunk: event_budget(per_sample, n),
-                                    first_chunk=16, conserves_energy=conserves)
+    if checkpoint_every is not None:
+        checkpoint_every = number("checkpoint_every", checkpoint_every)
+        if checkpoint_every <= 0 or checkpoint is None:
+            raise ValueError("checkpoint_every must be > 0 seconds and needs a checkpoint path")
+    if stop_after_chunks is not None and (not is_number(stop_after_chunks)
+                                          or int(stop_after_chunks) != stop_after_chunks
+                                          or stop_after_chunks < 1):
+        raise ValueError(f"stop_after_chunks must be an integer >= 1, got {stop_after_chunks!r}")
+    ck = None
+    if resume is not None:
+        ck = _checkpoint.load(resume)
+        resumed_scene = Scene.from_dict(ck.meta["scene"])
+        if scene is not None and scene != resumed_scene:
+            raise ValueError("resume: the checkpoint holds another scene than the one given")
+        scene = resumed_scene
+        settings = ck.meta["settings"]
+        if ck.meta["info"].get("complete"):
+            raise ValueError(f"resume: the run in {resume!r} is already complete")
     else:
-        n_meas = max(1, collisions_per_replica(scene, collisions_per_particle))
-        state, tallies, energies = _run_phase(step, state, n_meas, bar, "measure", True,
-                                              stop=stop, **by_collisions)
-    wall_seconds = time.perf_counter() - wall0
-    measure_seconds = time.perf_counter() - measure0
-    bar.close()
+        if not isinstance(scene, Scene):
+            raise ValueError(f"scene must be a jaxdem.Scene, got {scene!r}")
+        _check_run_arguments(replicas, collisions_per_particle, equilibrate, seed)
+        if target_sem is not None:
+            if scene.diffusion:
+                raise ValueError("target_sem is not available for diffusion scenes; "
+                                 "give a run length")
+            if replicas < 2:
+                raise ValueError("target_sem needs replicas >= 2 (its error is over replicas)")
+        chunk_seconds = number("chunk_seconds", chunk_seconds)
+        if chunk_seconds <= 0:
+            raise ValueError(f"chunk_seconds must be > 0, got {chunk_seconds}")
+        settings = _settings(scene, replicas, collisions_per_particle, equilibrate, seed,
+                             target_sem, target_quantity, chunk_seconds)
+    stop_rule = None
+    if settings["target_sem"] is not None:
+        stop_rule = _target_stop(scene, settings["target_quantity"], settings["target_sem"])
+    check_run(scene, settings["replicas"], settings["collisions_per_particle"],
+              settings["equilibrate"])
+    if trajectory is not None and not 0 <= trajectory.replica < settings["replicas"]:
+        raise ValueError(f"trajectory replica must be in [0, {settings['replicas'] - 1}], "
+                         f"got {trajectory.replica}")
+    devices = resolve_devices(devices, settings["replicas"])
 
-    per_replica, per_chunk, curves = measure(RunData(scene, tallies, energies, state), vel0,
-                                             np.asarray(state.velocity, np.float64))
+    state, vel0 = initial_ensemble(scene, settings["replicas"], settings["seed"],
+                                   None if ck is not None else positions)
+    if ck is not None:
+        state = jax.tree_util.tree_map(jax.numpy.asarray, ck.state(state))
+        vel0 = ck.velocities_initial()
+        info = ck.meta["info"]
+        info["resumed"] = info.get("resumed", 0) + 1
+        # an earlier interruption is history now (kept in the provenance)
+        if info.get("interrupted"):
+            info.setdefault("interruptions", []).append(info.pop("interrupted"))
+    else:
+        info = {"run_id": uuid.uuid4().hex, "phase_index": 0, "done": 0, "chunks": 0,
+                "measure_started": False, "wall_seconds": 0.0, "measure_seconds": 0.0,
+                "compile_seconds": 0.0, "collisions": [0] * settings["replicas"],
+                "time": [0.0] * settings["replicas"],
+                "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "run_info": run_info or {}}
+    run = _Run(scene, settings, state, vel0, devices, progress, checkpoint, checkpoint_every,
+               trajectory, info)
+    # Compiled ahead of time so compile time is reported on its own.
+    run.chunk_fn, compile_seconds = compile_ensemble(scene, state, devices=devices)
+    if scene.diffusion:
+        run.sampled_fn, seconds = compile_ensemble(scene, state, sampled=True, devices=devices)
+        compile_seconds += seconds
+    info["compile_seconds"] += compile_seconds
+    if ck is not None and ck.meta["chunks_measured"]:
+        fn = batched(run_sampled(scene) if scene.diffusion else run_chunk(scene), devices)
+        template = jax.eval_shape(fn, state, np.int32(1), np.int32(1))[1]
+        run.tallies = ck.tallies(template)
+        run.energies = ck.energies()
+    if trajectory is not None:
+        trajectory.open()
+        if ck is None:
+            run._write_frame(force=True)     # the initial frame
+    try:
+        stopped = run.run(stop_rule, stop_after_chunks)
+    except KeyboardInterrupt:
+        info["interrupted"] = "SIGINT"
+        stopped = "interrupted"
+    finally:
+        run.bar.close()
+        if trajectory is not None:
+            trajectory.close()
+    partial = stopped is not None
+    info["finished"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    prov = provenance(dict(info.get("run_info") or {}, **(run_info or {}), run_id=info["run_id"],
+                           scene=scene.to_dict(),
+                           settings=settings, devices=len(devices) if devices else 1,
+                           started=info["started"], finished=info["finished"],
+                           resumed=info.get("resumed", 0), chunks=info["chunks"],
+                           interruptions=info.get("interruptions", [])))
+    state = run.state
+    per_replica, per_chunk, curves = measure(RunData(scene, run.tallies, run.energies, state),
+                                             vel0, np.asarray(state.velocity, np.float64))
     return EnsembleResult(
-        scene=scene, replicas=int(replicas), collisions_per_particle=float(collisions_per_particle),
-        equilibrate=float(equilibrate), seed=int(seed), wall_seconds=wall_seconds,
-        measure_seconds=measure_seconds, compile_seconds=compile_seconds,
-        status=np.asarray(state.status), per_replica=per_replica, per_chunk=per_chunk,
-        final_state=state, curves=curves)
+        scene=scene, replicas=settings["replicas"],
+        collisions_per_particle=settings["collisions_per_particle"],
+        equilibrate=settings["equilibrate"], seed=settings["seed"],
+        wall_seconds=info["wall_seconds"], measure_seconds=info["measure_seconds"],
+        compile_seconds=compile_seconds, status=np.asarray(state.status),
+        per_replica=per_replica, per_chunk=per_chunk, final_state=state, curves=curves,
+        partial=partial, interrupted=info.get("interrupted"), stopped=info.get("stopped"),
+        checkpoint=None if checkpoint is None else os.fspath(checkpoint), provenance=prov)

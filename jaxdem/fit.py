@@ -298,6 +298,13 @@ def _check_data(model, x, y, yerr, nu):
     bad = np.flatnonzero(yerr <= 0)
     if bad.size:
         raise ValueError(f"yerr: must be > 0 everywhere, got {yerr[bad[0]]!r} at index {bad[0]}")
+    # chi^2 sums squared residuals in float64: |y / yerr| beyond ~1e150 overflows it
+    with np.errstate(over="ignore"):
+        scaled = np.abs(y) / yerr
+    bad = np.flatnonzero(~(scaled < 1e150))
+    if bad.size:
+        raise ValueError(f"y: |y / yerr| must stay below 1e150 (chi^2 would overflow), got "
+                         f"y = {float(y[bad[0]])!r}, yerr = {float(yerr[bad[0]])!r} at index {bad[0]}")
     if nu is None:
         if model.uses_nu and model.x_name != "nu":
             raise ValueError(f"nu: model {model.name!r} needs the solid fraction nu of every point")
@@ -667,11 +674,15 @@ def read_fit_csv(path) -> dict:
     ``{"x", "y", "yerr", "nu"}`` as float64 arrays, ``nu`` None when absent.
     """
     try:
-        with open(path, newline="") as fh:
+        # utf-8-sig: a header written by a spreadsheet may start with a byte-order mark
+        with open(path, newline="", encoding="utf-8-sig") as fh:
             lines = [(i, ln) for i, ln in enumerate(fh, start=1)
                      if ln.strip() and not ln.lstrip().startswith("#")]
     except OSError as exc:
         raise ValueError(f"input: cannot read {str(path)!r} ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"input: {str(path)!r} is not a text CSV file (byte {exc.start} is "
+                         f"not UTF-8)") from None
     if not lines:
         raise ValueError(f"input: {str(path)!r} is empty (need a header x,y,yerr[,nu])")
     rows = list(csv.reader([ln for _, ln in lines]))

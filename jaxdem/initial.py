@@ -14,7 +14,12 @@ Positions:
     among the lattice sites, each jittered within its free space.  Reaches the
     densest states the scene allows (nu = 0.75 > 0.72); the structure is
     then melted by the equilibration run (``equilibrate`` collisions per disk).
-  * ``initial_positions`` picks RSA below nu = 0.3 and the lattice above.
+  * ``initial_positions`` picks RSA at nu <= 0.3 for N <= RSA_MAX_DISKS and the
+    lattice otherwise (RSA here checks each trial point against every placed
+    disk, O(N^2) in all; the lattice is O(N) and is melted the same way).
+
+Checks (``validate_positions``, ``closest_pair``) use a cell grid: O(N) time
+and memory, so a file of 10^6 positions is checked in seconds.
 
 Velocities (Hunt 1997, "Discrete element simulations"): half of the disks get
 u_x, u_y uniform in [-0.5, 0.5], the other half the same values with opposite
@@ -30,7 +35,7 @@ import math
 
 import numpy as np
 
-from .space import minimum_image_np
+from .space import minimum_image_np, neighbour_pairs_np
 
 __all__ = [
     "random_positions",
@@ -38,14 +43,30 @@ __all__ = [
     "initial_positions",
     "hunt_velocities",
     "validate_positions",
+    "closest_pair",
 ]
 
 RSA_MAX_SOLID_FRACTION = 0.3
+#: Largest N placed by random sequential addition (above: the jittered lattice).
+RSA_MAX_DISKS = 4096
+
+
+def closest_pair(positions, box_length):
+    """(distance, i, j) of the closest pair nearer than 1.5 d through the periodic
+    box, (inf, -1, -1) if there is none: O(N) time and memory
+    (:func:`jaxdem.space.neighbour_pairs_np`)."""
+    i, j, d = neighbour_pairs_np(positions, box_length, 1.5)
+    if i.size == 0:
+        return math.inf, -1, -1
+    k = int(np.argmin(np.einsum("ij,ij->i", d, d)))
+    return float(np.hypot(*d[k])), int(i[k]), int(j[k])
 
 
 def validate_positions(positions, box_length, tolerance=0.0):
     """Check a user's positions: shape (N, 2), finite, inside [0, L), no overlap.
 
+    ``tolerance``: the overlap (in d) accepted, as the engine does (pass the
+    scene's ``tolerance``: disks touching to round-off are not an overlap).
     Returns the positions as float64.  Raises ValueError naming ``positions``.
     """
     positions = np.asarray(positions, dtype=np.float64)
@@ -55,14 +76,11 @@ def validate_positions(positions, box_length, tolerance=0.0):
         raise ValueError("positions must be finite")
     if np.any(positions < 0.0) or np.any(positions >= box_length):
         raise ValueError(f"positions must lie in [0, L) with L = {box_length:.6g}")
-    delta = minimum_image_np(positions[:, None, :] - positions[None, :, :], box_length)
-    dist2 = np.sum(delta**2, axis=-1)
-    np.fill_diagonal(dist2, np.inf)
-    closest = math.sqrt(dist2.min())
+    closest, i, j = closest_pair(positions, box_length)
     if closest < 1.0 - tolerance:
-        i, j = np.unravel_index(np.argmin(dist2), dist2.shape)
         raise ValueError(
-            f"positions overlap: disks {i} and {j} are {closest:.6g} d apart (must be >= 1)")
+            f"positions overlap: disks {i} and {j} are {closest:.12g} d apart (must be >= 1 "
+            f"within the overlap tolerance {tolerance:g})")
     return positions
 
 
@@ -127,9 +145,10 @@ def lattice_positions(n_disks, box_length, rng):
 
 
 def initial_positions(n_disks, box_length, rng):
-    """RSA for nu <= 0.3 (uniform, no lattice memory), the jittered lattice above."""
+    """RSA for nu <= 0.3 and N <= RSA_MAX_DISKS (uniform, no lattice memory), the
+    jittered lattice otherwise."""
     nu = n_disks * math.pi / (4.0 * box_length**2)
-    if nu <= RSA_MAX_SOLID_FRACTION:
+    if nu <= RSA_MAX_SOLID_FRACTION and n_disks <= RSA_MAX_DISKS:
         positions = random_positions(n_disks, box_length, rng)
     else:
         positions = lattice_positions(n_disks, box_length, rng)

@@ -99,10 +99,10 @@ def file_manifest(files: dict) -> dict:
     return {name: _digest(data) for name, data in files.items()}
 
 
-def write_set(path, files: dict, last: str = "summary.json", remove_stale: bool = True):
+def write_set(path, files: dict, last: str = "summary.json", keep=()):
     """Write ``files`` ({name: bytes}) into directory ``path`` as one set (module
-    docstring).  ``remove_stale``: remove :data:`RUN_FILES` of an earlier run that
-    this set does not contain (after the new set is in place)."""
+    docstring); then remove :data:`RUN_FILES` of an earlier run that this set does
+    not contain, except those named in ``keep`` (this run's checkpoint)."""
     path = os.path.abspath(os.fspath(path))
     staging = os.path.join(path, f"{_STAGING_PREFIX}{uuid.uuid4().hex}")
     try:
@@ -120,13 +120,12 @@ def write_set(path, files: dict, last: str = "summary.json", remove_stale: bool 
                           "nothing of this run's set was left half-written") from None
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    if remove_stale:
-        for name in RUN_FILES:
-            if name not in files and os.path.isfile(os.path.join(path, name)):
-                try:
-                    os.remove(os.path.join(path, name))
-                except OSError:
-                    pass
+    for name in RUN_FILES:
+        if name not in files and name not in keep and os.path.isfile(os.path.join(path, name)):
+            try:
+                os.remove(os.path.join(path, name))
+            except OSError:
+                pass
 
 
 def verify_set(path, manifest: dict) -> list:

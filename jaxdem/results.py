@@ -64,32 +64,43 @@ class RunData:
     final_state: EngineState
 
     def __post_init__(self):
+        replicas = np.shape(self.final_state.status)[0]
+        empty = np.zeros((0, replicas))
         self.series = {f: np.stack([np.asarray(getattr(t, f), np.float64) for t in self.tallies])
+                       if self.tallies else empty
                        for f in TALLY_FIELDS + ("min_separation_sq",)}
         self.totals = {f: self.series[f].sum(axis=0) for f in TALLY_FIELDS}
         #: psi of each chunk, measured at its start: (chunks, R)
-        self.psi_chunks = np.stack([np.asarray(e, np.float64) for e in self.energies]) \
-            / self.scene.n_disks
+        self.psi_chunks = (np.stack([np.asarray(e, np.float64) for e in self.energies])
+                           / self.scene.n_disks) if self.energies else empty
         elapsed = self.series["elapsed"]
         with np.errstate(invalid="ignore", divide="ignore"):
             weighted = np.sum(self.psi_chunks * elapsed, axis=0) / elapsed.sum(axis=0)
         #: psi of each replica over the run (time average of its chunks): (R,)
-        self.psi = np.where(np.isfinite(weighted), weighted, self.psi_chunks[0])
+        first = self.psi_chunks[0] if len(self.psi_chunks) else np.full(replicas, np.nan)
+        self.psi = np.where(np.isfinite(weighted), weighted, first)
 
 
 def measure(run: RunData, velocities_initial, velocities_end):
     """(per_replica, per_chunk, curves) of a run; see the module docstring."""
     per_replica, per_chunk, curves = {}, {}, {}
-    for observer in EngineConfig.from_scene(run.scene).observers:
-        observer.measure(run, per_replica, per_chunk, curves)
+    if run.tallies:
+        for observer in EngineConfig.from_scene(run.scene).observers:
+            observer.measure(run, per_replica, per_chunk, curves)
+    else:    # stopped before the measurement began: nothing measured yet
+        nothing = np.full(np.shape(run.psi), np.nan)
+        per_replica.update({k: nothing for k in ("mean_free_path", "collision_frequency",
+                                                 "pressure")})
     energy0 = 0.5 * np.sum(np.asarray(velocities_initial, np.float64) ** 2, axis=(1, 2))
     vel_end = np.asarray(velocities_end, np.float64)
     energy_end = 0.5 * np.sum(vel_end**2, axis=(1, 2))
+    with np.errstate(divide="ignore", invalid="ignore"):   # all disks at rest: E0 = 0
+        drift = (energy_end - energy0) / energy0
     per_replica.update(
         granular_temperature=run.psi,
-        energy_drift=(energy_end - energy0) / energy0,
+        energy_drift=drift,
         momentum=np.linalg.norm(vel_end.sum(axis=1), axis=-1) / np.sqrt(run.psi),
-        min_separation=np.sqrt(run.series["min_separation_sq"].min(axis=0)),
+        min_separation=np.sqrt(run.series["min_separation_sq"].min(axis=0, initial=np.inf)),
         collisions=run.totals["collisions"],
     )
     return per_replica, per_chunk, curves
@@ -134,6 +145,11 @@ class EnsembleResult:
     final_state: EngineState
     curves: dict = dataclasses.field(default_factory=dict)  # diffusion: lag_time, msd, vacf
     measure_seconds: float = math.nan  # the measurement phase alone
+    partial: bool = False              # stopped early (interrupt, stop_after_chunks)
+    interrupted: str | None = None     # the signal that stopped it, if any
+    stopped: str | None = None         # why a complete run measured less ("target_sem", ...)
+    checkpoint: str | None = None      # where the run's checkpoint is
+    provenance: dict = dataclasses.field(default_factory=dict)
 
     @property
     def healthy(self) -> np.ndarray:
@@ -181,6 +197,16 @@ class EnsembleResult:
             np.where(healthy, self.per_replica["min_separation"], np.inf), initial=np.inf))
         out["status"] = self.status_counts()
         out["theory"] = kinetic_theory(self.scene.solid_fraction)
-        for observer in EngineConfig.from_scene(self.scene).observers:
-            out.update(observer.summary(self))
+        if len(self.per_chunk.get("mean_free_path", ())):   # anything measured yet
+            for observer in EngineConfig.from_scene(self.scene).observers:
+                out.update(observer.summary(self))
+        out["partial"] = bool(self.partial)
+        if self.interrupted:
+            out["interrupted"] = self.interrupted
+        if self.stopped:
+            out["stopped"] = self.stopped
+        if self.checkpoint:
+            out["checkpoint"] = self.checkpoint
+        if self.provenance:
+            out["provenance"] = self.provenance
         return out

@@ -16,6 +16,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
+
 __all__ = ["Scene", "MAX_SOLID_FRACTION", "DTYPES"]
 
 #: Densest state the initializer reaches (triangular lattice, then melted); the
@@ -45,14 +47,40 @@ FLOAT32_MAX_FLIGHT = 500.0
 _OVERLAP_TOLERANCE = {"float64": 1e-9, "float32": 2e-3}
 
 
-def _finite_number(name: str, value) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
+def is_number(value) -> bool:
+    """A real number that is not a bool (and not a string that looks like one)."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_))
+
+
+def number(name: str, value, finite: bool = True) -> float:
+    """``value`` as a float, or ValueError naming ``name``; -0.0 becomes 0.0."""
+    if not is_number(value):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    value = float(value) + 0.0
+    if math.isnan(value) or (finite and not math.isfinite(value)):
+        raise ValueError(f"{name} must be {'finite' if finite else 'a number'}, got {value!r}")
     return value
+
+
+def integer(name: str, value, low: int, what: str = "") -> int:
+    """``value`` as an int >= ``low`` (an integral float is accepted), or ValueError."""
+    what = what or f"an integer >= {low}"
+    if not is_number(value) or not math.isfinite(float(value)) or int(value) != value:
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    if int(value) < low:
+        raise ValueError(f"{name} must be {what}, got {int(value)}")
+    return int(value)
+
+
+def flag(name: str, value) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
+def _finite_number(name: str, value) -> float:
+    return number(name, value)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,24 +141,16 @@ class Scene:
     horizons: str = "auto"
 
     def __post_init__(self):
-        if isinstance(self.n_disks, bool) or not isinstance(self.n_disks, int):
-            try:
-                as_int = int(self.n_disks)
-            except (TypeError, ValueError):
-                as_int = None
-            if as_int is None or as_int != self.n_disks:
-                raise ValueError(f"n_disks must be an integer >= 2, got {self.n_disks!r}")
-            object.__setattr__(self, "n_disks", as_int)
-        if self.n_disks < 2:
-            raise ValueError(f"n_disks must be an integer >= 2, got {self.n_disks}")
-        nu = _finite_number("solid_fraction (nu)", self.solid_fraction)
+        set_ = lambda name, value: object.__setattr__(self, name, value)
+        set_("n_disks", integer("n_disks", self.n_disks, 2))
+        nu = number("solid_fraction (nu)", self.solid_fraction)
         if not 0.0 < nu <= MAX_SOLID_FRACTION:
             raise ValueError(
                 f"solid_fraction (nu) must be in (0, {MAX_SOLID_FRACTION}], got {nu}")
-        object.__setattr__(self, "solid_fraction", nu)
-        if self.dtype not in DTYPES:
+        set_("solid_fraction", nu)
+        if not isinstance(self.dtype, str) or self.dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
-        if self.horizons not in HORIZONS:
+        if not isinstance(self.horizons, str) or self.horizons not in HORIZONS:
             raise ValueError(
                 f"horizons must be one of {', '.join(HORIZONS)}, got {self.horizons!r}")
         if self.box_length <= 2.0:
@@ -152,45 +172,78 @@ class Scene:
                     f"{FLOAT32_MAX_FLIGHT:.0f} d (contact precision degrades with flight length); use "
                     f"float64, or a denser/smaller scene (solid_fraction (nu) = {nu})")
         if self.overlap_tolerance is not None:
-            tol = _finite_number("overlap_tolerance", self.overlap_tolerance)
+            tol = number("overlap_tolerance", self.overlap_tolerance)
             if not 0.0 < tol < 0.5:
                 raise ValueError(f"overlap_tolerance must be in (0, 0.5), got {tol}")
-            object.__setattr__(self, "overlap_tolerance", tol)
+            set_("overlap_tolerance", tol)
         for name in ("bifo", "sigma"):
             values = getattr(self, name)
-            values = (values,) if isinstance(values, (int, float)) else tuple(values)
+            if is_number(values):
+                values = (values,)
+            elif not isinstance(values, (tuple, list, np.ndarray)):
+                raise ValueError(f"{name} must be a number or a sequence of numbers in "
+                                 f"[0, inf], got {values!r}")
             checked = []
             for v in values:
-                try:
-                    v = float(v)
-                except (TypeError, ValueError):
-                    raise ValueError(f"{name} values must be numbers, got {v!r}") from None
-                if math.isnan(v) or v < 0:
+                v = number(f"{name} values", v, finite=False)
+                if v < 0:
                     raise ValueError(f"{name} values must be in [0, inf], got {v}")
                 checked.append(v)
-            object.__setattr__(self, name, tuple(checked))
-        if isinstance(self.slices, bool) or int(self.slices) != self.slices or self.slices < 0:
-            raise ValueError(f"slices must be an integer >= 1 (or 0 for none), got {self.slices!r}")
-        object.__setattr__(self, "slices", int(self.slices))
+            set_(name, tuple(checked))
+        set_("slices", integer("slices", self.slices, 0, "an integer >= 1 (or 0 for none)"))
         if self.slices and not self.thermal:
             raise ValueError("slices need thermal channels: give bifo and/or sigma values")
-        object.__setattr__(self, "diffusion", bool(self.diffusion))
+        set_("diffusion", flag("diffusion", self.diffusion))
         for name, low in (("diffusion_lags", 2), ("diffusion_origins", 1), ("speed_bins", 0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-            object.__setattr__(self, name, int(value))
+            set_(name, integer(name, getattr(self, name), low))
         if self.sample_interval is not None:
-            dt = _finite_number("sample_interval", self.sample_interval)
+            dt = number("sample_interval", self.sample_interval)
             if dt <= 0:
                 raise ValueError(f"sample_interval must be > 0 (d/sqrt(psi)), got {dt}")
-            object.__setattr__(self, "sample_interval", dt)
+            set_("sample_interval", dt)
         if self.fit_window is not None:
-            lo, hi = (_finite_number("fit_window", v) for v in self.fit_window)
+            if not isinstance(self.fit_window, (tuple, list)) or len(self.fit_window) != 2:
+                raise ValueError(f"fit_window must be (t_min, t_max) in collision intervals, "
+                                 f"got {self.fit_window!r}")
+            lo, hi = (number("fit_window", v) for v in self.fit_window)
             if not 0 <= lo < hi:
                 raise ValueError(f"fit_window must be (t_min, t_max) with 0 <= t_min < t_max, "
                                  f"got {self.fit_window!r}")
-            object.__setattr__(self, "fit_window", (lo, hi))
+            set_("fit_window", (lo, hi))
+            if self.diffusion:
+                max_lag = (self.diffusion_lags - 1) * self.sample_time / self.collision_interval
+                if lo >= max_lag:
+                    raise ValueError(
+                        f"fit_window t_min = {lo:g} t_c must be below the longest lag "
+                        f"{max_lag:.4g} t_c (diffusion_lags - 1 = {self.diffusion_lags - 1} "
+                        f"samples of {self.sample_time / self.collision_interval:.4g} t_c)")
+
+    def to_dict(self) -> dict:
+        """The scene as JSON-ready values (inf as the string "inf"); :meth:`from_dict`
+        rebuilds it exactly."""
+        def plain(v):
+            if isinstance(v, tuple):
+                return [plain(x) for x in v]
+            if isinstance(v, float) and math.isinf(v):
+                return "inf" if v > 0 else "-inf"
+            return v
+        return {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "Scene":
+        """Inverse of :meth:`to_dict` (unknown keys are an error naming them)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"scene: unknown field(s) {', '.join(unknown)}")
+
+        def value(v):
+            if isinstance(v, list):
+                return tuple(value(x) for x in v)
+            if v in ("inf", "-inf"):
+                return float(v)
+            return v
+        return cls(**{k: value(v) for k, v in values.items()})
 
     @property
     def box_length(self) -> float:

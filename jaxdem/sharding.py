@@ -113,6 +113,10 @@ def device_request(devices):
     if devices < 0:
         raise ValueError(f"devices must be >= 0 (0: all local devices), got {devices}")
     if devices > 1 and os.environ.get("JAXDEM_AUTOCONFIG", "1") == "0":
+        cores = os.cpu_count() or 1
+        if devices > cores and jax.config.jax_platforms in (None, "", "cpu"):
+            raise ValueError(f"devices = {devices} exceeds the {cores} CPU core(s) of this "
+                             f"host (host devices beyond the cores only slow a run down)")
         configure_host_devices(devices)
     return devices
 

@@ -49,7 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Geometry", "Periodic", "PERIODIC", "minimum_image_np"]
+__all__ = ["Geometry", "Periodic", "PERIODIC", "minimum_image_np", "neighbour_pairs_np"]
 
 
 class Geometry(NamedTuple):
@@ -128,3 +128,38 @@ PERIODIC = Periodic()
 def minimum_image_np(delta, box_length):
     """NumPy minimum image, for host-side checks (same convention as :class:`Periodic`)."""
     return delta - box_length * np.round(delta / box_length)
+
+
+def neighbour_pairs_np(positions, box_length, cutoff):
+    """All pairs (i < j) closer than ``cutoff`` through the periodic box, with their
+    minimum-image displacements x_j - x_i: ``(i, j, delta)``.  Host-side NumPy
+    with a cell grid (cells at least ``cutoff`` wide): O(N) time and memory."""
+    pos = np.asarray(positions, dtype=np.float64)
+    n = pos.shape[0]
+    cells = max(1, int(box_length // cutoff))
+    side = box_length / cells
+    cx = np.minimum((pos[:, 0] / side).astype(np.int64), cells - 1)
+    cy = np.minimum((pos[:, 1] / side).astype(np.int64), cells - 1)
+    cell = cx * cells + cy
+    order = np.argsort(cell, kind="stable")
+    counts = np.bincount(cell, minlength=cells * cells)
+    capacity = int(counts.max())
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    table = np.full((cells * cells, capacity), -1, np.int64)
+    table[cell[order], np.arange(n) - start[cell[order]]] = order
+    # with fewer than 3 cells per side a neighbour cell repeats: visit each offset once
+    offsets = sorted({(ox % cells, oy % cells) for ox in (-1, 0, 1) for oy in (-1, 0, 1)})
+    found_i, found_j, found_d = [], [], []
+    for ox, oy in offsets:
+        others = table[((cx + ox) % cells) * cells + (cy + oy) % cells]     # (N, capacity)
+        i = np.repeat(np.arange(n), capacity)
+        j = others.reshape(-1)
+        keep = (j >= 0) & (j > i)
+        i, j = i[keep], j[keep]
+        d = minimum_image_np(pos[j] - pos[i], box_length)
+        close = np.einsum("ij,ij->i", d, d) < cutoff * cutoff
+        found_i.append(i[close]), found_j.append(j[close]), found_d.append(d[close])
+    i, j, d = np.concatenate(found_i), np.concatenate(found_j), np.concatenate(found_d)
+    # a pair may be seen through two offsets in a tiny box: keep it once
+    _, unique = np.unique(i * n + j, return_index=True)
+    return i[unique], j[unique], d[unique]

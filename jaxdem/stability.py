@@ -164,7 +164,7 @@ def _row(name, group, scene, replicas, collisions, status, energy_drift, momentu
 def _events_per_collision(scene, state):
     """Events per collision over one more chunk of N collisions from ``state`` (batched)."""
     m = max(scene.n_disks, 16)
-    _, tally = batched(run_chunk(scene))(state, np.int32(m), np.int32(event_budget(m, scene.n_disks)))
+    _, tally = batched(run_chunk(scene))(state, np.int32(m), np.int32(event_budget(m, scene)))
     events = np.asarray(tally.events, np.float64)
     collisions = np.asarray(tally.collisions, np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -93,7 +93,7 @@ def main(argv=None):
             fh.write(lowered.as_text())
 
     m = args.collisions
-    budget = np.int32(event_budget(m, args.n))
+    budget = np.int32(event_budget(m, scene))
     state, _ = compiled(state, np.int32(max(1, m // 3)), budget)      # warm-up
     jax.block_until_ready(state)
     t0 = time.perf_counter()

@@ -1,0 +1,148 @@
+"""Trajectories in GSD, the HOOMD-blue format that OVITO, freud and HOOMD read.
+
+Contract
+--------
+* :class:`GSDTrajectory` writes one replica of an ensemble as frames, between
+  chunks of a run (:func:`jaxdem.simulate` aligns its chunks so a frame falls
+  every ``every`` collisions per particle).  A frame holds:
+
+  * ``configuration``: ``dimensions = 2``; ``box = [L, L, 0, 0, 0, 0]`` in d
+    (HOOMD's box is centred on the origin, so positions are shifted by -L/2;
+    a sheared box will write its Lees-Edwards offset as the tilt ``xy``);
+    ``step`` = collisions of the replica so far;
+  * ``particles``: ``N``, ``position`` (z = 0), ``velocity`` in units of
+    sqrt(psi) of the frame (psi = E/N measured on the frame itself),
+    ``diameter`` (1), ``image`` (periodic images crossed, from the diffusion
+    correlator's counters where the scene keeps them, else 0), one type "A";
+  * ``log``: ``particles/theta`` (N, C) the disks' temperatures theta of each
+    thermal channel (in units of the imposed difference across the cell,
+    theta = phi + y/L at the wrapped height), ``jaxdem/time`` (time since the
+    run began, d/sqrt(psi)), ``jaxdem/collisions_per_particle``,
+    ``jaxdem/replica`` and ``jaxdem/psi`` (in the replica's velocity unit).
+
+* Frames are taken between chunks.  A chunk of a collision count (equilibration,
+  and the measurement of scenes without diffusion) ends at its last collision,
+  so such a frame holds that pair exactly at contact (``jaxdem/at_collision``
+  = 1 in its log): right for pictures and dynamics, but a bias for structure at
+  contact (one pair in the first bin of g(r): measured +10 % in g(1+) at
+  N = 64).  The measurement of a diffusion scene advances in sample intervals
+  of simulated time, and its frames are taken at those times
+  (``jaxdem/at_collision`` = 0); ``scripts/structure.py`` uses them.
+* :func:`read_frame` reads positions back (for ``--positions FILE.gsd``):
+  the last frame by default, positions moved into [0, L), the box checked
+  square and two-dimensional.
+
+``gsd`` is an optional dependency (``pip install -e ".[io]"``, also in
+``[dev]``); importing this module works without it, writing or reading a
+trajectory says how to install it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["GSDTrajectory", "read_frame", "require_gsd"]
+
+
+def require_gsd():
+    try:
+        import gsd.hoomd  # noqa: F401
+    except ImportError:
+        raise ValueError("trajectory: GSD files need the gsd package: "
+                         "pip install gsd (or pip install -e \".[io]\")") from None
+    import gsd.hoomd
+
+    return gsd.hoomd
+
+
+class GSDTrajectory:
+    """Frames of replica ``replica`` every ``every`` collisions per particle."""
+
+    def __init__(self, path, every: float, replica: int = 0, append: bool = False):
+        from .scene import number, integer
+
+        self.hoomd = require_gsd()
+        self.path = str(path)
+        self.every = number("every", every)
+        if self.every <= 0:
+            raise ValueError(f"every (collisions per particle between frames) must be > 0, "
+                             f"got {every}")
+        self.replica = integer("trajectory replica", replica, 0)
+        self.append = append
+        self.file = None
+        self.frames = 0
+
+    def open(self):
+        try:
+            self.file = self.hoomd.open(name=self.path, mode="a" if self.append else "w")
+        except OSError as exc:
+            raise ValueError(f"trajectory: cannot write {self.path!r} ({exc})") from None
+        return self
+
+    def write(self, scene, state, collisions: int, time: float, at_collision: bool = True):
+        """Append the frame of replica ``self.replica`` of batched ``state``
+        (``at_collision``: the state is the one right after a collision)."""
+        r = self.replica
+        L = float(scene.box_length)
+        pos = np.asarray(state.position[r], np.float64)
+        vel = np.asarray(state.velocity[r], np.float64)
+        n = pos.shape[0]
+        psi = float(np.sum(vel**2) / (2.0 * n))
+        frame = self.hoomd.Frame()
+        frame.configuration.step = int(collisions)
+        frame.configuration.dimensions = 2
+        frame.configuration.box = [L, L, 0.0, 0.0, 0.0, 0.0]
+        frame.particles.N = n
+        frame.particles.types = ["A"]
+        frame.particles.typeid = np.zeros(n, np.uint32)
+        frame.particles.position = np.column_stack([pos - 0.5 * L, np.zeros(n)]).astype(np.float32)
+        scale = 1.0 / np.sqrt(psi) if psi > 0 else 1.0
+        frame.particles.velocity = np.column_stack([vel * scale, np.zeros(n)]).astype(np.float32)
+        frame.particles.diameter = np.ones(n, np.float32)
+        image = np.zeros((n, 3), np.int32)
+        if state.diffusion is not None:
+            image[:, :2] = np.asarray(state.diffusion.image[r])
+        frame.particles.image = image
+        if state.thermal is not None:
+            theta = np.asarray(state.thermal.deviation[r], np.float64) + pos[:, 1:2] / L
+            frame.log["particles/theta"] = theta.astype(np.float32)
+        frame.log["jaxdem/time"] = np.array([time * np.sqrt(psi)], np.float64)
+        frame.log["jaxdem/collisions_per_particle"] = np.array([2.0 * collisions / n], np.float64)
+        frame.log["jaxdem/replica"] = np.array([r], np.int64)
+        frame.log["jaxdem/psi"] = np.array([psi], np.float64)
+        frame.log["jaxdem/at_collision"] = np.array([int(at_collision)], np.int64)
+        self.file.append(frame)
+        self.file.flush()
+        self.frames += 1
+
+    def close(self):
+        if self.file is not None:
+            self.file.close()
+            self.file = None
+
+
+def read_frame(path, frame: int = -1):
+    """(positions (N, 2) in [0, L), box length L, diameters (N,)) of one frame."""
+    hoomd = require_gsd()
+    try:
+        with hoomd.open(name=str(path), mode="r") as f:
+            if len(f) == 0:
+                raise ValueError(f"positions: {path!r} has no frames")
+            try:
+                snap = f[frame]
+            except IndexError:
+                raise ValueError(f"positions: {path!r} has {len(f)} frames, no frame {frame}") \
+                    from None
+    except (OSError, RuntimeError) as exc:
+        raise ValueError(f"positions: cannot read {path!r} as GSD ({exc})") from None
+    box = np.asarray(snap.configuration.box, np.float64)
+    if box[0] != box[1] or np.any(box[3:] != 0):
+        raise ValueError(f"positions: {path!r} frame {frame} has box {box.tolist()}, "
+                         "jaxdem needs a square box without tilt")
+    L = float(box[0])
+    pos = np.asarray(snap.particles.position, np.float64)[:, :2] + 0.5 * L
+    pos = np.mod(pos, L)
+    pos[pos >= L] -= L
+    diameter = snap.particles.diameter
+    diameter = np.ones(len(pos)) if diameter is None else np.asarray(diameter, np.float64)
+    return pos, L, diameter
