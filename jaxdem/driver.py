@@ -379,7 +379,7 @@ class _Run:
                                           + collisions).tolist()
                     info["time"] = (np.asarray(info["time"], np.float64)
                                     + np.asarray(tally.elapsed, np.float64)).tolist()
-                    self._write_frame(force=False, at_collision=not phase.sampled)
+                    self._write_frame(phase)
                     self.bar.update(phase.name, info["done"], phase.amount)
                     seconds = time.perf_counter() - t0      # the chunk and its host work
                     info["wall_seconds"] += seconds
@@ -424,24 +424,39 @@ class _Run:
         return max(1, collisions_per_replica(self.scene, self.trajectory.every))
 
     def _align_to_frame(self, phase, units):
-        """End the chunk on the next frame time (collision chunks only)."""
+        """End the chunk at the next frame: after the replica's next multiple of the
+        frame interval in collisions, or -- in a sampled phase, whose units are
+        sample intervals of time -- of the same interval converted to samples with
+        the kinetic-theory collision interval."""
         every = self._frame_every()
-        if every is None or phase.sampled:
+        if every is None:
             return units
+        if phase.sampled:
+            scene = self.scene
+            samples = max(1, int(round(self.trajectory.every * scene.collision_interval
+                                       / scene.sample_time)))
+            return max(1, min(units, samples - self.info["done"] % samples))
         r = self.trajectory.replica
         done = int(self.info["collisions"][r]) if self.info["collisions"] else 0
         to_next = every - done % every
         return max(1, min(units, to_next))
 
-    def _write_frame(self, force, at_collision=False):
+    def _write_frame(self, phase=None, force=False):
+        """A frame after this chunk if it ended on a frame time (or ``force``)."""
         every = self._frame_every()
         if every is None:
             return
         r = self.trajectory.replica
         done = int(self.info["collisions"][r])
-        if force or done >= self.info.get("next_frame", 0):
+        if phase is not None and phase.sampled:
+            samples = max(1, int(round(self.trajectory.every * self.scene.collision_interval
+                                       / self.scene.sample_time)))
+            due = self.info["done"] % samples == 0 or self.info["done"] == phase.amount
+        else:
+            due = done >= self.info.get("next_frame", 0)
+        if force or due:
             self.trajectory.write(self.scene, self.state, done, float(self.info["time"][r]),
-                                  at_collision)
+                                  at_collision=phase is not None and not phase.sampled)
             self.info["frames"] = self.info.get("frames", 0) + 1
             self.info["next_frame"] = (done // every + 1) * every
 

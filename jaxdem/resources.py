@@ -12,8 +12,9 @@ Contract
   ~170-220 B per disk, against 240 B per disk assumed here).
 * :func:`check_run` refuses, with one line naming the parameter, what would
   not fit (more than :data:`MEMORY_FRACTION` of the available memory) or
-  what could not be counted (a run longer than 2^53 collisions per replica,
-  where collision counts stop being exact in float64), before anything runs.
+  what could not be counted (more than 2^30 collisions per particle, where a
+  disk's int32 collision count could overflow, or 2^53 collisions per
+  replica), before anything runs.
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ __all__ = ["estimate_memory", "available_memory", "check_run", "MEMORY_FRACTION"
 MEMORY_FRACTION = 0.8
 #: Collisions one replica may be asked for (float64 counts stay exact below 2^53).
 MAX_COLLISIONS_PER_REPLICA = 2**53
+#: Collisions per particle a run may reach: each disk's collision count (which
+#: validates predictions) is int32, and a disk may collide ~2x more than the mean.
+MAX_COLLISIONS_PER_PARTICLE = 2**30
 #: Chunks whose tallies the host keeps, for the estimate (runs aim at ~1 s chunks).
 _CHUNKS_ESTIMATE = 64
 
@@ -80,6 +84,10 @@ def estimate_memory(scene, replicas: int) -> dict:
 def check_run(scene, replicas: int, collisions_per_particle: float, equilibrate: float):
     """Raise ValueError (one line, naming the parameter) if the run cannot be done here."""
     n = scene.n_disks
+    if collisions_per_particle + equilibrate > MAX_COLLISIONS_PER_PARTICLE:
+        raise ValueError(f"collisions (collisions per particle) plus equilibrate must be at most "
+                         f"2^30 = {MAX_COLLISIONS_PER_PARTICLE:.3g} (a disk's collision count is "
+                         f"int32), got {collisions_per_particle + equilibrate:g}")
     for name, cpp in (("collisions", collisions_per_particle), ("equilibrate", equilibrate)):
         per_replica = cpp * n / 2.0
         if per_replica > MAX_COLLISIONS_PER_REPLICA:

@@ -78,7 +78,7 @@ def run_cell(nu, n, replicas, equilibrate, collisions, every, seed=0):
         path = os.path.join(tmp, "traj.gsd")
         result = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
                           equilibrate=equilibrate, seed=seed, progress=False,
-                          trajectory=GSDTrajectory(path, every=every), chunk_seconds=0.004)
+                          trajectory=GSDTrajectory(path, every=every))
         start = collisions_per_replica(scene, equilibrate)
         with hoomd.open(name=path, mode="r") as traj:
             frames = [f for f in traj if int(f.configuration.step) > start]

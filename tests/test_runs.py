@@ -120,8 +120,9 @@ def test_a_full_disk_leaves_the_earlier_set_whole(tmp_path, capsys, monkeypatch)
 
 
 @pytest.mark.parametrize("argv,fragment", [
-    (["--collisions", "1e308"], "collisions (collisions per particle) must be at most"),
-    (["--equilibrate", "1e308"], "equilibrate (collisions per particle) must be at most"),
+    (["--collisions", "1e308"], "must be at most"),
+    (["--equilibrate", "1e308"], "must be at most"),
+    (["--collisions", "1e12", "--n", "16"], "int32"),
     (["--speed-bins", "1000000000"], "memory:"),
     (["--replicas", "1000000000"], "memory:"),
     (["--n", "10000000"], "memory:"),
