@@ -74,7 +74,8 @@ def _number_list(name):
 RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dtype", "horizons",
                  "positions", "diameter", "bifo", "sigma", "slices", "diffusion", "speed_bins",
                  "target_sem", "target_quantity", "devices", "trajectory", "every",
-                 "trajectory_replica", "chunk_seconds")
+                 "trajectory_replica", "chunk_seconds", "restitution", "restitution_threshold",
+                 "tc_model", "cooling")
 
 #: Exit status of a run that ended with no healthy replica, and of interrupted runs.
 EXIT_NO_HEALTHY = 3
@@ -101,7 +102,9 @@ def _scene_from(args):
     return Scene(n_disks=args.n, solid_fraction=args.nu, dtype=args.dtype,
                  bifo=args.bifo, sigma=args.sigma, slices=args.slices or 0,
                  diffusion=args.diffusion, speed_bins=args.speed_bins,
-                 horizons=args.horizons)
+                 horizons=args.horizons, restitution=args.restitution,
+                 restitution_threshold=args.restitution_threshold, tc=args.tc_model,
+                 cooling=args.cooling)
 
 
 def _trajectory_from(args, append=False):
@@ -269,6 +272,15 @@ def _print_human(summary):
         out.write("  D/(d sqrt(psi)):" + "".join(
             f"  {k} {d[k]['mean']:.5g} +- {d[k]['sem']:.2g}" for k in ("xx", "yy", "xy", "green_kubo"))
             + f"   (eq. 17: {d['theory']:.5g})\n")
+    if "cooling" in summary:
+        c = summary["cooling"]
+        th = c["theory"]
+        out.write(f"  cooling: psi/psi_0 = {c['psi'][-1]:.4g} at tau = {c['tau'][-1]:.4g}; kappa = "
+                  f"{c['kappa']['mean']:.5g} +- {c['kappa']['sem']:.2g} (Maxwell "
+                  f"{th['kappa_maxwell']:.5g}, Sonine {th['kappa_sonine']:.5g}); a2 = "
+                  f"{c['a2_late']['mean']:.4f} +- {c['a2_late']['sem']:.2g} (vNE "
+                  f"{th['a2_sonine']:.4f}); Haff t0 = {c['haff_t0']['mean']:.4g} "
+                  f"(Enskog {th['haff_t0']:.4g})\n")
     for e in summary.get("conductivity", []):
         line = (f"  BiFo {e['bifo']:<9.4g} sigma {e['sigma']:<9.4g} k_flux {e['k_flux']['mean']:.5g}"
                 f" +- {e['k_flux']['sem']:.2g}")
@@ -332,6 +344,16 @@ def _parser():
                      help="measure self-diffusion (MSD slope and Green-Kubo VACF integral)")
     sim.add_argument("--speed-bins", type=int, default=0,
                      help="bins of C/C_bar for the time between collisions vs speed (Fig. 6)")
+    sim.add_argument("--restitution", type=float, default=1.0, metavar="E",
+                     help="normal coefficient of restitution e in (0, 1] (1: elastic, Hunt)")
+    sim.add_argument("--restitution-threshold", type=float, default=None, metavar="V",
+                     help="normal impact speeds below V (in sqrt(psi_0)) collide elastically")
+    sim.add_argument("--tc-model", type=float, default=None, metavar="TC",
+                     help="TC model: a disk that collided less than TC (d/sqrt(psi_0)) ago "
+                          "collides elastically")
+    sim.add_argument("--cooling", action="store_true",
+                     help="homogeneous cooling: the series of psi, a2, collision rate and "
+                          "pressure against tau and t, and the fitted cooling rate kappa")
     sim.add_argument("--target-sem", type=float, default=None,
                      help="stop when the relative sem of --target-quantity reaches this "
                           "(--collisions is then the maximum)")

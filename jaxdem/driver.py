@@ -63,7 +63,8 @@ from .stats import mean_sem
 from .thermal import THERMAL_WARMUP
 
 __all__ = ["simulate", "compile_ensemble", "batched", "resolve_devices", "event_budget",
-           "kinetic_energy", "chunk_size", "provenance", "TARGETS", "CHUNK_SECONDS"]
+           "kinetic_energy", "chunk_size", "provenance", "rescale_velocities", "TARGETS",
+           "CHUNK_SECONDS", "COOLING_POINTS"]
 
 #: Wall time a chunk aims at (progress, interrupts, checkpoints happen between chunks).
 CHUNK_SECONDS = 1.0
@@ -179,6 +180,8 @@ def chunk_size(scene: Scene, replicas: int, n_devices: int = 1, sampled: bool = 
     return int(max(1, collisions / max(per_sample, 1.0)))
 
 
+#: Points of a cooling run's time series (chunks of its measurement).
+COOLING_POINTS = 64
 #: Chunks of a measurement watched by ``target_sem`` (at most 1/TARGET_CHECKS of it each).
 TARGET_CHECKS = 32
 #: Quantities ``simulate(target_sem=...)`` can watch (``k_flux``: first thermal channel).
@@ -310,6 +313,8 @@ class _Run:
                 chunk = min(chunk, max(1, measure // 8))
             if s["target_sem"] is not None:     # check the stop rule at least 32 times
                 chunk = min(chunk, max(1, measure // TARGET_CHECKS))
+            if scene.cooling:                   # the series' resolution in tau
+                chunk = min(chunk, max(1, measure // COOLING_POINTS))
             out.append(_Phase("measure", measure, min(chunk, measure), False))
         return out
 
@@ -353,25 +358,37 @@ class _Run:
                             diffusion=jax.vmap(_diffusion.reset)(self.state.diffusion))
                     info["measure_started"] = True
                 step = self.step_for(phase)
+                if self.scene.dissipative:
+                    # the gas is melted elastically (e = 1) and cools from there
+                    self.state = _set_restitution(self.state, 1.0 if phase.name == "equilibrate"
+                                                  else self.scene.restitution)
                 energy = None
                 if phase.name == "measure":
                     # an energy-conserving law keeps the energy of the measurement's
                     # start (also after a resume, so the numbers repeat bit for bit)
                     energy = self.energies[0] if (self.energies and conserves) \
                         else kinetic_energy(self.state)
+                    if self.scene.cooling and "cooling" not in info:
+                        info["cooling"] = _cooling_start(self.scene, energy)
                 while info["done"] < phase.amount:
                     t0 = time.perf_counter()
                     units = min(phase.chunk, phase.amount - info["done"])
                     units = self._align_to_frame(phase, units)
+                    if not conserves:
+                        # the energy the loop starts from, measured (host, float64)
+                        energy = kinetic_energy(self.state)
+                        self.state = self.state._replace(
+                            kinetic_energy=jax.numpy.asarray(energy, jax.numpy.float64))
                     if phase.name == "measure":
-                        if not conserves and self.tallies:
-                            energy = kinetic_energy(self.state)
                         self.energies.append(energy)
                     self.state, tally = step(self.state, np.int32(units),
                                              np.int32(self.budget(phase, units)))
                     tally = jax.tree_util.tree_map(np.asarray, tally)
                     if phase.name == "measure":
                         self.tallies.append(tally)
+                        if self.scene.cooling:
+                            self.state = _cooling_step(self.scene, info["cooling"],
+                                                       self.state, tally)
                     info["done"] += units
                     info["chunks"] += 1
                     collisions = np.asarray(tally.collisions, np.int64)
@@ -459,6 +476,72 @@ class _Run:
                                   at_collision=phase is not None and not phase.sampled)
             self.info["frames"] = self.info.get("frames", 0) + 1
             self.info["next_frame"] = (done // every + 1) * every
+
+
+# --------------------------------------------------------------------------- cooling
+
+
+@jax.jit
+def rescale_velocities(state, scale):
+    """Every velocity of replica r times ``scale[r]``: exact for event-driven hard
+    disks (the collision sequence and the paths do not change; every time is
+    divided by the scale), so a cooling gas can be renormalised between chunks
+    and its psi fall by any number of decades.  Event times, flight ages, the
+    kinetic energy and a dissipative law's threshold speed and contact time are
+    rescaled with it."""
+    per_disk = scale[:, None]
+    law = state.law
+    if law is not None:
+        law = law._replace(threshold=law.threshold * scale, contact_time=law.contact_time / scale)
+    return state._replace(
+        velocity=state.velocity * scale[:, None, None].astype(state.velocity.dtype),
+        event_time=state.event_time / per_disk.astype(state.event_time.dtype),
+        flight_age=state.flight_age / per_disk.astype(state.flight_age.dtype),
+        kinetic_energy=None if state.kinetic_energy is None
+        else state.kinetic_energy * scale**2, law=law)
+
+
+def _set_restitution(state, e):
+    law = state.law
+    return state._replace(law=law._replace(
+        restitution=jax.numpy.full_like(law.restitution, e)))
+
+
+def _cooling_start(scene, energy):
+    """The cooling series' origin: each replica's psi_0 (its own units) and scale 1."""
+    psi0 = np.asarray(energy, np.float64) / scene.n_disks
+    return {"psi0": psi0.tolist(), "scale": [1.0] * len(psi0), "tau": [], "time": [],
+            "psi": [], "a2": [], "collision_rate": [], "tau_now": [0.0] * len(psi0),
+            "time_now": [0.0] * len(psi0)}
+
+
+def _cooling_step(scene, series, state, tally):
+    """After a measured chunk of a cooling run: record tau, t, psi/psi_0, a2 and the
+    collision rate in the initial state's units, then renormalise the velocities
+    to psi_0 (exact, :func:`rescale_velocities`).  ``series`` is the run's info
+    entry (checkpointed)."""
+    n = scene.n_disks
+    vel = np.asarray(state.velocity, np.float64)
+    psi0 = np.asarray(series["psi0"])
+    scale = np.asarray(series["scale"])            # v_sim = scale * v_true
+    speed_sq = np.sum(vel**2, axis=-1)              # (R, N)
+    psi_sim = np.mean(speed_sq, axis=1) / 2.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a2 = 0.5 * np.mean(speed_sq**2, axis=1) / np.mean(speed_sq, axis=1) ** 2 - 1.0
+        # times in d/sqrt(psi_0): t_true = t_sim * scale; then times sqrt(psi_0)
+        dt = np.asarray(tally.elapsed, np.float64) * scale * np.sqrt(psi0)
+        dtau = 2.0 * np.asarray(tally.collisions, np.float64) / n
+        series["tau_now"] = (np.asarray(series["tau_now"]) + dtau).tolist()
+        series["time_now"] = (np.asarray(series["time_now"]) + dt).tolist()
+        series["tau"].append(series["tau_now"])
+        series["time"].append(series["time_now"])
+        series["psi"].append((psi_sim / scale**2 / psi0).tolist())
+        series["a2"].append(a2.tolist())
+        series["collision_rate"].append((dtau / dt).tolist())
+        factor = np.sqrt(psi0 / psi_sim)
+    factor = np.where(np.isfinite(factor) & (factor > 0), factor, 1.0)
+    series["scale"] = (scale * factor).tolist()
+    return rescale_velocities(state, jax.numpy.asarray(factor, jax.numpy.float64))
 
 
 def _settings(scene, replicas, collisions_per_particle, equilibrate, seed, target_sem,
@@ -611,4 +694,5 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
         compile_seconds=compile_seconds, status=np.asarray(state.status),
         per_replica=per_replica, per_chunk=per_chunk, final_state=state, curves=curves,
         partial=partial, interrupted=info.get("interrupted"), stopped=info.get("stopped"),
-        checkpoint=None if checkpoint is None else os.fspath(checkpoint), provenance=prov)
+        checkpoint=None if checkpoint is None else os.fspath(checkpoint), provenance=prov,
+        cooling=info.get("cooling"))

@@ -131,7 +131,7 @@ import numpy as np
 
 from . import events
 from .diffusion import DiffusionState, DiffusionTally
-from .law import ELASTIC, CollisionRecord, Elastic
+from .law import ELASTIC, CollisionRecord, LawParams, law_for
 from .layout import BATCHED, SINGLE, DiskRows, Layout, from_loop, rows, run_in_tiles, to_loop
 from .observers import observers_for
 from .observers.speed_bins import SpeedBins
@@ -189,6 +189,8 @@ class EngineState(NamedTuple):
     thermal: ThermalState | None = None  # only in scenes with thermal channels
     diffusion: DiffusionState | None = None  # only in scenes that measure diffusion
     speed_bin_width: jax.Array | None = None  # () only in scenes with speed-binned flights
+    law: LawParams | None = None  # traced numbers of a dissipative law (restitution, ...)
+    kinetic_energy: jax.Array | None = None  # () sum |v|^2/2, carried in dissipative scenes
 
 
 class ChunkTally(NamedTuple):
@@ -206,6 +208,8 @@ class ChunkTally(NamedTuple):
     thermal: ThermalTally | None = None
     diffusion: DiffusionTally | None = None
     speed_bins: SpeedBins | None = None
+    energy_time: jax.Array | None = None  # () int E dt over the chunk (dissipative scenes)
+    energy_lost: jax.Array | None = None  # () kinetic energy the collisions lost (<= 0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -219,13 +223,13 @@ class EngineConfig:
     diffusion_lags: int = 0
     row_horizons: bool = False
     boundary: Periodic = PERIODIC
-    law: Elastic = ELASTIC
+    law: object = ELASTIC
 
     @classmethod
     def from_scene(cls, scene: Scene) -> "EngineConfig":
         return cls(thermal=scene.thermal, slices=scene.slices > 0, speed_bins=scene.speed_bins,
                    diffusion_lags=scene.diffusion_lags if scene.diffusion else 0,
-                   row_horizons=scene.row_horizons)
+                   row_horizons=scene.row_horizons, law=law_for(scene))
 
     @property
     def observers(self) -> tuple:
@@ -239,6 +243,7 @@ class LoopContext(NamedTuple):
     boundary: Periodic
     dtype: jnp.dtype
     batch_shape: tuple
+    n_disks: int
     geometry: Geometry          # per replica, (*B): broadcasts against (N, *B) and (2, N, *B)
     pair_geometry: Geometry     # the same (named for the pair-shaped (2, *B) uses)
 
@@ -378,7 +383,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     batch_shape = state.status.shape
     boundary, law = cfg.boundary, cfg.law
     g = boundary.geometry(state.box_length.astype(dtype))
-    ctx = LoopContext(lay, boundary, dtype, batch_shape, g, g)
+    ctx = LoopContext(lay, boundary, dtype, batch_shape, state.position.shape[-2], g, g)
     observers = cfg.observers
     floats = _Rows(_CORE_FLOATS + sum((o.float_fields for o in observers), ()) + ("min_sq",))
     ints = _Rows(_CORE_INTS + sum((o.int_fields for o in observers), ()))
@@ -393,9 +398,14 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
                    to_loop(state.collision_count, nb)])
     wide = jnp.float64
     zero, izero = jnp.zeros(batch_shape, dtype), jnp.zeros(batch_shape, jnp.int32)
-    TF = floats.pack({**{n: zero for n in floats.names}, "min_sq": jnp.full_like(zero, jnp.inf)})
+    start = {}
+    for observer in observers:
+        start.update(observer.initial_fields(ctx, state))
+    TF = floats.pack({**{n: zero for n in floats.names}, "min_sq": jnp.full_like(zero, jnp.inf),
+                      **{k: v.astype(dtype) for k, v in start.items() if k in floats.names}})
     TI = ints.pack({**{n: izero for n in ints.names}, "status": state.status,
-                    "pair_i": izero - 1, "pair_j": izero - 1})
+                    "pair_i": izero - 1, "pair_j": izero - 1,
+                    **{k: v for k, v in start.items() if k in ints.names}})
     obs = tuple(o.init(ctx, state) for o in observers)
     extra = {"limit": max_events}
     if sampled:
@@ -433,7 +443,9 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         rx, ry = boundary.minimum_image(
             g, (o.x[1] - o.x[0]) + (o.vx[1] - o.vx[0]) * contact,
             (o.y[1] - o.y[0]) + (o.vy[1] - o.vy[0]) * contact)
-        jx_w, jy_w, record = law.collide(rx, ry, o.vx, o.vy, valid)
+        jx_w, jy_w, record = law.collide(
+            rx, ry, o.vx, o.vy, valid, state.law,
+            (clock - o.flight_start) if law.needs_age else None)
         jx, jy = jx_w.astype(dtype), jy_w.astype(dtype)
         sign_w = jnp.array([1.0, -1.0], wide).reshape((2,) + (1,) * nb)   # k gains J, p loses it
         sign = sign_w.astype(dtype)

@@ -28,6 +28,7 @@ import numpy as np
 
 from . import diffusion as _diffusion
 from .engine import EngineState, overlap_tol_sq, predict_all
+from .law import LawParams
 from .initial import hunt_velocities, initial_positions, validate_positions
 from .observers.speed_bins import bin_width
 from .scene import Scene
@@ -87,6 +88,15 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     if scene.speed_bins:
         state = state._replace(speed_bin_width=jnp.asarray(bin_width(scene.speed_bins, sqrt_psi),
                                                            dtype))
+    if scene.dissipative:
+        # a threshold speed and a contact time given in the initial state's
+        # sqrt(psi_0), d/sqrt(psi_0) units, in each replica's own units
+        full = lambda v: jnp.asarray(np.broadcast_to(v, (replicas,)), dtype)
+        state = state._replace(
+            law=LawParams(restitution=full(scene.restitution),
+                          threshold=full((scene.restitution_threshold or 0.0) * sqrt_psi),
+                          contact_time=full((scene.tc or 0.0) / sqrt_psi)),
+            kinetic_energy=jnp.asarray(0.5 * np.sum(vel_all**2, axis=(1, 2)), jnp.float64))
     return state, vel_all
 
 

@@ -20,7 +20,10 @@ all reduce to the uncorrected theory of Hunt (1997) at ``theory_params``:
   (a = c = 1 is eq. 15), x = BiFo, needs ``nu``;
 * ``contact_value_pressure``: Z = 1 + 2 nu g0_eff(nu), x = nu, y = Z;
 * ``contact_value_collision_frequency``: omega d/sqrt(psi) = 8 nu g0_eff/sqrt(pi),
-  x = nu; with g0_eff = g0_Henderson(nu) (1 + c1 nu + c2 nu^2) in both.
+  x = nu; with g0_eff = g0_Henderson(nu) (1 + c1 nu + c2 nu^2) in both;
+* ``cooling_rate_ratio``: kappa/kappa_Maxwell of the homogeneous cooling state
+  against e, c (1 + 3 a2/16)/(1 - a2/16) with a2 = A a2_vNE(e);
+* ``a2_sonine``: the cooling state's a2 against e, A a2_vNE(e) + b.
 
 Covariance convention: ``covariance`` is (J^T W J)^-1 at the minimum, J the
 Jacobian of the model, W = diag(1/yerr^2): the errors are taken as absolute
@@ -203,6 +206,15 @@ def _contact_value_collision_frequency(p, x, nu):
     return theory.collision_frequency(x, psi=1.0, g0=g0_effective(x, p[0], p[1]))
 
 
+def _cooling_rate_ratio(p, x, nu):
+    a2 = p[1] * theory.a2_sonine(x)
+    return p[0] * (1.0 + 3.0 * a2 / 16.0) / (1.0 - a2 / 16.0)
+
+
+def _a2_sonine(p, x, nu):
+    return p[0] * theory.a2_sonine(x) + p[1]
+
+
 MODELS: dict = {}
 
 
@@ -248,6 +260,17 @@ for _m in (
              "(1 + c1 nu + c2 nu^2)   [c = 0: eqs. 9, 11; x = nu]",
              ("c1", "c2"), (0.0, 0.0), _contact_value_collision_frequency, "nu", "omega d/sqrt(psi)", False,
              (0.0, 0.0)),
+    FitModel("cooling_rate_ratio",
+             "kappa/kappa_Maxwell = c (1 + 3 a2/16)/(1 - a2/16), a2 = A a2_vNE(e), kappa_Maxwell = "
+             "(1 - e^2)/2   [c = A = 1: first Sonine (van Noije & Ernst 1998); c = N/(N - 1) "
+             "for N disks at zero momentum; x = e]",
+             ("c", "A"), (1.0, 1.0), _cooling_rate_ratio, "e", "kappa/kappa_Maxwell", False,
+             (1.0, 1.0)),
+    FitModel("a2_sonine",
+             "a2 = A a2_vNE(e) + b, a2_vNE = 16 (1 - e)(1 - 2 e^2)/(57 - 25 e + 30 e^2 (1 - e))   "
+             "[A = 1, b = 0: van Noije & Ernst 1998, d = 2; b = -1/N for N disks at fixed "
+             "energy and momentum; x = e]",
+             ("A", "b"), (1.0, 0.0), _a2_sonine, "e", "a2", False, (1.0, 0.0)),
 ):
     register_model(_m)
 del _m

@@ -6,12 +6,17 @@ engine is tested against, and the baseline of ``jaxdem bench``).
 Pure NumPy, float64, no jax.  Written for clarity, not speed: every step tests
 every pair over a 3x3 block of periodic images.
 
-Physics: N equal elastic hard disks, diameter 1, mass 1, in a periodic square
-box of side L > 2.  Between collisions disks move ballistically.  For a
-colliding pair (i, j) with contact displacement r = x_j - x_i (the periodic
-image actually in contact) and relative velocity v = v_j - v_i, b = r.v < 0:
+Physics: N equal hard disks, diameter 1, mass 1, in a periodic square box of
+side L > 2.  Between collisions disks move ballistically.  For a colliding pair
+(i, j) with contact displacement r = x_j - x_i (the periodic image actually in
+contact) and relative velocity v = v_j - v_i, b = r.v < 0, and normal
+restitution e (1: elastic):
 
-    dv = (b / |r|^2) r,   v_i += dv,   v_j -= dv.
+    dv = (1 + e)/2 (b / |r|^2) r,   v_i += dv,   v_j -= dv,
+
+so the normal relative velocity b/|r| becomes -e b/|r|.  ``restitution_threshold``:
+e = 1 when |b|/|r| is below it; ``contact_time`` (the TC model): e = 1 when
+either disk collided less than that time ago.
 
 Bound on the image search (tau_cap)
 -----------------------------------
@@ -71,15 +76,19 @@ def _min_image(d, L):
     return d - L * np.round(d / L)
 
 
-def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000):
+def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, restitution=1.0,
+                  restitution_threshold=None, contact_time=None, last_collision=None):
     """Run exactly `n_collisions` collisions.
+
+    ``last_collision`` (N,): for the TC model, the time before the start at which
+    each disk last collided (inf: never); returned updated as 'last_collision'.
 
     Returns dict:
       'times'  (n_collisions,) absolute collision times (Python-float sum of steps)
       'pairs'  (n_collisions, 2) int, each row sorted i < j
       'pos'    (N, 2) positions wrapped into [0, L) at the last collision time
       'vel'    (N, 2) velocities after the last collision
-      'virial' float, sum over collisions of |b| = |r.v| (r.dv = b)
+      'virial' float, sum over collisions of (1 + e)/2 |b| (= -r . dv_j)
     Diagnostics (extra keys):
       'contact_dist' (n_collisions,) minimum-image distance of the colliding
                      pair, computed from the advanced wrapped positions
@@ -100,6 +109,9 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000):
     pos = _wrap(pos, L)
 
     ii, jj = np.triu_indices(n, k=1)  # all pairs i < j
+    # time since each disk's last collision (for the TC model)
+    age = (np.full(n, np.inf) if last_collision is None
+           else np.array(last_collision, dtype=np.float64).reshape(n))
     times = np.zeros(n_collisions)
     pairs = np.zeros((n_collisions, 2), dtype=np.int64)
     contact_dist = np.zeros(n_collisions)
@@ -132,25 +144,34 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000):
         if t_min > tau_cap:
             pos = _wrap(pos + vel * tau_cap, L)
             t_abs += tau_cap
+            age += tau_cap
             continue
 
         # Advance everyone to the collision.
         pos = _wrap(pos + vel * t_min, L)
         t_abs += t_min
+        age += t_min
         i, j = int(ii[p]), int(jj[p])
         # Contact displacement of the colliding image, propagated exactly.
         r = r_img[p, m] + vrel[p] * t_min
         b = float(r @ vrel[p])
-        dv = (b / float(r @ r)) * r
+        rr = float(r @ r)
+        e = restitution
+        if restitution_threshold is not None and abs(b) / np.sqrt(rr) < restitution_threshold:
+            e = 1.0
+        if contact_time is not None and min(age[i], age[j]) < contact_time:
+            e = 1.0
+        dv = (0.5 * (1.0 + e) * b / rr) * r
         vel[i] += dv
         vel[j] -= dv
+        age[i] = age[j] = 0.0
 
         times[k] = t_abs
         pairs[k] = (i, j)
         d_all = np.linalg.norm(_min_image(pos[jj] - pos[ii], L), axis=1)
         contact_dist[k] = d_all[p]
         min_dist[k] = float(np.min(d_all))
-        virial += abs(b)
+        virial += 0.5 * (1.0 + e) * abs(b)
         k += 1
 
     return {
@@ -161,4 +182,5 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000):
         "virial": virial,
         "contact_dist": contact_dist,
         "min_dist": min_dist,
+        "last_collision": age,
     }

@@ -70,9 +70,15 @@ class RunData:
                        if self.tallies else empty
                        for f in TALLY_FIELDS + ("min_separation_sq",)}
         self.totals = {f: self.series[f].sum(axis=0) for f in TALLY_FIELDS}
-        #: psi of each chunk, measured at its start: (chunks, R)
-        self.psi_chunks = (np.stack([np.asarray(e, np.float64) for e in self.energies])
-                           / self.scene.n_disks) if self.energies else empty
+        #: psi of each chunk: (chunks, R); where collisions lose energy the time
+        #: average the loop measured (int E dt / (N T)), else the energy at its start
+        if self.tallies and getattr(self.tallies[0], "energy_time", None) is not None:
+            energy_time = np.stack([np.asarray(t.energy_time, np.float64) for t in self.tallies])
+            with np.errstate(invalid="ignore", divide="ignore"):
+                self.psi_chunks = energy_time / (self.scene.n_disks * self.series["elapsed"])
+        else:
+            self.psi_chunks = (np.stack([np.asarray(e, np.float64) for e in self.energies])
+                               / self.scene.n_disks) if self.energies else empty
         elapsed = self.series["elapsed"]
         with np.errstate(invalid="ignore", divide="ignore"):
             weighted = np.sum(self.psi_chunks * elapsed, axis=0) / elapsed.sum(axis=0)
@@ -87,6 +93,13 @@ def measure(run: RunData, velocities_initial, velocities_end):
     if run.tallies:
         for observer in EngineConfig.from_scene(run.scene).observers:
             observer.measure(run, per_replica, per_chunk, curves)
+        if run.scene.cooling:
+            # chunks of a cooling run have their own psi (and time unit, the
+            # velocities are renormalised between chunks): a replica's value of a
+            # rate or a pressure is the mean of its chunks', each in its own units
+            for name in ("collision_frequency", "pressure"):
+                with np.errstate(invalid="ignore"):
+                    per_replica[name] = np.nanmean(per_chunk[name], axis=0)
     else:    # stopped before the measurement began: nothing measured yet
         nothing = np.full(np.shape(run.psi), np.nan)
         per_replica.update({k: nothing for k in ("mean_free_path", "collision_frequency",
@@ -150,6 +163,7 @@ class EnsembleResult:
     stopped: str | None = None         # why a complete run measured less ("target_sem", ...)
     checkpoint: str | None = None      # where the run's checkpoint is
     provenance: dict = dataclasses.field(default_factory=dict)
+    cooling: dict | None = None        # the series of a cooling run (jaxdem.driver)
 
     @property
     def healthy(self) -> np.ndarray:
@@ -200,6 +214,8 @@ class EnsembleResult:
         if len(self.per_chunk.get("mean_free_path", ())):   # anything measured yet
             for observer in EngineConfig.from_scene(self.scene).observers:
                 out.update(observer.summary(self))
+        if self.scene.cooling and self.cooling and self.cooling["tau"]:
+            out["cooling"] = cooling_summary(self)
         out["partial"] = bool(self.partial)
         if self.interrupted:
             out["interrupted"] = self.interrupted
@@ -210,3 +226,62 @@ class EnsembleResult:
         if self.provenance:
             out["provenance"] = self.provenance
         return out
+
+
+def _series_fit(x, y):
+    """Per replica slope of y against x (least squares), NaN where unusable."""
+    slopes = []
+    for r in range(x.shape[1]):
+        ok = np.isfinite(x[:, r]) & np.isfinite(y[:, r])
+        if ok.sum() >= 3:
+            slopes.append(np.polyfit(x[ok, r], y[ok, r], 1)[0])
+        else:
+            slopes.append(np.nan)
+    return np.asarray(slopes)
+
+
+#: Collisions per particle of the start of a cooling run left out of the fits:
+#: the velocity distribution relaxes from Maxwell's (the elastic melt) to the
+#: cooling state's within a few collisions per particle.
+COOLING_TRANSIENT = 10.0
+
+
+def cooling_summary(result) -> dict:
+    """The ``cooling`` key: the series (means over healthy replicas, in the initial
+    state's units: psi/psi_0, t in d/sqrt(psi_0), rates in sqrt(psi_0)/d), the
+    cooling rate per collision kappa (psi = psi_0 exp(-kappa tau)) and Haff's
+    time t0 (psi = psi_0 / (1 + t/t0)^2) fitted per replica after
+    COOLING_TRANSIENT collisions per particle, and the theory."""
+    scene, healthy = result.scene, result.healthy
+    c = result.cooling
+    arr = {k: np.asarray(c[k], np.float64) for k in ("tau", "time", "psi", "a2",
+                                                      "collision_rate")}
+    late = arr["tau"] >= min(COOLING_TRANSIENT, 0.25 * np.nanmax(arr["tau"]))
+    masked = lambda a: np.where(late, a, np.nan)
+    kappa = -_series_fit(masked(arr["tau"]), np.log(masked(arr["psi"])))
+    inv_t0 = _series_fit(masked(arr["time"]), 1.0 / np.sqrt(masked(arr["psi"])))
+
+    def mean(a):
+        return [mean_sem(row, healthy)["mean"] for row in a]
+
+    a2 = mean_sem(np.nanmean(masked(arr["a2"]), axis=0), healthy)
+    e = scene.restitution
+    nu = scene.solid_fraction
+    a2_theory = float(theory.a2_sonine(e))
+    return {
+        "tau": mean(arr["tau"]), "time": mean(arr["time"]), "psi": mean(arr["psi"]),
+        "psi_sem": [mean_sem(row, healthy)["sem"] for row in arr["psi"]],
+        "psi_rotational": None, "a2": mean(arr["a2"]),
+        "collision_rate": mean(arr["collision_rate"]),
+        "pressure": mean(result.per_chunk["pressure"]),
+        "kappa": mean_sem(kappa, healthy),
+        "haff_t0": mean_sem(1.0 / inv_t0, healthy),
+        "a2_late": a2,
+        "transient": float(min(COOLING_TRANSIENT, 0.25 * np.nanmax(arr["tau"]))),
+        "theory": {
+            "kappa_maxwell": float(theory.cooling_rate_per_collision(e)),
+            "kappa_sonine": float(theory.cooling_rate_per_collision(e, a2_theory)),
+            "a2_sonine": a2_theory,
+            "haff_t0": float(theory.haff_time(nu, e, 1.0, a2_theory)),
+        },
+    }

@@ -123,6 +123,18 @@ class Scene:
         The collision sequence is the same; only non-collision events differ.
         The kind is compiled in (like ``dtype``): with "auto", a change of nu or
         N across the threshold compiles once more.
+      restitution: normal coefficient of restitution e in (0, 1] (1: elastic,
+        Hunt's disks, compiled as the elastic law).  Traced: a new e does not
+        recompile (the state's ``law`` holds it per replica).
+      restitution_threshold: normal impact speeds below it (in sqrt(psi_0) of
+        the initial state) collide elastically, the usual cure for inelastic
+        collapse; None: none.
+      tc: the TC model (Luding & McNamara 1998): a collision of a disk that
+        collided less than ``tc`` ago (in d/sqrt(psi_0)) is elastic; None: off.
+      cooling: report the homogeneous cooling state: a time series of psi,
+        a2, collision rate and pressure against tau and t, the fitted cooling
+        rate kappa, velocities renormalised between chunks (exact: it leaves the
+        collision sequence unchanged) so that psi may fall by many decades.
     """
 
     n_disks: int
@@ -139,6 +151,10 @@ class Scene:
     fit_window: tuple | None = None
     speed_bins: int = 0
     horizons: str = "auto"
+    restitution: float = 1.0
+    restitution_threshold: float | None = None
+    tc: float | None = None
+    cooling: bool = False
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -217,6 +233,25 @@ class Scene:
                         f"fit_window t_min = {lo:g} t_c must be below the longest lag "
                         f"{max_lag:.4g} t_c (diffusion_lags - 1 = {self.diffusion_lags - 1} "
                         f"samples of {self.sample_time / self.collision_interval:.4g} t_c)")
+        self._check_dissipation()
+
+    def _check_dissipation(self):  # noqa: C901 (called last by __post_init__)
+        set_ = lambda name, value: object.__setattr__(self, name, value)
+        e = number("restitution", self.restitution)
+        if not 0.0 < e <= 1.0:
+            raise ValueError(f"restitution must be in (0, 1], got {e}")
+        set_("restitution", e)
+        for name in ("restitution_threshold", "tc"):
+            value = getattr(self, name)
+            if value is not None:
+                value = number(name, value)
+                if value < 0:
+                    raise ValueError(f"{name} must be >= 0, got {value}")
+                set_(name, value)
+        set_("cooling", flag("cooling", self.cooling))
+        if self.cooling and (self.thermal or self.diffusion or self.speed_bins):
+            raise ValueError("cooling runs do not carry thermal channels, diffusion or speed "
+                             "bins yet (their time units are those of the initial state)")
 
     def to_dict(self) -> dict:
         """The scene as JSON-ready values (inf as the string "inf"); :meth:`from_dict`
@@ -249,6 +284,12 @@ class Scene:
     def box_length(self) -> float:
         """L / d = sqrt(N pi / (4 nu))."""
         return math.sqrt(self.n_disks * math.pi / (4.0 * self.solid_fraction))
+
+    @property
+    def dissipative(self) -> bool:
+        """Whether collisions may lose energy (compiles the restitution law)."""
+        return (self.restitution < 1.0 or self.restitution_threshold is not None
+                or self.tc is not None)
 
     @property
     def thermal(self) -> bool:

@@ -19,6 +19,10 @@ import jax.numpy as jnp
 
 __all__ = [
     "contact_value_henderson",
+    "a2_sonine",
+    "cooling_rate_per_collision",
+    "haff_time",
+    "msd_per_collision_cooling",
     "contact_value_virial",
     "contact_value",
     "CONTACT_VALUES",
@@ -245,3 +249,67 @@ def flight_time_ratio(speed_ratio):
 
     x = jnp.pi * jnp.asarray(speed_ratio) ** 2 / 4.0
     return jnp.sqrt(2.0) / ((1.0 + x) * i0e(x / 2.0) + x * i1e(x / 2.0))
+
+
+# --------------------------------------------------------------------------- cooling (d = 2)
+
+
+def a2_sonine(e):
+    """Fourth cumulant a2 = <c^4>/<c^4>_Maxwell - 1 of the homogeneous cooling state of
+    smooth inelastic disks, first Sonine approximation (van Noije & Ernst 1998,
+    Granular Matter 1, 57; their eq. for dimension d taken at d = 2):
+
+        a2 = 16 (1 - e)(1 - 2 e^2) / (9 + 24 d - e (41 - 8 d) + 30 e^2 (1 - e)),
+
+    i.e. 16 (1 - e)(1 - 2 e^2) / (57 - 25 e + 30 e^2 (1 - e)) for disks.  In 2D
+    a2 = <v^4> / (2 <v^2>^2) - 1.  Zero at e = 1 and at e = 1/sqrt 2, negative
+    in between (-0.027 at e = 0.9)."""
+    e = jnp.asarray(e)
+    d = 2.0
+    return 16.0 * (1.0 - e) * (1.0 - 2.0 * e**2) / (
+        9.0 + 24.0 * d - e * (41.0 - 8.0 * d) + 30.0 * e**2 * (1.0 - e))
+
+
+def cooling_rate_per_collision(e, a2=0.0):
+    """kappa in psi(tau) = psi_0 exp(-kappa tau), tau = collisions per particle.
+
+    Derivation: a collision of equal smooth disks loses (1 - e^2)/4 v_n^2 of kinetic
+    energy (jaxdem.law.Restitution); for a Maxwellian at temperature psi the normal
+    relative speed at collision, weighted by the collision rate |v_n|, has
+    <v_n^2>_coll = int g^3 e^{-g^2/4psi} / int g e^{-g^2/4psi} = 4 psi, so each
+    collision loses (1 - e^2) psi on average; E = N psi and tau = 2 C / N give
+    dpsi/dtau = -(1 - e^2)/2 psi.  With the first Sonine correction the cooling
+    rate per unit time gains a factor (1 + 3 a2/16) and the collision frequency
+    (1 - a2/16) (van Noije & Ernst 1998), so
+
+        kappa = (1 - e^2)/2 (1 + 3 a2/16) / (1 - a2/16)."""
+    a2 = jnp.asarray(a2)
+    return 0.5 * (1.0 - jnp.asarray(e) ** 2) * (1.0 + 3.0 * a2 / 16.0) / (1.0 - a2 / 16.0)
+
+
+def haff_time(nu, e, psi0=1.0, a2=0.0, g0=None):
+    """t0 in Haff's law psi(t) = psi_0 / (1 + t/t0)^2, in d/sqrt(psi) units of psi0.
+
+    dpsi/dt = -kappa omega psi with the Enskog collision frequency omega = omega_0
+    (psi/psi_0)^(1/2) (collision_frequency, times (1 - a2/16)) gives
+    d(psi^(-1/2))/dt = kappa omega_0 / (2 sqrt(psi_0)), so t0 = 2 / (kappa omega_0)."""
+    omega0 = collision_frequency(nu, psi0, g0) * (1.0 - jnp.asarray(a2) / 16.0)
+    return 2.0 / (cooling_rate_per_collision(e, a2) * omega0)
+
+
+def msd_per_collision_cooling(nu, e, g0=None):
+    """d<dr^2>/dtau of a tagged disk in the homogeneous cooling state (tau = collisions
+    per particle), Enskog order.
+
+    In the scaled variables of the cooling state (c = v/sqrt(psi), s = tau) the state
+    is stationary; a tagged disk's momentum relaxes at nu_D = (1 + e)/2 omega (the
+    elastic nu_D is omega: D_E = psi / omega) and the velocity scale decays at
+    zeta/2 = kappa omega/2, so <c(s) c(s')> decays at rate (nu_D - zeta/2)/omega
+    = (1 + e)/2 - (1 - e^2)/4 = (1 + e)^2/4; with dr/ds = c sqrt(psi)/omega and
+    psi/omega^2 = D_E/omega = pi/(64 nu^2 g0^2) this gives
+
+        d<dr^2>/dtau = 4 (psi/omega^2) / ((1 + e)^2/4) = pi / (4 nu^2 g0^2 (1 + e)^2),
+
+    which at e = 1 is 4 D_E / omega, eq. 17 per collision."""
+    g0 = contact_value(nu) if g0 is None else g0
+    return jnp.pi / (4.0 * jnp.asarray(nu) ** 2 * g0**2 * (1.0 + jnp.asarray(e)) ** 2)

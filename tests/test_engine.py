@@ -280,3 +280,66 @@ def test_horizons_option_and_auto_rule():
     assert jd.Scene(64, 0.1, horizons="row").row_horizons is True
     with pytest.raises(ValueError, match="horizons must be one of"):
         jd.Scene(64, 0.3, horizons="cell")
+
+
+# --------------------------------------------------------------------------- restitution
+
+
+@pytest.mark.parametrize("n,nu", [(64, 0.5), (20, 0.3), (50, 0.015)])
+@pytest.mark.parametrize("law", ["constant", "threshold", "tc"])
+def test_restitution_laws_match_the_oracle_collision_by_collision(n, nu, law):
+    """Constant e, e = 1 below a threshold impact speed, and the TC model: from the
+    engine's state at each collision the oracle, taught the same law independently,
+    predicts the same pair, interval and velocities; the energy the law reports lost
+    is the energy that is gone."""
+    kw = {"constant": dict(restitution=0.7),
+          "threshold": dict(restitution=0.6, restitution_threshold=0.8),
+          "tc": dict(restitution=0.5, tc=0.05)}[law]
+    scene = jd.Scene(n, nu, **kw)
+    state, _ = initial_ensemble(scene, 1, seed=5)
+    one = jax.tree_util.tree_map(lambda x: x[0], state)
+    chunk = jax.jit(jd.run_chunk(scene))
+    sqrt_psi = math.sqrt(float(np.sum(np.asarray(one.velocity) ** 2)) / (2 * n))
+    elastic_seen = inelastic_seen = 0
+    for _ in range(150):
+        before = one
+        one, tally = chunk(one, 1, 10_000)
+        ref = reference_run(np.asarray(before.position), np.asarray(before.velocity),
+                            scene.box_length, 1, restitution=scene.restitution,
+                            restitution_threshold=None if scene.restitution_threshold is None
+                            else scene.restitution_threshold * sqrt_psi,
+                            contact_time=None if scene.tc is None else scene.tc / sqrt_psi,
+                            last_collision=np.asarray(before.flight_age))
+        assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][0])
+        assert float(tally.elapsed) == pytest.approx(ref["times"][0], rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(np.asarray(one.velocity), ref["vel"], atol=1e-9)
+        e_before = 0.5 * np.sum(np.asarray(before.velocity) ** 2)
+        e_after = 0.5 * np.sum(np.asarray(one.velocity) ** 2)
+        assert float(tally.energy_lost) == pytest.approx(e_after - e_before, abs=1e-12)
+        assert float(one.kinetic_energy) == pytest.approx(e_after, rel=1e-12)
+        assert float(tally.virial) == pytest.approx(ref["virial"], rel=1e-12)
+        elastic_seen += abs(e_after - e_before) < 1e-15
+        inelastic_seen += abs(e_after - e_before) > 1e-12
+        assert int(one.status) == Status.OK
+    assert inelastic_seen > 0
+    if law != "constant":
+        assert elastic_seen > 0          # the velocity-dependent form did switch e to 1
+
+
+def test_inelastic_collapse_is_flagged_not_spun_to_the_event_budget():
+    """Three disks on a line, the middle one at rest, e = 0.05: the middle disk
+    rattles between the outer two ever faster, an infinite number of collisions in
+    a finite time (McNamara & Young 1992: three disks in a row collapse for
+    e < 7 - 4 sqrt 3 = 0.072).  The replica gets its own status within a few
+    thousand events instead of spinning until its event budget."""
+    L = 30.0
+    scene = jd.Scene(3, 3 * math.pi / (4 * L**2), restitution=0.05)
+    pos = np.array([[10.0, 15.0], [12.0, 15.0], [14.0, 15.0]])
+    vel = np.array([[1.0, 0.0], [0.0, 0.0], [-1.0, 0.0]])
+    state = jd.init_state(scene, pos, vel)
+    state = state._replace(
+        law=jd.law.LawParams(*(jnp.asarray(v, jnp.float64) for v in (0.05, 0.0, 0.0))),
+        kinetic_energy=jnp.asarray(1.0, jnp.float64))
+    out, tally = jax.jit(jd.run_chunk(scene))(state, 100_000, 1_000_000)
+    assert int(out.status) == Status.INELASTIC_COLLAPSE, (int(out.status), int(tally.collisions))
+    assert int(tally.events) < 10_000

@@ -41,6 +41,20 @@ def collision_np(nu, c1, c2):
     return 8.0 * nu * g0_np(nu) * (1.0 + c1 * nu + c2 * nu**2) / math.sqrt(math.pi)
 
 
+E = np.linspace(0.3, 0.98, 12)
+
+
+def a2_vne_np(e):
+    """van Noije & Ernst (1998) a2 at d = 2, written out independently."""
+    d = 2
+    return 16 * (1 - e) * (1 - 2 * e**2) / (9 + 24 * d - e * (41 - 8 * d) + 30 * e**2 * (1 - e))
+
+
+def cooling_ratio_np(e, c, amp):
+    a2 = amp * a2_vne_np(e)
+    return c * (1 + 3 * a2 / 16) / (1 - a2 / 16)
+
+
 # (model, x, nu, truth, numpy truth function y(x), relative error of y)
 CASES = {
     "diffusion_poly2": (NU, None, (0.4, -0.7), lambda x, p: diffusion_np(x, *p), 0.02),
@@ -52,6 +66,8 @@ CASES = {
                         lambda x, p: math.sqrt(math.pi) / (8.0 * g0_np(0.3)) * ratio_np(x, *p), 0.01),
     "contact_value_pressure": (NU, None, (0.15, 0.25), lambda x, p: pressure_np(x, *p), 0.005),
     "contact_value_collision_frequency": (NU, None, (0.15, 0.25), lambda x, p: collision_np(x, *p), 0.005),
+    "cooling_rate_ratio": (E, None, (1.02, 1.6), lambda x, p: cooling_ratio_np(x, *p), 0.001),
+    "a2_sonine": (E, None, (1.3, -0.01), lambda x, p: p[0] * a2_vne_np(x) + p[1], 0.02),
 }
 
 

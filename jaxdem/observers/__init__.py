@@ -42,9 +42,10 @@ from .virial import Virial
 from .speed_bins import SpeedBins, SpeedBinsObserver
 from .thermal import ThermalObserver
 from .diffusion import DiffusionObserver
+from .dissipation import DissipationObserver
 
 __all__ = ["Flights", "Virial", "SpeedBins", "SpeedBinsObserver", "ThermalObserver",
-           "DiffusionObserver", "observers_for"]
+           "DiffusionObserver", "DissipationObserver", "observers_for"]
 
 
 def observers_for(config) -> tuple:
@@ -56,4 +57,6 @@ def observers_for(config) -> tuple:
         out.append(ThermalObserver(slices=config.slices))
     if config.diffusion_lags:
         out.append(DiffusionObserver(config.diffusion_lags))
+    if not config.law.conserves_energy:
+        out.append(DissipationObserver())
     return tuple(out)

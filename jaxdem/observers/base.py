@@ -16,6 +16,10 @@ class Observer:
     def init(self, ctx, state):
         return None
 
+    def initial_fields(self, ctx, state) -> dict:
+        """Start values of its accumulators other than zero ({name: (*B) array})."""
+        return {}
+
     def on_event(self, ctx, ev, acc, carry):
         return acc, carry
 

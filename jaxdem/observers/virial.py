@@ -1,13 +1,14 @@
 """Collisional virial: the pressure (compressibility factor Z = PA/(N m psi)).
 
 For hard disks the pressure is kinetic plus collisional (virial theorem):
-PA = N m psi + (1/2T) sum_collisions r . (m dv), and for a collision along
-the line of centres r . (m dv_p) = |b| (:mod:`jaxdem.law`), so
+PA = N m psi + (1/2T) sum_collisions r . (m dv_p), and the law reports each
+collision's r . (m dv_p) (:mod:`jaxdem.law`: |b| for elastic disks,
+(1 + e)/2 |b| with restitution), so
 
-    Z = 1 + sum |b| / (2 T N psi).
+    Z = 1 + sum virial / (2 T N psi).
 
-* Device: ``virial`` = sum over collisions of |b| per replica and chunk (from
-  the law's :class:`~jaxdem.law.CollisionRecord`).
+* Device: ``virial`` per replica and chunk (from the law's
+  :class:`~jaxdem.law.CollisionRecord`).
 * Host: ``pressure`` per replica and per chunk, with psi measured over the chunk.
 """
 
@@ -31,7 +32,7 @@ class Virial(Observer):
     targets: tuple = ("pressure",)
 
     def on_event(self, ctx, ev, acc, carry):
-        acc["virial"] = acc["virial"] + jnp.where(ev.valid, jnp.abs(ev.record.b), 0.0)
+        acc["virial"] = acc["virial"] + jnp.where(ev.valid, ev.record.virial, 0.0)
         return acc, carry
 
     def finish(self, ctx, carry, acc, F):

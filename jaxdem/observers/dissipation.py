@@ -1,0 +1,66 @@
+"""Dissipation: the kinetic energy of a gas whose collisions lose energy, and collapse.
+
+Only scenes with a dissipative law (``Scene.dissipative``) carry it.
+
+* The replica's kinetic energy E travels in ``EngineState.kinetic_energy``
+  (set by the driver from the velocities, in float64, at the start of every
+  chunk) and changes at each collision by the law's ``energy_change``; the
+  chunk tallies ``energy_time`` = int E dt (E is constant between collisions,
+  so this is exact) and ``energy_lost``.  psi over a chunk is then
+  energy_time / (N T) (:class:`jaxdem.results.RunData`), measured, not assumed.
+* Inelastic collapse (McNamara & Young): with e < 1 a few disks can collide
+  ever faster, an infinite number of times in a finite time.  A replica whose
+  last COLLAPSE_RUN collisions each followed the previous one within
+  COLLAPSE_FRACTION x L / sqrt(E/N) (a box crossing at the current speed) is
+  flagged INELASTIC_COLLAPSE instead of spinning until its event budget.  In
+  a healthy gas consecutive collisions of a replica are ~1e-4 box crossings
+  apart at N = 64; zero-time chains (Newton's cradle) are a handful long.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+from ..status import Status, merge_status
+from .base import Observer
+
+__all__ = ["DissipationObserver", "COLLAPSE_RUN", "COLLAPSE_FRACTION"]
+
+#: Consecutive near-simultaneous collisions that mean inelastic collapse.
+COLLAPSE_RUN = 1000
+#: "Near-simultaneous": within this fraction of a box crossing time.
+COLLAPSE_FRACTION = 1e-10
+
+
+@dataclasses.dataclass(frozen=True)
+class DissipationObserver(Observer):
+    name: str = "dissipation"
+    float_fields: tuple = ("energy", "energy_time", "energy_lost", "since_collision")
+    int_fields: tuple = ("rapid",)
+
+    def initial_fields(self, ctx, state):
+        return {"energy": state.kinetic_energy}
+
+    def on_event(self, ctx, ev, acc, carry):
+        dt = jnp.where(ev.active, ev.clock - acc["clock"], 0.0)
+        energy = acc["energy"]
+        acc["energy_time"] = acc["energy_time"] + energy * dt
+        change = jnp.where(ev.valid, ev.record.energy_change, 0.0).astype(energy.dtype)
+        acc["energy"] = energy + change
+        acc["energy_lost"] = acc["energy_lost"] + change
+        since = acc["since_collision"] + dt
+        crossing = ctx.geometry.box_length / jnp.sqrt(jnp.maximum(energy, 1e-300)
+                                                      / ctx.n_disks)
+        rapid = jnp.where(ev.valid, jnp.where(since < COLLAPSE_FRACTION * crossing,
+                                              acc["rapid"] + 1, 0), acc["rapid"])
+        acc["rapid"] = rapid
+        acc["since_collision"] = jnp.where(ev.valid, 0.0, since)
+        acc["status"] = merge_status(acc["status"], rapid > COLLAPSE_RUN,
+                                     Status.INELASTIC_COLLAPSE)
+        return acc, carry
+
+    def finish(self, ctx, carry, acc, F):
+        return ({"kinetic_energy": acc["energy"].astype(jnp.float64)},
+                {"energy_time": acc["energy_time"], "energy_lost": acc["energy_lost"]})

@@ -1,0 +1,122 @@
+"""Inelastic disks: energy bookkeeping, exact renormalisation, the homogeneous cooling state
+against kinetic theory, and the interfaces (laws compiled only where a scene needs them)."""
+
+import json
+import math
+
+import jax
+import numpy as np
+import pytest
+
+import jaxdem as jd
+import jaxdem.cooling  # noqa: F401 (the study module: jd.cooling)
+from jaxdem import theory
+from jaxdem.cli import main
+
+
+def test_an_elastic_scene_compiles_none_of_it():
+    scene = jd.Scene(32, 0.3, restitution=1.0)
+    assert not scene.dissipative
+    assert jd.EngineConfig.from_scene(scene).law is jd.law.ELASTIC
+    state, _ = jd.initial_ensemble(scene, 2)
+    assert state.law is None and state.kinetic_energy is None
+    names = [o.name for o in jd.EngineConfig.from_scene(scene).observers]
+    assert "dissipation" not in names
+    assert "dissipation" in [o.name for o in jd.EngineConfig.from_scene(
+        jd.Scene(32, 0.3, restitution=0.9)).observers]
+
+
+def test_energy_lost_is_the_energy_gone_over_chunks():
+    scene = jd.Scene(48, 0.3, restitution=0.75)
+    state, _ = jd.initial_ensemble(scene, 3, seed=1)
+    step = jd.batched(jd.run_chunk(scene))
+    e0 = 0.5 * np.sum(np.asarray(state.velocity) ** 2, axis=(1, 2))
+    lost = np.zeros(3)
+    for _ in range(4):
+        state, tally = step(state, np.int32(300), np.int32(10**6))
+        lost += np.asarray(tally.energy_lost)
+        e = 0.5 * np.sum(np.asarray(state.velocity) ** 2, axis=(1, 2))
+        # E carried on the device (float64, one change per collision) against the
+        # velocities: round-off of the initial energy's size only
+        np.testing.assert_allclose(np.asarray(state.kinetic_energy), e, rtol=0,
+                                   atol=1e-12 * e0.max())
+    np.testing.assert_allclose(e0 + lost, e, rtol=1e-10, atol=1e-12 * e0.max())
+    assert np.all(e < 0.1 * e0)            # 600 collisions per particle at e = 0.75: cold
+
+
+def test_renormalising_velocities_leaves_the_collision_sequence_unchanged():
+    scene = jd.Scene(40, 0.25, restitution=0.8, restitution_threshold=0.05)
+    state, _ = jd.initial_ensemble(scene, 2, seed=3)
+    step = jd.batched(jd.run_chunk(scene))
+    scale = np.array([7.0, 1e-3])
+    scaled = jd.driver.rescale_velocities(state, jax.numpy.asarray(scale))
+    for _ in range(30):
+        state, a = step(state, np.int32(1), np.int32(10_000))
+        scaled, b = step(scaled, np.int32(1), np.int32(10_000))
+        np.testing.assert_array_equal(np.asarray(a.last_pair), np.asarray(b.last_pair))
+        np.testing.assert_allclose(np.asarray(b.elapsed) * scale, np.asarray(a.elapsed),
+                                   rtol=1e-9)
+        np.testing.assert_allclose(np.asarray(scaled.velocity) / scale[:, None, None],
+                                   np.asarray(state.velocity), rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("e", [0.9, 0.7])
+def test_cooling_rate_per_collision_against_kinetic_theory(e):
+    """psi(tau) = psi_0 exp(-kappa tau) with kappa = (1 - e^2)/2 x the Sonine factor
+    x N/(N - 1) (zero total momentum); N = 64 at nu = 0.05 (L = 0.25-0.4 L_c).
+    Allowance: 3 sem plus 3 %, the reduction of kappa by the enhanced shear-mode
+    fluctuations of a box approaching L_c (README).  A law losing (1 - e)/2 instead
+    of (1 - e^2)/4 of v_n^2, or a wrong <v_n^2>_coll, fails by >= 10 %."""
+    row = jd.cooling.cooling_cell(64, 0.05, e, replicas=16, collisions=80)
+    assert row["status"] == "ok:16"
+    expected = row["kappa_sonine_N"]
+    assert abs(row["kappa"] - expected) < 3 * row["kappa_sem"] + 0.03 * expected, row
+    assert abs(row["haff_t0"] / row["haff_t0_theory"] - 1) < 0.06, row
+    assert row["box_length"] < 0.5 * row["critical_size"]
+
+
+def test_theory_pieces():
+    assert float(theory.a2_sonine(1.0)) == 0.0
+    assert abs(float(theory.a2_sonine(1 / math.sqrt(2)))) < 1e-15
+    assert float(theory.a2_sonine(0.9)) == pytest.approx(-0.992 / 36.93, rel=1e-3)
+    assert float(theory.cooling_rate_per_collision(0.9)) == pytest.approx(0.095)
+    # Haff: t0 = 2 / (kappa omega_0), omega_0 = 8 nu g0 sqrt(psi/pi) (eq. 10)
+    nu, e = 0.1, 0.8
+    omega = 8 * nu * float(theory.contact_value(nu)) / math.sqrt(math.pi)
+    assert float(theory.haff_time(nu, e)) == pytest.approx(2 / (0.18 * omega), rel=1e-12)
+    # MSD per collision reduces to 4 D_E / omega (eq. 17) at e = 1
+    assert float(theory.msd_per_collision_cooling(nu, 1.0)) == pytest.approx(
+        4 * float(theory.self_diffusion(nu)) / omega, rel=1e-12)
+
+
+def test_cooling_cli_json_and_bad_values(capsys):
+    rc = main(["simulate", "--n", "32", "--nu", "0.1", "--replicas", "4", "--collisions", "40",
+               "--restitution", "0.8", "--cooling", "--json"])
+    data = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    c = data["cooling"]
+    for key in ("tau", "time", "psi", "psi_rotational", "a2", "collision_rate", "kappa",
+                "theory"):
+        assert key in c, key
+    assert len(c["tau"]) == len(c["psi"]) >= 32 and c["psi"][-1] < 0.05
+    assert c["psi_rotational"] is None and set(c["kappa"]) == {"mean", "sem", "n"}
+    for argv, fragment in ((["--restitution", "0"], "restitution"),
+                           (["--restitution", "1.5"], "restitution"),
+                           (["--restitution-threshold", "-1"], "restitution_threshold"),
+                           (["--tc-model", "-0.5"], "tc"),
+                           (["--cooling", "--bifo", "1"], "cooling")):
+        assert main(["simulate", "--n", "16"] + argv) == 2
+        assert fragment in capsys.readouterr().err
+
+
+def test_a_cooling_run_resumes_bit_for_bit(tmp_path):
+    scene = jd.Scene(32, 0.1, restitution=0.8, cooling=True)
+    kw = dict(replicas=3, collisions_per_particle=40, equilibrate=10, seed=4)
+    whole = jd.simulate(scene, **kw)
+    path = tmp_path / "ck.npz"
+    jd.simulate(scene, **kw, checkpoint=path, stop_after_chunks=20)
+    resumed = jd.simulate(resume=path)
+    a, b = whole.summary(), resumed.summary()
+    assert a["cooling"] == b["cooling"]
+    np.testing.assert_array_equal(np.asarray(whole.final_state.velocity),
+                                  np.asarray(resumed.final_state.velocity))
