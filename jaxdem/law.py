@@ -72,6 +72,15 @@ class LawParams(NamedTuple):
     contact_time: jax.Array   # TC model: a disk that collided less than this ago is elastic
 
 
+def _normal_kinematics(rx, ry, vx, vy):
+    """The contact vector and the pair's b = r . (v_p - v_k) and |r|^2, in float64."""
+    wide = jnp.float64
+    rx_w, ry_w = rx.astype(wide), ry.astype(wide)
+    vx_w, vy_w = vx.astype(wide), vy.astype(wide)
+    b_w = rx_w * (vx_w[1] - vx_w[0]) + ry_w * (vy_w[1] - vy_w[0])
+    return rx_w, ry_w, b_w, rx_w * rx_w + ry_w * ry_w
+
+
 @dataclasses.dataclass(frozen=True)
 class Elastic:
     """Equal smooth elastic disks: normal restitution 1, no friction, no rotation."""
@@ -82,12 +91,8 @@ class Elastic:
 
     @staticmethod
     def collide(rx, ry, vx, vy, valid, params=None, age=None):
-        wide = jnp.float64
         dtype = rx.dtype
-        rx_w, ry_w = rx.astype(wide), ry.astype(wide)
-        vx_w, vy_w = vx.astype(wide), vy.astype(wide)
-        b_w = rx_w * (vx_w[1] - vx_w[0]) + ry_w * (vy_w[1] - vy_w[0])
-        rr_w = rx_w * rx_w + ry_w * ry_w
+        rx_w, ry_w, b_w, rr_w = _normal_kinematics(rx, ry, vx, vy)
         f = jnp.where(valid, b_w / rr_w, 0.0)
         jx, jy = f * rx_w, f * ry_w
         b = b_w.astype(dtype)
@@ -127,10 +132,7 @@ class Restitution:
     def collide(self, rx, ry, vx, vy, valid, params, age=None):
         wide = jnp.float64
         dtype = rx.dtype
-        rx_w, ry_w = rx.astype(wide), ry.astype(wide)
-        vx_w, vy_w = vx.astype(wide), vy.astype(wide)
-        b_w = rx_w * (vx_w[1] - vx_w[0]) + ry_w * (vy_w[1] - vy_w[0])
-        rr_w = rx_w * rx_w + ry_w * ry_w
+        rx_w, ry_w, b_w, rr_w = _normal_kinematics(rx, ry, vx, vy)
         vn_sq = b_w * b_w / rr_w
         e = params.restitution.astype(wide)
         if self.threshold:
