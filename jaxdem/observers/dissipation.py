@@ -51,8 +51,8 @@ class DissipationObserver(Observer):
         acc["energy"] = energy + change
         acc["energy_lost"] = acc["energy_lost"] + change
         since = acc["since_collision"] + dt
-        crossing = ctx.geometry.box_length / jnp.sqrt(jnp.maximum(energy, jnp.finfo(energy.dtype).tiny)
-                                                      / ctx.n_disks)
+        floor = jnp.finfo(energy.dtype).tiny
+        crossing = ctx.geometry.box_length / jnp.sqrt(jnp.maximum(energy, floor) / ctx.n_disks)
         rapid = jnp.where(ev.valid, jnp.where(since < COLLAPSE_FRACTION * crossing,
                                               acc["rapid"] + 1, 0), acc["rapid"])
         acc["rapid"] = rapid
