@@ -42,7 +42,6 @@ import math
 import os
 import platform
 import signal
-import sys
 import threading
 import time
 import uuid
@@ -153,9 +152,15 @@ def event_budget(n_collisions: int, scene: Scene) -> int:
     nu = 1e-4, N = 64 (7.9), 126 at nu = 1e-5, N = 16 (50).  The budget is 64
     times 1 + that ratio per collision: generous for every box, and it still
     stops a replica stuck in zero-time events."""
-    lam = float(theory.mean_free_path(scene.solid_fraction))
-    per_collision = 64.0 * (1.0 + lam / (0.5 * scene.box_length - 1.0))
+    per_collision = _events_per_collision_allowed(scene.solid_fraction, scene.box_length)
     return int(min(per_collision * n_collisions + 16 * scene.n_disks + 1024, 2**31 - 1))
+
+
+@functools.lru_cache(maxsize=256)
+def _events_per_collision_allowed(nu: float, box_length: float) -> float:
+    # once per scene, not a JAX call per chunk
+    lam = float(theory.mean_free_path(nu))
+    return 64.0 * (1.0 + lam / (0.5 * box_length - 1.0))
 
 
 def kinetic_energy(state) -> np.ndarray:
@@ -281,6 +286,7 @@ class _Run:
         self.tallies = []
         self.energies = []
         self.last_checkpoint = time.perf_counter()
+        self.chunk_fn = self.sampled_fn = None   # the compiled chunks (simulate sets them)
 
     # -------------------------------------------------------------- phases
     def phases(self):
@@ -440,6 +446,12 @@ class _Run:
             return None
         return max(1, collisions_per_replica(self.scene, self.trajectory.every))
 
+    def _frame_samples(self):
+        """The frame interval in sample intervals (kinetic-theory collision interval)."""
+        scene = self.scene
+        return max(1, int(round(self.trajectory.every * scene.collision_interval
+                                / scene.sample_time)))
+
     def _align_to_frame(self, phase, units):
         """End the chunk at the next frame: after the replica's next multiple of the
         frame interval in collisions, or -- in a sampled phase, whose units are
@@ -449,9 +461,7 @@ class _Run:
         if every is None:
             return units
         if phase.sampled:
-            scene = self.scene
-            samples = max(1, int(round(self.trajectory.every * scene.collision_interval
-                                       / scene.sample_time)))
+            samples = self._frame_samples()
             return max(1, min(units, samples - self.info["done"] % samples))
         r = self.trajectory.replica
         done = int(self.info["collisions"][r]) if self.info["collisions"] else 0
@@ -466,8 +476,7 @@ class _Run:
         r = self.trajectory.replica
         done = int(self.info["collisions"][r])
         if phase is not None and phase.sampled:
-            samples = max(1, int(round(self.trajectory.every * self.scene.collision_interval
-                                       / self.scene.sample_time)))
+            samples = self._frame_samples()
             due = self.info["done"] % samples == 0 or self.info["done"] == phase.amount
         else:
             due = done >= self.info.get("next_frame", 0)

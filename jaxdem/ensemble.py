@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import diffusion as _diffusion
-from .engine import EngineState, overlap_tol_sq, predict_all
+from .engine import overlap_tol_sq, predict_all
 from .law import LawParams
 from .initial import hunt_velocities, initial_positions, validate_positions
 from .observers.speed_bins import bin_width

@@ -79,10 +79,6 @@ def flag(name: str, value) -> bool:
     return bool(value)
 
 
-def _finite_number(name: str, value) -> float:
-    return number(name, value)
-
-
 @dataclasses.dataclass(frozen=True)
 class Scene:
     """N elastic hard disks of diameter 1 in a periodic L x L box (Hunt 1997, Fig. 1).

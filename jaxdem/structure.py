@@ -34,7 +34,6 @@ import argparse
 import csv
 import math
 import os
-import sys
 import tempfile
 
 import numpy as np

@@ -22,7 +22,6 @@ import numpy as np
 import pytest
 
 import jaxdem as jd
-from jaxdem import engine
 from jaxdem import Status
 from jaxdem import initial_ensemble
 

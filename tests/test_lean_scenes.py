@@ -30,8 +30,6 @@ import collections
 import math
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 import pytest
 
 import jaxdem as jd
