@@ -53,7 +53,7 @@ from . import checkpoint as _checkpoint
 from . import diffusion as _diffusion
 from . import theory
 from .engine import EngineConfig, EngineState, Status, compiler_options, run_chunk, run_sampled
-from .ensemble import collisions_per_replica, initial_ensemble
+from .ensemble import collisions_per_replica, energies, initial_ensemble
 from .progress import Progress
 from .resources import check_run
 from .results import EnsembleResult, RunData, measure
@@ -164,8 +164,10 @@ def _events_per_collision_allowed(nu: float, box_length: float) -> float:
 
 
 def kinetic_energy(state) -> np.ndarray:
-    """Each replica's kinetic energy sum m |v|^2 / 2 (m = 1), host float64, (R,)."""
-    return 0.5 * np.sum(np.asarray(state.velocity, np.float64) ** 2, axis=(-2, -1))
+    """Each replica's kinetic energy sum m |v|^2 / 2 (+ sum I omega^2 / 2 for rough
+    disks), host float64, (R,) (:func:`jaxdem.ensemble.energies`)."""
+    translational, rotational = energies(state)
+    return translational + rotational
 
 
 def chunk_size(scene: Scene, replicas: int, n_devices: int = 1, sampled: bool = False,
@@ -366,8 +368,7 @@ class _Run:
                 step = self.step_for(phase)
                 if self.scene.dissipative:
                     # the gas is melted elastically (e = 1) and cools from there
-                    self.state = _set_restitution(self.state, 1.0 if phase.name == "equilibrate"
-                                                  else self.scene.restitution)
+                    self.state = _set_law(self.scene, self.state, phase.name == "equilibrate")
                 energy = None
                 if phase.name == "measure":
                     # an energy-conserving law keeps the energy of the measurement's
@@ -375,16 +376,20 @@ class _Run:
                     energy = self.energies[0] if (self.energies and conserves) \
                         else kinetic_energy(self.state)
                     if self.scene.cooling and "cooling" not in info:
-                        info["cooling"] = _cooling_start(self.scene, energy)
+                        info["cooling"] = _cooling_start(self.scene, self.state)
                 while info["done"] < phase.amount:
                     t0 = time.perf_counter()
                     units = min(phase.chunk, phase.amount - info["done"])
                     units = self._align_to_frame(phase, units)
                     if not conserves:
                         # the energy the loop starts from, measured (host, float64)
-                        energy = kinetic_energy(self.state)
+                        translational, rotational = energies(self.state)
+                        energy = translational + rotational
                         self.state = self.state._replace(
                             kinetic_energy=jax.numpy.asarray(energy, jax.numpy.float64))
+                        if self.state.rotational_energy is not None:
+                            self.state = self.state._replace(rotational_energy=jax.numpy.asarray(
+                                rotational, jax.numpy.float64))
                     if phase.name == "measure":
                         self.energies.append(energy)
                     self.state, tally = step(self.state, np.int32(units),
@@ -499,29 +504,39 @@ def rescale_velocities(state, scale):
     kinetic energy and a dissipative law's threshold speed and contact time are
     rescaled with it."""
     per_disk = scale[:, None]
-    law = state.law
+    law = state.law   # (the roughness, friction and q are dimensionless)
     if law is not None:
         law = law._replace(threshold=law.threshold * scale, contact_time=law.contact_time / scale)
+    squared = lambda x: None if x is None else x * scale**2
     return state._replace(
         velocity=state.velocity * scale[:, None, None].astype(state.velocity.dtype),
+        angular_velocity=None if state.angular_velocity is None
+        else state.angular_velocity * per_disk.astype(state.angular_velocity.dtype),
         event_time=state.event_time / per_disk.astype(state.event_time.dtype),
         flight_age=state.flight_age / per_disk.astype(state.flight_age.dtype),
-        kinetic_energy=None if state.kinetic_energy is None
-        else state.kinetic_energy * scale**2, law=law)
+        kinetic_energy=squared(state.kinetic_energy),
+        rotational_energy=squared(state.rotational_energy), law=law)
 
 
-def _set_restitution(state, e):
+def _set_law(scene, state, elastic):
+    """The law's restitution(s) for a phase: the scene's, or elastic and smooth
+    (e = 1, beta = -1: the melt of the equilibration; angular velocities keep)."""
     law = state.law
-    return state._replace(law=law._replace(
-        restitution=jax.numpy.full_like(law.restitution, e)))
+    full = jax.numpy.full_like
+    law = law._replace(restitution=full(law.restitution, 1.0 if elastic else scene.restitution))
+    if law.roughness is not None:
+        beta = scene.beta0 if scene.friction is not None else scene.roughness
+        law = law._replace(roughness=full(law.roughness, -1.0 if elastic else beta))
+    return state._replace(law=law)
 
 
-def _cooling_start(scene, energy):
-    """The cooling series' origin: each replica's psi_0 (its own units) and scale 1."""
-    psi0 = np.asarray(energy, np.float64) / scene.n_disks
+def _cooling_start(scene, state):
+    """The cooling series' origin: each replica's translational psi_0 (its own
+    units) and scale 1."""
+    psi0 = energies(state)[0] / scene.n_disks
     return {"psi0": psi0.tolist(), "scale": [1.0] * len(psi0), "tau": [], "time": [],
-            "psi": [], "a2": [], "collision_rate": [], "tau_now": [0.0] * len(psi0),
-            "time_now": [0.0] * len(psi0)}
+            "psi": [], "psi_rotational": [], "a2": [], "collision_rate": [],
+            "tau_now": [0.0] * len(psi0), "time_now": [0.0] * len(psi0)}
 
 
 def _cooling_step(scene, series, state, tally):
@@ -533,8 +548,11 @@ def _cooling_step(scene, series, state, tally):
     vel = np.asarray(state.velocity, np.float64)
     psi0 = np.asarray(series["psi0"])
     scale = np.asarray(series["scale"])            # v_sim = scale * v_true
-    speed_sq = np.sum(vel**2, axis=-1)              # (R, N)
-    psi_sim = np.mean(speed_sq, axis=1) / 2.0
+    # m |v|^2 per disk: Maxwellian at one temperature for every species, so a2
+    # keeps its meaning in mixtures
+    speed_sq = np.sum(vel**2, axis=-1) * scene.disk_masses   # (R, N)
+    translational, rotational = energies(state)
+    psi_sim = translational / n
     with np.errstate(invalid="ignore", divide="ignore"):
         a2 = 0.5 * np.mean(speed_sq**2, axis=1) / np.mean(speed_sq, axis=1) ** 2 - 1.0
         # times in d/sqrt(psi_0): t_true = t_sim * scale; then times sqrt(psi_0)
@@ -545,6 +563,9 @@ def _cooling_step(scene, series, state, tally):
         series["tau"].append(series["tau_now"])
         series["time"].append(series["time_now"])
         series["psi"].append((psi_sim / scale**2 / psi0).tolist())
+        if scene.rough:   # psi_rot = <I omega^2> = 2 E_rot / N
+            series.setdefault("psi_rotational", []).append(
+                (2.0 * rotational / n / scale**2 / psi0).tolist())
         series["a2"].append(a2.tolist())
         series["collision_rate"].append((dtau / dt).tolist())
         factor = np.sqrt(psi0 / psi_sim)

@@ -131,7 +131,8 @@ import numpy as np
 from . import events
 from .diffusion import DiffusionState, DiffusionTally
 from .law import ELASTIC, CollisionRecord, LawParams, law_for
-from .layout import BATCHED, SINGLE, DiskRows, Layout, from_loop, rows, run_in_tiles, to_loop
+from .layout import (BATCHED, SINGLE, DiskRows, Layout, disk_fields, from_loop, rows,
+                     run_in_tiles, to_loop)
 from .observers import observers_for
 from .observers.speed_bins import SpeedBins
 from .scene import Scene
@@ -189,7 +190,11 @@ class EngineState(NamedTuple):
     diffusion: DiffusionState | None = None  # only in scenes that measure diffusion
     speed_bin_width: jax.Array | None = None  # () only in scenes with speed-binned flights
     law: LawParams | None = None  # traced numbers of a dissipative law (restitution, ...)
-    kinetic_energy: jax.Array | None = None  # () sum |v|^2/2, carried in dissipative scenes
+    kinetic_energy: jax.Array | None = None  # () sum (m |v|^2 + I omega^2)/2, dissipative scenes
+    angular_velocity: jax.Array | None = None  # (N,) rough disks only
+    radius: jax.Array | None = None    # (N,) d/2, disks of their own sizes only
+    inv_mass: jax.Array | None = None  # (N,) 1/m, disks of their own sizes only
+    rotational_energy: jax.Array | None = None  # () sum I omega^2 / 2, rough disks only
 
 
 class ChunkTally(NamedTuple):
@@ -209,6 +214,7 @@ class ChunkTally(NamedTuple):
     speed_bins: SpeedBins | None = None
     energy_time: jax.Array | None = None  # () int E dt over the chunk (dissipative scenes)
     energy_lost: jax.Array | None = None  # () kinetic energy the collisions lost (<= 0)
+    rotational_time: jax.Array | None = None  # () int E_rot dt (rough disks)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -300,24 +306,27 @@ def overlap_tol_sq(scene: Scene) -> float:
 # --------------------------------------------------------------------------- first prediction
 
 
-def _first_entry(boundary, position, velocity, g, k):
+def _first_entry(boundary, position, velocity, g, k, radius=None):
     """Disk k's entry from a per-pair row against every disk: (time, partner, is_collision)."""
     delta = position - position[k]
     dvel = velocity - velocity[k]
-    s = events.row_times(boundary, g, delta[:, 0], delta[:, 1], dvel[:, 0], dvel[:, 1], 0.0)
+    contact_sq = None if radius is None else (radius + radius[k]) ** 2
+    s = events.row_times(boundary, g, delta[:, 0], delta[:, 1], dvel[:, 0], dvel[:, 1], 0.0,
+                         contact_sq)
     t, m = events.argmin(s)
     return t, m, events.row_entry_is_contact(t)
 
 
 @functools.partial(jax.jit, static_argnames=("boundary",))
-def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODIC):
+def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODIC, radius=None):
     """Every disk's first entry (overlaps are left to the first event to flag).
+    ``radius``: (N,) radii of disks of their own sizes (None: unit disks).
 
     O(N) memory: rows are computed in batches of about 2^20 pair slots."""
     n = position.shape[0]
-    g = boundary.geometry(box_length)
+    g = boundary.geometry(box_length, 1.0 if radius is None else 2.0 * jnp.max(radius))
     time, partner, collision = jax.lax.map(
-        lambda k: _first_entry(boundary, position, velocity, g, k), jnp.arange(n),
+        lambda k: _first_entry(boundary, position, velocity, g, k, radius), jnp.arange(n),
         batch_size=max(1, min(n, 2**20 // n)))
     zeros = jnp.zeros(n, jnp.int32)
     return EngineState(
@@ -331,11 +340,19 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
         collision_count=zeros,
         flight_age=jnp.full(n, jnp.inf, position.dtype),
         status=jnp.asarray(Status.OK, jnp.int32),
+        radius=radius,
     )
 
 
-def init_state(scene: Scene, positions, velocities) -> EngineState:
-    """Build the state of one replica and predict every disk's first event."""
+def init_state(scene: Scene, positions, velocities, angular_velocities=None) -> EngineState:
+    """Build the state of one replica and predict every disk's first event.
+
+    Velocities are in the replica's own unit (the law's threshold speed and
+    contact time are converted with its psi); ``angular_velocities`` (N,) for
+    rough disks (default: at rest); disks of their own sizes take the
+    scene's diameters and masses."""
+    from .ensemble import energies, law_params
+
     dtype = jnp.dtype(scene.dtype)
     n = scene.n_disks
     position = jnp.asarray(positions, dtype=dtype)
@@ -345,7 +362,27 @@ def init_state(scene: Scene, positions, velocities) -> EngineState:
             f"positions and velocities must have shape ({n}, 2), got "
             f"{position.shape} and {velocity.shape}")
     box_length = jnp.asarray(scene.box_length, dtype=dtype)
-    return predict_all(position, velocity, box_length, overlap_tol_sq(scene))
+    radius = jnp.asarray(0.5 * scene.disk_diameters, dtype) if scene.sized else None
+    state = predict_all(position, velocity, box_length, overlap_tol_sq(scene), radius=radius)
+    if scene.sized:
+        state = state._replace(inv_mass=jnp.asarray(1.0 / scene.disk_masses, dtype))
+    if scene.rough:
+        omega = np.zeros(n) if angular_velocities is None else np.asarray(angular_velocities)
+        if omega.shape != (n,):
+            raise ValueError(f"angular_velocities must have shape ({n},), got {omega.shape}")
+        state = state._replace(angular_velocity=jnp.asarray(omega, dtype))
+    if scene.dissipative:
+        mass = scene.disk_masses[:, None]
+        sqrt_psi = np.sqrt(np.sum(mass * np.asarray(velocities, np.float64) ** 2) / (2.0 * n))
+        state = state._replace(law=jax.tree_util.tree_map(
+            lambda x: x[0], law_params(scene, np.asarray([sqrt_psi]))))
+        batched = jax.tree_util.tree_map(lambda x: x[None], state)
+        translational, rotational = (float(e[0]) for e in energies(batched))
+        state = state._replace(kinetic_energy=jnp.asarray(translational + rotational,
+                                                          jnp.float64))
+        if scene.rough:
+            state = state._replace(rotational_energy=jnp.asarray(rotational, jnp.float64))
+    return state
 
 
 # --------------------------------------------------------------------------- the event loop
@@ -381,7 +418,9 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     dtype = state.position.dtype
     batch_shape = state.status.shape
     boundary, law = cfg.boundary, cfg.law
-    g = boundary.geometry(state.box_length.astype(dtype))
+    fields = disk_fields(law.rotates, law.sized)
+    g = boundary.geometry(state.box_length.astype(dtype), 2.0 * jnp.max(
+        to_loop(state.radius, nb), axis=0).astype(dtype) if law.sized else 1.0)
     ctx = LoopContext(lay, boundary, dtype, batch_shape, state.position.shape[-2], g, g)
     observers = cfg.observers
     floats = _Rows(_CORE_FLOATS + sum((o.float_fields for o in observers), ()) + ("min_sq",))
@@ -391,7 +430,10 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
 
     F = jnp.stack([to_loop(state.position[..., 0], nb), to_loop(state.position[..., 1], nb),
                    to_loop(state.velocity[..., 0], nb), to_loop(state.velocity[..., 1], nb),
-                   -to_loop(state.flight_age, nb)])
+                   -to_loop(state.flight_age, nb)]
+                  + ([to_loop(state.angular_velocity, nb).astype(dtype)] if law.rotates else [])
+                  + ([to_loop(state.radius, nb).astype(dtype), to_loop(state.inv_mass, nb)
+                      .astype(dtype)] if law.sized else []))
     ET = to_loop(state.event_time, nb)
     I = jnp.stack([to_loop(state.event_partner, nb), to_loop(state.event_stamp, nb),
                    to_loop(state.collision_count, nb)])
@@ -427,7 +469,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         gk = lay.gather(I, lay.index(k[None]))[:, 0]             # (3, *B) at k
         p, stamp = gk[_PARTNER], gk[_STAMP]
         at = lay.index(jnp.stack([k, p]))
-        old = lay.gather(F, at)                                   # (5, 2, *B)
+        old = lay.gather(F, at)                                   # (C, 2, *B)
         old_i = lay.gather(I, at)                                 # (3, 2, *B)
         cnt_old = old_i[_COUNT]
         valid = active & events.is_contact(stamp, cnt_old[1])
@@ -435,26 +477,38 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         clock = jnp.where(active, t, clock_old)
 
         # The collision law on the image in contact (velocities in float64, rounded once).
-        o = rows(old)
+        o = rows(old, fields)
         # contact vector at the event (at the clock reset where it is no collision, so
         # that it stays finite for a replica whose next event is at t = inf)
         contact = jnp.where(valid, clock, 0.0)
         rx, ry = boundary.minimum_image(
             g, (o.x[1] - o.x[0]) + (o.vx[1] - o.vx[0]) * contact,
             (o.y[1] - o.y[0]) + (o.vy[1] - o.vy[0]) * contact)
-        jx_w, jy_w, record = law.collide(
-            rx, ry, o.vx, o.vy, valid, state.law,
-            (clock - o.flight_start) if law.needs_age else None)
+        kick, record = law.collide(rx, ry, o, valid, state.law,
+                                   (clock - o.flight_start) if law.needs_age else None)
+        jx_w, jy_w = kick.jx, kick.jy
         jx, jy = jx_w.astype(dtype), jy_w.astype(dtype)
         sign_w = jnp.array([1.0, -1.0], wide).reshape((2,) + (1,) * nb)   # k gains J, p loses it
         sign = sign_w.astype(dtype)
         # x0 = x - v t: a velocity change dv at time t moves x0 by -dv t
         # (where(valid): not 0 * inf for a replica at rest)
-        new = jnp.stack([o.x - sign * jnp.where(valid, jx * clock, 0.0),
-                         o.y - sign * jnp.where(valid, jy * clock, 0.0),
-                         (o.vx.astype(wide) + sign_w * jx_w).astype(dtype),
-                         (o.vy.astype(wide) + sign_w * jy_w).astype(dtype),
-                         jnp.where(valid, clock, o.flight_start)])
+        if kick.inv_mass is None:
+            new = [o.x - sign * jnp.where(valid, jx * clock, 0.0),
+                   o.y - sign * jnp.where(valid, jy * clock, 0.0),
+                   (o.vx.astype(wide) + sign_w * jx_w).astype(dtype),
+                   (o.vy.astype(wide) + sign_w * jy_w).astype(dtype)]
+        else:
+            dvx_w, dvy_w = sign_w * jx_w * kick.inv_mass, sign_w * jy_w * kick.inv_mass
+            new = [o.x - jnp.where(valid, dvx_w.astype(dtype) * clock, 0.0),
+                   o.y - jnp.where(valid, dvy_w.astype(dtype) * clock, 0.0),
+                   (o.vx.astype(wide) + dvx_w).astype(dtype),
+                   (o.vy.astype(wide) + dvy_w).astype(dtype)]
+        new.append(jnp.where(valid, clock, o.flight_start))
+        if law.rotates:
+            new.append((o.spin.astype(wide) + kick.spin).astype(dtype))
+        if law.sized:
+            new += [o.radius, o.inv_mass]
+        new = jnp.stack(new)
         # Materialized: otherwise XLA fuses this per-replica arithmetic into the row
         # loop and repeats it for every particle slot (measured 4x slower rows).
         new, clock = jax.lax.optimization_barrier((new, clock))
@@ -462,7 +516,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         cnt_new = cnt_old + vi
         age = clock - o.flight_start
         ev = Event(k=k, p=p, at=at, active=active, valid=valid, clock=clock, old=o,
-                   new=rows(new), record=record, age=age, closed=valid & jnp.isfinite(age),
+                   new=rows(new, fields), record=record, age=age, closed=valid & jnp.isfinite(age),
                    speed=jnp.sqrt(o.vx ** 2 + o.vy ** 2))
         F = lay.scatter(F, at, new)
         new_obs = []
@@ -480,8 +534,12 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         row_dvx = F[2][None] - nr.vx[:, None]
         row_dvy = F[3][None] - nr.vy[:, None]
         c = clock[None, None]
+        contact_sq = None
+        if law.sized:
+            contact_sq = jnp.square(F[fields.index("radius")][None] + nr.radius[:, None])
         s = row_fn(boundary, g, (F[0][None] - nr.x[:, None]) + row_dvx * c,
-                   (F[1][None] - nr.y[:, None]) + row_dvy * c, row_dvx, row_dvy, tol_sq)
+                   (F[1][None] - nr.y[:, None]) + row_dvy * c, row_dvx, row_dvy, tol_sq,
+                   contact_sq)
         s = jax.lax.optimization_barrier(s)                      # one loop, materialized
         smin, m = events.argmin(s, 1)                            # (2, *B)
         if cfg.row_horizons:
@@ -496,6 +554,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         row_min = jnp.minimum(smin[0], smin[1])
         overlap = row_min < 0
         finite = jnp.isfinite(t) & jnp.isfinite(jx) & jnp.isfinite(jy)
+        if law.rotates:
+            finite = finite & jnp.isfinite(new[5, 0]) & jnp.isfinite(new[5, 1])
         status = merge_status(acc["status"], active & overlap, Status.OVERLAP)
         status = merge_status(status, active & ~finite & ~jnp.isposinf(t), Status.NON_FINITE)
         status = merge_status(status, active & jnp.isposinf(t), Status.NO_EVENT)
@@ -527,7 +587,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         F, ET, I, TF, TI, obs, extra = carry
         clock = TF[_CLOCK]
         x, y, sx, sy = boundary.wrap(g, F[0] + F[2] * clock[None], F[1] + F[3] * clock[None])
-        F = jnp.stack([x, y, F[2], F[3], F[4] - clock[None]])
+        moved = jnp.stack([x, y, F[2], F[3], F[4] - clock[None]])
+        F = moved if len(fields) == 5 else jnp.concatenate([moved, F[5:]])
         shift = Shift(clock, sx, sy)
         obs = tuple(o.on_rebase(ctx, c, shift) for o, c in zip(observers, obs))
         if sampled:
@@ -566,7 +627,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
             TF = TF.at[_ELAPSED].add(jnp.where(ok, extra["deadline"] - clock_old, 0.0))
             F, ET, I, TF, TI, obs, extra = rebase((F, ET, I, TF, TI.at[_STATUS].set(status),
                                                    obs, extra))
-            view = rows(F)
+            view = rows(F, fields)
             obs = tuple(o.at_sample(ctx, c, view, ok) for o, c in zip(observers, obs))
             return F, ET, I, TF, TI, obs, extra
 
@@ -579,9 +640,11 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     # A NaN velocity component does not always reach an event time (the per-pair
     # horizon treats it like a zero component): flag any non-finite disk here.
     finite = jnp.all(jnp.isfinite(F[:4]), axis=(0, 1))
+    if law.rotates:
+        finite = finite & jnp.all(jnp.isfinite(F[5]), axis=0)
     status = merge_status(status, ~finite, Status.NON_FINITE).astype(jnp.int32)
 
-    view = rows(F)
+    view = rows(F, fields)
     state_fields, tally_fields = {}, {}
     for observer, c in zip(observers, obs):
         s_part, t_part = observer.finish(ctx, c, acc, view)
@@ -593,6 +656,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         event_time=from_loop(ET, nb), event_partner=from_loop(I[_PARTNER], nb),
         event_stamp=from_loop(I[_STAMP], nb), collision_count=from_loop(I[_COUNT], nb),
         flight_age=-from_loop(F[4], nb), status=status, **state_fields)
+    if law.rotates:
+        out = out._replace(angular_velocity=from_loop(F[5], nb))
     tally = ChunkTally(
         elapsed=acc["elapsed"], collisions=acc["collisions"], events=acc["events"],
         min_separation_sq=acc["min_sq"],

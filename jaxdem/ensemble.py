@@ -16,6 +16,14 @@ Contract
   (:mod:`jaxdem.results`).
 * Run length is counted as in Hunt (1997): collisions per particle
   = 2 x (collisions) / N (:func:`collisions_per_replica`).
+* Disks of their own sizes (``Scene.diameters``) carry radius and inverse
+  mass per disk; their velocities are Hunt's divided by sqrt(m) (every
+  species at one temperature), the centre-of-mass velocity removed and the
+  whole rescaled to Hunt's psi.  Rough disks carry angular velocities,
+  Maxwellian with psi_rot = ``Scene.spin_ratio`` x psi exactly (a separate
+  random stream, so the translational start is the same as a smooth scene's).
+* :func:`energies` is the one place the kinetic energies of a state are
+  computed (translational sum m |v|^2/2 and rotational sum I omega^2/2).
 """
 
 from __future__ import annotations
@@ -34,7 +42,75 @@ from .observers.speed_bins import bin_width
 from .scene import Scene
 from .thermal import ThermalState
 
-__all__ = ["initial_ensemble", "collisions_per_replica"]
+__all__ = ["initial_ensemble", "collisions_per_replica", "energies", "law_params",
+           "moments_of_inertia", "disk_velocities"]
+
+
+def moments_of_inertia(scene: Scene) -> np.ndarray:
+    """(N,) I = q m (d/2)^2 of every disk (m d^2 units)."""
+    return scene.inertia * scene.disk_masses * (0.5 * scene.disk_diameters) ** 2
+
+
+def energies(state, inertia_q=None):
+    """(translational, rotational) kinetic energy of every replica of a batched
+    state, host float64 (R,) each: sum m |v|^2 / 2 and sum I omega^2 / 2 (zero
+    for smooth disks).  Masses and radii come from the state (1 and 1/2 for unit
+    disks), q from the law's parameters."""
+    vel = np.asarray(state.velocity, np.float64)
+    speed_sq = np.sum(vel**2, axis=-1)                         # (R, N)
+    inv_mass = None if state.inv_mass is None else np.asarray(state.inv_mass, np.float64)
+    mass = 1.0 if inv_mass is None else 1.0 / inv_mass
+    translational = 0.5 * np.sum(mass * speed_sq, axis=-1)
+    if state.angular_velocity is None:
+        return translational, np.zeros_like(translational)
+    q = np.asarray(state.law.inertia, np.float64)[:, None]
+    radius = 0.5 if state.radius is None else np.asarray(state.radius, np.float64)
+    omega = np.asarray(state.angular_velocity, np.float64)
+    rotational = 0.5 * np.sum(q * mass * radius**2 * omega**2, axis=-1)
+    return translational, rotational
+
+
+def disk_velocities(scene: Scene, rng) -> np.ndarray:
+    """Hunt's velocities (:func:`jaxdem.initial.hunt_velocities`); for disks of
+    their own masses divided by sqrt(m), the centre-of-mass velocity removed,
+    rescaled to the same sum m |v|^2 as Hunt's."""
+    vel = hunt_velocities(scene.n_disks, rng)
+    if not scene.sized:
+        return vel
+    mass = scene.disk_masses[:, None]
+    target = np.sum(vel**2)
+    vel = vel / np.sqrt(mass)
+    vel = vel - np.sum(mass * vel, axis=0) / np.sum(mass)
+    return vel * np.sqrt(target / np.sum(mass * vel**2))
+
+
+def _spins(scene: Scene, vel_all, seed):
+    """Maxwellian angular velocities with sum I omega^2 = spin_ratio x sum m |v|^2 / 2
+    exactly (psi_rot = spin_ratio x psi), from their own random stream."""
+    replicas, n = vel_all.shape[:2]
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5917]))
+    inertia = moments_of_inertia(scene)
+    omega = rng.standard_normal((replicas, n)) / np.sqrt(inertia)
+    psi = 0.5 * np.sum(scene.disk_masses[None, :, None] * vel_all**2, axis=(1, 2)) / n
+    now = np.sum(inertia * omega**2, axis=1) / n
+    return omega * np.sqrt(scene.spin_ratio * psi / now)[:, None]
+
+
+def law_params(scene: Scene, sqrt_psi) -> LawParams:
+    """The traced law parameters of replicas whose velocity units are ``sqrt_psi``
+    (R,): speeds and times given in the scene's sqrt(psi_0), d/sqrt(psi_0) units
+    converted to each replica's own (jaxdem.law.Granular)."""
+    dtype = jnp.dtype(scene.dtype)
+    sqrt_psi = np.asarray(sqrt_psi, np.float64)
+    full = lambda v: jnp.asarray(np.broadcast_to(v, sqrt_psi.shape), dtype)
+    rough = {}
+    if scene.rough:
+        beta = scene.beta0 if scene.friction is not None else scene.roughness
+        rough = dict(roughness=full(beta), inertia=full(scene.inertia),
+                     friction=full(scene.friction) if scene.friction is not None else None)
+    return LawParams(restitution=full(scene.restitution),
+                     threshold=full((scene.restitution_threshold or 0.0) * sqrt_psi),
+                     contact_time=full((scene.tc or 0.0) / sqrt_psi), **rough)
 
 
 def collisions_per_replica(scene: Scene, collisions_per_particle: float) -> int:
@@ -60,24 +136,33 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         if positions.shape != (replicas, n, 2):
             raise ValueError(
                 f"positions must have shape ({n}, 2) or ({replicas}, {n}, 2), got {positions.shape}")
-        positions = np.stack([validate_positions(p, L, scene.tolerance) for p in positions])
+        positions = np.stack([validate_positions(p, L, scene.tolerance, scene.disk_diameters)
+                              for p in positions])
     streams = np.random.SeedSequence(int(seed)).spawn(replicas)
     pos_all = np.empty((replicas, n, 2))
     vel_all = np.empty((replicas, n, 2))
     for r, stream in enumerate(streams):
         rng = np.random.default_rng(stream)
-        vel_all[r] = hunt_velocities(n, rng)
-        pos_all[r] = positions[r] if positions is not None else initial_positions(n, L, rng)
+        vel_all[r] = disk_velocities(scene, rng)
+        pos_all[r] = positions[r] if positions is not None else initial_positions(
+            n, L, rng, scene.disk_diameters if scene.sized else None)
     dtype = jnp.dtype(scene.dtype)
     box = jnp.full((replicas,), L, dtype)
     tol_sq = jnp.full((replicas,), overlap_tol_sq(scene), dtype)
     # replicas in batches of ~2^20 / N^2 (each replica's rows are themselves
     # computed in batches of ~2^20 pair slots: memory stays O(N) per replica)
+    radius = None
+    if scene.sized:
+        radius = jnp.asarray(np.broadcast_to(0.5 * scene.disk_diameters, (replicas, n)), dtype)
     state = _predict_ensemble(jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box,
-                              tol_sq, batch_size=max(1, min(replicas, 2**20 // (n * n))))
+                              tol_sq, radius, batch_size=max(1, min(replicas, 2**20 // (n * n))))
+    if scene.sized:
+        state = state._replace(inv_mass=jnp.asarray(
+            np.broadcast_to(1.0 / scene.disk_masses, (replicas, n)), dtype))
     if scene.thermal:
         state = state._replace(thermal=_initial_thermal(scene, pos_all, vel_all, seed, dtype))
-    sqrt_psi = np.sqrt(np.sum(vel_all**2, axis=(1, 2)) / (2.0 * n))
+    mass = scene.disk_masses[None, :, None]
+    sqrt_psi = np.sqrt(np.sum(mass * vel_all**2, axis=(1, 2)) / (2.0 * n))
     if scene.diffusion:
         # sample interval in each replica's own time unit: t_sim = t / psi_sim^(1/2)
         interval = jnp.asarray(scene.sample_time / sqrt_psi, dtype)
@@ -88,24 +173,27 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     if scene.speed_bins:
         state = state._replace(speed_bin_width=jnp.asarray(bin_width(scene.speed_bins, sqrt_psi),
                                                            dtype))
+    if scene.rough:
+        state = state._replace(angular_velocity=jnp.asarray(_spins(scene, vel_all, seed), dtype))
     if scene.dissipative:
-        # a threshold speed and a contact time given in the initial state's
-        # sqrt(psi_0), d/sqrt(psi_0) units, in each replica's own units
-        full = lambda v: jnp.asarray(np.broadcast_to(v, (replicas,)), dtype)
-        state = state._replace(
-            law=LawParams(restitution=full(scene.restitution),
-                          threshold=full((scene.restitution_threshold or 0.0) * sqrt_psi),
-                          contact_time=full((scene.tc or 0.0) / sqrt_psi)),
-            kinetic_energy=jnp.asarray(0.5 * np.sum(vel_all**2, axis=(1, 2)), jnp.float64))
+        state = state._replace(law=law_params(scene, sqrt_psi))
+        translational, rotational = energies(state)
+        state = state._replace(kinetic_energy=jnp.asarray(translational + rotational,
+                                                          jnp.float64))
+        if scene.rough:
+            state = state._replace(rotational_energy=jnp.asarray(rotational, jnp.float64))
     return state, vel_all
 
 
 @functools.partial(jax.jit, static_argnames="batch_size")
-def _predict_ensemble(positions, velocities, box, tol_sq, batch_size):
+def _predict_ensemble(positions, velocities, box, tol_sq, radius, batch_size):
     """First predictions of every replica; jitted at module level so repeated
     ``simulate`` calls with the same shapes reuse one compilation."""
-    return jax.lax.map(lambda a: predict_all(*a), (positions, velocities, box, tol_sq),
-                       batch_size=batch_size)
+    if radius is None:
+        return jax.lax.map(lambda a: predict_all(*a), (positions, velocities, box, tol_sq),
+                           batch_size=batch_size)
+    return jax.lax.map(lambda a: predict_all(*a[:4], radius=a[4]),
+                       (positions, velocities, box, tol_sq, radius), batch_size=batch_size)
 
 
 def _initial_thermal(scene, positions, velocities, seed, dtype):

@@ -6,7 +6,8 @@ Every function here is elementwise over arrays of any shape (or reduces along
 one named axis), so the one-replica loop (rows of shape (2, N)) and the batched
 loop (rows of shape (2, N, R)) call the same code.  The boundary (a
 :mod:`jaxdem.space` object) supplies the minimum image and the horizons; the
-contact distance is d = 1.
+contact distance is d = 1, or sigma_jk = (d_j + d_k)/2 per pair for disks of
+their own sizes (``contact_sq``; a scene without them traces none of it).
 
 Event kinds
 -----------
@@ -59,20 +60,20 @@ def is_boundary_event(stamp):
     return stamp <= BOUNDARY
 
 
-def pair_geometry(boundary, g, dx, dy, dvx, dvy):
+def pair_geometry(boundary, g, dx, dy, dvx, dvy, contact_sq=None):
     """The minimum image r of x_j - x_k = (dx, dy) and what both row kinds need:
-    (rx, ry, b = r . v, |r|^2, |r|^2 - 1, discriminant, hit = approaching and
-    touching some time)."""
+    (rx, ry, b = r . v, |r|^2, |r|^2 - sigma^2, discriminant, hit = approaching
+    and touching some time); sigma^2 = ``contact_sq`` (per pair), 1 if None."""
     rx, ry = boundary.minimum_image(g, dx, dy)
     b = rx * dvx + ry * dvy
     dist_sq = rx * rx + ry * ry
     speed_sq = dvx * dvx + dvy * dvy
-    excess = dist_sq - 1.0
-    # b^2 - |v|^2 (|r|^2 - 1) = |v|^2 - (r x v)^2 (Lagrange's identity): the right
-    # side has no |r|^2-sized terms to cancel, so a pair predicted from a distance
-    # r keeps an impact parameter good to ~ r eps, not r^2 eps.
+    excess = dist_sq - (1.0 if contact_sq is None else contact_sq)
+    # b^2 - |v|^2 (|r|^2 - s^2) = |v|^2 s^2 - (r x v)^2 (Lagrange's identity): the
+    # right side has no |r|^2-sized terms to cancel, so a pair predicted from a
+    # distance r keeps an impact parameter good to ~ r eps, not r^2 eps.
     cross = rx * dvy - ry * dvx
-    disc = speed_sq - cross * cross
+    disc = (speed_sq if contact_sq is None else speed_sq * contact_sq) - cross * cross
     hit = (b < 0) & (disc >= 0)
     return rx, ry, b, dist_sq, excess, disc, hit
 
@@ -81,7 +82,13 @@ def _int_type(dtype):
     return jnp.int64 if dtype == jnp.float64 else jnp.int32
 
 
-def row_times(boundary, g, dx, dy, dvx, dvy, tol_sq):
+def _overlap(excess, dist_sq, tol_sq, contact_sq):
+    """A pair closer than sqrt(tol_sq) sigma (dist_sq = 0: the disk itself)."""
+    limit = tol_sq - 1.0 if contact_sq is None else (tol_sq - 1.0) * contact_sq
+    return (excess < limit) & (dist_sq > 0)
+
+
+def row_times(boundary, g, dx, dy, dvx, dvy, tol_sq, contact_sq=None):
     """Next event of disk k with each disk j, from x_j - x_k = (dx, dy) (any image)
     and v_j - v_k = (dvx, dvy).
 
@@ -89,13 +96,16 @@ def row_times(boundary, g, dx, dy, dvx, dvy, tol_sq):
     horizon tau_safe (``boundary.pair_horizon``), tau_safe otherwise (inf if the
     pair never moves: the disk itself), with the lowest mantissa bit clear for a
     contact and set for a finite horizon (:func:`row_entry_is_contact`); for a
-    pair closer than ``sqrt(tol_sq)`` (an overlap) its squared distance minus 2
-    (< 0).  The root is tau = (|r|^2 - 1) / (-b + sqrt(disc)), b = r . v < 0,
+    pair closer than ``sqrt(tol_sq)`` sigma (an overlap) 1 + |r|^2 - sigma^2
+    minus 2 (< 0; for unit disks its squared distance minus 2).  The contact
+    distance sigma is 1, or ``sqrt(contact_sq)`` per pair (disks of their own
+    sizes).  The root is tau = (|r|^2 - sigma^2) / (-b + sqrt(disc)), b = r . v < 0,
     which has no cancellation for grazing pairs; overlapping approaching pairs
     get 0.  The divisions of the horizon and the root are merged into one
     (tau_hit < tau_safe  <=>  num * den_safe < num_safe * q).
     """
-    rx, ry, b, dist_sq, excess, disc, hit = pair_geometry(boundary, g, dx, dy, dvx, dvy)
+    rx, ry, b, dist_sq, excess, disc, hit = pair_geometry(boundary, g, dx, dy, dvx, dvy,
+                                                          contact_sq)
     q = jnp.sqrt(jnp.where(hit, disc, 1.0)) - b          # contact time = num / q
     num = jnp.where(excess > 0, excess, 0.0)
     num_safe, den_safe = boundary.pair_horizon(g, rx, ry, dvx, dvy)
@@ -110,22 +120,21 @@ def row_times(boundary, g, dx, dy, dvx, dvy, tol_sq):
     horizon = (~collides & (den > 0)).astype(int_type)
     bits = jax.lax.bitcast_convert_type(t, int_type)
     t = jax.lax.bitcast_convert_type(((bits - horizon) | 1) - (1 - horizon), t.dtype)
-    overlap = (excess < tol_sq - 1.0) & (dist_sq > 0)     # dist_sq = 0: the disk itself
-    return jnp.where(overlap, excess - 1.0, t)
+    return jnp.where(_overlap(excess, dist_sq, tol_sq, contact_sq), excess - 1.0, t)
 
 
-def row_contacts(boundary, g, dx, dy, dvx, dvy, tol_sq):
+def row_contacts(boundary, g, dx, dy, dvx, dvy, tol_sq, contact_sq=None):
     """Minimum-image contact times of disk k with each disk j (inf: none), for rows
     whose horizon is one per row (:func:`entry_with_row_horizon`); overlaps as in
     :func:`row_times`.  Same root, discriminant and overlap rule, so a contact
     time is bit-identical in both; without the per-pair horizon a row costs
     ~40 % less (N = 64, float64)."""
-    _, _, b, dist_sq, excess, disc, hit = pair_geometry(boundary, g, dx, dy, dvx, dvy)
+    _, _, b, dist_sq, excess, disc, hit = pair_geometry(boundary, g, dx, dy, dvx, dvy,
+                                                        contact_sq)
     # sqrt(disc) - b for a hit (b < 0), and >= 1 otherwise, so inf / q stays +inf
     q = jnp.sqrt(jnp.where(hit, disc, 1.0)) + jnp.abs(b)
     t = jnp.where(hit, jnp.where(excess > 0, excess, 0.0), jnp.inf) / q
-    overlap = (excess < tol_sq - 1.0) & (dist_sq > 0)     # dist_sq = 0: the disk itself
-    return jnp.where(overlap, excess - 1.0, t)
+    return jnp.where(_overlap(excess, dist_sq, tol_sq, contact_sq), excess - 1.0, t)
 
 
 def row_entry_is_contact(t):

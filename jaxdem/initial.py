@@ -21,6 +21,14 @@ Positions:
 Checks (``validate_positions``, ``closest_pair``) use a cell grid: O(N) time
 and memory, so a file of 10^6 positions is checked in seconds.
 
+Disks of their own sizes (``diameters``, (N,)): contact at (d_i + d_j)/2; RSA
+places the largest first; the lattice takes the largest diameter as its
+spacing and puts the disks on random sites, and where that is too dense a
+checkerboard square lattice takes over: the larger half of the disks on one
+colour, the smaller half on the other, so nearest neighbours are always one of
+each (a binary 1 : 1.4 mixture reaches nu = 0.78 so, against 0.64 on the
+triangular lattice).
+
 Velocities (Hunt 1997, "Discrete element simulations"): half of the disks get
 u_x, u_y uniform in [-0.5, 0.5], the other half the same values with opposite
 sign, so the total momentum is exactly zero; all are divided by the mean speed
@@ -51,22 +59,29 @@ RSA_MAX_SOLID_FRACTION = 0.3
 RSA_MAX_DISKS = 4096
 
 
-def closest_pair(positions, box_length):
+def closest_pair(positions, box_length, diameters=None):
     """(distance, i, j) of the closest pair nearer than 1.5 d through the periodic
     box, (inf, -1, -1) if there is none: O(N) time and memory
-    (:func:`jaxdem.space.neighbour_pairs_np`)."""
-    i, j, d = neighbour_pairs_np(positions, box_length, 1.5)
+    (:func:`jaxdem.space.neighbour_pairs_np`).  With ``diameters`` the distance
+    is in units of each pair's contact distance (d_i + d_j)/2 (1: touching)."""
+    reach = 1.0 if diameters is None else float(np.max(diameters))
+    i, j, d = neighbour_pairs_np(positions, box_length, 1.5 * reach)
     if i.size == 0:
         return math.inf, -1, -1
-    k = int(np.argmin(np.einsum("ij,ij->i", d, d)))
-    return float(np.hypot(*d[k])), int(i[k]), int(j[k])
+    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+    if diameters is not None:
+        diameters = np.asarray(diameters, np.float64)
+        dist = dist / (0.5 * (diameters[i] + diameters[j]))
+    k = int(np.argmin(dist))
+    return float(dist[k]), int(i[k]), int(j[k])
 
 
-def validate_positions(positions, box_length, tolerance=0.0):
+def validate_positions(positions, box_length, tolerance=0.0, diameters=None):
     """Check a user's positions: shape (N, 2), finite, inside [0, L), no overlap.
 
     ``tolerance``: the overlap (in d) accepted, as the engine does (pass the
-    scene's ``tolerance``: disks touching to round-off are not an overlap).
+    scene's ``tolerance``: disks touching to round-off are not an overlap);
+    ``diameters``: (N,) for disks of their own sizes.
     Returns the positions as float64.  Raises ValueError naming ``positions``.
     """
     positions = np.asarray(positions, dtype=np.float64)
@@ -76,17 +91,21 @@ def validate_positions(positions, box_length, tolerance=0.0):
         raise ValueError("positions must be finite")
     if np.any(positions < 0.0) or np.any(positions >= box_length):
         raise ValueError(f"positions must lie in [0, L) with L = {box_length:.6g}")
-    closest, i, j = closest_pair(positions, box_length)
+    closest, i, j = closest_pair(positions, box_length, diameters)
     if closest < 1.0 - tolerance:
+        unit = "d" if diameters is None else "contact distances"
         raise ValueError(
-            f"positions overlap: disks {i} and {j} are {closest:.12g} d apart (must be >= 1 "
-            f"within the overlap tolerance {tolerance:g})")
+            f"positions overlap: disks {i} and {j} are {closest:.12g} {unit} apart (must be "
+            f">= 1 within the overlap tolerance {tolerance:g})")
     return positions
 
 
-def random_positions(n_disks, box_length, rng, max_trials_per_disk=20000):
-    """Random sequential addition of ``n_disks`` unit disks in the periodic box."""
+def random_positions(n_disks, box_length, rng, max_trials_per_disk=20000, diameters=None):
+    """Random sequential addition of ``n_disks`` disks (unit, or of ``diameters``,
+    placed largest first) in the periodic box."""
     positions = np.empty((n_disks, 2))
+    order = np.arange(n_disks) if diameters is None else np.argsort(-diameters, kind="stable")
+    radius = None if diameters is None else 0.5 * np.asarray(diameters, np.float64)[order]
     placed = 0
     trials = 0
     budget = max_trials_per_disk * n_disks
@@ -101,13 +120,16 @@ def random_positions(n_disks, box_length, rng, max_trials_per_disk=20000):
         for c in candidates:
             if placed:
                 d = minimum_image_np(positions[:placed] - c, box_length)
-                if np.min(np.einsum("ij,ij->i", d, d)) < 1.0:
+                contact = 1.0 if radius is None else (radius[:placed] + radius[placed]) ** 2
+                if np.any(np.einsum("ij,ij->i", d, d) < contact):
                     continue
             positions[placed] = c
             placed += 1
             if placed == n_disks:
                 break
-    return positions
+    out = np.empty_like(positions)
+    out[order] = positions
+    return out
 
 
 def _lattice_shape(n_disks, box_length):
@@ -123,35 +145,74 @@ def _lattice_shape(n_disks, box_length):
     return best
 
 
-def lattice_positions(n_disks, box_length, rng):
-    """Jittered staggered (triangular-like) lattice with N of its sites occupied at random."""
+def _checkerboard_positions(box_length, rng, diameters):
+    """Disks of their own sizes on a square lattice of even side m (m^2 >= N): the
+    larger half on the sites with i + j even, the smaller half on the others, at
+    random; None if the spacing does not fit them."""
+    n = len(diameters)
+    m = int(math.ceil(math.sqrt(n)))
+    m += m % 2
+    a = box_length / m
+    order = np.argsort(-np.asarray(diameters), kind="stable")
+    large, small = order[:n // 2 + n % 2], order[n // 2 + n % 2:]
+    d_large = float(np.max(diameters[large]))
+    d_small = float(np.max(diameters[small])) if len(small) else 0.0
+    # neighbours: across a site edge (one of each), across a diagonal (one colour)
+    slack = min(a - 0.5 * (d_large + d_small), math.sqrt(2.0) * a - d_large)
+    if slack <= 0.0:
+        return None
+    iy, ix = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
+    sites = np.stack([(ix + 0.5) * a, (iy + 0.5) * a], axis=-1).reshape(-1, 2)
+    colour = ((ix + iy) % 2).reshape(-1)
+    positions = np.empty((n, 2))
+    positions[large] = sites[rng.choice(np.flatnonzero(colour == 0), len(large), replace=False)]
+    positions[small] = sites[rng.choice(np.flatnonzero(colour == 1), len(small), replace=False)]
+    jitter = 0.5 * slack * 0.999
+    angle = rng.uniform(0.0, 2.0 * np.pi, n)
+    radius = jitter * np.sqrt(rng.uniform(0.0, 1.0, n))
+    positions = positions + radius[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1)
+    return np.mod(positions, box_length)
+
+
+def lattice_positions(n_disks, box_length, rng, diameters=None):
+    """Jittered staggered (triangular-like) lattice with N of its sites occupied at
+    random (spacing at least the largest of ``diameters``, 1 for unit disks); for
+    disks of their own sizes the checkerboard lattice where that is too dense."""
     nearest, rows, cols = _lattice_shape(n_disks, box_length)
-    if nearest < 1.0:
-        nu = n_disks * math.pi / (4.0 * box_length**2)
+    reach = 1.0 if diameters is None else float(np.max(diameters))
+    if nearest < reach and diameters is not None:
+        positions = _checkerboard_positions(box_length, rng, np.asarray(diameters, np.float64))
+        if positions is not None:
+            return positions
+    if nearest < reach:
+        area = n_disks if diameters is None else float(np.sum(np.square(diameters)))
+        nu = area * math.pi / (4.0 * box_length**2)
         raise ValueError(
             f"solid_fraction (nu) = {nu:.4g} cannot be reached with n_disks = {n_disks} "
-            f"in a square periodic box (lattice spacing {nearest:.4g} d < 1)")
+            f"in a square periodic box (lattice spacing {nearest:.4g} d < {reach:g} d, the "
+            f"largest diameter" + (", nor on a checkerboard)" if diameters is not None else ")"))
     ax, ay = box_length / cols, box_length / rows
     iy, ix = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
     sites = np.stack([(ix + 0.5 * (iy % 2) + 0.25) * ax, (iy + 0.5) * ay], axis=-1).reshape(-1, 2)
     chosen = rng.choice(len(sites), size=n_disks, replace=False)
     positions = sites[chosen]
     # Each disk may move by half the slack without touching a neighbour.
-    jitter = 0.5 * (nearest - 1.0) * 0.999
+    jitter = 0.5 * (nearest - reach) * 0.999
     angle = rng.uniform(0.0, 2.0 * np.pi, n_disks)
     radius = jitter * np.sqrt(rng.uniform(0.0, 1.0, n_disks))
     positions = positions + radius[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1)
     return np.mod(positions, box_length)
 
 
-def initial_positions(n_disks, box_length, rng):
+def initial_positions(n_disks, box_length, rng, diameters=None):
     """RSA for nu <= 0.3 and N <= RSA_MAX_DISKS (uniform, no lattice memory), the
-    jittered lattice otherwise."""
-    nu = n_disks * math.pi / (4.0 * box_length**2)
+    jittered lattice otherwise (``diameters``: (N,) for disks of their own sizes)."""
+    area = n_disks if diameters is None else float(np.sum(np.square(diameters)))
+    nu = area * math.pi / (4.0 * box_length**2)
     if nu <= RSA_MAX_SOLID_FRACTION and n_disks <= RSA_MAX_DISKS:
-        positions = random_positions(n_disks, box_length, rng)
+        positions = random_positions(n_disks, box_length, rng, diameters=diameters)
     else:
-        positions = lattice_positions(n_disks, box_length, rng)
+        positions = lattice_positions(n_disks, box_length, rng, diameters)
     return np.mod(positions, box_length)
 
 

@@ -37,7 +37,8 @@ import jax.numpy as jnp
 
 from .status import Status
 
-__all__ = ["DiskRows", "rows", "Layout", "SINGLE", "BATCHED", "to_loop", "from_loop", "tile_shape", "run_in_tiles",
+__all__ = ["DiskRows", "rows", "disk_fields", "CORE_FIELDS", "Layout", "SINGLE", "BATCHED",
+           "to_loop", "from_loop", "tile_shape", "run_in_tiles",
            "TILE_ELEMENTS"]
 
 #: N x R elements per array of one tile of replicas (128 KiB in float64; measured
@@ -61,20 +62,34 @@ _SCATTER_SLOT = jax.lax.ScatterDimensionNumbers(
 
 
 class DiskRows(NamedTuple):
-    """Named rows of the loop's per-disk float array F (5, N, *B) (or of the pair's
-    gathered (5, 2, *B)).  Positions are kept as their extrapolation to the last
-    clock reset, x0 = x(t) - v t, so nobody is moved per event."""
+    """Named rows of the loop's per-disk float array F (C, N, *B) (or of the pair's
+    gathered (C, 2, *B)).  Positions are kept as their extrapolation to the last
+    clock reset, x0 = x(t) - v t, so nobody is moved per event.  The last three
+    rows exist only in scenes that need them (rough disks; disks of their own
+    sizes), in that order."""
 
     x: jax.Array
     y: jax.Array
     vx: jax.Array
     vy: jax.Array
     flight_start: jax.Array     # time of the disk's last collision (-inf: none yet)
+    spin: jax.Array | None = None       # angular velocity (rough disks)
+    radius: jax.Array | None = None     # d/2 (sized disks)
+    inv_mass: jax.Array | None = None   # 1/m (sized disks)
 
 
-def rows(F) -> DiskRows:
-    """The :class:`DiskRows` view of a stacked (5, ...) array."""
-    return DiskRows(*(F[i] for i in range(len(DiskRows._fields))))
+#: The rows every scene has.
+CORE_FIELDS = DiskRows._fields[:5]
+
+
+def disk_fields(rotates: bool = False, sized: bool = False) -> tuple:
+    """The names of F's rows in a scene with rotation and/or per-disk sizes."""
+    return CORE_FIELDS + (("spin",) if rotates else ()) + (("radius", "inv_mass") if sized else ())
+
+
+def rows(F, fields=CORE_FIELDS) -> DiskRows:
+    """The :class:`DiskRows` view of a stacked (C, ...) array with rows ``fields``."""
+    return DiskRows(**{name: F[i] for i, name in enumerate(fields)})
 
 
 @dataclasses.dataclass(frozen=True)

@@ -18,6 +18,19 @@ so the normal relative velocity b/|r| becomes -e b/|r|.  ``restitution_threshold
 e = 1 when |b|/|r| is below it; ``contact_time`` (the TC model): e = 1 when
 either disk collided less than that time ago.
 
+Disks of their own sizes and masses (``diameters``, ``masses``): contact at
+(d_i + d_j)/2.  Rough disks (``roughness`` beta > -1, or Walton's ``friction``
+mu with ``beta0``; angular velocities ``spin``, moments I = q m (d/2)^2): the
+oracle takes the velocities of the two contact points, v_i + a_i w_i t and
+v_j - a_j w_j t (t = n rotated by +90 degrees), and solves the 2 x 2 linear
+system K P = (1 + e) g_n n + (1 + beta) g_t t for the impulse P on i, with the
+contact compliance K = (1/m_i + 1/m_j) 1 + (a_i^2/I_i + a_j^2/I_j) t t^T (how
+an impulse at the contact changes the contact points' relative velocity); with
+Walton's law the sticking impulse (beta0) is replaced by the sliding one,
+P_n n + mu |P_n| sign(g_t) t, when its tangential part exceeds mu |P_n|.  It
+then applies P and the torques a P_t to both disks.  (The engine instead uses
+the closed-form impulse of jaxdem.law.Granular.)
+
 Bound on the image search (tau_cap)
 -----------------------------------
 Let r0 be the minimum image of x_j - x_i, so each component satisfies
@@ -41,8 +54,8 @@ _SAFETY = 0.99
 _IMAGES = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)], dtype=np.float64)  # (9, 2)
 
 
-def pair_collision_time(r, v):
-    """Earliest t >= 0 with |r + v t| = 1 while approaching, else inf.
+def pair_collision_time(r, v, sigma=1.0):
+    """Earliest t >= 0 with |r + v t| = sigma (default 1) while approaching, else inf.
 
     r, v: arrays of shape (..., 2) (relative displacement x_j - x_i and
     relative velocity v_j - v_i).  If already overlapping (|r| < 1) and
@@ -54,7 +67,7 @@ def pair_collision_time(r, v):
     b = np.sum(r * v, axis=-1)
     rr = np.sum(r * r, axis=-1)
     vv = np.sum(v * v, axis=-1)
-    c = rr - 1.0
+    c = rr - np.asarray(sigma, dtype=np.float64) ** 2
     disc = b * b - vv * c
     hit = (b < 0.0) & (disc >= 0.0)
     # Stable root: t = c / (-b + sqrt(disc)); the denominator is > 0 when b < 0.
@@ -76,19 +89,43 @@ def _min_image(d, L):
     return d - L * np.round(d / L)
 
 
+def _collision_impulse(r, vi, vj, wi, wj, ai, aj, mi, mj, Ii, Ij, e, beta, friction):
+    """Impulse P on disk i (j receives -P) at contact r = x_j - x_i (see module doc)."""
+    n = r / np.linalg.norm(r)
+    t = np.array([-n[1], n[0]])
+    g = (vj - aj * wj * t) - (vi + ai * wi * t)
+    g_n, g_t = float(g @ n), float(g @ t)
+    if not np.isfinite(Ii):          # smooth disks: no tangential coupling
+        return (1.0 + e) * g_n / (1.0 / mi + 1.0 / mj) * n
+    compliance = (1.0 / mi + 1.0 / mj) * np.eye(2) + (ai**2 / Ii + aj**2 / Ij) * np.outer(t, t)
+    impulse = np.linalg.solve(compliance, (1.0 + e) * g_n * n + (1.0 + beta) * g_t * t)
+    if friction is not None:
+        p_n, p_t = float(impulse @ n), float(impulse @ t)
+        if abs(p_t) > friction * abs(p_n):
+            impulse = p_n * n + friction * abs(p_n) * np.sign(g_t) * t
+    return impulse
+
+
 def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, restitution=1.0,
-                  restitution_threshold=None, contact_time=None, last_collision=None):
+                  restitution_threshold=None, contact_time=None, last_collision=None,
+                  diameters=None, masses=None, roughness=-1.0, friction=None, beta0=None,
+                  inertia=0.5, spin=None):
     """Run exactly `n_collisions` collisions.
 
     ``last_collision`` (N,): for the TC model, the time before the start at which
     each disk last collided (inf: never); returned updated as 'last_collision'.
+    ``diameters``, ``masses`` (N,): disks of their own sizes (default 1 and 1);
+    ``roughness`` (beta), or ``friction`` (mu) with ``beta0`` (Walton), with
+    ``inertia`` q and angular velocities ``spin`` (N,): rough disks, returned
+    as 'spin'.
 
     Returns dict:
       'times'  (n_collisions,) absolute collision times (Python-float sum of steps)
       'pairs'  (n_collisions, 2) int, each row sorted i < j
       'pos'    (N, 2) positions wrapped into [0, L) at the last collision time
       'vel'    (N, 2) velocities after the last collision
-      'virial' float, sum over collisions of (1 + e)/2 |b| (= -r . dv_j)
+      'virial' float, sum over collisions of r . (impulse on j) ((1 + e)/2 |b| for
+               equal unit disks)
     Diagnostics (extra keys):
       'contact_dist' (n_collisions,) minimum-image distance of the colliding
                      pair, computed from the advanced wrapped positions
@@ -96,19 +133,27 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
                      all pairs at each collision time (before the update)
     """
     L = float(box_length)
-    if not L > 2.0:
-        raise ValueError(f"box_length must be > 2, got {box_length}")
     pos = np.array(pos, dtype=np.float64).reshape(-1, 2)
     vel = np.array(vel, dtype=np.float64).reshape(-1, 2)
     if pos.shape != vel.shape:
         raise ValueError("pos and vel must have the same shape (N, 2)")
     n = pos.shape[0]
+    diam = np.ones(n) if diameters is None else np.array(diameters, dtype=np.float64)
+    mass = np.ones(n) if masses is None else np.array(masses, dtype=np.float64)
+    d_max = float(np.max(diam))
+    if not L > 2.0 * d_max:
+        raise ValueError(f"box_length must be > 2 x the largest diameter, got {box_length}")
+    rough = roughness > -1.0 or friction is not None
+    moment = inertia * mass * (0.5 * diam) ** 2 if rough else np.full(n, np.inf)
+    beta = beta0 if friction is not None else roughness
+    omega = np.zeros(n) if spin is None else np.array(spin, dtype=np.float64)
     n_collisions = int(n_collisions)
     if n_collisions < 0:
         raise ValueError("n_collisions must be >= 0")
     pos = _wrap(pos, L)
 
     ii, jj = np.triu_indices(n, k=1)  # all pairs i < j
+    sigma = 0.5 * (diam[ii] + diam[jj])  # contact distance of each pair
     # time since each disk's last collision (for the TC model)
     age = (np.full(n, np.inf) if last_collision is None
            else np.array(last_collision, dtype=np.float64).reshape(n))
@@ -132,11 +177,11 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         vmax = float(np.max(np.abs(vrel)))
         if vmax == 0.0:
             raise RuntimeError("all relative velocities are zero: no collision can occur")
-        tau_cap = _SAFETY * (1.5 * L - 1.0) / vmax
+        tau_cap = _SAFETY * (1.5 * L - d_max) / vmax
 
         r0 = _min_image(pos[jj] - pos[ii], L)  # (P, 2)
         r_img = r0[:, None, :] + L * _IMAGES[None, :, :]  # (P, 9, 2)
-        t_img = pair_collision_time(r_img, vrel[:, None, :])  # (P, 9)
+        t_img = pair_collision_time(r_img, vrel[:, None, :], sigma[:, None])  # (P, 9)
         flat = int(np.argmin(t_img))
         p, m = divmod(flat, t_img.shape[1])
         t_min = float(t_img[p, m])
@@ -161,9 +206,15 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
             e = 1.0
         if contact_time is not None and min(age[i], age[j]) < contact_time:
             e = 1.0
-        dv = (0.5 * (1.0 + e) * b / rr) * r
-        vel[i] += dv
-        vel[j] -= dv
+        impulse = _collision_impulse(r, vel[i], vel[j], omega[i], omega[j], 0.5 * diam[i],
+                                     0.5 * diam[j], mass[i], mass[j], moment[i], moment[j],
+                                     e, beta, friction)
+        vel[i] += impulse / mass[i]
+        vel[j] -= impulse / mass[j]
+        if rough:
+            torque = float(np.array([-r[1], r[0]]) @ impulse) / np.sqrt(rr)   # P_t
+            omega[i] += 0.5 * diam[i] * torque / moment[i]
+            omega[j] += 0.5 * diam[j] * torque / moment[j]
         age[i] = age[j] = 0.0
 
         times[k] = t_abs
@@ -171,7 +222,7 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         d_all = np.linalg.norm(_min_image(pos[jj] - pos[ii], L), axis=1)
         contact_dist[k] = d_all[p]
         min_dist[k] = float(np.min(d_all))
-        virial += 0.5 * (1.0 + e) * abs(b)
+        virial += -float(r @ impulse)
         k += 1
 
     return {
@@ -183,4 +234,5 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         "contact_dist": contact_dist,
         "min_dist": min_dist,
         "last_collision": age,
+        "spin": omega,
     }

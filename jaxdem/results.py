@@ -74,6 +74,10 @@ class RunData:
         #: average the loop measured (int E dt / (N T)), else the energy at its start
         if self.tallies and getattr(self.tallies[0], "energy_time", None) is not None:
             energy_time = np.stack([np.asarray(t.energy_time, np.float64) for t in self.tallies])
+            if getattr(self.tallies[0], "rotational_time", None) is not None:
+                # psi is translational: rough disks' rotational share taken out
+                energy_time = energy_time - np.stack(
+                    [np.asarray(t.rotational_time, np.float64) for t in self.tallies])
             with np.errstate(invalid="ignore", divide="ignore"):
                 self.psi_chunks = energy_time / (self.scene.n_disks * self.series["elapsed"])
         else:
@@ -104,15 +108,16 @@ def measure(run: RunData, velocities_initial, velocities_end):
         nothing = np.full(np.shape(run.psi), np.nan)
         per_replica.update({k: nothing for k in ("mean_free_path", "collision_frequency",
                                                  "pressure")})
-    energy0 = 0.5 * np.sum(np.asarray(velocities_initial, np.float64) ** 2, axis=(1, 2))
+    mass = run.scene.disk_masses[None, :, None]
+    energy0 = 0.5 * np.sum(mass * np.asarray(velocities_initial, np.float64) ** 2, axis=(1, 2))
     vel_end = np.asarray(velocities_end, np.float64)
-    energy_end = 0.5 * np.sum(vel_end**2, axis=(1, 2))
+    energy_end = 0.5 * np.sum(mass * vel_end**2, axis=(1, 2))
     with np.errstate(divide="ignore", invalid="ignore"):   # all disks at rest: E0 = 0
         drift = (energy_end - energy0) / energy0
     per_replica.update(
         granular_temperature=run.psi,
         energy_drift=drift,
-        momentum=np.linalg.norm(vel_end.sum(axis=1), axis=-1) / np.sqrt(run.psi),
+        momentum=np.linalg.norm((mass * vel_end).sum(axis=1), axis=-1) / np.sqrt(run.psi),
         min_separation=np.sqrt(run.series["min_separation_sq"].min(axis=0, initial=np.inf)),
         collisions=run.totals["collisions"],
     )
@@ -139,6 +144,25 @@ def kinetic_theory(nu: float, g0_model: str = "henderson", alternative: bool = T
         out["g0_virial"] = {k: alt[k] for k in ("mean_free_path", "collision_frequency",
                                                  "pressure", "contact_value")}
     return out
+
+
+def mixture_theory(scene) -> dict:
+    """The theory key of a scene of disks of their own sizes: the Jenkins-Mancini
+    contact values, the pressure and the collision frequency (per disk, in
+    sqrt(psi)/d) of its species (the distinct (diameter, mass) pairs)."""
+    pairs = np.stack([scene.disk_diameters, scene.disk_masses], axis=1)
+    species, counts = np.unique(pairs, axis=0, return_counts=True)
+    fractions = counts / counts.sum()
+    nu = scene.solid_fraction
+    d, m = species[:, 0], species[:, 1]
+    return {
+        "model": "Jenkins & Mancini 1987 contact values (mixture of "
+                 f"{len(species)} species)",
+        "pressure": float(theory.mixture_compressibility(nu, d, fractions)),
+        "collision_frequency": float(theory.mixture_collision_frequency(nu, d, fractions, m)),
+        "species": {"diameter": d.tolist(), "mass": m.tolist(), "fraction": fractions.tolist()},
+        "contact_values": np.asarray(theory.mixture_contact_values(nu, d, fractions)).tolist(),
+    }
 
 
 @dataclasses.dataclass
@@ -210,7 +234,8 @@ class EnsembleResult:
         out["min_separation"]["min"] = float(np.min(
             np.where(healthy, self.per_replica["min_separation"], np.inf), initial=np.inf))
         out["status"] = self.status_counts()
-        out["theory"] = kinetic_theory(self.scene.solid_fraction)
+        out["theory"] = (mixture_theory(self.scene) if self.scene.sized
+                         else kinetic_theory(self.scene.solid_fraction))
         if len(self.per_chunk.get("mean_free_path", ())):   # anything measured yet
             for observer in EngineConfig.from_scene(self.scene).observers:
                 out.update(observer.summary(self))
@@ -256,6 +281,7 @@ def cooling_summary(result) -> dict:
     c = result.cooling
     arr = {k: np.asarray(c[k], np.float64) for k in ("tau", "time", "psi", "a2",
                                                       "collision_rate")}
+    rotational = np.asarray(c["psi_rotational"], np.float64) if c.get("psi_rotational") else None
     late = arr["tau"] >= min(COOLING_TRANSIENT, 0.25 * np.nanmax(arr["tau"]))
     masked = lambda a: np.where(late, a, np.nan)
     kappa = -_series_fit(masked(arr["tau"]), np.log(masked(arr["psi"])))
@@ -268,10 +294,21 @@ def cooling_summary(result) -> dict:
     e = scene.restitution
     nu = scene.solid_fraction
     a2_theory = float(theory.a2_sonine(e))
-    return {
+    extra, rough_theory = {}, {}
+    if rotational is not None:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.nanmean(masked(rotational / arr["psi"]), axis=0)
+        extra["rotational_ratio"] = mean_sem(ratio, healthy)
+        if scene.friction is None:      # constant beta: Luding et al. 1998
+            beta, q = scene.roughness, scene.inertia
+            rough_theory = {
+                "rotational_ratio": float(theory.rough_temperature_ratio(e, beta, q)),
+                "kappa_rough": float(theory.rough_cooling_rate(e, beta, q))}
+    out = {
         "tau": mean(arr["tau"]), "time": mean(arr["time"]), "psi": mean(arr["psi"]),
         "psi_sem": [mean_sem(row, healthy)["sem"] for row in arr["psi"]],
-        "psi_rotational": None, "a2": mean(arr["a2"]),
+        "psi_rotational": None if rotational is None else mean(rotational),
+        "a2": mean(arr["a2"]),
         "collision_rate": mean(arr["collision_rate"]),
         "pressure": mean(result.per_chunk["pressure"]),
         "kappa": mean_sem(kappa, healthy),
@@ -283,5 +320,8 @@ def cooling_summary(result) -> dict:
             "kappa_sonine": float(theory.cooling_rate_per_collision(e, a2_theory)),
             "a2_sonine": a2_theory,
             "haff_t0": float(theory.haff_time(nu, e, 1.0, a2_theory)),
+            **rough_theory,
         },
+        **extra,
     }
+    return out

@@ -8,7 +8,9 @@ traced values, so changing them does not recompile.  Every field is checked in
 ``__post_init__`` -- before anything is compiled -- and a bad value raises
 :class:`ValueError` whose message names the parameter and the allowed range.
 
-Units: lengths in disk diameters d (d = 1), masses in m (m = 1).
+Units: lengths in disk diameters d (d = 1), masses in m (m = 1).  In a scene
+with ``diameters`` the unit d is a disk of diameter 1 and mass 1 (a binary
+mixture "binary:1,1.4,0.5" is in units of its small disks).
 """
 
 from __future__ import annotations
@@ -131,6 +133,26 @@ class Scene:
         a2, collision rate and pressure against tau and t, the fitted cooling
         rate kappa, velocities renormalised between chunks (exact: it leaves the
         collision sequence unchanged) so that psi may fall by many decades.
+      roughness: tangential restitution beta in [-1, 1] (-1: smooth, Hunt's
+        disks; +1: perfectly rough): the tangential velocity of the contact
+        points becomes -beta times itself.  Traced (per replica).  Rough disks
+        carry an angular velocity (``jaxdem.law.Granular``).
+      friction: Coulomb friction mu >= 0, Walton's law: contacts stick with
+        tangential restitution ``beta0`` unless that needs more than mu times
+        the normal impulse, then they slide; None: constant ``roughness``.
+      beta0: Walton's tangential restitution of sticking contacts, in [-1, 1]
+        (needed with ``friction``).
+      inertia: q in the moment of inertia I = q m (d/2)^2, in (0, 1] (1/2: a
+        uniform disk, 1: a ring).
+      spin_ratio: the initial rotational temperature over the translational
+        one, psi_rot/psi >= 0 (1: equipartition) -- angular velocities are
+        Maxwellian with it; rough scenes only.
+      diameters: per-disk diameters: None (all 1, Hunt), "binary:d1,d2,x1" (a
+        fraction x1 of disks of diameter d1, the rest d2; e.g. the 50:50
+        mixture of 1 and 1.4 that does not crystallise), "uniform:lo,hi"
+        (diameters evenly spread over [lo, hi]) or a sequence of N numbers.
+      masses: "area" (m = d^2: disks of one material), "equal" (m = 1) or a
+        sequence of N numbers; only with ``diameters``.
     """
 
     n_disks: int
@@ -151,6 +173,13 @@ class Scene:
     restitution_threshold: float | None = None
     tc: float | None = None
     cooling: bool = False
+    roughness: float = -1.0
+    friction: float | None = None
+    beta0: float | None = None
+    inertia: float = 0.5
+    spin_ratio: float = 1.0
+    diameters: object = None
+    masses: object = "area"
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -160,16 +189,19 @@ class Scene:
             raise ValueError(
                 f"solid_fraction (nu) must be in (0, {MAX_SOLID_FRACTION}], got {nu}")
         set_("solid_fraction", nu)
+        self._check_sizes()
         if not isinstance(self.dtype, str) or self.dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
         if not isinstance(self.horizons, str) or self.horizons not in HORIZONS:
             raise ValueError(
                 f"horizons must be one of {', '.join(HORIZONS)}, got {self.horizons!r}")
-        if self.box_length <= 2.0:
-            nu_max = self.n_disks * math.pi / 16.0
+        if self.box_length <= 2.0 * self.reach:
+            nu_max = nu * (self.box_length / (2.0 * self.reach)) ** 2
             raise ValueError(
-                f"box length L = {self.box_length:.4g} d must exceed 2 d: for n_disks = "
-                f"{self.n_disks} the solid_fraction (nu) must be below {nu_max:.4g}, got {nu}")
+                f"box length L = {self.box_length:.4g} d must exceed 2 d"
+                + (f" (twice the largest diameter, {2 * self.reach:.4g} d)" if self.sized else "")
+                + f": for n_disks = {self.n_disks} the solid_fraction (nu) must be below "
+                f"{nu_max:.4g}, got {nu}")
         if self.dtype == "float32":
             # Positions, and with them contacts, are resolved to ~ L eps32; the
             # contact deficit grows with the flight length x = min(lambda, L/sqrt 2)
@@ -245,6 +277,39 @@ class Scene:
                     raise ValueError(f"{name} must be >= 0, got {value}")
                 set_(name, value)
         set_("cooling", flag("cooling", self.cooling))
+        beta = number("roughness", self.roughness)
+        if not -1.0 <= beta <= 1.0:
+            raise ValueError(
+                f"roughness (tangential restitution beta) must be in [-1, 1], got {beta}")
+        set_("roughness", beta)
+        if self.friction is not None:
+            mu = number("friction", self.friction)
+            if mu < 0:
+                raise ValueError(f"friction (Coulomb mu) must be >= 0, got {mu}")
+            set_("friction", mu)
+            if self.beta0 is None:
+                raise ValueError("friction (Walton's law) needs beta0, the tangential restitution "
+                                 "of sticking contacts, in [-1, 1]")
+        if self.beta0 is not None:
+            b0 = number("beta0", self.beta0)
+            if not -1.0 <= b0 <= 1.0:
+                raise ValueError(f"beta0 must be in [-1, 1], got {b0}")
+            if self.friction is None:
+                raise ValueError("beta0 is Walton's sticking restitution: give friction (mu) too")
+            set_("beta0", b0)
+        q = number("inertia", self.inertia)
+        if not 0.0 < q <= 1.0:
+            raise ValueError(f"inertia (q in I = q m (d/2)^2) must be in (0, 1], got {q}")
+        set_("inertia", q)
+        ratio = number("spin_ratio", self.spin_ratio)
+        if ratio < 0:
+            raise ValueError(f"spin_ratio (psi_rot/psi at the start) must be >= 0, got {ratio}")
+        set_("spin_ratio", ratio)
+        if self.rough and self.thermal:
+            raise ValueError("rough disks do not carry thermal channels yet")
+        if self.sized and (self.thermal or self.speed_bins):
+            raise ValueError("disks of their own diameters do not carry thermal channels or "
+                             "speed bins (Hunt's estimators assume identical disks)")
         if self.cooling and (self.thermal or self.diffusion or self.speed_bins):
             raise ValueError("cooling runs do not carry thermal channels, diffusion or speed "
                              "bins yet (their time units are those of the initial state)")
@@ -276,16 +341,110 @@ class Scene:
             return v
         return cls(**{k: value(v) for k, v in values.items()})
 
+    def _check_sizes(self):
+        set_ = lambda name, value: object.__setattr__(self, name, value)
+        n = self.n_disks
+        spec = self.diameters
+        if spec is None:
+            if isinstance(self.masses, str) and self.masses in ("area", "equal"):
+                return
+            raise ValueError("masses need diameters (give diameters, e.g. 'binary:1,1.4,0.5')")
+        if isinstance(spec, np.ndarray):
+            spec = tuple(spec.tolist())
+        if isinstance(spec, str):
+            kind, _, args = spec.partition(":")
+            try:
+                values = [float(v) for v in args.split(",")]
+            except ValueError:
+                values = []
+            if kind == "binary" and len(values) == 3:
+                d1, d2, x1 = values
+                if not (d1 > 0 and d2 > 0 and 0.0 <= x1 <= 1.0 and math.isfinite(d1 + d2)):
+                    raise ValueError(f"diameters 'binary:d1,d2,x1' needs d1, d2 > 0 and x1 in "
+                                     f"[0, 1], got {spec!r}")
+            elif kind == "uniform" and len(values) == 2:
+                lo, hi = values
+                if not (0 < lo <= hi and math.isfinite(hi)):
+                    raise ValueError(f"diameters 'uniform:lo,hi' needs 0 < lo <= hi, got {spec!r}")
+            else:
+                raise ValueError(f"diameters must be 'binary:d1,d2,x1', 'uniform:lo,hi' or "
+                                 f"{n} numbers, got {spec!r}")
+        elif isinstance(spec, (tuple, list)):
+            if len(spec) != n:
+                raise ValueError(f"diameters must have n_disks = {n} values, got {len(spec)}")
+            spec = tuple(number("diameters values", v) for v in spec)
+            if min(spec) <= 0:
+                raise ValueError(f"diameters must be > 0, got {min(spec)}")
+        else:
+            raise ValueError(f"diameters must be 'binary:d1,d2,x1', 'uniform:lo,hi' or {n} "
+                             f"numbers, got {spec!r}")
+        set_("diameters", spec)
+        masses = self.masses
+        if isinstance(masses, np.ndarray):
+            masses = tuple(masses.tolist())
+        if isinstance(masses, str):
+            if masses not in ("area", "equal"):
+                raise ValueError(f"masses must be 'area', 'equal' or {n} numbers, got {masses!r}")
+        elif isinstance(masses, (tuple, list)) and len(masses) == n:
+            masses = tuple(number("masses values", v) for v in masses)
+            if min(masses) <= 0:
+                raise ValueError(f"masses must be > 0, got {min(masses)}")
+        else:
+            raise ValueError(f"masses must be 'area', 'equal' or {n} numbers, got {masses!r}")
+        set_("masses", masses)
+
+    @property
+    def disk_diameters(self) -> np.ndarray:
+        """(N,) diameter of every disk in d (all 1 without ``diameters``)."""
+        n, spec = self.n_disks, self.diameters
+        if spec is None:
+            return np.ones(n)
+        if isinstance(spec, tuple):
+            return np.asarray(spec, np.float64)
+        kind, _, args = spec.partition(":")
+        values = [float(v) for v in args.split(",")]
+        if kind == "binary":
+            d1, d2, x1 = values
+            small = int(round(x1 * n))
+            return np.concatenate([np.full(small, d1), np.full(n - small, d2)])
+        lo, hi = values
+        return lo + (hi - lo) * (np.arange(n) + 0.5) / n
+
+    @property
+    def disk_masses(self) -> np.ndarray:
+        """(N,) mass of every disk in m (a disk of diameter 1 has mass 1 with "area")."""
+        if isinstance(self.masses, tuple):
+            return np.asarray(self.masses, np.float64)
+        if self.masses == "equal":
+            return np.ones(self.n_disks)
+        return self.disk_diameters ** 2
+
+    @property
+    def sized(self) -> bool:
+        """Whether disks have their own diameters and masses (compiles them in)."""
+        return self.diameters is not None
+
+    @property
+    def reach(self) -> float:
+        """The largest contact distance in d: the largest diameter."""
+        return float(np.max(self.disk_diameters)) if self.sized else 1.0
+
     @property
     def box_length(self) -> float:
-        """L / d = sqrt(N pi / (4 nu))."""
-        return math.sqrt(self.n_disks * math.pi / (4.0 * self.solid_fraction))
+        """L / d = sqrt(sum_i pi d_i^2 / (4 nu)) (= sqrt(N pi / (4 nu)) for unit disks)."""
+        area = float(np.sum(self.disk_diameters ** 2)) if self.sized else self.n_disks
+        return math.sqrt(area * math.pi / (4.0 * self.solid_fraction))
+
+    @property
+    def rough(self) -> bool:
+        """Whether disks are rough (carry angular velocities; compiles the tangential law)."""
+        return self.roughness > -1.0 or self.friction is not None
 
     @property
     def dissipative(self) -> bool:
-        """Whether collisions may lose energy (compiles the restitution law)."""
+        """Whether collisions may lose energy (compiles the granular law)."""
         return (self.restitution < 1.0 or self.restitution_threshold is not None
-                or self.tc is not None)
+                or self.tc is not None or self.rough)
 
     @property
     def thermal(self) -> bool:

@@ -57,6 +57,7 @@ class Geometry(NamedTuple):
 
     box_length: jax.Array    # L in d
     inv_box: jax.Array       # 1 / L (multiplying is cheaper than dividing per pair)
+    reach: object = 1.0      # the largest contact distance (the largest diameter; 1: unit disks)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,18 +65,19 @@ class Periodic:
     """Square periodic box of side L (Hunt 1997, Fig. 1); exact for L > 2 d.
 
     Minimum image: |r_c| <= L/2 per component.  Any other image of a partner lies
-    at least L - 1 - sign(v_c) r_c >= L/2 - 1 away along some axis c (to contact
-    distance 1) and cannot touch before that gap closes at speed |v_c|, which
-    gives the horizons below.
+    at least L - D - sign(v_c) r_c >= L/2 - D away along some axis c (to contact
+    distance D, the largest in the scene: 1 for unit disks, the largest
+    diameter for sized ones) and cannot touch before that gap closes at speed
+    |v_c|, which gives the horizons below; exact for L > 2 D.
     """
 
     name: str = "periodic"
     disk_event_kinds: int = 0
 
     @staticmethod
-    def geometry(box_length) -> Geometry:
+    def geometry(box_length, reach=1.0) -> Geometry:
         box_length = jnp.asarray(box_length)
-        return Geometry(box_length, 1.0 / box_length)
+        return Geometry(box_length, 1.0 / box_length, reach)
 
     @staticmethod
     def minimum_image(g: Geometry, dx, dy):
@@ -94,13 +96,14 @@ class Periodic:
 
     @staticmethod
     def pair_horizon(g: Geometry, rx, ry, dvx, dvy):
-        """tau_safe = min_c (L - 1 - sign(v_c) r_c) / |v_c| as num / den.
+        """tau_safe = min_c (L - D - sign(v_c) r_c) / |v_c| as num / den (D = ``g.reach``,
+        1 for unit disks: no pair's contact distance exceeds it).
 
         Both divisions merged into one (min(gx/ax, gy/ay) = min(gx ay, gy ax)/(ax ay))
         so a row keeps one division per pair (see :func:`jaxdem.events.row_times`).
         """
         ax, ay = jnp.abs(dvx), jnp.abs(dvy)
-        gap = g.box_length - 1.0
+        gap = g.box_length - g.reach
         gx = gap - jnp.where(dvx >= 0, rx, -rx)
         gy = gap - jnp.where(dvy >= 0, ry, -ry)
         bx, by = ax > 0, ay > 0
@@ -112,13 +115,14 @@ class Periodic:
 
     @staticmethod
     def row_horizon(g: Geometry, speed_k, speed_max):
-        """(L/2 - 1) / (|v_k|_inf + max_j |v_j|_inf): no image but the minimum one of
+        """(L/2 - D) / (|v_k|_inf + max_j |v_j|_inf): no image but the minimum one of
         any pair (k, j) touches before it (inf when every disk is at rest).
 
         Any other image of j lies at least L/2 away from k along some axis and must
-        close to 1 along it at a speed <= |v_k|_inf + max_j |v_j|_inf, so this is
-        never later than the per-pair :meth:`pair_horizon`."""
-        return (0.5 * g.box_length - 1.0) / (speed_k + speed_max)
+        close to D (the largest contact distance) along it at a speed
+        <= |v_k|_inf + max_j |v_j|_inf, so this is never later than the per-pair
+        :meth:`pair_horizon`."""
+        return (0.5 * g.box_length - g.reach) / (speed_k + speed_max)
 
 
 #: The periodic box (the boundary of every scene so far).

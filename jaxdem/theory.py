@@ -39,6 +39,12 @@ __all__ = [
     "conductivity",
     "self_diffusion",
     "flight_time_ratio",
+    "rough_cooling_coefficients",
+    "rough_temperature_ratio",
+    "rough_cooling_rate",
+    "mixture_contact_values",
+    "mixture_compressibility",
+    "mixture_collision_frequency",
 ]
 
 
@@ -313,3 +319,113 @@ def msd_per_collision_cooling(nu, e, g0=None):
     which at e = 1 is 4 D_E / omega, eq. 17 per collision."""
     g0 = contact_value(nu) if g0 is None else g0
     return jnp.pi / (4.0 * jnp.asarray(nu) ** 2 * g0**2 * (1.0 + jnp.asarray(e)) ** 2)
+
+
+# --------------------------------------------------------------------------- rough disks
+
+
+def rough_cooling_coefficients(e, beta, q=0.5):
+    """(A, B, C) of the homogeneous cooling of rough disks per collision,
+
+        dpsi/dtau     = -A psi + B psi_rot,
+        dpsi_rot/dtau =  2 B psi - 2 C psi_rot,
+
+    with psi = <m v^2>/2 (the translational energy per particle in 2D),
+    psi_rot = <I omega^2> (equal to psi at equipartition), tau = collisions per
+    particle, e and beta the normal and tangential restitution and
+    I = q m (d/2)^2 (the form of Luding, Huthmann, McNamara & Zippelius 1998,
+    re-derived here at Maxwellian order and in this time unit).
+
+    Derivation (equal disks, molecular chaos, Maxwellian velocities and angular
+    velocities, jaxdem.law.Granular): with eta = q (1 + beta)/(2 (1 + q)) the
+    tangential impulse is J_t = m eta g_t and each surface speed s = a omega
+    changes by eta g_t / q.  Collisions weight the relative velocity by |g_n|:
+    <g_n^2> = 4 psi/m, <g_t^2> = 2 psi/m + 2 psi_rot/(q m) and <s g_t> = -psi_rot/(q m).
+    Per collision the pair's rotational energy gains
+    (2 eta/q) (eta psi - (1 - eta/q) psi_rot) and its total energy loses
+    (1 - e^2) psi + eta (1 - beta)(psi + psi_rot/q); a collision per particle is N/2
+    collisions, and E_tr = N psi, E_rot = N psi_rot/2, so
+
+        A = (1 - e^2)/2 + eta (1 - eta),   B = eta^2 / q,   C = (eta/q)(1 - eta/q).
+
+    Smooth disks (beta = -1, eta = 0): A = (1 - e^2)/2, B = C = 0 (the smooth
+    kappa).  Elastic perfectly rough disks (e = beta = 1) conserve energy
+    and A = B, C = B/2 keep psi = psi_rot (equipartition) fixed."""
+    e, beta, q = jnp.asarray(e), jnp.asarray(beta), jnp.asarray(q)
+    eta = q * (1.0 + beta) / (2.0 * (1.0 + q))
+    return (0.5 * (1.0 - e**2) + eta * (1.0 - eta), eta**2 / q, (eta / q) * (1.0 - eta / q))
+
+
+def rough_temperature_ratio(e, beta, q=0.5):
+    """R = psi_rot/psi that the homogeneous cooling state of rough disks relaxes to.
+
+    Both temperatures then decay at one rate: d ln psi_rot = d ln psi, i.e. with
+    (A, B, C) of :func:`rough_cooling_coefficients`, 2B/R - 2C = -A + B R, the
+    positive root of B R^2 + (2C - A) R - 2B = 0.  Smooth disks (B = 0): R = 0."""
+    a, b, c = rough_cooling_coefficients(e, beta, q)
+    lin = 2.0 * c - a
+    safe_b = jnp.where(b > 0, b, 1.0)
+    root = (-lin + jnp.sqrt(lin**2 + 8.0 * b**2)) / (2.0 * safe_b)
+    return jnp.where(b > 0, root, 0.0)
+
+
+def rough_cooling_rate(e, beta, q=0.5):
+    """kappa = A - B R: psi = psi_0 exp(-kappa tau) in the cooling state of rough
+    disks (Maxwellian order; :func:`rough_temperature_ratio`)."""
+    a, b, _ = rough_cooling_coefficients(e, beta, q)
+    return a - b * rough_temperature_ratio(e, beta, q)
+
+
+# --------------------------------------------------------------------------- mixtures
+
+
+def mixture_contact_values(nu, diameters, fractions):
+    """Contact values g_ij of an additive mixture of hard disks (Jenkins & Mancini
+    1987, J. Appl. Mech. 54, 27; tested against MD by Luding & Santos 2004):
+
+        g_ij = 1/(1 - nu) + (9/16) nu/(1 - nu)^2 (d_i d_j / d_ij) (M1 / M2),
+
+    d_ij = (d_i + d_j)/2, M_k = sum_s x_s d_s^k; for one species it is
+    Henderson's (16 - 7 nu)/(16 (1 - nu)^2), eq. 11.  ``diameters``, ``fractions``
+    (number fractions x_s): (S,) arrays; returns (S, S)."""
+    nu = jnp.asarray(nu)
+    d = jnp.asarray(diameters, dtype=jnp.result_type(float))
+    x = jnp.asarray(fractions, dtype=d.dtype)
+    m1, m2 = jnp.sum(x * d), jnp.sum(x * d**2)
+    d_ij = 0.5 * (d[:, None] + d[None, :])
+    return 1.0 / (1.0 - nu) + (9.0 / 16.0) * nu / (1.0 - nu) ** 2 * (
+        d[:, None] * d[None, :] / d_ij) * (m1 / m2)
+
+
+def mixture_compressibility(nu, diameters, fractions):
+    """Z = P A/(N T) = 1 + (pi/2) n sum_ij x_i x_j d_ij^2 g_ij (the 2D virial
+    theorem of :func:`compressibility_factor` with a contact distance and contact
+    value per pair of species; independent of the masses), with
+    n = 4 nu / (pi M2) (nu = n pi M2 / 4)."""
+    d = jnp.asarray(diameters, dtype=jnp.result_type(float))
+    x = jnp.asarray(fractions, dtype=d.dtype)
+    n = 4.0 * jnp.asarray(nu) / (jnp.pi * jnp.sum(x * d**2))
+    g = mixture_contact_values(nu, d, x)
+    d_ij = 0.5 * (d[:, None] + d[None, :])
+    return 1.0 + 0.5 * jnp.pi * n * jnp.sum(x[:, None] * x[None, :] * d_ij**2 * g)
+
+
+def mixture_collision_frequency(nu, diameters, fractions, masses, psi=1.0):
+    """Collisions per disk and unit time, averaged over species, at temperature
+    psi (T/m with m the unit mass): sum_i x_i sum_j omega_ij, where a disk of
+    species i meets disks of j at
+
+        omega_ij = 2 n_j g_ij d_ij <|g|>_ij,   <|g|>_ij = sqrt(pi psi / (2 mu_ij))
+
+    (the swept width 2 d_ij of :func:`collision_frequency`; the relative velocity
+    of two Maxwellian disks has per-component variance psi/mu_ij, mu_ij the reduced
+    mass).  One species: 2 sqrt(pi) n d g0 sqrt(psi), eq. 9 inverted."""
+    d = jnp.asarray(diameters, dtype=jnp.result_type(float))
+    x = jnp.asarray(fractions, dtype=d.dtype)
+    m = jnp.asarray(masses, dtype=d.dtype)
+    n = 4.0 * jnp.asarray(nu) / (jnp.pi * jnp.sum(x * d**2))
+    g = mixture_contact_values(nu, d, x)
+    d_ij = 0.5 * (d[:, None] + d[None, :])
+    mu = m[:, None] * m[None, :] / (m[:, None] + m[None, :])
+    omega = 2.0 * n * x[None, :] * g * d_ij * jnp.sqrt(jnp.pi * jnp.asarray(psi) / (2.0 * mu))
+    return jnp.sum(x[:, None] * omega)

@@ -58,5 +58,5 @@ def observers_for(config) -> tuple:
     if config.diffusion_lags:
         out.append(DiffusionObserver(config.diffusion_lags))
     if not config.law.conserves_energy:
-        out.append(DissipationObserver())
+        out.append(DissipationObserver(rotates=config.law.rotates))
     return tuple(out)

@@ -8,6 +8,9 @@ Only scenes with a dissipative law (``Scene.dissipative``) carry it.
   chunk tallies ``energy_time`` = int E dt (E is constant between collisions,
   so this is exact) and ``energy_lost``.  psi over a chunk is then
   energy_time / (N T) (:class:`jaxdem.results.RunData`), measured, not assumed.
+  Rough disks carry their rotational part E_rot (``EngineState.rotational_energy``,
+  the law's ``rotational_change``) the same way (``rotational_time``): psi is
+  then the translational (E - E_rot)/N and psi_rot = <I omega^2> = 2 E_rot/N.
 * Inelastic collapse (McNamara & Young): with e < 1 a few disks can collide
   ever faster, an infinite number of times in a finite time.  A replica whose
   last COLLAPSE_RUN collisions each followed the previous one within
@@ -36,12 +39,20 @@ COLLAPSE_FRACTION = 1e-10
 
 @dataclasses.dataclass(frozen=True)
 class DissipationObserver(Observer):
+    rotates: bool = False
     name: str = "dissipation"
-    float_fields: tuple = ("energy", "energy_time", "energy_lost", "since_collision")
     int_fields: tuple = ("rapid",)
 
+    @property
+    def float_fields(self) -> tuple:
+        rotational = ("rotational", "rotational_time") if self.rotates else ()
+        return ("energy", "energy_time", "energy_lost", "since_collision") + rotational
+
     def initial_fields(self, ctx, state):
-        return {"energy": state.kinetic_energy}
+        out = {"energy": state.kinetic_energy}
+        if self.rotates:
+            out["rotational"] = state.rotational_energy
+        return out
 
     def on_event(self, ctx, ev, acc, carry):
         dt = jnp.where(ev.active, ev.clock - acc["clock"], 0.0)
@@ -50,6 +61,11 @@ class DissipationObserver(Observer):
         change = jnp.where(ev.valid, ev.record.energy_change, 0.0).astype(energy.dtype)
         acc["energy"] = energy + change
         acc["energy_lost"] = acc["energy_lost"] + change
+        if self.rotates:
+            rotational = acc["rotational"]
+            acc["rotational_time"] = acc["rotational_time"] + rotational * dt
+            acc["rotational"] = rotational + jnp.where(
+                ev.valid, ev.record.rotational_change, 0.0).astype(energy.dtype)
         since = acc["since_collision"] + dt
         floor = jnp.finfo(energy.dtype).tiny
         crossing = ctx.geometry.box_length / jnp.sqrt(jnp.maximum(energy, floor) / ctx.n_disks)
@@ -62,5 +78,9 @@ class DissipationObserver(Observer):
         return acc, carry
 
     def finish(self, ctx, carry, acc, F):
-        return ({"kinetic_energy": acc["energy"].astype(jnp.float64)},
-                {"energy_time": acc["energy_time"], "energy_lost": acc["energy_lost"]})
+        state = {"kinetic_energy": acc["energy"].astype(jnp.float64)}
+        tally = {"energy_time": acc["energy_time"], "energy_lost": acc["energy_lost"]}
+        if self.rotates:
+            state["rotational_energy"] = acc["rotational"].astype(jnp.float64)
+            tally["rotational_time"] = acc["rotational_time"]
+        return state, tally
