@@ -35,8 +35,9 @@ from .scene import HORIZONS  # noqa: E402
 
 
 def _load_positions(path, diameter):
-    """Positions from CSV (``x,y`` per line), ``.npy`` or a GSD frame (``FILE.gsd`` for
-    the last frame, ``FILE.gsd:K`` for frame K), divided by ``diameter``."""
+    """Positions from CSV (``x,y`` or ``x,y,diameter`` per line), ``.npy`` or a GSD frame
+    (``FILE.gsd`` for the last frame, ``FILE.gsd:K`` for frame K), divided by
+    ``diameter``: (N, 2), or (N, 3) with each disk's diameter last."""
     import numpy as np
 
     base, _, frame = path.rpartition(":") if ".gsd:" in path else (path, "", "")
@@ -47,7 +48,9 @@ def _load_positions(path, diameter):
             index = int(frame) if frame else -1
         except ValueError:
             raise ValueError(f"positions: frame of {path!r} must be an integer") from None
-        positions, _, _ = read_frame(base, index)
+        positions, _, diameters = read_frame(base, index)
+        if diameters is not None and not np.allclose(diameters, diameters.flat[0]):
+            positions = np.column_stack([positions, diameters])
         return positions / diameter
     try:
         if path.endswith(".npy"):
@@ -57,6 +60,22 @@ def _load_positions(path, diameter):
     except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise ValueError(f"positions: cannot read {path!r} ({exc})") from None
     return np.asarray(positions, dtype=float) / diameter
+
+
+def _load_column(name, path):
+    """One number per disk from a CSV (one per line) or ``.npy`` file."""
+    import numpy as np
+
+    try:
+        values = np.load(path, allow_pickle=False) if path.endswith(".npy") \
+            else np.loadtxt(path, delimiter=",", ndmin=1)
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{name}: cannot read {path!r} ({exc})") from None
+    values = np.asarray(values, dtype=float)
+    if values.ndim != 1:
+        raise ValueError(f"{name}: {path!r} must hold one number per disk, got shape "
+                         f"{values.shape}")
+    return tuple(values.tolist())
 
 
 def _number_list(name):
@@ -75,7 +94,8 @@ RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dt
                  "positions", "diameter", "bifo", "sigma", "slices", "diffusion", "speed_bins",
                  "target_sem", "target_quantity", "devices", "trajectory", "every",
                  "trajectory_replica", "chunk_seconds", "restitution", "restitution_threshold",
-                 "tc_model", "cooling")
+                 "tc_model", "cooling", "roughness", "friction", "beta0", "inertia",
+                 "spin_ratio", "diameters", "masses")
 
 #: Exit status of a run that ended with no healthy replica, and of interrupted runs.
 EXIT_NO_HEALTHY = 3
@@ -90,7 +110,24 @@ def _arguments(args) -> dict:
     return out
 
 
-def _scene_from(args):
+def _sizes_from(args, file_diameters=None):
+    """``Scene`` diameters and masses from --diameters, --masses and a diameter column
+    of --positions (in d)."""
+    spec = args.diameters
+    if spec is not None and file_diameters is not None:
+        raise ValueError("diameters: give them either as --positions' third column or with "
+                         "--diameters, not both")
+    if spec is not None and not spec.startswith(("binary:", "uniform:")):
+        spec = _load_column("diameters", spec)
+    if file_diameters is not None:
+        spec = tuple(float(d) for d in file_diameters)
+    masses = args.masses
+    if masses not in ("area", "equal"):
+        masses = _load_column("masses", masses)
+    return spec, masses
+
+
+def _scene_from(args, file_diameters=None):
     from .scene import Scene
 
     if not (math.isfinite(args.diameter) and args.diameter > 0):
@@ -99,12 +136,15 @@ def _scene_from(args):
         raise ValueError("diameter only scales --positions: give --positions too")
     if args.slices is not None and args.slices < 1:
         raise ValueError(f"slices must be an integer >= 1, got {args.slices}")
+    diameters, masses = _sizes_from(args, file_diameters)
     return Scene(n_disks=args.n, solid_fraction=args.nu, dtype=args.dtype,
                  bifo=args.bifo, sigma=args.sigma, slices=args.slices or 0,
                  diffusion=args.diffusion, speed_bins=args.speed_bins,
                  horizons=args.horizons, restitution=args.restitution,
                  restitution_threshold=args.restitution_threshold, tc=args.tc_model,
-                 cooling=args.cooling)
+                 cooling=args.cooling, roughness=args.roughness, friction=args.friction,
+                 beta0=args.beta0, inertia=args.inertia, spin_ratio=args.spin_ratio,
+                 diameters=diameters, masses=masses)
 
 
 def _trajectory_from(args, append=False):
@@ -131,12 +171,15 @@ def _simulate(args) -> int:
     from .driver import simulate
     from .outputs import check_output_dir
 
-    scene = _scene_from(args)
+    positions = _load_positions(args.positions, args.diameter) if args.positions else None
+    file_diameters = None
+    if positions is not None and positions.ndim == 2 and positions.shape[1] == 3:
+        positions, file_diameters = positions[:, :2], positions[:, 2]
+    scene = _scene_from(args, file_diameters)
     if args.checkpoint_every is not None and not args.out:
         raise ValueError("checkpoint-every: checkpoints go to the output directory; give --out DIR")
     out = check_output_dir(args.out, force=args.force) if args.out else None
     trajectory = _trajectory_from(args)
-    positions = _load_positions(args.positions, args.diameter) if args.positions else None
     result = simulate(scene, replicas=args.replicas, collisions_per_particle=args.collisions,
                       equilibrate=args.equilibrate, seed=args.seed, positions=positions,
                       progress=args.progress, target_sem=args.target_sem,
@@ -351,6 +394,25 @@ def _parser():
     sim.add_argument("--tc-model", type=float, default=None, metavar="TC",
                      help="TC model: a disk that collided less than TC (d/sqrt(psi_0)) ago "
                           "collides elastically")
+    sim.add_argument("--roughness", type=float, default=-1.0, metavar="BETA",
+                     help="tangential restitution beta in [-1, 1] (-1: smooth, Hunt; 1: "
+                          "perfectly rough); rough disks carry angular velocities")
+    sim.add_argument("--friction", type=float, default=None, metavar="MU",
+                     help="Walton's law: Coulomb friction mu >= 0 (sliding contacts), with "
+                          "--beta0 for sticking ones")
+    sim.add_argument("--beta0", type=float, default=None,
+                     help="Walton's tangential restitution of sticking contacts, in [-1, 1]")
+    sim.add_argument("--inertia", type=float, default=0.5, metavar="Q",
+                     help="q in the moment of inertia I = q m (d/2)^2, in (0, 1] (0.5: "
+                          "uniform disk)")
+    sim.add_argument("--spin-ratio", type=float, default=1.0, metavar="R",
+                     help="rough disks' initial psi_rot/psi (1: equipartition)")
+    sim.add_argument("--diameters", default=None, metavar="FILE_OR_SPEC",
+                     help="per-disk diameters: binary:d1,d2,x1 (a fraction x1 of d1), "
+                          "uniform:lo,hi, or a file with one diameter per line (.csv, .npy)")
+    sim.add_argument("--masses", default="area", metavar="area|equal|FILE",
+                     help="per-disk masses with --diameters: area (m = d^2, default), "
+                          "equal, or a file")
     sim.add_argument("--cooling", action="store_true",
                      help="homogeneous cooling: the series of psi, a2, collision rate and "
                           "pressure against tau and t, and the fitted cooling rate kappa")

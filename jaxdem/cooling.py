@@ -1,7 +1,8 @@
 """The homogeneous cooling state of inelastic disks: the validation study.
 
 Public: :func:`shear_mode_energy`, :func:`critical_size`, :func:`cooling_cell`,
-:func:`main` (``scripts/homogeneous_cooling.py``; ``--quick`` runs in the tests).
+:func:`rough_cell`, :func:`rough_relaxation`, :func:`main`
+(``scripts/homogeneous_cooling.py``; ``--quick`` runs in the tests).
 
 What is checked (derivations in :mod:`jaxdem.theory`)
 -----------------------------------------------------
@@ -41,6 +42,18 @@ state where cooling began.
   L < L_c stays homogeneous.  Structure measure: the energy of the longest
   shear mode relative to equipartition, (2/N) |sum_j v_x,j exp(2 pi i y_j/L)|^2
   / (2 psi) (:func:`shear_mode_energy`, ~1 in a homogeneous gas).
+* Self-diffusion in the cooling state: the mean-square displacement of the
+  disks (unwrapped, :mod:`jaxdem.observers.tracer`) grows linearly in tau at
+  d<dr^2>/dtau = pi / (4 nu^2 g0^2 (1 + e)^2)
+  (:func:`jaxdem.theory.msd_per_collision_cooling`; eq. 17 per collision at
+  e = 1), fitted per replica after the transient.
+* Rough disks (:func:`rough_cell`): with tangential restitution beta and
+  I = q m (d/2)^2 the rotational temperature psi_rot = <I omega^2> relaxes to a
+  fixed ratio R = psi_rot/psi of the translational one, and both decay at
+  kappa = A - B R per collision (:func:`jaxdem.theory.rough_temperature_ratio`,
+  the form of Luding, Huthmann, McNamara & Zippelius 1998, re-derived at
+  Maxwellian order).  :func:`rough_relaxation` integrates the two coupled
+  equations from the start ratio, against the measured R(tau).
 """
 
 from __future__ import annotations
@@ -55,9 +68,10 @@ import numpy as np
 from . import theory
 from .driver import simulate
 from .scene import Scene
-from .stats import mean_sem
+from .stats import in_sem, mean_sem
 
-__all__ = ["shear_mode_energy", "critical_size", "cooling_cell", "main"]
+__all__ = ["shear_mode_energy", "critical_size", "cooling_cell", "rough_cell",
+           "rough_relaxation", "main"]
 
 
 def critical_size(nu, e):
@@ -106,6 +120,9 @@ def cooling_cell(n, nu, e, replicas, collisions, equilibrate=30.0, seed=0):
         "haff_t0": c["haff_t0"]["mean"], "haff_t0_sem": c["haff_t0"]["sem"],
         "haff_t0_theory": th["haff_t0"] / finite**1.5,
         "shear_mode_energy": shear["mean"], "shear_mode_energy_sem": shear["sem"],
+        "msd_per_collision": c["msd_per_collision"]["mean"],
+        "msd_per_collision_sem": c["msd_per_collision"]["sem"],
+        "msd_per_collision_theory": th["msd_per_collision"],
         "status": ",".join(f"{k}:{v}" for k, v in result.summary()["status"].items() if v),
         "series": c, "state": state, "scene": scene,
     }
@@ -114,7 +131,47 @@ def cooling_cell(n, nu, e, replicas, collisions, equilibrate=30.0, seed=0):
 COLUMNS = ["n", "nu", "e", "replicas", "collisions", "box_length", "critical_size", "kappa",
            "kappa_sem", "kappa_maxwell", "kappa_sonine_N", "kappa_ratio", "kappa_ratio_sem",
            "kappa_in_sem", "a2", "a2_sem", "a2_sonine", "haff_t0", "haff_t0_sem",
-           "haff_t0_theory", "shear_mode_energy", "shear_mode_energy_sem", "status"]
+           "haff_t0_theory", "shear_mode_energy", "shear_mode_energy_sem", "msd_per_collision",
+           "msd_per_collision_sem", "msd_per_collision_theory", "status"]
+
+ROUGH_COLUMNS = ["n", "nu", "e", "beta", "q", "spin_ratio", "replicas", "collisions",
+                 "rotational_ratio", "rotational_ratio_sem", "rotational_ratio_theory", "kappa",
+                 "kappa_sem", "kappa_theory", "status"]
+
+
+def rough_relaxation(e, beta, q, ratio0, tau):
+    """R(tau) = psi_rot/psi from ``ratio0`` by the two coupled cooling equations
+    (:func:`jaxdem.theory.rough_cooling_coefficients`), solved exactly (matrix
+    exponential of the linear system)."""
+    a, b, c = (float(x) for x in theory.rough_cooling_coefficients(e, beta, q))
+    matrix = np.array([[-a, b], [2.0 * b, -2.0 * c]])
+    values, vectors = np.linalg.eig(matrix)
+    start = np.linalg.solve(vectors, np.array([1.0, ratio0]))
+    tau = np.asarray(tau, np.float64)
+    psi = (vectors @ (start[:, None] * np.exp(values[:, None] * tau[None, :]))).real
+    return psi[1] / psi[0]
+
+
+def rough_cell(n, nu, e, beta, replicas, collisions, q=0.5, spin_ratio=1.0,
+               equilibrate=30.0, seed=0):
+    """One cooling run of rough disks; the row (measured R and kappa against theory)."""
+    scene = Scene(n, nu, restitution=e, roughness=beta, inertia=q, spin_ratio=spin_ratio,
+                  cooling=True)
+    result = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
+                      equilibrate=equilibrate, seed=seed, progress=False)
+    summary = result.summary()
+    c = summary["cooling"]
+    return {
+        "n": n, "nu": nu, "e": e, "beta": beta, "q": q, "spin_ratio": spin_ratio,
+        "replicas": replicas, "collisions": collisions,
+        "rotational_ratio": c["rotational_ratio"]["mean"],
+        "rotational_ratio_sem": c["rotational_ratio"]["sem"],
+        "rotational_ratio_theory": c["theory"]["rotational_ratio"],
+        "kappa": c["kappa"]["mean"], "kappa_sem": c["kappa"]["sem"],
+        "kappa_theory": c["theory"]["kappa_rough"],
+        "status": ",".join(f"{k}:{v}" for k, v in summary["status"].items() if v),
+        "series": c,
+    }
 
 
 def _plots(rows, clusters, out):
@@ -190,14 +247,22 @@ def main(argv=None):
     if args.quick:
         plan = [dict(n=64, nu=0.05, e=e, replicas=16, collisions=80) for e in (0.9, 0.7)]
         cluster_plan = []
+        rough_plan = [dict(n=64, nu=0.05, e=0.9, beta=0.0, replicas=16, collisions=60,
+                           spin_ratio=0.0)]
     else:
         plan = [dict(n=64, nu=0.05, e=e, replicas=64, collisions=150)
                 for e in (0.99, 0.95, 0.9, 0.8, 0.7, 0.6)]
         plan += [dict(n=64, nu=nu, e=0.9, replicas=64, collisions=150) for nu in (0.1, 0.2)]
         cluster_plan = [dict(n=64, nu=0.1, e=0.9, replicas=8, collisions=300),
                         dict(n=4096, nu=0.1, e=0.9, replicas=2, collisions=300)]
+        rough_plan = [dict(n=64, nu=0.05, e=e, beta=beta, replicas=64, collisions=100,
+                           spin_ratio=0.0)
+                      for e in (0.9, 0.7) for beta in (-0.5, 0.0, 0.5, 1.0)]
+        rough_plan += [dict(n=64, nu=0.05, e=0.9, beta=0.0, q=q, replicas=64, collisions=100,
+                            spin_ratio=0.0) for q in (0.25, 1.0)]
     rows = [cooling_cell(**p) for p in plan]
     clusters = [cooling_cell(**p) for p in cluster_plan]
+    rough = [rough_cell(**p) for p in rough_plan]
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "homogeneous_cooling.csv"), "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
@@ -214,9 +279,70 @@ def main(argv=None):
             f"{r['a2_sonine']:+.4f} | {r['haff_t0']:.4g} ± {r['haff_t0_sem']:.2g} | "
             f"{r['haff_t0_theory']:.4g} | {r['shear_mode_energy']:.2f} ± "
             f"{r['shear_mode_energy_sem']:.2f} |")
+    lines += ["", "| N | nu | e | d<dr^2>/dtau | theory pi/(4 nu^2 g0^2 (1+e)^2) | diff/sem |",
+              "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['n']} | {r['nu']} | {r['e']} | {r['msd_per_collision']:.2f} ± "
+            f"{r['msd_per_collision_sem']:.2f} | {r['msd_per_collision_theory']:.2f} | "
+            f"{in_sem(r, 'msd_per_collision'):+.1f} |")
     text = "\n".join(lines) + "\n"
     with open(os.path.join(args.out, "homogeneous_cooling.md"), "w") as fh:
         fh.write(text)
+    with open(os.path.join(args.out, "rough_cooling.csv"), "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=ROUGH_COLUMNS, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rough)
+    rough_lines = ["| N | nu | e | beta | q | psi_rot/psi | theory | diff/sem | kappa | theory | "
+                   "diff/sem |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rough:
+        rough_lines.append(
+            f"| {r['n']} | {r['nu']} | {r['e']} | {r['beta']} | {r['q']} | "
+            f"{r['rotational_ratio']:.4f} ± {r['rotational_ratio_sem']:.4f} | "
+            f"{r['rotational_ratio_theory']:.4f} | "
+            f"{in_sem(r, 'rotational_ratio'):+.1f} | "
+            f"{r['kappa']:.4f} ± {r['kappa_sem']:.4f} | {r['kappa_theory']:.4f} | "
+            f"{in_sem(r, 'kappa'):+.1f} |")
+    rough_text = "\n".join(rough_lines) + "\n"
+    with open(os.path.join(args.out, "rough_cooling.md"), "w") as fh:
+        fh.write(rough_text)
     _plots(rows, clusters, args.out)
+    _rough_plots(rough, args.out)
     print(text)
+    print(rough_text)
     return 0
+
+
+def _rough_plots(rough, out):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    ax = axes[0]
+    grid = np.linspace(-1.0, 1.0, 101)
+    for e in sorted({r["e"] for r in rough}):
+        sel = [r for r in rough if r["e"] == e and r["q"] == 0.5]
+        line = ax.plot(grid, np.asarray(theory.rough_temperature_ratio(e, grid, 0.5)), "-",
+                       label=f"theory, e = {e}")[0]
+        ax.errorbar([r["beta"] for r in sel], [r["rotational_ratio"] for r in sel],
+                    [r["rotational_ratio_sem"] for r in sel], fmt="o", capsize=3,
+                    color=line.get_color(), label=f"jaxdem, e = {e}")
+    ax.set_xlabel("beta")
+    ax.set_ylabel("psi_rot / psi in the cooling state")
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    for r in rough[:4]:
+        s = r["series"]
+        tau = np.asarray(s["tau"])
+        ratio = np.asarray(s["psi_rotational"]) / np.asarray(s["psi"])
+        line = ax.plot(tau, ratio, "o", ms=2, label=f"jaxdem, e = {r['e']}, beta = {r['beta']}")[0]
+        ax.plot(tau, rough_relaxation(r["e"], r["beta"], r["q"], r["spin_ratio"], tau), "-",
+                color=line.get_color())
+    ax.set_xlabel("tau (collisions per particle)")
+    ax.set_ylabel("psi_rot / psi (lines: the coupled equations)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "rough_cooling.png"), dpi=120)
+    plt.close(fig)

@@ -54,6 +54,7 @@ from . import diffusion as _diffusion
 from . import theory
 from .engine import EngineConfig, EngineState, Status, compiler_options, run_chunk, run_sampled
 from .ensemble import collisions_per_replica, energies, initial_ensemble
+from .observers.tracer import mean_square_displacement, start_tracer
 from .progress import Progress
 from .resources import check_run
 from .results import EnsembleResult, RunData, measure
@@ -364,6 +365,8 @@ class _Run:
                     if self.scene.diffusion:
                         self.state = self.state._replace(
                             diffusion=jax.vmap(_diffusion.reset)(self.state.diffusion))
+                    if self.scene.cooling:     # displacements count from here
+                        self.state = self.state._replace(tracer=start_tracer(self.state))
                     info["measure_started"] = True
                 step = self.step_for(phase)
                 if self.scene.dissipative:
@@ -563,6 +566,7 @@ def _cooling_step(scene, series, state, tally):
         series["tau"].append(series["tau_now"])
         series["time"].append(series["time_now"])
         series["psi"].append((psi_sim / scale**2 / psi0).tolist())
+        series.setdefault("msd", []).append(mean_square_displacement(state).tolist())
         if scene.rough:   # psi_rot = <I omega^2> = 2 E_rot / N
             series.setdefault("psi_rotational", []).append(
                 (2.0 * rotational / n / scale**2 / psi0).tolist())

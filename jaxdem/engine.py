@@ -195,6 +195,7 @@ class EngineState(NamedTuple):
     radius: jax.Array | None = None    # (N,) d/2, disks of their own sizes only
     inv_mass: jax.Array | None = None  # (N,) 1/m, disks of their own sizes only
     rotational_energy: jax.Array | None = None  # () sum I omega^2 / 2, rough disks only
+    tracer: object | None = None  # observers.tracer.TracerState, cooling scenes only
 
 
 class ChunkTally(NamedTuple):
@@ -229,12 +230,13 @@ class EngineConfig:
     row_horizons: bool = False
     boundary: Periodic = PERIODIC
     law: object = ELASTIC
+    tracer: bool = False
 
     @classmethod
     def from_scene(cls, scene: Scene) -> "EngineConfig":
         return cls(thermal=scene.thermal, slices=scene.slices > 0, speed_bins=scene.speed_bins,
                    diffusion_lags=scene.diffusion_lags if scene.diffusion else 0,
-                   row_horizons=scene.row_horizons, law=law_for(scene))
+                   row_horizons=scene.row_horizons, law=law_for(scene), tracer=scene.cooling)
 
     @property
     def observers(self) -> tuple:

@@ -39,6 +39,7 @@ from .engine import overlap_tol_sq, predict_all
 from .law import LawParams
 from .initial import hunt_velocities, initial_positions, validate_positions
 from .observers.speed_bins import bin_width
+from .observers.tracer import start_tracer
 from .scene import Scene
 from .thermal import ThermalState
 
@@ -175,6 +176,8 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
                                                            dtype))
     if scene.rough:
         state = state._replace(angular_velocity=jnp.asarray(_spins(scene, vel_all, seed), dtype))
+    if scene.cooling:
+        state = state._replace(tracer=start_tracer(state))
     if scene.dissipative:
         state = state._replace(law=law_params(scene, sqrt_psi))
         translational, rotational = energies(state)

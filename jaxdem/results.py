@@ -282,6 +282,7 @@ def cooling_summary(result) -> dict:
     arr = {k: np.asarray(c[k], np.float64) for k in ("tau", "time", "psi", "a2",
                                                       "collision_rate")}
     rotational = np.asarray(c["psi_rotational"], np.float64) if c.get("psi_rotational") else None
+    msd = np.asarray(c["msd"], np.float64) if c.get("msd") else None
     late = arr["tau"] >= min(COOLING_TRANSIENT, 0.25 * np.nanmax(arr["tau"]))
     masked = lambda a: np.where(late, a, np.nan)
     kappa = -_series_fit(masked(arr["tau"]), np.log(masked(arr["psi"])))
@@ -295,6 +296,13 @@ def cooling_summary(result) -> dict:
     nu = scene.solid_fraction
     a2_theory = float(theory.a2_sonine(e))
     extra, rough_theory = {}, {}
+    if msd is not None:
+        # d<dr^2>/dtau after the transient (ballistic start, relaxation to the cooling state)
+        extra["msd"] = mean(msd)
+        extra["msd_per_collision"] = mean_sem(_series_fit(masked(arr["tau"]), masked(msd)),
+                                              healthy)
+        if not (scene.rough or scene.sized):
+            rough_theory["msd_per_collision"] = float(theory.msd_per_collision_cooling(nu, e))
     if rotational is not None:
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio = np.nanmean(masked(rotational / arr["psi"]), axis=0)

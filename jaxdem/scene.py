@@ -305,8 +305,10 @@ class Scene:
         if ratio < 0:
             raise ValueError(f"spin_ratio (psi_rot/psi at the start) must be >= 0, got {ratio}")
         set_("spin_ratio", ratio)
-        if self.rough and self.thermal:
-            raise ValueError("rough disks do not carry thermal channels yet")
+        if self.dissipative and self.thermal:
+            raise ValueError("thermal channels need a gas in a steady state: an undriven "
+                             "dissipative gas (restitution < 1, rough disks) cools, and Hunt's "
+                             "estimators assume a steady psi")
         if self.sized and (self.thermal or self.speed_bins):
             raise ValueError("disks of their own diameters do not carry thermal channels or "
                              "speed bins (Hunt's estimators assume identical disks)")

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-__all__ = ["mean_sem", "block_sem"]
+__all__ = ["mean_sem", "block_sem", "in_sem"]
 
 
 def block_sem(series, n_blocks: int = 8) -> float:
@@ -51,3 +51,9 @@ def mean_sem(values, healthy=None, series=None) -> dict:
     else:
         sem = math.nan
     return {"mean": mean, "sem": sem, "n": n}
+
+
+def in_sem(row: dict, key: str) -> float:
+    """(row[key] - row[key + "_theory"]) / row[key + "_sem"]: a study row's deviation
+    from its theory in standard errors."""
+    return (row[key] - row[f"{key}_theory"]) / row[f"{key}_sem"]

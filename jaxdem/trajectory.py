@@ -12,8 +12,10 @@ Contract
     ``step`` = collisions of the replica so far;
   * ``particles``: ``N``, ``position`` (z = 0), ``velocity`` in units of
     sqrt(psi) of the frame (psi = E/N measured on the frame itself),
-    ``diameter`` (1), ``image`` (periodic images crossed, from the diffusion
-    correlator's counters where the scene keeps them, else 0), one type "A";
+    ``diameter`` (1, or each disk's), ``mass`` (1, or each disk's), ``image``
+    (periodic images crossed, from the diffusion correlator's counters where the
+    scene keeps them, else 0), one type "A"; rough disks add the angular
+    velocity as ``jaxdem/angular_velocity`` in the log (units sqrt(psi)/d);
   * ``log``: ``particles/theta`` (N, C) the disks' temperatures theta of each
     thermal channel (in units of the imposed difference across the cell,
     theta = phi + y/L at the wrapped height), ``jaxdem/time`` (time since the
@@ -87,7 +89,8 @@ class GSDTrajectory:
         pos = np.asarray(state.position[r], np.float64)
         vel = np.asarray(state.velocity[r], np.float64)
         n = pos.shape[0]
-        psi = float(np.sum(vel**2) / (2.0 * n))
+        mass = scene.disk_masses
+        psi = float(np.sum(mass[:, None] * vel**2) / (2.0 * n))
         frame = self.hoomd.Frame()
         frame.configuration.step = int(collisions)
         frame.configuration.dimensions = 2
@@ -98,7 +101,11 @@ class GSDTrajectory:
         frame.particles.position = np.column_stack([pos - 0.5 * L, np.zeros(n)]).astype(np.float32)
         scale = 1.0 / np.sqrt(psi) if psi > 0 else 1.0
         frame.particles.velocity = np.column_stack([vel * scale, np.zeros(n)]).astype(np.float32)
-        frame.particles.diameter = np.ones(n, np.float32)
+        frame.particles.diameter = scene.disk_diameters.astype(np.float32)
+        frame.particles.mass = mass.astype(np.float32)
+        if state.angular_velocity is not None:
+            omega = np.asarray(state.angular_velocity[r], np.float64) * scale
+            frame.log["jaxdem/angular_velocity"] = omega.astype(np.float32)
         image = np.zeros((n, 3), np.int32)
         if state.diffusion is not None:
             image[:, :2] = np.asarray(state.diffusion.image[r])

@@ -73,6 +73,35 @@ def test_cooling_rate_per_collision_against_kinetic_theory(e):
     assert abs(row["kappa"] - expected) < 3 * row["kappa_sem"] + 0.03 * expected, row
     assert abs(row["haff_t0"] / row["haff_t0_theory"] - 1) < 0.06, row
     assert row["box_length"] < 0.5 * row["critical_size"]
+    # self-diffusion in the cooling state, per collision: pi / (4 nu^2 g0^2 (1 + e)^2);
+    # a momentum relaxation at omega instead of (1 + e)/2 omega is off by 10-40 %
+    msd, sem, th = (row[k] for k in ("msd_per_collision", "msd_per_collision_sem",
+                                     "msd_per_collision_theory"))
+    assert abs(msd - th) < 3 * sem + 0.05 * th, row
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5])
+def test_rough_cooling_ratio_and_rate_against_kinetic_theory(beta):
+    """Rough disks from spins at rest: psi_rot/psi relaxes to the ratio of the coupled
+    cooling equations (Luding et al. 1998 form) and psi decays at kappa = A - B R.
+    Allowance: 3 sem plus 5 % on R (measured -4 % at beta = 0, +0.6 % at 0.5: the
+    Maxwellian closure neglects velocity-spin correlations) and 2 % on kappa."""
+    row = jd.cooling.rough_cell(64, 0.05, 0.9, beta, replicas=16, collisions=60,
+                                spin_ratio=0.0)
+    assert row["status"] == "ok:16"
+    r, sem, th = (row[k] for k in ("rotational_ratio", "rotational_ratio_sem",
+                                   "rotational_ratio_theory"))
+    assert abs(r - th) < 3 * sem + 0.05 * th, row
+    kappa, sem, th_kappa = (row[k] for k in ("kappa", "kappa_sem", "kappa_theory"))
+    assert abs(kappa - th_kappa) < 3 * sem + 0.02 * th_kappa, row
+    # the relaxation from R = 0 follows the coupled equations over its first 5
+    # collisions per particle, where R rises from 0 to ~0.8 of its final value (the
+    # per-chunk ratio of 16 replicas of 64 disks scatters by ~0.03)
+    tau = np.asarray(row["series"]["tau"])
+    measured = np.asarray(row["series"]["psi_rotational"]) / np.asarray(row["series"]["psi"])
+    early = tau < 5
+    predicted = jd.cooling.rough_relaxation(0.9, beta, 0.5, 0.0, tau[early])
+    assert np.max(np.abs(measured[early] - predicted)) < 0.06
 
 
 def test_theory_pieces():
@@ -100,6 +129,7 @@ def test_cooling_cli_json_and_bad_values(capsys):
         assert key in c, key
     assert len(c["tau"]) == len(c["psi"]) >= 32 and c["psi"][-1] < 0.05
     assert c["psi_rotational"] is None and set(c["kappa"]) == {"mean", "sem", "n"}
+    assert len(c["msd"]) == len(c["tau"]) and c["msd_per_collision"]["n"] == 4
     for argv, fragment in ((["--restitution", "0"], "restitution"),
                            (["--restitution", "1.5"], "restitution"),
                            (["--restitution-threshold", "-1"], "restitution_threshold"),
@@ -109,12 +139,13 @@ def test_cooling_cli_json_and_bad_values(capsys):
         assert fragment in capsys.readouterr().err
 
 
-def test_a_cooling_run_resumes_bit_for_bit(tmp_path):
-    scene = jd.Scene(32, 0.1, restitution=0.8, cooling=True)
-    kw = dict(replicas=3, collisions_per_particle=40, equilibrate=10, seed=4)
-    whole = jd.simulate(scene, **kw)
+@pytest.mark.parametrize("kw", [dict(), dict(roughness=0.3, diameters="binary:1,1.4,0.5")])
+def test_a_cooling_run_resumes_bit_for_bit(tmp_path, kw):
+    scene = jd.Scene(32, 0.1, restitution=0.8, cooling=True, **kw)
+    run = dict(replicas=3, collisions_per_particle=40, equilibrate=10, seed=4)
+    whole = jd.simulate(scene, **run)
     path = tmp_path / "ck.npz"
-    jd.simulate(scene, **kw, checkpoint=path, stop_after_chunks=20)
+    jd.simulate(scene, **run, checkpoint=path, stop_after_chunks=20)
     resumed = jd.simulate(resume=path)
     a, b = whole.summary(), resumed.summary()
     assert a["cooling"] == b["cooling"]

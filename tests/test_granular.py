@@ -222,21 +222,28 @@ def test_perfectly_rough_elastic_disks_conserve_energy_and_reach_equipartition()
     assert abs(mean - 1.0) < 4 * sem + 0.02, (mean, sem)
 
 
-def test_binary_mixture_pressure_matches_jenkins_mancini():
-    """50:50 mixture of diameters 1 and 1.4 (masses as the areas): the measured
-    compressibility factor against Jenkins & Mancini's contact values, at nu = 0.2
-    and 0.4 (their stated accuracy is about 1 % there, Luding & Santos 2004)."""
-    for nu in (0.2, 0.4):
-        scene = jd.Scene(64, nu, diameters="binary:1,1.4,0.5")
-        result = jd.simulate(scene, replicas=16, collisions_per_particle=150,
-                             equilibrate=30, seed=11, progress=False)
-        summary = result.summary()
-        z, z_th = summary["pressure"], summary["theory"]["pressure"]
-        assert summary["status"]["ok"] == 16
-        assert abs(z["mean"] - z_th) < 4 * z["sem"] + 0.015 * z_th, (nu, z, z_th)
-        assert summary["theory"]["species"]["fraction"] == [0.5, 0.5]
-        f, f_th = summary["collision_frequency"], summary["theory"]["collision_frequency"]
-        assert abs(f["mean"] - f_th) < 4 * f["sem"] + 0.02 * f_th, (nu, f, f_th)
+def test_binary_mixture_pressure_matches_jenkins_mancini(tmp_path):
+    """50:50 mixture of diameters 1 and 1.4 (masses as the areas), the study's quick
+    mode: the measured compressibility factor and collision frequency against
+    Jenkins & Mancini's contact values at nu = 0.2 and 0.4 (measured within 1.3
+    sem at N = 256; allowance 4 sem plus 1 %).  Equal-mass theory, or the contact
+    distance 1 for every pair, misses by 5-40 %."""
+    import jaxdem.mixtures  # noqa: F401 (the study module: jd.mixtures)
+
+    assert jd.mixtures.main(["--quick", "--out", str(tmp_path)]) == 0
+    import csv
+
+    with open(tmp_path / "mixtures.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 and (tmp_path / "mixtures.png").exists()
+    for r in rows:
+        assert r["status"] == "ok:16"
+        for key in ("pressure", "collision_frequency"):
+            value, sem, th = (float(r[k]) for k in (key, f"{key}_sem", f"{key}_theory"))
+            assert abs(value - th) < 4 * sem + 0.01 * th, (r["nu"], key, value, sem, th)
+    summary = jd.simulate(jd.Scene(64, 0.2, diameters="binary:1,1.4,0.5"), replicas=2,
+                          collisions_per_particle=10, progress=False).summary()
+    assert summary["theory"]["species"]["fraction"] == [0.5, 0.5]
 
 
 @pytest.mark.parametrize("kw,message", [
@@ -253,7 +260,8 @@ def test_binary_mixture_pressure_matches_jenkins_mancini():
     (dict(masses=(2.0,) * 16), "masses need diameters"),
     (dict(diameters="binary:1,1.4,0.5", masses=(1.0,)), "masses"),
     (dict(diameters="binary:1,1.4,0.5", bifo=(1.0,)), "thermal"),
-    (dict(roughness=0.5, bifo=(1.0,)), "thermal"),
+    (dict(roughness=0.5, bifo=(1.0,)), "thermal channels need a gas in a steady state"),
+    (dict(restitution=0.9, sigma=(2.0,)), "thermal channels need a gas in a steady state"),
 ])
 def test_bad_values_get_one_line_errors_before_anything_compiles(kw, message):
     with pytest.raises(ValueError, match=message) as info:
@@ -285,3 +293,38 @@ def test_rough_theory_limits():
     for q in (0.25, 0.5, 1.0):
         assert float(theory.rough_temperature_ratio(1.0, 1.0, q)) == pytest.approx(1.0, rel=1e-12)
         assert float(theory.rough_cooling_rate(1.0, 1.0, q)) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_cli_flags_and_a_diameter_column(tmp_path, capsys):
+    """--diameters/--roughness/--cooling reach the JSON (cooling with psi_rotational
+    and the rough theory); --positions with a third column gives each disk its
+    diameter; bad values exit 2 with one line."""
+    import json
+
+    from jaxdem import initial
+    from jaxdem.cli import main
+
+    rc = main(["simulate", "--n", "32", "--nu", "0.1", "--replicas", "4", "--collisions", "40",
+               "--roughness", "0.5", "--restitution", "0.9", "--cooling", "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    c = summary["cooling"]
+    assert len(c["psi_rotational"]) == len(c["psi"]) and c["psi_rotational"][-1] > 0
+    assert c["theory"]["rotational_ratio"] == pytest.approx(
+        float(theory.rough_temperature_ratio(0.9, 0.5)))
+    scene = jd.Scene(32, 0.3, diameters="uniform:0.9,1.3")
+    pos = initial.initial_positions(32, scene.box_length, np.random.default_rng(1),
+                                    scene.disk_diameters)
+    path = tmp_path / "pos.csv"
+    np.savetxt(path, np.column_stack([pos, scene.disk_diameters]) * 2.0, delimiter=",")
+    rc = main(["simulate", "--n", "32", "--nu", "0.3", "--replicas", "2", "--collisions", "20",
+               "--positions", str(path), "--diameter", "2", "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["theory"]["model"].startswith("Jenkins & Mancini")
+    assert summary["box_length"] == pytest.approx(scene.box_length, rel=1e-12)
+    for flags, name in [(["--friction", "0.3"], "beta0"), (["--inertia", "2"], "inertia"),
+                        (["--diameters", "binary:1,0,0.5"], "diameters")]:
+        rc = main(["simulate", "--n", "32", "--nu", "0.3", "--collisions", "5"] + flags)
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and name in err and "\n" not in err

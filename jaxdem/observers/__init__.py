@@ -43,9 +43,10 @@ from .speed_bins import SpeedBins, SpeedBinsObserver
 from .thermal import ThermalObserver
 from .diffusion import DiffusionObserver
 from .dissipation import DissipationObserver
+from .tracer import Tracer
 
 __all__ = ["Flights", "Virial", "SpeedBins", "SpeedBinsObserver", "ThermalObserver",
-           "DiffusionObserver", "DissipationObserver", "observers_for"]
+           "DiffusionObserver", "DissipationObserver", "Tracer", "observers_for"]
 
 
 def observers_for(config) -> tuple:
@@ -59,4 +60,6 @@ def observers_for(config) -> tuple:
         out.append(DiffusionObserver(config.diffusion_lags))
     if not config.law.conserves_energy:
         out.append(DissipationObserver(rotates=config.law.rotates))
+    if config.tracer:
+        out.append(Tracer())
     return tuple(out)

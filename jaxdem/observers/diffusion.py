@@ -26,6 +26,7 @@ from .. import diffusion as _diffusion
 from .. import theory
 from ..stats import mean_sem
 from .base import Observer
+from .tracer import advance_images
 
 __all__ = ["DiffusionObserver"]
 
@@ -44,7 +45,7 @@ class DiffusionObserver(Observer):
         return {"state": dstate, "tally": dtally}
 
     def on_rebase(self, ctx, carry, shift):
-        image = carry["state"].image + jnp.stack([shift.sx, shift.sy]).astype(jnp.int32)
+        image = advance_images(carry["state"].image, shift)
         return dict(carry, state=carry["state"]._replace(image=image))
 
     def at_sample(self, ctx, carry, F, ok):
