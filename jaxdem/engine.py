@@ -72,7 +72,10 @@ exact, otherwise the pair contributes a horizon event at tau_safe, where the
 row is recomputed with the then-nearest image.  Alternatively a row has one
 horizon (``Periodic.row_horizon``; ``Scene.horizons``) with V a bound on every
 disk's |v|_inf (exact at the start of each chunk or sample interval, raised by
-each collision's new velocities).  It is never later than any pair's
+each collision's new velocities; in dissipative scenes also lowered to the
+current maximum at every clock reset -- a row only needs V to bound the speeds
+when it is computed, since a partner that speeds up later has its own row
+recomputed then).  It is never later than any pair's
 tau_safe, so the invariant holds, and a row is then only contact times
 (~40 % cheaper).  Contact times are the same bit for bit; only horizon events
 differ: in dense boxes there are hardly any more (1.230 against 1.235 events
@@ -595,6 +598,14 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         obs = tuple(o.on_rebase(ctx, c, shift) for o, c in zip(observers, obs))
         if sampled:
             extra = dict(extra, deadline=extra["deadline"] - clock)
+        if cfg.row_horizons and not law.conserves_energy:
+            # A cooling gas slows down within a chunk: a speed bound kept from the
+            # chunk's start makes every row horizon ever shorter against the flights
+            # (N = 64, nu = 0.3, e = 0.9: 120 events per collision after psi fell by
+            # 1e7 in one chunk, and the event budget).  The bound only has to hold
+            # when a row is computed, so the current maximum is as good.
+            extra = dict(extra, vbound=jnp.max(jnp.maximum(jnp.abs(F[2]), jnp.abs(F[3])),
+                                               axis=0))
         return F, ET - clock[None], I, TF.at[_CLOCK].set(0.0), TI, obs, extra
 
     block = SAMPLED_BLOCK if sampled else REBASE_EVERY

@@ -151,3 +151,24 @@ def test_a_cooling_run_resumes_bit_for_bit(tmp_path, kw):
     assert a["cooling"] == b["cooling"]
     np.testing.assert_array_equal(np.asarray(whole.final_state.velocity),
                                   np.asarray(resumed.final_state.velocity))
+
+
+def test_a_gas_that_cools_within_one_chunk_keeps_its_events_per_collision():
+    """Row horizons use a bound on every disk's speed; a gas cooling by 1e7 within
+    one chunk must not keep its starting bound (that made every horizon ever
+    shorter: 120 events per collision and the event budget), and the collisions
+    stay those of per-pair horizons."""
+    kw = dict(restitution=0.9)
+    row = jd.Scene(64, 0.3, horizons="row", **kw)
+    state, _ = jd.initial_ensemble(row, 2, seed=0)
+    out, tally = jd.batched(jd.run_chunk(row))(state, np.int32(9600), np.int32(10**6))
+    assert list(np.asarray(out.status)) == [0, 0]
+    assert np.all(np.asarray(tally.events) < 2.0 * np.asarray(tally.collisions))
+    assert np.all(np.asarray(out.kinetic_energy) < 1e-5 * np.asarray(state.kinetic_energy))
+    pair = jd.Scene(64, 0.3, horizons="pair", **kw)
+    a, b = state, state
+    step_row, step_pair = jd.batched(jd.run_chunk(row)), jd.batched(jd.run_chunk(pair))
+    for _ in range(60):
+        a, ta = step_row(a, np.int32(1), np.int32(10_000))
+        b, tb = step_pair(b, np.int32(1), np.int32(10_000))
+        np.testing.assert_array_equal(np.asarray(ta.last_pair), np.asarray(tb.last_pair))
