@@ -61,6 +61,10 @@ STANDARD_CASES = [
                                           (1, 64, 1024))
 ]
 
+#: Largest N the NumPy reference runs for by default (its pair arrays are O(N^2):
+#: about 75 MB at N = 1024, 1.2 GB at 4096).
+REFERENCE_MAX_DISKS = 1024
+
 #: Disk counts of ``--growth``.
 GROWTH_NS = (16, 32, 64, 128, 256, 512, 1024)
 
@@ -75,6 +79,9 @@ def add_bench_arguments(bench: argparse.ArgumentParser) -> argparse.ArgumentPars
                        help="collisions per particle per replica (default 20)")
     bench.add_argument("--reference-collisions", type=int, default=2000,
                        help="collisions the NumPy reference runs for its rate")
+    bench.add_argument("--reference", action=argparse.BooleanOptionalAction, default=None,
+                       help="run the NumPy reference beside each case (O(N^2) memory and time "
+                            f"per collision; default: for N <= {REFERENCE_MAX_DISKS} only)")
     bench.add_argument("--devices", type=int, default=None,
                        help="split the replicas over this many devices (default and 0: all "
                             "local devices, on a CPU one per core; 1: one device)")
@@ -196,6 +203,13 @@ def _fmt(value, spec):
         format(value, spec)
 
 
+def _wants_reference(args, n, growth) -> bool:
+    choice = getattr(args, "reference", None)
+    if choice is not None:
+        return bool(choice)
+    return n <= (256 if growth else REFERENCE_MAX_DISKS)
+
+
 def run_bench(args) -> int:
     from .driver import resolve_devices
     from .sharding import device_request
@@ -232,7 +246,7 @@ def run_bench(args) -> int:
         devices = resolve_devices(requested, case["replicas"])
         row = bench_case(**case, collisions_per_particle=case_cpp,
                          reference_collisions=args.reference_collisions, devices=devices,
-                         reference=not growth or case["n"] <= 256,
+                         reference=_wants_reference(args, case["n"], growth),
                          horizons=getattr(args, "horizons", "auto"))
         row["machine"] = machine
         if args.json:

@@ -167,6 +167,9 @@ pair_prediction = events.pair_prediction
 
 #: Events between two clock resets (positions advanced and wrapped).
 REBASE_EVERY = 16
+#: Clock resets between two recomputations of the row horizons' speed bound in a
+#: dissipative scene (see the loop's ``rebase``).
+VBOUND_EVERY = 4
 #: The same inside a sample interval of a diffusion scene (t_c/8 by default: about
 #: N/16 collisions per replica), where a tile waits for its slowest replica before
 #: the sample: blocks of 4 waste fewer idle events than 16 (N = 64, nu = 0.3,
@@ -459,6 +462,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         interval = to_loop(state.diffusion.interval, nb).astype(dtype)
     if cfg.row_horizons:
         extra["vbound"] = jnp.max(jnp.maximum(jnp.abs(F[2]), jnp.abs(F[3])), axis=0)
+        if not law.conserves_energy:
+            extra["resets"] = jnp.zeros((), jnp.int32)
 
     def active_of(TI, extra):
         return ((TI[_STATUS] == Status.OK) & (TI[_COLLISIONS] < n_collisions)
@@ -603,9 +608,15 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
             # chunk's start makes every row horizon ever shorter against the flights
             # (N = 64, nu = 0.3, e = 0.9: 120 events per collision after psi fell by
             # 1e7 in one chunk, and the event budget).  The bound only has to hold
-            # when a row is computed, so the current maximum is as good.
-            extra = dict(extra, vbound=jnp.max(jnp.maximum(jnp.abs(F[2]), jnp.abs(F[3])),
-                                               axis=0))
+            # when a row is computed, so the current maximum is as good; taken at
+            # every VBOUND_EVERY-th reset (a real branch: the reduction cost 2 % of
+            # the chunk at every reset), where the gas has cooled by a few % at most.
+            count = extra["resets"] + 1
+            vbound = jax.lax.cond(
+                count % VBOUND_EVERY == 0,
+                lambda: jnp.max(jnp.maximum(jnp.abs(F[2]), jnp.abs(F[3])), axis=0),
+                lambda: extra["vbound"])
+            extra = dict(extra, vbound=vbound, resets=count)
         return F, ET - clock[None], I, TF.at[_CLOCK].set(0.0), TI, obs, extra
 
     block = SAMPLED_BLOCK if sampled else REBASE_EVERY

@@ -236,6 +236,24 @@ def test_bench_accepts_devices_zero(capsys):
                              "--collisions", "2", "--reference-collisions", "20", "--devices",
                              "0", "--json"], capsys)
     assert rc == 0 and json.loads(out.splitlines()[-1])["n"] == 16
+    row = json.loads(out.splitlines()[-1])
+    assert row["reference_collisions_per_second"] > 0            # N <= 1024: on by default
+
+
+def test_bench_reference_can_be_switched_off(capsys, monkeypatch):
+    """--no-reference skips the O(N^2) NumPy reference (large N); --reference forces it."""
+    import jaxdem.bench
+
+    calls = []
+    monkeypatch.setattr(jaxdem.bench, "_reference_rate", lambda *a: calls.append(a) or 1.0)
+    base = ["bench", "--n", "16", "--nu", "0.3", "--replicas", "2", "--collisions", "2",
+            "--json"]
+    rc, out, _ = _run_cli(base + ["--no-reference"], capsys)
+    row = json.loads(out.splitlines()[-1])
+    assert rc == 0 and row["reference_collisions_per_second"] is None and not calls
+    rc, out, _ = _run_cli(base + ["--reference"], capsys)
+    assert rc == 0 and len(calls) == 1
+    assert not jaxdem.bench._wants_reference(type("A", (), {"reference": None})(), 2048, False)
 
 
 # --------------------------------------------------------------------------- resume
