@@ -52,8 +52,11 @@ state where cooling began.
   fixed ratio R = psi_rot/psi of the translational one, and both decay at
   kappa = A - B R per collision (:func:`jaxdem.theory.rough_temperature_ratio`,
   the form of Luding, Huthmann, McNamara & Zippelius 1998, re-derived at
-  Maxwellian order).  :func:`rough_relaxation` integrates the two coupled
-  equations from the start ratio, against the measured R(tau).
+  Maxwellian order).  :func:`rough_cooling_curves` solves the two coupled
+  equations from the start ratio; the study compares the measured R (averaged
+  after the transient) and kappa (fitted there) with the same averages of that
+  solution, since weakly rough disks relax to R over tens of collisions per
+  particle (the table also gives the asymptotes).
 """
 
 from __future__ import annotations
@@ -71,7 +74,7 @@ from .scene import Scene
 from .stats import in_sem, mean_sem
 
 __all__ = ["shear_mode_energy", "critical_size", "cooling_cell", "rough_cell",
-           "rough_relaxation", "main"]
+           "rough_cooling_curves", "rough_relaxation", "main"]
 
 
 def critical_size(nu, e):
@@ -135,21 +138,29 @@ COLUMNS = ["n", "nu", "e", "replicas", "collisions", "box_length", "critical_siz
            "msd_per_collision_sem", "msd_per_collision_theory", "status"]
 
 ROUGH_COLUMNS = ["n", "nu", "e", "beta", "q", "spin_ratio", "replicas", "collisions",
-                 "rotational_ratio", "rotational_ratio_sem", "rotational_ratio_theory", "kappa",
-                 "kappa_sem", "kappa_theory", "status"]
+                 "rotational_ratio", "rotational_ratio_sem", "rotational_ratio_theory",
+                 "rotational_ratio_window", "kappa", "kappa_sem", "kappa_theory", "kappa_window",
+                 "status"]
 
 
-def rough_relaxation(e, beta, q, ratio0, tau):
-    """R(tau) = psi_rot/psi from ``ratio0`` by the two coupled cooling equations
-    (:func:`jaxdem.theory.rough_cooling_coefficients`), solved exactly (matrix
-    exponential of the linear system)."""
-    a, b, c = (float(x) for x in theory.rough_cooling_coefficients(e, beta, q))
-    matrix = np.array([[-a, b], [2.0 * b, -2.0 * c]])
+def rough_cooling_curves(e, beta, q, ratio0, tau, n_disks=None):
+    """(psi, psi_rot)(tau) / psi_0 from psi_rot/psi = ``ratio0`` at tau = 0 by the two
+    coupled cooling equations (:func:`jaxdem.theory.rough_cooling_coefficients`,
+    with the zero-momentum factor of ``n_disks`` disks), solved exactly
+    (eigenvectors of the linear system)."""
+    a, b, c, b2 = (float(x) for x in theory.rough_cooling_coefficients(e, beta, q, n_disks))
+    matrix = np.array([[-a, b], [2.0 * b2, -2.0 * c]])
     values, vectors = np.linalg.eig(matrix)
     start = np.linalg.solve(vectors, np.array([1.0, ratio0]))
     tau = np.asarray(tau, np.float64)
     psi = (vectors @ (start[:, None] * np.exp(values[:, None] * tau[None, :]))).real
-    return psi[1] / psi[0]
+    return psi[0], psi[1]
+
+
+def rough_relaxation(e, beta, q, ratio0, tau, n_disks=None):
+    """R(tau) = psi_rot/psi from ``ratio0`` (:func:`rough_cooling_curves`)."""
+    psi, psi_rot = rough_cooling_curves(e, beta, q, ratio0, tau, n_disks)
+    return psi_rot / psi
 
 
 def rough_cell(n, nu, e, beta, replicas, collisions, q=0.5, spin_ratio=1.0,
@@ -161,8 +172,16 @@ def rough_cell(n, nu, e, beta, replicas, collisions, q=0.5, spin_ratio=1.0,
                       equilibrate=equilibrate, seed=seed, progress=False)
     summary = result.summary()
     c = summary["cooling"]
+    # the theory over the window the measurement used: R averaged, kappa fitted,
+    # from the same start (a weakly coupled spin relaxes over tens of collisions)
+    tau = np.asarray(c["tau"])
+    late = tau >= c["transient"]
+    psi, psi_rot = rough_cooling_curves(e, beta, q, spin_ratio, tau, n)
+    window_ratio = float(np.mean((psi_rot / psi)[late]))
+    window_kappa = float(-np.polyfit(tau[late], np.log(psi[late]), 1)[0])
     return {
         "n": n, "nu": nu, "e": e, "beta": beta, "q": q, "spin_ratio": spin_ratio,
+        "rotational_ratio_window": window_ratio, "kappa_window": window_kappa,
         "replicas": replicas, "collisions": collisions,
         "rotational_ratio": c["rotational_ratio"]["mean"],
         "rotational_ratio_sem": c["rotational_ratio"]["sem"],
@@ -293,16 +312,18 @@ def main(argv=None):
         writer = csv.DictWriter(fh, fieldnames=ROUGH_COLUMNS, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rough)
-    rough_lines = ["| N | nu | e | beta | q | psi_rot/psi | theory | diff/sem | kappa | theory | "
-                   "diff/sem |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    rough_lines = ["| N | nu | e | beta | q | psi_rot/psi | theory, same window | diff/sem | "
+                   "asymptote | kappa | theory, same window | diff/sem | asymptote |",
+                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rough:
         rough_lines.append(
             f"| {r['n']} | {r['nu']} | {r['e']} | {r['beta']} | {r['q']} | "
             f"{r['rotational_ratio']:.4f} ± {r['rotational_ratio_sem']:.4f} | "
+            f"{r['rotational_ratio_window']:.4f} | "
+            f"{in_sem(r, 'rotational_ratio', 'window'):+.1f} | "
             f"{r['rotational_ratio_theory']:.4f} | "
-            f"{in_sem(r, 'rotational_ratio'):+.1f} | "
-            f"{r['kappa']:.4f} ± {r['kappa_sem']:.4f} | {r['kappa_theory']:.4f} | "
-            f"{in_sem(r, 'kappa'):+.1f} |")
+            f"{r['kappa']:.4f} ± {r['kappa_sem']:.4f} | {r['kappa_window']:.4f} | "
+            f"{in_sem(r, 'kappa', 'window'):+.1f} | {r['kappa_theory']:.4f} |")
     rough_text = "\n".join(rough_lines) + "\n"
     with open(os.path.join(args.out, "rough_cooling.md"), "w") as fh:
         fh.write(rough_text)
@@ -321,16 +342,21 @@ def _rough_plots(rough, out):
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     ax = axes[0]
-    grid = np.linspace(-1.0, 1.0, 101)
+    # (near beta = -1 the asymptote diverges and is reached ever more slowly)
+    grid = np.linspace(-0.6, 1.0, 81)
+    n = rough[0]["n"]
     for e in sorted({r["e"] for r in rough}):
         sel = [r for r in rough if r["e"] == e and r["q"] == 0.5]
-        line = ax.plot(grid, np.asarray(theory.rough_temperature_ratio(e, grid, 0.5)), "-",
-                       label=f"theory, e = {e}")[0]
+        line = ax.plot(grid, np.asarray(theory.rough_temperature_ratio(e, grid, 0.5, n)), "-",
+                       label=f"asymptote, e = {e}, N = {n}")[0]
+        ax.plot([r["beta"] for r in sel], [r["rotational_ratio_window"] for r in sel], "s",
+                mfc="none", color=line.get_color(), label="theory over the measured window")
         ax.errorbar([r["beta"] for r in sel], [r["rotational_ratio"] for r in sel],
                     [r["rotational_ratio_sem"] for r in sel], fmt="o", capsize=3,
                     color=line.get_color(), label=f"jaxdem, e = {e}")
+    ax.set_yscale("log")
     ax.set_xlabel("beta")
-    ax.set_ylabel("psi_rot / psi in the cooling state")
+    ax.set_ylabel("psi_rot / psi in the cooling state (q = 1/2)")
     ax.legend(fontsize=7)
     ax = axes[1]
     for r in rough[:4]:
@@ -338,8 +364,8 @@ def _rough_plots(rough, out):
         tau = np.asarray(s["tau"])
         ratio = np.asarray(s["psi_rotational"]) / np.asarray(s["psi"])
         line = ax.plot(tau, ratio, "o", ms=2, label=f"jaxdem, e = {r['e']}, beta = {r['beta']}")[0]
-        ax.plot(tau, rough_relaxation(r["e"], r["beta"], r["q"], r["spin_ratio"], tau), "-",
-                color=line.get_color())
+        ax.plot(tau, rough_relaxation(r["e"], r["beta"], r["q"], r["spin_ratio"], tau, r["n"]),
+                "-", color=line.get_color())
     ax.set_xlabel("tau (collisions per particle)")
     ax.set_ylabel("psi_rot / psi (lines: the coupled equations)")
     ax.legend(fontsize=7)

@@ -53,7 +53,7 @@ def mean_sem(values, healthy=None, series=None) -> dict:
     return {"mean": mean, "sem": sem, "n": n}
 
 
-def in_sem(row: dict, key: str) -> float:
-    """(row[key] - row[key + "_theory"]) / row[key + "_sem"]: a study row's deviation
-    from its theory in standard errors."""
-    return (row[key] - row[f"{key}_theory"]) / row[f"{key}_sem"]
+def in_sem(row: dict, key: str, theory: str = "theory") -> float:
+    """(row[key] - row[key + "_" + theory]) / row[key + "_sem"]: a study row's
+    deviation from its theory in standard errors."""
+    return (row[key] - row[f"{key}_{theory}"]) / row[f"{key}_sem"]

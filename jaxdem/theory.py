@@ -324,8 +324,8 @@ def msd_per_collision_cooling(nu, e, g0=None):
 # --------------------------------------------------------------------------- rough disks
 
 
-def rough_cooling_coefficients(e, beta, q=0.5):
-    """(A, B, C) of the homogeneous cooling of rough disks per collision,
+def rough_cooling_coefficients(e, beta, q=0.5, n_disks=None):
+    """(A, B, C, B) of the homogeneous cooling of rough disks per collision,
 
         dpsi/dtau     = -A psi + B psi_rot,
         dpsi_rot/dtau =  2 B psi - 2 C psi_rot,
@@ -350,30 +350,39 @@ def rough_cooling_coefficients(e, beta, q=0.5):
 
     Smooth disks (beta = -1, eta = 0): A = (1 - e^2)/2, B = C = 0 (the smooth
     kappa).  Elastic perfectly rough disks (e = beta = 1) conserve energy
-    and A = B, C = B/2 keep psi = psi_rot (equipartition) fixed."""
+    and A = B, C = B/2 keep psi = psi_rot (equipartition) fixed.
+
+    ``n_disks``: N disks at zero total momentum have <|v_i - v_j|^2> = 2 <v^2> N/(N - 1)
+    (the correction of the smooth kappa, :mod:`jaxdem.cooling`); it multiplies the
+    translational parts of <g_n^2> and <g_t^2>, so A and the psi term of the
+    rotational equation gain f = N/(N - 1): returned as (f A, B, C, f B), the
+    coefficients of -psi, +psi_rot in the first equation and (halved) of psi in the
+    second.  Without it f = 1 and the last entry is B."""
     e, beta, q = jnp.asarray(e), jnp.asarray(beta), jnp.asarray(q)
     eta = q * (1.0 + beta) / (2.0 * (1.0 + q))
-    return (0.5 * (1.0 - e**2) + eta * (1.0 - eta), eta**2 / q, (eta / q) * (1.0 - eta / q))
+    f = 1.0 if n_disks is None else n_disks / (n_disks - 1.0)
+    a, b = 0.5 * (1.0 - e**2) + eta * (1.0 - eta), eta**2 / q
+    return (f * a, b, (eta / q) * (1.0 - eta / q), f * b)
 
 
-def rough_temperature_ratio(e, beta, q=0.5):
+def rough_temperature_ratio(e, beta, q=0.5, n_disks=None):
     """R = psi_rot/psi that the homogeneous cooling state of rough disks relaxes to.
 
     Both temperatures then decay at one rate: d ln psi_rot = d ln psi, i.e. with
-    (A, B, C) of :func:`rough_cooling_coefficients`, 2B/R - 2C = -A + B R, the
-    positive root of B R^2 + (2C - A) R - 2B = 0.  Smooth disks (B = 0): R = 0."""
-    a, b, c = rough_cooling_coefficients(e, beta, q)
+    (A, B, C, B') of :func:`rough_cooling_coefficients`, 2B'/R - 2C = -A + B R, the
+    positive root of B R^2 + (2C - A) R - 2B' = 0.  Smooth disks (B = 0): R = 0."""
+    a, b, c, b2 = rough_cooling_coefficients(e, beta, q, n_disks)
     lin = 2.0 * c - a
     safe_b = jnp.where(b > 0, b, 1.0)
-    root = (-lin + jnp.sqrt(lin**2 + 8.0 * b**2)) / (2.0 * safe_b)
+    root = (-lin + jnp.sqrt(lin**2 + 8.0 * b * b2)) / (2.0 * safe_b)
     return jnp.where(b > 0, root, 0.0)
 
 
-def rough_cooling_rate(e, beta, q=0.5):
+def rough_cooling_rate(e, beta, q=0.5, n_disks=None):
     """kappa = A - B R: psi = psi_0 exp(-kappa tau) in the cooling state of rough
     disks (Maxwellian order; :func:`rough_temperature_ratio`)."""
-    a, b, _ = rough_cooling_coefficients(e, beta, q)
-    return a - b * rough_temperature_ratio(e, beta, q)
+    a, b, _, _ = rough_cooling_coefficients(e, beta, q, n_disks)
+    return a - b * rough_temperature_ratio(e, beta, q, n_disks)
 
 
 # --------------------------------------------------------------------------- mixtures

@@ -80,28 +80,32 @@ def test_cooling_rate_per_collision_against_kinetic_theory(e):
     assert abs(msd - th) < 3 * sem + 0.05 * th, row
 
 
-@pytest.mark.parametrize("beta", [0.0, 0.5])
-def test_rough_cooling_ratio_and_rate_against_kinetic_theory(beta):
-    """Rough disks from spins at rest: psi_rot/psi relaxes to the ratio of the coupled
-    cooling equations (Luding et al. 1998 form) and psi decays at kappa = A - B R.
-    Allowance: 3 sem plus 5 % on R (measured -4 % at beta = 0, +0.6 % at 0.5: the
-    Maxwellian closure neglects velocity-spin correlations) and 2 % on kappa."""
+@pytest.mark.parametrize("beta,allowance", [(0.0, 0.05), (1.0, 0.02)])
+def test_rough_cooling_ratio_and_rate_against_kinetic_theory(beta, allowance):
+    """Rough disks from spins at rest: psi_rot/psi relaxes as the coupled cooling
+    equations say (Luding et al. 1998 form, with the zero-momentum factor N/(N - 1))
+    and psi decays at their kappa, both taken over the same window as the
+    measurement.  Allowance on R: 3 sem plus 2 % for perfectly rough disks (measured
+    -0.1 %) and 5 % at beta = 0 (measured -2.8 %: the Maxwellian closure neglects
+    velocity-spin correlations); on kappa 3 sem plus 1 % (measured within 0.1 %)."""
     row = jd.cooling.rough_cell(64, 0.05, 0.9, beta, replicas=16, collisions=60,
                                 spin_ratio=0.0)
     assert row["status"] == "ok:16"
     r, sem, th = (row[k] for k in ("rotational_ratio", "rotational_ratio_sem",
-                                   "rotational_ratio_theory"))
-    assert abs(r - th) < 3 * sem + 0.05 * th, row
-    kappa, sem, th_kappa = (row[k] for k in ("kappa", "kappa_sem", "kappa_theory"))
-    assert abs(kappa - th_kappa) < 3 * sem + 0.02 * th_kappa, row
+                                   "rotational_ratio_window"))
+    assert abs(r - th) < 3 * sem + allowance * th, row
+    kappa, sem, th_kappa = (row[k] for k in ("kappa", "kappa_sem", "kappa_window"))
+    assert abs(kappa - th_kappa) < 3 * sem + 0.01 * th_kappa, row
     # the relaxation from R = 0 follows the coupled equations over its first 5
-    # collisions per particle, where R rises from 0 to ~0.8 of its final value (the
-    # per-chunk ratio of 16 replicas of 64 disks scatters by ~0.03)
+    # collisions per particle, where R rises from 0 to ~0.8 of its final value, to
+    # 10 % of R (the per-chunk ratio of 16 replicas of 64 disks scatters by ~3 %, and
+    # spins that all start at rest are not the Maxwellian the equations assume:
+    # perfectly rough disks relax up to 8 % faster)
     tau = np.asarray(row["series"]["tau"])
     measured = np.asarray(row["series"]["psi_rotational"]) / np.asarray(row["series"]["psi"])
     early = tau < 5
-    predicted = jd.cooling.rough_relaxation(0.9, beta, 0.5, 0.0, tau[early])
-    assert np.max(np.abs(measured[early] - predicted)) < 0.06
+    predicted = jd.cooling.rough_relaxation(0.9, beta, 0.5, 0.0, tau[early], 64)
+    assert np.max(np.abs(measured[early] - predicted)) < 0.1 * th + 0.02
 
 
 def test_theory_pieces():

@@ -200,26 +200,25 @@ def test_batched_layout_equals_replicas_one_by_one(kw):
 
 
 def test_perfectly_rough_elastic_disks_conserve_energy_and_reach_equipartition():
-    """e = beta = 1 conserves energy exactly; from spins at rest the rotational
-    temperature relaxes to the translational one (equipartition, exact statistical
-    mechanics, not the kinetic theory under test elsewhere)."""
-    scene = jd.Scene(64, 0.2, roughness=1.0, spin_ratio=0.0)
-    state, _ = jd.initial_ensemble(scene, 8, seed=3)
-    step = jd.batched(jd.run_chunk(scene))
+    """e = beta = 1 conserves energy exactly, and the rotational temperature reaches
+    equipartition with the translational one -- exact statistical mechanics, not
+    the kinetic theory under test elsewhere: at fixed energy and zero momentum the
+    2N - 2 translational and N rotational degrees of freedom share the energy
+    equally, so psi = (N - 1)/N T, psi_rot = T and psi_rot/psi = N/(N - 1) (1.067 at
+    N = 16, measured 1.068 +- 0.008; 1 would be 9 sem off)."""
+    scene = jd.Scene(16, 0.2, roughness=1.0, spin_ratio=0.0)
+    state, _ = jd.initial_ensemble(scene, 4, seed=3)
     tr0, rot0 = energies(state)
     assert np.all(rot0 == 0)
-    ratios = []
-    for chunk in range(12):
-        state, _ = step(state, np.int32(32 * 25), np.int32(10**6))    # 25 per particle
-        tr, rot = energies(state)
-        if chunk >= 2:
-            ratios.append(2.0 * rot / tr)          # psi_rot / psi
+    state, _ = jd.batched(jd.run_chunk(scene))(state, np.int32(8 * 200), np.int32(10**6))
+    tr, rot = energies(state)
     np.testing.assert_allclose(tr + rot, tr0, rtol=1e-10)
-    per_replica = np.mean(ratios, axis=0)
-    mean, sem = per_replica.mean(), per_replica.std(ddof=1) / math.sqrt(len(per_replica))
-    # the canonical ratio of a finite system at fixed energy and momentum: 2N - 2
-    # translational and N rotational degrees of freedom share it equally
-    assert abs(mean - 1.0) < 4 * sem + 0.02, (mean, sem)
+    assert np.mean(rot / tr) > 0.35        # the spins took their share (0.53 at equipartition)
+    summary = jd.simulate(jd.Scene(16, 0.2, roughness=1.0), replicas=32,
+                          collisions_per_particle=400, seed=2, progress=False).summary()
+    ratio = summary["rotational_ratio"]
+    assert abs(ratio["mean"] - 16 / 15) < 4 * ratio["sem"], ratio
+    assert summary["rotational_temperature"]["mean"] > 0
 
 
 def test_binary_mixture_pressure_matches_jenkins_mancini(tmp_path):
@@ -293,6 +292,9 @@ def test_rough_theory_limits():
     for q in (0.25, 0.5, 1.0):
         assert float(theory.rough_temperature_ratio(1.0, 1.0, q)) == pytest.approx(1.0, rel=1e-12)
         assert float(theory.rough_cooling_rate(1.0, 1.0, q)) == pytest.approx(0.0, abs=1e-12)
+        # with N disks at zero momentum: the exact equipartition ratio N/(N - 1)
+        assert float(theory.rough_temperature_ratio(1.0, 1.0, q, n_disks=16)) == \
+            pytest.approx(16 / 15, rel=1e-12)
 
 
 def test_cli_flags_and_a_diameter_column(tmp_path, capsys):

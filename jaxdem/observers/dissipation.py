@@ -25,7 +25,9 @@ from __future__ import annotations
 import dataclasses
 
 import jax.numpy as jnp
+import numpy as np
 
+from ..stats import mean_sem
 from ..status import Status, merge_status
 from .base import Observer
 
@@ -84,3 +86,23 @@ class DissipationObserver(Observer):
             state["rotational_energy"] = acc["rotational"].astype(jnp.float64)
             tally["rotational_time"] = acc["rotational_time"]
         return state, tally
+
+    def measure(self, run, per_replica, per_chunk, curves):
+        if not self.rotates:
+            return
+        rotational = np.stack([np.asarray(t.rotational_time, np.float64) for t in run.tallies])
+        elapsed = run.series["elapsed"]
+        n = run.scene.n_disks
+        with np.errstate(invalid="ignore", divide="ignore"):
+            # psi_rot = <I omega^2> = 2 E_rot / N, time averaged like psi
+            per_chunk["rotational_temperature"] = 2.0 * rotational / (n * elapsed)
+            per_replica["rotational_temperature"] = 2.0 * rotational.sum(axis=0) / (
+                n * elapsed.sum(axis=0))
+            per_replica["rotational_ratio"] = per_replica["rotational_temperature"] / run.psi
+
+    def summary(self, result):
+        if not self.rotates:
+            return {}
+        healthy = result.healthy
+        return {name: mean_sem(result.per_replica[name], healthy)
+                for name in ("rotational_temperature", "rotational_ratio")}
