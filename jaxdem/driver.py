@@ -54,7 +54,7 @@ from . import diffusion as _diffusion
 from . import theory
 from .engine import EngineConfig, EngineState, Status, compiler_options, run_chunk, run_sampled
 from .ensemble import collisions_per_replica, energies, initial_ensemble
-from .observers.tracer import mean_square_displacement, start_tracer
+from .observers.tracer import start_tracer
 from .progress import Progress
 from .resources import check_run
 from .results import EnsembleResult, RunData, measure
@@ -554,8 +554,7 @@ def _cooling_step(scene, series, state, tally):
     # m |v|^2 per disk: Maxwellian at one temperature for every species, so a2
     # keeps its meaning in mixtures
     speed_sq = np.sum(vel**2, axis=-1) * scene.disk_masses   # (R, N)
-    translational, rotational = energies(state)
-    psi_sim = translational / n
+    psi_sim = 0.5 * np.sum(speed_sq, axis=1) / n
     with np.errstate(invalid="ignore", divide="ignore"):
         a2 = 0.5 * np.mean(speed_sq**2, axis=1) / np.mean(speed_sq, axis=1) ** 2 - 1.0
         # times in d/sqrt(psi_0): t_true = t_sim * scale; then times sqrt(psi_0)
@@ -566,8 +565,9 @@ def _cooling_step(scene, series, state, tally):
         series["tau"].append(series["tau_now"])
         series["time"].append(series["time_now"])
         series["psi"].append((psi_sim / scale**2 / psi0).tolist())
-        series.setdefault("msd", []).append(mean_square_displacement(state).tolist())
+        series.setdefault("msd", []).append(np.asarray(tally.msd, np.float64).tolist())
         if scene.rough:   # psi_rot = <I omega^2> = 2 E_rot / N
+            rotational = energies(state)[1]
             series.setdefault("psi_rotational", []).append(
                 (2.0 * rotational / n / scale**2 / psi0).tolist())
         series["a2"].append(a2.tolist())

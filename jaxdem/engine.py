@@ -222,6 +222,7 @@ class ChunkTally(NamedTuple):
     energy_time: jax.Array | None = None  # () int E dt over the chunk (dissipative scenes)
     energy_lost: jax.Array | None = None  # () kinetic energy the collisions lost (<= 0)
     rotational_time: jax.Array | None = None  # () int E_rot dt (rough disks)
+    msd: jax.Array | None = None  # () mean squared displacement since the origin (cooling)
 
 
 @dataclasses.dataclass(frozen=True)

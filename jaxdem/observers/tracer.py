@@ -11,9 +11,11 @@ tau (:func:`jaxdem.theory.msd_per_collision_cooling`).
   whenever the loop wraps positions (:func:`advance_images`, shared with the
   diffusion observer), so the displacement x + L image - origin is unwrapped.
   Renormalising velocities leaves positions and images alone.
-* Host: :func:`mean_square_displacement` per replica; the driver records it in
-  the cooling series (``msd``), :func:`jaxdem.results.cooling_summary` fits its
-  slope against tau.
+* Tally: ``ChunkTally.msd``, the mean over disks of |x + L image - origin|^2 at
+  the chunk's end, computed on the device (no per-chunk host transfer of
+  positions); the driver records it in the cooling series (``msd``) and
+  :func:`jaxdem.results.cooling_summary` fits its slope against tau.
+  :func:`mean_square_displacement` is the same on the host, from a state.
 """
 
 from __future__ import annotations
@@ -70,5 +72,11 @@ class Tracer(Observer):
         return dict(carry, image=advance_images(carry["image"], shift))
 
     def finish(self, ctx, carry, acc, F):
-        image = from_loop(carry["image"], ctx.layout.batch_dims, (1, 0))
-        return {"tracer": TracerState(image=image, origin=carry["origin"])}, {}
+        nb = ctx.layout.batch_dims
+        image = from_loop(carry["image"], nb, (1, 0))
+        origin = to_loop(carry["origin"], nb, (1, 0)).astype(jnp.float64)     # (2, N, *B)
+        L = ctx.geometry.box_length.astype(jnp.float64)
+        dx = F.x.astype(jnp.float64) + L * carry["image"][0] - origin[0]
+        dy = F.y.astype(jnp.float64) + L * carry["image"][1] - origin[1]
+        msd = jnp.mean(dx * dx + dy * dy, axis=0)
+        return {"tracer": TracerState(image=image, origin=carry["origin"])}, {"msd": msd}
