@@ -95,7 +95,7 @@ RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dt
                  "target_sem", "target_quantity", "devices", "trajectory", "every",
                  "trajectory_replica", "chunk_seconds", "restitution", "restitution_threshold",
                  "tc_model", "cooling", "roughness", "friction", "beta0", "inertia",
-                 "spin_ratio", "diameters", "masses")
+                 "spin_ratio", "diameters", "masses", "stress", "transport")
 
 #: Exit status of a run that ended with no healthy replica, and of interrupted runs.
 EXIT_NO_HEALTHY = 3
@@ -144,7 +144,8 @@ def _scene_from(args, file_diameters=None):
                  restitution_threshold=args.restitution_threshold, tc=args.tc_model,
                  cooling=args.cooling, roughness=args.roughness, friction=args.friction,
                  beta0=args.beta0, inertia=args.inertia, spin_ratio=args.spin_ratio,
-                 diameters=diameters, masses=masses)
+                 diameters=diameters, masses=masses, stress=args.stress,
+                 transport=args.transport)
 
 
 def _trajectory_from(args, append=False):
@@ -315,6 +316,18 @@ def _print_human(summary):
         out.write("  D/(d sqrt(psi)):" + "".join(
             f"  {k} {d[k]['mean']:.5g} +- {d[k]['sem']:.2g}" for k in ("xx", "yy", "xy", "green_kubo"))
             + f"   (eq. 17: {d['theory']:.5g})\n")
+    if "stress" in summary:
+        s = summary["stress"]
+        out.write("  stress (m psi/d^2):" + "".join(
+            f"  {k} {s[k]['mean']:.5g} +- {s[k]['sem']:.2g}" for k in ("xx", "yy", "xy")) + "\n")
+    if "transport" in summary:
+        t = summary["transport"]
+        out.write(f"  transport (Einstein-Helfand, N = {t['n']}): viscosity "
+                  f"{t['viscosity']['mean']:.5g} +- {t['viscosity']['sem']:.2g} (Enskog "
+                  f"{t['theory']['viscosity']:.5g}); thermal conductivity "
+                  f"{t['thermal_conductivity']['mean']:.5g} +- "
+                  f"{t['thermal_conductivity']['sem']:.2g} (Enskog "
+                  f"{t['theory']['thermal_conductivity']:.5g})\n")
     if "cooling" in summary:
         c = summary["cooling"]
         th = c["theory"]
@@ -413,6 +426,12 @@ def _parser():
     sim.add_argument("--masses", default="area", metavar="area|equal|FILE",
                      help="per-disk masses with --diameters: area (m = d^2, default), "
                           "equal, or a file")
+    sim.add_argument("--stress", action="store_true",
+                     help="the pressure tensor per component, kinetic + collisional (JSON key "
+                          "stress: xx, yy, xy in m psi/d^2)")
+    sim.add_argument("--transport", action="store_true",
+                     help="the gas's shear viscosity and thermal conductivity at rest "
+                          "(Einstein-Helfand; JSON key transport, with the Enskog values)")
     sim.add_argument("--cooling", action="store_true",
                      help="homogeneous cooling: the series of psi, a2, collision rate and "
                           "pressure against tau and t, and the fitted cooling rate kappa")

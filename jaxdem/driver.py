@@ -51,6 +51,7 @@ import numpy as np
 
 from . import checkpoint as _checkpoint
 from . import diffusion as _diffusion
+from .observers import transport as _transport
 from . import theory
 from .engine import EngineConfig, EngineState, Status, compiler_options, run_chunk, run_sampled
 from .ensemble import collisions_per_replica, energies, initial_ensemble
@@ -309,7 +310,7 @@ class _Run:
         out = []
         if equilibrate:
             out.append(_Phase("equilibrate", equilibrate, min(chunk, equilibrate), False))
-        if scene.diffusion:
+        if scene.sampled:
             n_samples = max(2, int(math.ceil(
                 s["collisions_per_particle"] * scene.collision_interval / scene.sample_time)))
             sample_chunk = chunk_size(scene, replicas, n_dev, sampled=True, seconds=seconds)
@@ -365,6 +366,9 @@ class _Run:
                     if self.scene.diffusion:
                         self.state = self.state._replace(
                             diffusion=jax.vmap(_diffusion.reset)(self.state.diffusion))
+                    if self.scene.transport:
+                        self.state = self.state._replace(
+                            transport=jax.vmap(_transport.reset)(self.state.transport))
                     if self.scene.cooling:     # displacements count from here
                         self.state = self.state._replace(tracer=start_tracer(self.state))
                     info["measure_started"] = True
@@ -646,9 +650,9 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
             raise ValueError(f"scene must be a jaxdem.Scene, got {scene!r}")
         _check_run_arguments(replicas, collisions_per_particle, equilibrate, seed)
         if target_sem is not None:
-            if scene.diffusion:
-                raise ValueError("target_sem is not available for diffusion scenes; "
-                                 "give a run length")
+            if scene.sampled:
+                raise ValueError("target_sem is not available for diffusion or transport "
+                                 "scenes; give a run length")
             if replicas < 2:
                 raise ValueError("target_sem needs replicas >= 2 (its error is over replicas)")
         chunk_seconds = number("chunk_seconds", chunk_seconds)
@@ -687,12 +691,12 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
                trajectory, info)
     # Compiled ahead of time so compile time is reported on its own.
     run.chunk_fn, compile_seconds = compile_ensemble(scene, state, devices=devices)
-    if scene.diffusion:
+    if scene.sampled:
         run.sampled_fn, seconds = compile_ensemble(scene, state, sampled=True, devices=devices)
         compile_seconds += seconds
     info["compile_seconds"] += compile_seconds
     if ck is not None and ck.meta["chunks_measured"]:
-        fn = batched(run_sampled(scene) if scene.diffusion else run_chunk(scene), devices)
+        fn = batched(run_sampled(scene) if scene.sampled else run_chunk(scene), devices)
         template = jax.eval_shape(fn, state, np.int32(1), np.int32(1))[1]
         run.tallies = ck.tallies(template)
         run.energies = ck.energies()

@@ -202,6 +202,7 @@ class EngineState(NamedTuple):
     inv_mass: jax.Array | None = None  # (N,) 1/m, disks of their own sizes only
     rotational_energy: jax.Array | None = None  # () sum I omega^2 / 2, rough disks only
     tracer: object | None = None  # observers.tracer.TracerState, cooling scenes only
+    transport: object | None = None  # observers.transport.TransportState, transport scenes
 
 
 class ChunkTally(NamedTuple):
@@ -223,6 +224,9 @@ class ChunkTally(NamedTuple):
     energy_lost: jax.Array | None = None  # () kinetic energy the collisions lost (<= 0)
     rotational_time: jax.Array | None = None  # () int E_rot dt (rough disks)
     msd: jax.Array | None = None  # () mean squared displacement since the origin (cooling)
+    stress_kinetic: jax.Array | None = None   # (3,) int sum m v_a v_b dt: xx, yy, xy
+    stress_collisional: jax.Array | None = None  # (3,) sum over collisions of r_a dp_b
+    transport: object | None = None  # observers.transport.TransportTally
 
 
 @dataclasses.dataclass(frozen=True)
@@ -238,12 +242,16 @@ class EngineConfig:
     boundary: Periodic = PERIODIC
     law: object = ELASTIC
     tracer: bool = False
+    stress: bool = False
+    transport_lags: int = 0
 
     @classmethod
     def from_scene(cls, scene: Scene) -> "EngineConfig":
         return cls(thermal=scene.thermal, slices=scene.slices > 0, speed_bins=scene.speed_bins,
                    diffusion_lags=scene.diffusion_lags if scene.diffusion else 0,
-                   row_horizons=scene.row_horizons, law=law_for(scene), tracer=scene.cooling)
+                   row_horizons=scene.row_horizons, law=law_for(scene), tracer=scene.cooling,
+                   stress=scene.stress,
+                   transport_lags=scene.diffusion_lags if scene.transport else 0)
 
     @property
     def observers(self) -> tuple:
@@ -277,6 +285,8 @@ class Event(NamedTuple):
     age: jax.Array              # (2, *B) durations of the flights that end here
     closed: jax.Array           # (2, *B) which flights closed (valid, begun at a collision)
     speed: jax.Array            # (2, *B) speeds over those flights
+    rx: jax.Array               # (*B) contact vector x_p - x_k of the image in contact
+    ry: jax.Array
 
 
 class Shift(NamedTuple):
@@ -460,7 +470,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     extra = {"limit": max_events}
     if sampled:
         extra["deadline"] = zero
-        interval = to_loop(state.diffusion.interval, nb).astype(dtype)
+        source = state.diffusion if state.diffusion is not None else state.transport
+        interval = to_loop(source.interval, nb).astype(dtype)
     if cfg.row_horizons:
         extra["vbound"] = jnp.max(jnp.maximum(jnp.abs(F[2]), jnp.abs(F[3])), axis=0)
         if not law.conserves_energy:
@@ -528,7 +539,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         age = clock - o.flight_start
         ev = Event(k=k, p=p, at=at, active=active, valid=valid, clock=clock, old=o,
                    new=rows(new, fields), record=record, age=age, closed=valid & jnp.isfinite(age),
-                   speed=jnp.sqrt(o.vx ** 2 + o.vy ** 2))
+                   speed=jnp.sqrt(o.vx ** 2 + o.vy ** 2), rx=rx, ry=ry)
         F = lay.scatter(F, at, new)
         new_obs = []
         for observer, carry_o in zip(observers, obs):
@@ -800,7 +811,7 @@ def run_sampled(scene: Scene, fast_batching: bool = True):
     where the diffusion correlator takes its sample.  Needs a diffusion scene.
     ``fast_batching`` as in :func:`run_chunk`.
     """
-    if not scene.diffusion:
-        raise ValueError("run_sampled needs a scene with diffusion=True")
+    if not scene.sampled:
+        raise ValueError("run_sampled needs a scene with diffusion=True or transport=True")
     fns = _functions_for(EngineConfig.from_scene(scene))
     return fns.sampled if fast_batching else fns.plain_sampled

@@ -39,6 +39,7 @@ from .engine import overlap_tol_sq, predict_all
 from .law import LawParams
 from .initial import hunt_velocities, initial_positions, validate_positions
 from .observers.speed_bins import bin_width
+from .observers import transport as _transport
 from .observers.tracer import start_tracer
 from .scene import Scene
 from .thermal import ThermalState
@@ -171,6 +172,12 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         state = state._replace(diffusion=jax.vmap(
             lambda dt: _diffusion.initial_state(n, scene.diffusion_lags, origins, dt, dtype))(
                 interval))
+    if scene.transport:
+        interval = np.asarray(scene.sample_time / sqrt_psi)
+        origins = min(scene.diffusion_origins, scene.diffusion_lags)
+        state = state._replace(transport=jax.vmap(
+            lambda dt: _transport.initial_state(scene.diffusion_lags, origins, dt, dtype))(
+                jnp.asarray(interval, dtype)))
     if scene.speed_bins:
         state = state._replace(speed_bin_width=jnp.asarray(bin_width(scene.speed_bins, sqrt_psi),
                                                            dtype))

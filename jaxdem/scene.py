@@ -153,6 +153,13 @@ class Scene:
         (diameters evenly spread over [lo, hi]) or a sequence of N numbers.
       masses: "area" (m = d^2: disks of one material), "equal" (m = 1) or a
         sequence of N numbers; only with ``diameters``.
+      stress: measure the pressure tensor per component, kinetic plus
+        collisional (:mod:`jaxdem.observers.stress`).
+      transport: measure the gas's shear viscosity and thermal conductivity at
+        rest by the Einstein-Helfand relations (:mod:`jaxdem.observers.transport`);
+        like ``diffusion`` the scene then advances in sample intervals and uses
+        ``sample_interval``, ``diffusion_lags``, ``diffusion_origins`` and
+        ``fit_window`` for its lag grid.  Elastic disks of one size only.
     """
 
     n_disks: int
@@ -180,6 +187,8 @@ class Scene:
     spin_ratio: float = 1.0
     diameters: object = None
     masses: object = "area"
+    stress: bool = False
+    transport: bool = False
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -254,7 +263,7 @@ class Scene:
                 raise ValueError(f"fit_window must be (t_min, t_max) with 0 <= t_min < t_max, "
                                  f"got {self.fit_window!r}")
             set_("fit_window", (lo, hi))
-            if self.diffusion:
+            if self.diffusion or self.transport:
                 max_lag = (self.diffusion_lags - 1) * self.sample_time / self.collision_interval
                 if lo >= max_lag:
                     raise ValueError(
@@ -277,6 +286,12 @@ class Scene:
                     raise ValueError(f"{name} must be >= 0, got {value}")
                 set_(name, value)
         set_("cooling", flag("cooling", self.cooling))
+        set_("stress", flag("stress", self.stress))
+        set_("transport", flag("transport", self.transport))
+        if self.transport and (self.dissipative or self.sized or self.cooling):
+            raise ValueError("transport (Einstein-Helfand viscosity and conductivity) needs "
+                             "elastic disks of one size at rest (no restitution, roughness, "
+                             "diameters or cooling)")
         beta = number("roughness", self.roughness)
         if not -1.0 <= beta <= 1.0:
             raise ValueError(
@@ -447,6 +462,12 @@ class Scene:
         """Whether collisions may lose energy (compiles the granular law)."""
         return (self.restitution < 1.0 or self.restitution_threshold is not None
                 or self.tc is not None or self.rough)
+
+    @property
+    def sampled(self) -> bool:
+        """Whether the scene advances in sample intervals of simulated time
+        (diffusion or transport)."""
+        return self.diffusion or self.transport
 
     @property
     def thermal(self) -> bool:

@@ -45,6 +45,8 @@ __all__ = [
     "mixture_contact_values",
     "mixture_compressibility",
     "mixture_collision_frequency",
+    "enskog_viscosity",
+    "enskog_conductivity",
 ]
 
 
@@ -438,3 +440,49 @@ def mixture_collision_frequency(nu, diameters, fractions, masses, psi=1.0):
     mu = m[:, None] * m[None, :] / (m[:, None] + m[None, :])
     omega = 2.0 * n * x[None, :] * g * d_ij * jnp.sqrt(jnp.pi * jnp.asarray(psi) / (2.0 * mu))
     return jnp.sum(x[:, None] * omega)
+
+
+# --------------------------------------------------------------------------- Enskog transport
+
+
+def enskog_viscosity(nu, psi=1.0, g0=None, dilute=False):
+    """Enskog shear viscosity of elastic hard disks (Gass 1971), first Sonine order,
+    in m sqrt(psi)/d:
+
+        eta = eta_0 [1/g0 + 2 nu + (1 + 8/pi) nu^2 g0],   eta_0 = (1/2) sqrt(psi/pi).
+
+    Derivation: the Chapman-Enskog solution of the Enskog equation in d
+    dimensions gives eta/eta_0 = (1/g0)(1 + 2^d phi g0/(d + 2))^2 + d 2^(2d+2)
+    phi^2 g0 / (pi (d + 2)^2) (kinetic part, its collisional transfer, and the
+    collisional-collisional part); at d = 3 this is Chapman & Cowling's 1/g0 + 0.8
+    b rho + 0.771 (b rho)^2 g0 (b rho = 4 phi), at d = 2 the line above.  The dilute
+    eta_0 = (1/(2 d)) sqrt(m k_B T/pi) is the first Chapman-Enskog approximation
+    for disks (also :func:`jaxdem.cooling.critical_size`).  ``dilute``: eta_0 only."""
+    psi = jnp.asarray(psi)
+    eta0 = 0.5 * jnp.sqrt(psi / jnp.pi)
+    if dilute:
+        return eta0 + 0.0 * jnp.asarray(nu)
+    nu = jnp.asarray(nu)
+    g0 = contact_value_henderson(nu) if g0 is None else g0
+    return eta0 * (1.0 / g0 + 2.0 * nu + (1.0 + 8.0 / jnp.pi) * nu**2 * g0)
+
+
+def enskog_conductivity(nu, psi=1.0, g0=None, dilute=False):
+    """Enskog thermal conductivity of the elastic hard-disk gas (Gass 1971), first
+    Sonine order, in k_B sqrt(psi)/d:
+
+        lambda = lambda_0 [1/g0 + 3 nu + (9/4 + 4/pi) nu^2 g0],  lambda_0 = 2 sqrt(psi/pi).
+
+    Derivation as :func:`enskog_viscosity`: in d dimensions lambda/lambda_0 =
+    (1/g0)(1 + 3 2^(d-1) phi g0/(d + 2))^2 + 2^(2d+2) (d - 1) phi^2 g0/(pi (d + 2)^2),
+    Chapman & Cowling's 1/g0 + 1.2 b rho + 0.767 (b rho)^2 g0 at d = 3; lambda_0 =
+    d (d + 2)/(2 (d - 1)) (k_B/m) eta_0 = 4 (k_B/m) eta_0 for disks.  This is the
+    gas's own conductivity (energy carried by the disks), not Hunt's k of heat
+    exchanged with a fluid."""
+    psi = jnp.asarray(psi)
+    lam0 = 2.0 * jnp.sqrt(psi / jnp.pi)
+    if dilute:
+        return lam0 + 0.0 * jnp.asarray(nu)
+    nu = jnp.asarray(nu)
+    g0 = contact_value_henderson(nu) if g0 is None else g0
+    return lam0 * (1.0 / g0 + 3.0 * nu + (9.0 / 4.0 + 4.0 / jnp.pi) * nu**2 * g0)

@@ -44,9 +44,12 @@ from .thermal import ThermalObserver
 from .diffusion import DiffusionObserver
 from .dissipation import DissipationObserver
 from .tracer import Tracer
+from .stress import Stress
+from .transport import Transport
 
 __all__ = ["Flights", "Virial", "SpeedBins", "SpeedBinsObserver", "ThermalObserver",
-           "DiffusionObserver", "DissipationObserver", "Tracer", "observers_for"]
+           "DiffusionObserver", "DissipationObserver", "Tracer", "Stress", "Transport",
+           "observers_for"]
 
 
 def observers_for(config) -> tuple:
@@ -62,4 +65,8 @@ def observers_for(config) -> tuple:
         out.append(DissipationObserver(rotates=config.law.rotates))
     if config.tracer:
         out.append(Tracer())
+    if config.stress:
+        out.append(Stress())
+    if config.transport_lags:
+        out.append(Transport(config.transport_lags))
     return tuple(out)

@@ -1,0 +1,101 @@
+"""The gas's own transport coefficients at rest, against Enskog: the validation study
+of the Einstein-Helfand measurement (:mod:`jaxdem.observers.transport`).
+
+Public: :func:`transport_cell`, :func:`main` (``scripts/gas_transport.py``).
+
+What is checked: the shear viscosity eta and thermal conductivity lambda of
+elastic hard disks, from the slopes of the Helfand moments' mean-square
+increments, against the Enskog values of Gass (1971)
+(:func:`jaxdem.theory.enskog_viscosity`, :func:`jaxdem.theory.enskog_conductivity`,
+first Sonine order, Henderson's g0).  In two dimensions the velocity and
+stress autocorrelations decay as 1/t (Alder & Wainwright), so both
+coefficients of a periodic box grow with ln N and have no infinite-system
+limit; the study runs two sizes and reports N beside every number.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+
+from .driver import simulate
+from .scene import Scene
+from .stats import in_sem
+
+__all__ = ["transport_cell", "main", "COLUMNS"]
+
+COLUMNS = ["n", "nu", "replicas", "collisions", "viscosity", "viscosity_sem",
+           "viscosity_theory", "thermal_conductivity", "thermal_conductivity_sem",
+           "thermal_conductivity_theory", "status"]
+
+
+def transport_cell(n, nu, replicas=32, collisions=400, lags=161, equilibrate=20.0, seed=0):
+    """One equilibrium run: Einstein-Helfand eta and lambda against Enskog."""
+    scene = Scene(n, nu, transport=True, diffusion_lags=lags)
+    summary = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
+                       equilibrate=equilibrate, seed=seed, progress=False).summary()
+    t = summary["transport"]
+    row = {"n": n, "nu": nu, "replicas": replicas, "collisions": collisions,
+           "status": ",".join(f"{k}:{v}" for k, v in summary["status"].items() if v)}
+    for key in ("viscosity", "thermal_conductivity"):
+        row[key], row[f"{key}_sem"] = t[key]["mean"], t[key]["sem"]
+        row[f"{key}_theory"] = t["theory"][key]
+    return row
+
+
+def _plot(rows, out):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, key, label in ((axes[0], "viscosity", "eta / eta_Enskog"),
+                           (axes[1], "thermal_conductivity", "lambda / lambda_Enskog")):
+        for n in sorted({r["n"] for r in rows}):
+            sel = [r for r in rows if r["n"] == n]
+            ax.errorbar([r["nu"] for r in sel], [r[key] / r[f"{key}_theory"] for r in sel],
+                        [r[f"{key}_sem"] / r[f"{key}_theory"] for r in sel], fmt="o-",
+                        capsize=3, label=f"jaxdem, N = {n}")
+        ax.axhline(1.0, color="k", lw=0.8, label="Enskog (Gass 1971)")
+        ax.set_xlabel("nu")
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "gas_transport.png"), dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description="viscosity and conductivity of the hard-disk gas")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default="results")
+    args = ap.parse_args(argv)
+    if args.quick:
+        plan = [dict(n=64, nu=0.3)]
+    else:
+        plan = [dict(n=n, nu=nu, replicas=32 if n == 64 else 16, collisions=1000)
+                for n in (64, 256) for nu in (0.1, 0.2, 0.3, 0.4, 0.5)]
+    rows = [transport_cell(**p) for p in plan]
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "gas_transport.csv"), "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = ["| N | nu | eta | eta (Enskog) | ratio | diff/sem | lambda | lambda (Enskog) | "
+             "ratio | diff/sem |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['n']} | {r['nu']} | {r['viscosity']:.4f} ± {r['viscosity_sem']:.4f} | "
+            f"{r['viscosity_theory']:.4f} | {r['viscosity'] / r['viscosity_theory']:.3f} | "
+            f"{in_sem(r, 'viscosity'):+.1f} | {r['thermal_conductivity']:.4f} ± "
+            f"{r['thermal_conductivity_sem']:.4f} | {r['thermal_conductivity_theory']:.4f} | "
+            f"{r['thermal_conductivity'] / r['thermal_conductivity_theory']:.3f} | "
+            f"{in_sem(r, 'thermal_conductivity'):+.1f} |")
+    text = "\n".join(lines) + "\n"
+    with open(os.path.join(args.out, "gas_transport.md"), "w") as fh:
+        fh.write(text)
+    _plot(rows, args.out)
+    print(text)
+    return 0
