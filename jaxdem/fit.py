@@ -23,7 +23,9 @@ all reduce to the uncorrected theory of Hunt (1997) at ``theory_params``:
   x = nu; with g0_eff = g0_Henderson(nu) (1 + c1 nu + c2 nu^2) in both;
 * ``cooling_rate_ratio``: kappa/kappa_Maxwell of the homogeneous cooling state
   against e, c (1 + 3 a2/16)/(1 - a2/16) with a2 = A a2_vNE(e);
-* ``a2_sonine``: the cooling state's a2 against e, A a2_vNE(e) + b.
+* ``a2_sonine``: the cooling state's a2 against e, A a2_vNE(e) + b;
+* ``viscosity_enskog``, ``gas_conductivity_enskog``: the gas's eta and lambda
+  (``--transport``) against nu, Enskog (Gass 1971) x (1 + c1 nu + c2 nu^2).
 
 Covariance convention: ``covariance`` is (J^T W J)^-1 at the minimum, J the
 Jacobian of the model, W = diag(1/yerr^2): the errors are taken as absolute
@@ -215,6 +217,14 @@ def _a2_sonine(p, x, nu):
     return p[0] * theory.a2_sonine(x) + p[1]
 
 
+def _viscosity_enskog(p, x, nu):
+    return theory.enskog_viscosity(x) * (1.0 + p[0] * x + p[1] * x**2)
+
+
+def _gas_conductivity_enskog(p, x, nu):
+    return theory.enskog_conductivity(x) * (1.0 + p[0] * x + p[1] * x**2)
+
+
 MODELS: dict = {}
 
 
@@ -271,6 +281,18 @@ for _m in (
              "[A = 1, b = 0: van Noije & Ernst 1998, d = 2; b = -1/N for N disks at fixed "
              "energy and momentum; x = e]",
              ("A", "b"), (1.0, 0.0), _a2_sonine, "e", "a2", False, (1.0, 0.0)),
+    FitModel("viscosity_enskog",
+             "eta/(m sqrt(psi)/d) = eta_Enskog(nu) (1 + c1 nu + c2 nu^2), eta_Enskog = "
+             "(1/2) sqrt(1/pi) [1/g0 + 2 nu + (1 + 8/pi) nu^2 g0]   [c = 0: Gass 1971; "
+             "x = nu; the gas's shear viscosity, jaxdem simulate --transport]",
+             ("c1", "c2"), (0.0, 0.0), _viscosity_enskog, "nu", "eta/(m sqrt(psi)/d)", False,
+             (0.0, 0.0)),
+    FitModel("gas_conductivity_enskog",
+             "lambda/(k_B sqrt(psi)/d) = lambda_Enskog(nu) (1 + c1 nu + c2 nu^2), lambda_Enskog "
+             "= 2 sqrt(1/pi) [1/g0 + 3 nu + (9/4 + 4/pi) nu^2 g0]   [c = 0: Gass 1971; x = nu; "
+             "the gas's own conductivity, jaxdem simulate --transport]",
+             ("c1", "c2"), (0.0, 0.0), _gas_conductivity_enskog, "nu", "lambda/(k_B sqrt(psi)/d)",
+             False, (0.0, 0.0)),
 ):
     register_model(_m)
 del _m

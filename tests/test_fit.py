@@ -68,7 +68,17 @@ CASES = {
     "contact_value_collision_frequency": (NU, None, (0.15, 0.25), lambda x, p: collision_np(x, *p), 0.005),
     "cooling_rate_ratio": (E, None, (1.02, 1.6), lambda x, p: cooling_ratio_np(x, *p), 0.001),
     "a2_sonine": (E, None, (1.3, -0.01), lambda x, p: p[0] * a2_vne_np(x) + p[1], 0.02),
+    "viscosity_enskog": (NU, None, (0.2, -0.3), lambda x, p: enskog_np(x, 0.5, 2.0, 1 + 8 / math.pi)
+                         * (1 + p[0] * x + p[1] * x**2), 0.01),
+    "gas_conductivity_enskog": (NU, None, (0.1, 0.2), lambda x, p: enskog_np(
+        x, 2.0, 3.0, 9 / 4 + 4 / math.pi) * (1 + p[0] * x + p[1] * x**2), 0.01),
 }
+
+
+def enskog_np(nu, dilute, linear, quadratic):
+    """Gass (1971) for disks: dilute/sqrt(pi) x [1/g0 + linear nu + quadratic nu^2 g0]."""
+    g = g0_np(nu)
+    return dilute / math.sqrt(math.pi) * (1.0 / g + linear * nu + quadratic * nu**2 * g)
 
 
 def synthetic(name, seed=0):
