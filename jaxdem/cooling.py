@@ -61,16 +61,14 @@ state where cooling began.
 
 from __future__ import annotations
 
-import argparse
-import csv
 import math
-import os
 
 import numpy as np
 
 from . import theory
 from .driver import simulate
 from .scene import Scene
+from .outputs import pyplot, save_figure, study_arguments, write_study_table
 from .stats import in_sem, mean_sem
 
 __all__ = ["shear_mode_energy", "critical_size", "cooling_cell", "rough_cell",
@@ -194,10 +192,7 @@ def rough_cell(n, nu, e, beta, replicas, collisions, q=0.5, spin_ratio=1.0,
 
 
 def _plots(rows, clusters, out):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     ax = axes[0]
@@ -234,9 +229,7 @@ def _plots(rows, clusters, out):
     ax.set_xlabel("t [d / sqrt(psi_0)]")
     ax.set_ylabel("psi / psi_0")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "homogeneous_cooling.png"), dpi=120)
-    plt.close(fig)
+    save_figure(fig, out, "homogeneous_cooling.png")
     if clusters:
         fig, axes = plt.subplots(1, len(clusters), figsize=(5 * len(clusters), 5))
         for ax, c in zip(np.atleast_1d(axes), clusters):
@@ -253,16 +246,11 @@ def _plots(rows, clusters, out):
             ax.set_aspect("equal")
             ax.set_title(f"N = {c['n']}, L = {L:.0f} d, L_c = {c['critical_size']:.0f} d: shear "
                          f"mode {c['shear_mode_energy']:.1f} x equipartition", fontsize=8)
-        fig.tight_layout()
-        fig.savefig(os.path.join(out, "clustering.png"), dpi=110)
-        plt.close(fig)
+        save_figure(fig, out, "clustering.png", dpi=110)
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description="homogeneous cooling state of inelastic disks")
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default="results")
-    args = ap.parse_args(argv)
+    args = study_arguments("homogeneous cooling state of inelastic disks", argv)
     if args.quick:
         plan = [dict(n=64, nu=0.05, e=e, replicas=16, collisions=80) for e in (0.9, 0.7)]
         cluster_plan = []
@@ -282,11 +270,6 @@ def main(argv=None):
     rows = [cooling_cell(**p) for p in plan]
     clusters = [cooling_cell(**p) for p in cluster_plan]
     rough = [rough_cell(**p) for p in rough_plan]
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "homogeneous_cooling.csv"), "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows + clusters)
     lines = ["| N | nu | e | L / L_c | kappa | (1-e^2)/2 x Sonine x N/(N-1) | diff/sem | "
              "a2 + 1/N | a2 (vNE) | t0 | t0 (Haff, Enskog) | shear mode / equipartition |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -305,13 +288,7 @@ def main(argv=None):
             f"| {r['n']} | {r['nu']} | {r['e']} | {r['msd_per_collision']:.2f} ± "
             f"{r['msd_per_collision_sem']:.2f} | {r['msd_per_collision_theory']:.2f} | "
             f"{in_sem(r, 'msd_per_collision'):+.1f} |")
-    text = "\n".join(lines) + "\n"
-    with open(os.path.join(args.out, "homogeneous_cooling.md"), "w") as fh:
-        fh.write(text)
-    with open(os.path.join(args.out, "rough_cooling.csv"), "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=ROUGH_COLUMNS, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rough)
+    text = write_study_table(args.out, "homogeneous_cooling", rows + clusters, COLUMNS, lines)
     rough_lines = ["| N | nu | e | beta | q | psi_rot/psi | theory, same window | diff/sem | "
                    "asymptote | kappa | theory, same window | diff/sem | asymptote |",
                    "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -324,9 +301,7 @@ def main(argv=None):
             f"{r['rotational_ratio_theory']:.4f} | "
             f"{r['kappa']:.4f} ± {r['kappa_sem']:.4f} | {r['kappa_window']:.4f} | "
             f"{in_sem(r, 'kappa', 'window'):+.1f} | {r['kappa_theory']:.4f} |")
-    rough_text = "\n".join(rough_lines) + "\n"
-    with open(os.path.join(args.out, "rough_cooling.md"), "w") as fh:
-        fh.write(rough_text)
+    rough_text = write_study_table(args.out, "rough_cooling", rough, ROUGH_COLUMNS, rough_lines)
     _plots(rows, clusters, args.out)
     _rough_plots(rough, args.out)
     print(text)
@@ -335,10 +310,7 @@ def main(argv=None):
 
 
 def _rough_plots(rough, out):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     ax = axes[0]
@@ -369,6 +341,4 @@ def _rough_plots(rough, out):
     ax.set_xlabel("tau (collisions per particle)")
     ax.set_ylabel("psi_rot / psi (lines: the coupled equations)")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "rough_cooling.png"), dpi=120)
-    plt.close(fig)
+    save_figure(fig, out, "rough_cooling.png")

@@ -15,13 +15,11 @@ limit; the study runs two sizes and reports N beside every number.
 
 from __future__ import annotations
 
-import argparse
-import csv
-import os
 
 from .driver import simulate
+from .outputs import pyplot, save_figure, study_arguments, write_study_table
 from .scene import Scene
-from .stats import in_sem
+from .stats import against_theory
 
 __all__ = ["transport_cell", "main", "COLUMNS"]
 
@@ -45,10 +43,7 @@ def transport_cell(n, nu, replicas=32, collisions=400, lags=161, equilibrate=20.
 
 
 def _plot(rows, out):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for ax, key, label in ((axes[0], "viscosity", "eta / eta_Enskog"),
@@ -62,40 +57,26 @@ def _plot(rows, out):
         ax.set_xlabel("nu")
         ax.set_ylabel(label)
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "gas_transport.png"), dpi=120)
-    plt.close(fig)
+    save_figure(fig, out, "gas_transport.png")
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description="viscosity and conductivity of the hard-disk gas")
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default="results")
-    args = ap.parse_args(argv)
+    args = study_arguments("viscosity and conductivity of the hard-disk gas", argv)
     if args.quick:
         plan = [dict(n=64, nu=0.3)]
     else:
         plan = [dict(n=n, nu=nu, replicas=32 if n == 64 else 16, collisions=1000)
                 for n in (64, 256) for nu in (0.1, 0.2, 0.3, 0.4, 0.5)]
     rows = [transport_cell(**p) for p in plan]
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "gas_transport.csv"), "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
-    lines = ["| N | nu | eta | eta (Enskog) | ratio | diff/sem | lambda | lambda (Enskog) | "
-             "ratio | diff/sem |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| N | nu | eta | eta (Enskog) | diff/sem | ratio | lambda | lambda (Enskog) | "
+             "diff/sem | ratio |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        ratio = {k: r[k] / r[f"{k}_theory"] for k in ("viscosity", "thermal_conductivity")}
         lines.append(
-            f"| {r['n']} | {r['nu']} | {r['viscosity']:.4f} ± {r['viscosity_sem']:.4f} | "
-            f"{r['viscosity_theory']:.4f} | {r['viscosity'] / r['viscosity_theory']:.3f} | "
-            f"{in_sem(r, 'viscosity'):+.1f} | {r['thermal_conductivity']:.4f} ± "
-            f"{r['thermal_conductivity_sem']:.4f} | {r['thermal_conductivity_theory']:.4f} | "
-            f"{r['thermal_conductivity'] / r['thermal_conductivity_theory']:.3f} | "
-            f"{in_sem(r, 'thermal_conductivity'):+.1f} |")
-    text = "\n".join(lines) + "\n"
-    with open(os.path.join(args.out, "gas_transport.md"), "w") as fh:
-        fh.write(text)
+            f"| {r['n']} | {r['nu']} | {against_theory(r, 'viscosity')} | "
+            f"{ratio['viscosity']:.3f} | {against_theory(r, 'thermal_conductivity')} | "
+            f"{ratio['thermal_conductivity']:.3f} |")
+    text = write_study_table(args.out, "gas_transport", rows, COLUMNS, lines)
     _plot(rows, args.out)
     print(text)
     return 0

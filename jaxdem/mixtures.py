@@ -19,13 +19,11 @@ nothing is compared.
 
 from __future__ import annotations
 
-import argparse
-import csv
-import os
 
 from .driver import simulate
+from .outputs import pyplot, save_figure, study_arguments, write_study_table
 from .scene import Scene
-from .stats import in_sem
+from .stats import against_theory
 
 __all__ = ["mixture_cell", "main", "COLUMNS"]
 
@@ -54,10 +52,7 @@ def mixture_cell(n, nu, diameters="binary:1,1.4,0.5", masses="area", replicas=16
 
 
 def _plot(rows, out):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for ax, key, label in ((axes[0], "pressure", "Z = PA/(N T)"),
@@ -73,16 +68,11 @@ def _plot(rows, out):
         ax.set_ylabel(label)
         ax.set_yscale("log")
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "mixtures.png"), dpi=120)
-    plt.close(fig)
+    save_figure(fig, out, "mixtures.png")
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description="binary hard-disk mixtures against kinetic theory")
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default="results")
-    args = ap.parse_args(argv)
+    args = study_arguments("binary hard-disk mixtures against kinetic theory", argv)
     if args.quick:
         plan = [dict(n=64, nu=nu) for nu in (0.2, 0.4)]
     else:
@@ -91,24 +81,13 @@ def main(argv=None):
         plan += [dict(n=256, nu=nu, replicas=32, collisions=300, diameters="binary:1,2,0.8",
                       masses="equal") for nu in (0.2, 0.4, 0.5)]
     rows = [mixture_cell(**p) for p in plan]
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "mixtures.csv"), "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
     lines = ["| N | diameters | masses | nu | Z | Z (JM) | diff/sem | omega | omega (JM) | "
              "diff/sem |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['n']} | {r['diameters']} | {r['masses']} | {r['nu']} | "
-            f"{r['pressure']:.4f} ± {r['pressure_sem']:.4f} | {r['pressure_theory']:.4f} | "
-            f"{in_sem(r, 'pressure'):+.1f} | "
-            f"{r['collision_frequency']:.4f} ± {r['collision_frequency_sem']:.4f} | "
-            f"{r['collision_frequency_theory']:.4f} | "
-            f"{in_sem(r, 'collision_frequency'):+.1f} |")
-    text = "\n".join(lines) + "\n"
-    with open(os.path.join(args.out, "mixtures.md"), "w") as fh:
-        fh.write(text)
+            f"{against_theory(r, 'pressure')} | {against_theory(r, 'collision_frequency')} |")
+    text = write_study_table(args.out, "mixtures", rows, COLUMNS, lines)
     _plot(rows, args.out)
     print(text)
     return 0

@@ -26,7 +26,7 @@ import shutil
 import uuid
 
 __all__ = ["OutputError", "check_output_dir", "write_set", "verify_set", "atomic_write",
-           "RUN_FILES"]
+           "RUN_FILES", "write_study_table", "study_arguments", "save_figure", "pyplot"]
 
 #: Every file a run may write into its output directory (an earlier run's files
 #: that the new set does not contain are removed with ``force``).
@@ -154,3 +154,50 @@ def atomic_write(path, data: bytes):
         except OSError:
             pass
         raise OutputError(f"out: cannot write {path!r} ({exc.strerror or exc})") from None
+
+
+def write_study_table(out, stem, rows, columns, lines) -> str:
+    """A study's results: ``stem.csv`` (``rows`` under ``columns``, other keys left
+    out) and ``stem.md`` (the Markdown ``lines``) in folder ``out``; returns the
+    Markdown text."""
+    import csv
+
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, f"{stem}.csv"), "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    text = "\n".join(lines) + "\n"
+    with open(os.path.join(out, f"{stem}.md"), "w") as fh:
+        fh.write(text)
+    return text
+
+
+def study_arguments(description: str, argv=None):
+    """The command line every study shares: ``--quick`` (the test-sized run) and
+    ``--out DIR`` (default ``results``)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default="results")
+    return ap.parse_args(argv)
+
+
+def save_figure(fig, out, name, dpi=120):
+    """Lay out, write ``out/name`` and close a study's matplotlib figure."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, name), dpi=dpi)
+    plt.close(fig)
+
+
+def pyplot():
+    """matplotlib.pyplot on the file-only Agg backend (studies write PNGs, no screen)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt

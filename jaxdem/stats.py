@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-__all__ = ["mean_sem", "block_sem", "in_sem"]
+__all__ = ["mean_sem", "block_sem", "in_sem", "against_theory"]
 
 
 def block_sem(series, n_blocks: int = 8) -> float:
@@ -57,3 +57,9 @@ def in_sem(row: dict, key: str, theory: str = "theory") -> float:
     """(row[key] - row[key + "_" + theory]) / row[key + "_sem"]: a study row's
     deviation from its theory in standard errors."""
     return (row[key] - row[f"{key}_{theory}"]) / row[f"{key}_sem"]
+
+
+def against_theory(row: dict, key: str, digits: int = 4, theory: str = "theory") -> str:
+    """Three Markdown cells of a study row: "value ± sem | theory | deviation/sem"."""
+    return (f"{row[key]:.{digits}f} ± {row[f'{key}_sem']:.{digits}f} | "
+            f"{row[f'{key}_{theory}']:.{digits}f} | {in_sem(row, key, theory):+.1f}")

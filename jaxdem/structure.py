@@ -30,7 +30,6 @@ Writes ``structure.csv``, ``structure.md`` and ``structure.png`` to ``--out``
 
 from __future__ import annotations
 
-import argparse
 import csv
 import math
 import os
@@ -40,6 +39,7 @@ import numpy as np
 
 from .driver import simulate
 from .ensemble import collisions_per_replica
+from .outputs import pyplot, save_figure, study_arguments
 from .scene import Scene
 from .trajectory import GSDTrajectory, require_gsd
 
@@ -120,10 +120,7 @@ def run_cell(nu, n, replicas, equilibrate, collisions, every, seed=0):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description="structure of the dense cells (freud: g(r), psi6)")
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default="results")
-    args = ap.parse_args(argv)
+    args = study_arguments("structure of the dense cells (freud: g(r), psi6)", argv)
     if args.quick:
         cells = [dict(nu=0.68, n=64, replicas=8, equilibrate=100, collisions=400, every=5)]
     else:
@@ -148,10 +145,7 @@ def main(argv=None):
     text = "\n".join(lines) + "\n"
     with open(os.path.join(args.out, "structure.md"), "w") as fh:
         fh.write(text)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for row in rows:
@@ -162,8 +156,7 @@ def main(argv=None):
     ax.set_ylabel("g(r)")
     ax.set_xlim(0.99, 1.5)
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(os.path.join(args.out, "structure.png"), dpi=120)
+    save_figure(fig, args.out, "structure.png")
     print(text)
     return 0 if all(r["verdict"] == "PASS" for r in rows) else 1
 

@@ -458,13 +458,18 @@ def enskog_viscosity(nu, psi=1.0, g0=None, dilute=False):
     b rho + 0.771 (b rho)^2 g0 (b rho = 4 phi), at d = 2 the line above.  The dilute
     eta_0 = (1/(2 d)) sqrt(m k_B T/pi) is the first Chapman-Enskog approximation
     for disks (also :func:`jaxdem.cooling.critical_size`).  ``dilute``: eta_0 only."""
-    psi = jnp.asarray(psi)
-    eta0 = 0.5 * jnp.sqrt(psi / jnp.pi)
-    if dilute:
-        return eta0 + 0.0 * jnp.asarray(nu)
+    return _enskog(nu, psi, g0, dilute, 0.5, 2.0, 1.0 + 8.0 / jnp.pi)
+
+
+def _enskog(nu, psi, g0, dilute, dilute_factor, linear, quadratic):
+    """dilute_factor sqrt(psi/pi) [1/g0 + linear nu + quadratic nu^2 g0] (or its first
+    factor alone): the shape of both Enskog coefficients of disks."""
     nu = jnp.asarray(nu)
+    dilute_value = dilute_factor * jnp.sqrt(jnp.asarray(psi) / jnp.pi)
+    if dilute:
+        return dilute_value + 0.0 * nu
     g0 = contact_value_henderson(nu) if g0 is None else g0
-    return eta0 * (1.0 / g0 + 2.0 * nu + (1.0 + 8.0 / jnp.pi) * nu**2 * g0)
+    return dilute_value * (1.0 / g0 + linear * nu + quadratic * nu**2 * g0)
 
 
 def enskog_conductivity(nu, psi=1.0, g0=None, dilute=False):
@@ -479,10 +484,4 @@ def enskog_conductivity(nu, psi=1.0, g0=None, dilute=False):
     d (d + 2)/(2 (d - 1)) (k_B/m) eta_0 = 4 (k_B/m) eta_0 for disks.  This is the
     gas's own conductivity (energy carried by the disks), not Hunt's k of heat
     exchanged with a fluid."""
-    psi = jnp.asarray(psi)
-    lam0 = 2.0 * jnp.sqrt(psi / jnp.pi)
-    if dilute:
-        return lam0 + 0.0 * jnp.asarray(nu)
-    nu = jnp.asarray(nu)
-    g0 = contact_value_henderson(nu) if g0 is None else g0
-    return lam0 * (1.0 / g0 + 3.0 * nu + (9.0 / 4.0 + 4.0 / jnp.pi) * nu**2 * g0)
+    return _enskog(nu, psi, g0, dilute, 2.0, 3.0, 9.0 / 4.0 + 4.0 / jnp.pi)
