@@ -95,7 +95,7 @@ RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dt
                  "target_sem", "target_quantity", "devices", "trajectory", "every",
                  "trajectory_replica", "chunk_seconds", "restitution", "restitution_threshold",
                  "tc_model", "cooling", "roughness", "friction", "beta0", "inertia",
-                 "spin_ratio", "diameters", "masses", "stress", "transport")
+                 "spin_ratio", "diameters", "masses", "stress", "transport", "nusselt")
 
 #: Exit status of a run that ended with no healthy replica, and of interrupted runs.
 EXIT_NO_HEALTHY = 3
@@ -145,7 +145,7 @@ def _scene_from(args, file_diameters=None):
                  cooling=args.cooling, roughness=args.roughness, friction=args.friction,
                  beta0=args.beta0, inertia=args.inertia, spin_ratio=args.spin_ratio,
                  diameters=diameters, masses=masses, stress=args.stress,
-                 transport=args.transport)
+                 transport=args.transport, nusselt=args.nusselt)
 
 
 def _trajectory_from(args, append=False):
@@ -429,6 +429,10 @@ def _parser():
     sim.add_argument("--stress", action="store_true",
                      help="the pressure tensor per component, kinetic + collisional (JSON key "
                           "stress: xx, yy, xy in m psi/d^2)")
+    sim.add_argument("--nusselt", type=_number_list("nusselt"), default=None, metavar="A,B",
+                     help="speed-dependent heat-transfer coefficient h(C)/h(C_bar) = "
+                          "(2 + A (C/C_bar)^B)/(2 + A) (Ranz-Marshall: B = 0.5; A = inf: the "
+                          "power law (C/C_bar)^B); needs --bifo/--sigma")
     sim.add_argument("--transport", action="store_true",
                      help="the gas's shear viscosity and thermal conductivity at rest "
                           "(Einstein-Helfand; JSON key transport, with the Enskog values)")

@@ -223,10 +223,16 @@ def _initial_thermal(scene, positions, velocities, seed, dtype):
     with np.errstate(divide="ignore"):
         inv_sigma = 1.0 / np.asarray(scene.channel_sigma)
     rate = sqrt_psi[:, None] * inv_sigma[None, :]
+    nusselt = inv_mean_speed = None
+    if scene.nusselt is not None:
+        # C_bar = (pi psi / 2)^(1/2) (eq. 8) in each replica's own units
+        nusselt = jnp.asarray(np.broadcast_to(scene.nusselt, (replicas, 2)), dtype)
+        inv_mean_speed = jnp.asarray(1.0 / np.sqrt(0.5 * np.pi * sqrt_psi**2), dtype)
     return ThermalState(
         deviation=jnp.asarray(np.repeat(deviation[:, :, None], channels, axis=2), dtype),
         age=jnp.zeros((replicas, n), dtype),
         rate=jnp.asarray(rate, dtype),
         # only scenes with slices carry the slice spacing
         slice_spacing=jnp.full((replicas,), L / scene.slices, dtype) if scene.slices else None,
+        nusselt=nusselt, inv_mean_speed=inv_mean_speed,
     )

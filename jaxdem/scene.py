@@ -155,6 +155,11 @@ class Scene:
         sequence of N numbers; only with ``diameters``.
       stress: measure the pressure tensor per component, kinetic plus
         collisional (:mod:`jaxdem.observers.stress`).
+      nusselt: (a, b): a heat-transfer coefficient that depends on the disk's
+        speed, h(C)/h(C_bar) = (2 + a (C/C_bar)^b)/(2 + a) (a Nusselt correlation
+        in the particle Reynolds number; Ranz-Marshall: b = 1/2), a in [0, inf]
+        (0: constant h, Hunt; inf: the power law (C/C_bar)^b), b in [0, 4].  The
+        channels' sigma and BiFo are those at the mean speed.  None: constant h.
       transport: measure the gas's shear viscosity and thermal conductivity at
         rest by the Einstein-Helfand relations (:mod:`jaxdem.observers.transport`);
         like ``diffusion`` the scene then advances in sample intervals and uses
@@ -189,6 +194,7 @@ class Scene:
     masses: object = "area"
     stress: bool = False
     transport: bool = False
+    nusselt: tuple | None = None
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -320,6 +326,19 @@ class Scene:
         if ratio < 0:
             raise ValueError(f"spin_ratio (psi_rot/psi at the start) must be >= 0, got {ratio}")
         set_("spin_ratio", ratio)
+        if self.nusselt is not None:
+            values = self.nusselt
+            if not isinstance(values, (tuple, list)) or len(values) != 2:
+                raise ValueError(f"nusselt must be (a, b), got {values!r}")
+            a = number("nusselt a", values[0], finite=False)
+            b = number("nusselt b", values[1])
+            if not (a >= 0 and 0 <= b <= 4):
+                raise ValueError(f"nusselt (a, b) needs a in [0, inf] and b in [0, 4], got "
+                                 f"({a}, {b})")
+            if not self.thermal:
+                raise ValueError("nusselt (a speed-dependent h) needs thermal channels: give "
+                                 "bifo and/or sigma values")
+            set_("nusselt", (a, b))
         if self.dissipative and self.thermal:
             raise ValueError("thermal channels need a gas in a steady state: an undriven "
                              "dissipative gas (restitution < 1, rough disks) cools, and Hunt's "

@@ -47,6 +47,7 @@ __all__ = [
     "mixture_collision_frequency",
     "enskog_viscosity",
     "enskog_conductivity",
+    "conductivity_ratio_speed",
 ]
 
 
@@ -485,3 +486,43 @@ def enskog_conductivity(nu, psi=1.0, g0=None, dilute=False):
     gas's own conductivity (energy carried by the disks), not Hunt's k of heat
     exchanged with a fluid."""
     return _enskog(nu, psi, g0, dilute, 2.0, 3.0, 9.0 / 4.0 + 4.0 / jnp.pi)
+
+
+# --------------------------------------------------------------------------- heat transfer
+
+
+def _laguerre(order=64):
+    import numpy as np
+
+    x, w = np.polynomial.laguerre.laggauss(order)
+    return jnp.asarray(x), jnp.asarray(w)
+
+
+def conductivity_ratio_speed(bifo, a, b):
+    """k/k_kt,BiFo<<1 with a speed-dependent heat-transfer coefficient, h(C)/h(C_bar)
+    = f(s) = (2 + a s^b)/(2 + a), s = C/C_bar (a = inf: s^b; jaxdem.thermal.speed_factor);
+    ``bifo`` is BiFo at the mean speed.
+
+    Derivation: the flux of eq. 6 is a sum over flights of u_y^2 sigma (1 - e^{-tau/sigma})
+    (the heat a disk exchanges on a flight of duration tau carried across the
+    gradient).  With the flight times exponential, mean t_c, whatever the speed --
+    the measured law behind 1/(1 + BiFo) at constant h (README, Fig. 5) -- the
+    average over tau is u_y^2 t_c / (1 + t_c/sigma(C)), and with sigma(C) =
+    sigma_0 / f(s), t_c/sigma(C) = BiFo f(s).  Averaging u_y^2 = C^2/2 over the
+    Maxwellian speeds, x = C^2/(2 psi) with density e^{-x}, and dividing by the
+    BiFo -> 0 limit gives
+
+        k/k_kt,BiFo<<1 = int_0^inf x e^{-x} / (1 + BiFo f(2 sqrt(x/pi))) dx,
+
+    (s = C/C_bar = 2 sqrt(x/pi)), by 64-point Gauss-Laguerre quadrature.  f = 1
+    gives 1/(1 + BiFo); the correction is a speed average, positive when fast disks
+    exchange more (b > 0)."""
+    x, w = _laguerre()
+    s = 2.0 * jnp.sqrt(x / jnp.pi)
+    bifo = jnp.asarray(bifo)[..., None]
+    a = jnp.asarray(a, dtype=x.dtype)
+    power = s ** jnp.asarray(b, dtype=x.dtype)
+    finite = jnp.isfinite(a)
+    safe_a = jnp.where(finite, a, 0.0)
+    f = jnp.where(finite, (2.0 + safe_a * power) / (2.0 + safe_a), power)
+    return jnp.sum(w * x / (1.0 + bifo * f), axis=-1)

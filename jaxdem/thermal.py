@@ -87,6 +87,8 @@ class ThermalState(NamedTuple):
     age: jax.Array         # (N,) time since that update
     rate: jax.Array        # (C,) 1/sigma in the simulation's time unit (0 .. inf)
     slice_spacing: jax.Array | None = None  # () L/K; None when the scene has no slices
+    nusselt: jax.Array | None = None  # (2,) (a, b) of a speed-dependent h; None: constant h
+    inv_mean_speed: jax.Array | None = None  # () 1/C_bar in the simulation's units (with nusselt)
 
 
 class ThermalTally(NamedTuple):
@@ -189,7 +191,23 @@ def slice_crossing_sum(phi0, tau, u_y, y_end, rate, gamma, spacing):
     return jnp.where(count > 0, sign * total, 0.0)
 
 
-def close_flights(thermal: ThermalState, tally: ThermalTally, phi0, tau, u_y, y_now, gamma):
+def speed_factor(nusselt, speed_ratio):
+    """f(s) = h(C)/h(C_bar) of a speed-dependent heat-transfer coefficient, s = C/C_bar.
+
+    A Nusselt correlation Nu = 2 + a' Re^b Pr^(1/3) with Re proportional to the
+    speed C (Ranz & Marshall 1952: b = 1/2) gives, relative to the mean speed,
+    f(s) = (2 + a s^b)/(2 + a), a = a' Re_bar^b Pr^(1/3) the convective share at the
+    mean speed (a = 0: constant h, Hunt); a = inf is the pure power law f = s^b.
+    ``nusselt`` (..., 2) = (a, b); 0^0 := 1."""
+    a, b = nusselt[..., 0], nusselt[..., 1]          # (*B) each
+    power = jnp.where(speed_ratio > 0, speed_ratio ** b, jnp.where(b == 0, 1.0, 0.0))
+    finite = jnp.isfinite(a)
+    safe_a = jnp.where(finite, a, 0.0)
+    return jnp.where(finite, (2.0 + safe_a * power) / (2.0 + safe_a), power)
+
+
+def close_flights(thermal: ThermalState, tally: ThermalTally, phi0, tau, u_y, y_now, gamma,
+                  speed=None):
     """Close the open flights of a set of disks at the present time.
 
     ``phi0`` (M, C), ``tau``, ``u_y``, ``y_now`` (M,) describe M disks (two at a
@@ -197,10 +215,18 @@ def close_flights(thermal: ThermalState, tally: ThermalTally, phi0, tau, u_y, y_
     the time since, the vertical velocity over the flight and the present
     (wrapped) height.  Returns the updated deviations (M, C) and the tally with
     the M flights' flux (and slice crossings, when the scene has slices) added.
+    With a speed-dependent h (``thermal.nusselt``) each flight relaxes at
+    rate x f(C/C_bar), ``speed`` (M,) the disk's speed over the flight: h is
+    constant along a flight, so the update stays exact.
     """
-    flux = tally.flux + jnp.sum(flux_integral(phi0, tau, u_y, thermal.rate, gamma), axis=0)
+    rate = thermal.rate
+    if thermal.nusselt is not None:
+        # per-replica (a, b), 1/C_bar broadcast against the disks' (M, *B) speeds
+        factor = speed_factor(thermal.nusselt, speed * thermal.inv_mean_speed)
+        rate = rate * factor[..., None]
+    flux = tally.flux + jnp.sum(flux_integral(phi0, tau, u_y, rate, gamma), axis=0)
     slices = tally.slices
     if slices is not None:
         slices = slices + jnp.sum(slice_crossing_sum(
-            phi0, tau, u_y, y_now, thermal.rate, gamma, thermal.slice_spacing), axis=0)
-    return relax(phi0, tau, u_y, thermal.rate, gamma), ThermalTally(flux=flux, slices=slices)
+            phi0, tau, u_y, y_now, rate, gamma, thermal.slice_spacing), axis=0)
+    return relax(phi0, tau, u_y, rate, gamma), ThermalTally(flux=flux, slices=slices)

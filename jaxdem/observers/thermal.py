@@ -78,7 +78,7 @@ class ThermalObserver(Observer):
         tau = jnp.stack([tau[0], jnp.where(same, 0.0, tau[1])])
         phi0 = jnp.moveaxis(lay.gather(carry["deviation"], at), 0, -1)    # (2, *B, C)
         phi, tally = _thermal.close_flights(carry["consts"], carry["tally"], phi0, tau,
-                                            ev.old.vy, y_now, carry["gamma"])
+                                            ev.old.vy, y_now, carry["gamma"], ev.speed)
         phi = jnp.stack([phi[0], jnp.where(same[..., None], phi[0], phi[1])])
         return acc, dict(
             carry, tally=tally,
@@ -92,7 +92,8 @@ class ThermalObserver(Observer):
         # the clock is 0 here (after the last rebase): every flight closes now
         phi, tally = _thermal.close_flights(
             carry["consts"], carry["tally"], jnp.moveaxis(carry["deviation"], 0, -1),
-            -carry["start"][0], F.vy, F.y, carry["gamma"])
+            -carry["start"][0], F.vy, F.y, carry["gamma"],
+            None if carry["consts"].nusselt is None else jnp.sqrt(F.vx**2 + F.vy**2))
         deviation = from_loop(jnp.moveaxis(phi, -1, 0), ctx.layout.batch_dims, (1, 0))
         state = carry["consts"]._replace(deviation=deviation,
                                          age=jnp.zeros(deviation.shape[:-1], deviation.dtype))
@@ -117,6 +118,17 @@ class ThermalObserver(Observer):
         k_small = float(theory.conductivity_small_bifo(nu))
         sqrt_psi = np.sqrt(result.per_replica["granular_temperature"])
         entries = []
+
+        def speed_theory(bifo):
+            # exponential flights at constant h, 1/(1 + BiFo), and its speed average
+            out = {"k_ratio_exponential_flights": float(1.0 / (1.0 + bifo))
+                   if math.isfinite(bifo) else 0.0}
+            if scene.nusselt is not None:
+                out["nusselt"] = list(scene.nusselt)
+                out["k_ratio_speed"] = float(theory.conductivity_ratio_speed(
+                    bifo, *scene.nusselt)) if math.isfinite(bifo) else 0.0
+            return out
+
         for c, (bifo, sigma) in enumerate(zip(scene.channel_bifo, scene.channel_sigma)):
             def channel(name, scale=1.0):
                 series = result.per_chunk.get(name)
@@ -135,6 +147,7 @@ class ThermalObserver(Observer):
                     "k_ratio_eq22": float(theory.conductivity_ratio(bifo)),
                     "k_small_bifo_eq16": k_small,
                     "k_eq12": float(theory.conductivity_kt(nu)),
+                    **speed_theory(bifo),
                 },
             })
         return {"conductivity": entries}

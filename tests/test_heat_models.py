@@ -1,0 +1,83 @@
+"""Heat transfer beyond Hunt's assumptions, first model: a heat-transfer coefficient
+that depends on the disk's speed (Nusselt correlation).  The exact limit that is
+Hunt's model, the exact flight update, and the simulation against the
+speed-averaged flight-time theory."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdem as jd
+from jaxdem import theory, thermal
+
+
+def test_a_zero_is_hunts_constant_h():
+    kw = dict(bifo=(0.3, 3.0), slices=4)
+    runs = [jd.simulate(jd.Scene(32, 0.3, nusselt=nusselt, **kw), replicas=3,
+                        collisions_per_particle=60, seed=4, progress=False)
+            for nusselt in (None, (0.0, 0.5))]
+    for name in ("k_flux", "k_slices"):
+        np.testing.assert_allclose(runs[1].per_replica[name], runs[0].per_replica[name],
+                                   rtol=1e-12)
+
+
+def test_flight_update_is_exact_with_a_speed_dependent_rate():
+    """One flight of a disk at speed C: phi relaxes at r f(C/C_bar), f = (2 + a s^b)/(2 + a),
+    exactly phi0 e^{-z} - u_y gamma t (1 - e^{-z})/z with z = r f t."""
+    rate, a, b, inv_mean = 0.7, 1.5, 0.5, 1.0 / 1.3
+    state = thermal.ThermalState(deviation=None, age=None, rate=jnp.asarray([rate, 0.0]),
+                                 nusselt=jnp.asarray([a, b]),
+                                 inv_mean_speed=jnp.asarray(inv_mean))
+    tally = thermal.ThermalTally(flux=jnp.zeros(2), slices=None)
+    speed, u_y, t, phi0, gamma = np.array([2.0, 0.4]), np.array([1.2, -0.3]), \
+        np.array([0.9, 2.5]), np.array([[0.3, 0.3], [-0.1, -0.1]]), 0.05
+    phi, _ = thermal.close_flights(state, tally, jnp.asarray(phi0), jnp.asarray(t),
+                                   jnp.asarray(u_y), jnp.zeros(2), gamma, jnp.asarray(speed))
+    s = speed * inv_mean
+    z = rate * (2 + a * s**b) / (2 + a) * t
+    expected = phi0[:, 0] * np.exp(-z) - u_y * gamma * t * (-np.expm1(-z) / z)
+    np.testing.assert_allclose(np.asarray(phi)[:, 0], expected, rtol=1e-13)
+    np.testing.assert_allclose(np.asarray(phi)[:, 1], phi0[:, 1] - u_y * gamma * t, rtol=1e-13)
+
+
+@pytest.mark.parametrize("nusselt,allowance", [((1.0, 0.5), 0.02), ((math.inf, 1.0), 0.04)])
+def test_conductivity_against_the_speed_averaged_theory(nusselt, allowance):
+    """N = 64, nu = 0.3, BiFo = 1 and 3 at the mean speed: k/k_eq16 against
+    int x e^{-x} / (1 + BiFo f(s)) dx.  Allowance 3 sem plus 2 % (Ranz-Marshall,
+    a = 1: measured within 0.3 %) or 4 % (h proportional to C: +3 % at BiFo = 1, the
+    model's neglect of the speed dependence of flight times).  Constant h,
+    1/(1 + BiFo), misses the power law by 15 %."""
+    scene = jd.Scene(64, 0.3, bifo=(1.0, 3.0), nusselt=nusselt)
+    summary = jd.simulate(scene, replicas=16, collisions_per_particle=200, seed=1,
+                          progress=False).summary()
+    for entry in summary["conductivity"]:
+        k, th = entry["k_ratio"], entry["theory"]["k_ratio_speed"]
+        assert entry["theory"]["nusselt"] == list(nusselt)
+        assert abs(k["mean"] - th) < 3 * k["sem"] + allowance * th, (entry["bifo"], k, th)
+        if nusselt[0] == math.inf:
+            constant = entry["theory"]["k_ratio_exponential_flights"]
+            assert abs(k["mean"] - constant) > 10 * k["sem"] + 0.05 * constant
+
+
+def test_theory_limits():
+    assert float(theory.conductivity_ratio_speed(0.0, 1.0, 0.5)) == pytest.approx(1.0, abs=1e-12)
+    for bifo in (0.1, 1.0, 10.0):
+        assert float(theory.conductivity_ratio_speed(bifo, 0.0, 0.5)) == pytest.approx(
+            1.0 / (1.0 + bifo), rel=1e-12)
+    # b = 0: f = 1 for every a
+    assert float(theory.conductivity_ratio_speed(2.0, math.inf, 0.0)) == pytest.approx(
+        1.0 / 3.0, rel=1e-12)
+
+
+@pytest.mark.parametrize("kw,message", [
+    (dict(nusselt=(1.0, 0.5)), "needs thermal channels"),
+    (dict(bifo=(1.0,), nusselt=(-1.0, 0.5)), "nusselt"),
+    (dict(bifo=(1.0,), nusselt=(1.0, 5.0)), "nusselt"),
+    (dict(bifo=(1.0,), nusselt=(1.0,)), "nusselt"),
+])
+def test_bad_values(kw, message):
+    with pytest.raises(ValueError, match=message) as info:
+        jd.Scene(16, 0.3, **kw)
+    assert "\n" not in str(info.value)
