@@ -32,7 +32,11 @@ Contract
   (``jaxdem/at_collision`` = 0); ``scripts/structure.py`` uses them.
 * :func:`read_frame` reads positions back (for ``--positions FILE.gsd``):
   the last frame by default, positions moved into [0, L), the box checked
-  square and two-dimensional.
+  square and two-dimensional.  GSD stores positions in float32, which puts
+  disks that touch a few 1e-7 d inside each other; jaxdem's frames also log
+  the float64 positions (``jaxdem/position``, in [0, L)) and diameters
+  (``jaxdem/diameter``), and ``read_frame`` takes those where they are, so a run
+  restarts from its own frames exactly.
 
 ``gsd`` is an optional dependency (``pip install -e ".[io]"``, also in
 ``[dev]``); importing this module works without it, writing or reading a
@@ -113,6 +117,8 @@ class GSDTrajectory:
         if state.thermal is not None:
             theta = np.asarray(state.thermal.deviation[r], np.float64) + pos[:, 1:2] / L
             frame.log["particles/theta"] = theta.astype(np.float32)
+        frame.log["jaxdem/position"] = pos                       # float64 (GSD's is float32)
+        frame.log["jaxdem/diameter"] = scene.disk_diameters
         frame.log["jaxdem/time"] = np.array([time * np.sqrt(psi)], np.float64)
         frame.log["jaxdem/collisions_per_particle"] = np.array([2.0 * collisions / n], np.float64)
         frame.log["jaxdem/replica"] = np.array([r], np.int64)
@@ -147,9 +153,15 @@ def read_frame(path, frame: int = -1):
         raise ValueError(f"positions: {path!r} frame {frame} has box {box.tolist()}, "
                          "jaxdem needs a square box without tilt")
     L = float(box[0])
-    pos = np.asarray(snap.particles.position, np.float64)[:, :2] + 0.5 * L
-    pos = np.mod(pos, L)
+    exact = snap.log.get("jaxdem/position") if hasattr(snap, "log") else None
+    if exact is not None and np.shape(exact) == (len(snap.particles.position), 2):
+        pos = np.array(exact, np.float64)
+    else:
+        pos = np.asarray(snap.particles.position, np.float64)[:, :2] + 0.5 * L
+        pos = np.mod(pos, L)
     pos[pos >= L] -= L
-    diameter = snap.particles.diameter
+    diameter = snap.log.get("jaxdem/diameter") if hasattr(snap, "log") else None
+    if diameter is None or np.shape(diameter) != (len(pos),):
+        diameter = snap.particles.diameter
     diameter = np.ones(len(pos)) if diameter is None else np.asarray(diameter, np.float64)
     return pos, L, diameter

@@ -97,3 +97,20 @@ def test_contact_value_from_freud_matches_the_virial():
     assert row["frames"] >= 40
     assert row["verdict"] == "PASS", row
     assert abs(row["g_contact_rdf"] / row["g_contact_virial"] - 1) < 0.1
+
+
+def test_a_frame_at_a_collision_restarts_exactly_with_its_diameters(tmp_path, capsys):
+    """GSD keeps positions in float32, which puts a pair at contact ~1e-7 d inside each
+    other; the float64 copy in the frame's log makes the last frame (taken right after
+    a collision) a valid start, diameters of a mixture included."""
+    scene = jd.Scene(64, 0.5, diameters="binary:1,1.4,0.5")
+    path = tmp_path / "m.gsd"
+    result = jd.simulate(scene, replicas=1, collisions_per_particle=20, seed=2,
+                         trajectory=GSDTrajectory(path, every=10))
+    pos, L, diameter = read_frame(path)
+    np.testing.assert_array_equal(pos, np.asarray(result.final_state.position[0]))
+    np.testing.assert_array_equal(diameter, scene.disk_diameters)
+    rc = main(["simulate", "--n", "64", "--nu", "0.5", "--replicas", "1", "--collisions", "10",
+               "--positions", str(path), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["status"] == {"ok": 1} and out["theory"]["model"].startswith("Jenkins")
