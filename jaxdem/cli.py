@@ -95,7 +95,8 @@ RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dt
                  "target_sem", "target_quantity", "devices", "trajectory", "every",
                  "trajectory_replica", "chunk_seconds", "restitution", "restitution_threshold",
                  "tc_model", "cooling", "roughness", "friction", "beta0", "inertia",
-                 "spin_ratio", "diameters", "masses", "stress", "transport", "nusselt")
+                 "spin_ratio", "diameters", "masses", "stress", "transport", "nusselt",
+                 "contact_conductance")
 
 #: Exit status of a run that ended with no healthy replica, and of interrupted runs.
 EXIT_NO_HEALTHY = 3
@@ -145,7 +146,8 @@ def _scene_from(args, file_diameters=None):
                  cooling=args.cooling, roughness=args.roughness, friction=args.friction,
                  beta0=args.beta0, inertia=args.inertia, spin_ratio=args.spin_ratio,
                  diameters=diameters, masses=masses, stress=args.stress,
-                 transport=args.transport, nusselt=args.nusselt)
+                 transport=args.transport, nusselt=args.nusselt,
+                 contact_conductance=args.contact_conductance)
 
 
 def _trajectory_from(args, append=False):
@@ -433,6 +435,12 @@ def _parser():
                      help="speed-dependent heat-transfer coefficient h(C)/h(C_bar) = "
                           "(2 + A (C/C_bar)^B)/(2 + A) (Ranz-Marshall: B = 0.5; A = inf: the "
                           "power law (C/C_bar)^B); needs --bifo/--sigma")
+    sim.add_argument("--contact-conductance", type=_number_list("contact-conductance"),
+                     default=None, metavar="X,P",
+                     help="heat conducted between touching disks: each moves by "
+                          "(1 - exp(-2 X s^P))/2 of their temperature difference, s the normal "
+                          "impact speed over its mean (Hertz: P = -0.2); needs channels, no "
+                          "--slices")
     sim.add_argument("--transport", action="store_true",
                      help="the gas's shear viscosity and thermal conductivity at rest "
                           "(Einstein-Helfand; JSON key transport, with the Enskog values)")

@@ -224,8 +224,8 @@ class ChunkTally(NamedTuple):
     energy_lost: jax.Array | None = None  # () kinetic energy the collisions lost (<= 0)
     rotational_time: jax.Array | None = None  # () int E_rot dt (rough disks)
     msd: jax.Array | None = None  # () mean squared displacement since the origin (cooling)
-    stress_kinetic: jax.Array | None = None   # (3,) int sum m v_a v_b dt: xx, yy, xy
-    stress_collisional: jax.Array | None = None  # (3,) sum over collisions of r_a dp_b
+    stress_kinetic: jax.Array | None = None   # (4,) int sum m v_a v_b dt: xx, yy, xy, yx
+    stress_collisional: jax.Array | None = None  # (4,) sum over collisions of r_a dp_b
     transport: object | None = None  # observers.transport.TransportTally
 
 

@@ -234,5 +234,15 @@ def _initial_thermal(scene, positions, velocities, seed, dtype):
         rate=jnp.asarray(rate, dtype),
         # only scenes with slices carry the slice spacing
         slice_spacing=jnp.full((replicas,), L / scene.slices, dtype) if scene.slices else None,
-        nusselt=nusselt, inv_mean_speed=inv_mean_speed,
+        nusselt=nusselt, inv_mean_speed=inv_mean_speed, **_contact(scene, sqrt_psi, dtype),
     )
+
+
+def _contact(scene, sqrt_psi, dtype):
+    """Contact conduction's (X, p) and 1/<g_n> = 1/sqrt(pi psi) per replica."""
+    if scene.contact_conductance is None:
+        return {}
+    replicas = len(sqrt_psi)
+    return {"contact": jnp.asarray(np.broadcast_to(scene.contact_conductance, (replicas, 2)),
+                                   dtype),
+            "inv_impact_speed": jnp.asarray(1.0 / (np.sqrt(np.pi) * sqrt_psi), dtype)}

@@ -1,7 +1,8 @@
 """Heat transfer beyond Hunt's assumptions: the validation study (first model: a
 heat-transfer coefficient that depends on the disk's speed).
 
-Public: :func:`speed_h_cell`, :func:`main` (``scripts/heat_transfer_models.py``).
+Public: :func:`speed_h_cell`, :func:`contact_cell`, :func:`main`
+(``scripts/heat_transfer_models.py``).
 
 What is checked: with h(C)/h(C_bar) = f(C/C_bar) = (2 + a s^b)/(2 + a) (a Nusselt
 correlation, Ranz & Marshall's b = 1/2; a = inf the power law s^b), Hunt's
@@ -9,8 +10,17 @@ conductivity ratio k/k_eq16 against the speed-averaged flight-time theory
 int x e^{-x}/(1 + BiFo f(2 sqrt(x/pi))) dx (:func:`jaxdem.theory.conductivity_ratio_speed`,
 derived there), BiFo taken at the mean speed.  Each flight relaxes at its own
 constant rate, so the engine's update stays exact (:mod:`jaxdem.thermal`);
-a = 0 is Hunt's model to round-off (tests).  Dissipation heating, contact
-conduction, finite Biot numbers and thermal walls are not implemented yet.
+a = 0 is Hunt's model to round-off (tests).
+
+Second model, contact conduction: touching disks exchange (1 - exp(-2 X s^p))/2 of
+their temperature difference (s the normal impact speed over its mean; Hertz's
+contact time: p = -1/5; :func:`jaxdem.thermal.contact_fraction`).  For disks kept
+at the fluid temperature (sigma = 0) all heat goes by contact and
+k = nu omega <epsilon>/4 = (2/sqrt(pi)) nu^2 g0 <epsilon> with Enskog's omega
+(:func:`jaxdem.theory.conductivity_contact`), compared with the measured collision
+frequency omega; at finite BiFo the table gives
+the measured k with and without contact (no closed form is claimed there).
+Dissipation heating, finite Biot numbers and thermal walls are not implemented yet.
 """
 
 from __future__ import annotations
@@ -48,6 +58,34 @@ def speed_h_cell(a, b, bifo=(0.1, 0.3, 1.0, 3.0, 10.0), n=64, nu=0.3, replicas=3
                      "replicas": replicas, "k_ratio": entry["k_ratio"]["mean"],
                      "k_ratio_sem": entry["k_ratio"]["sem"], "k_ratio_theory": th["k_ratio_speed"],
                      "k_ratio_constant_h": th["k_ratio_exponential_flights"]})
+    return rows
+
+
+CONTACT_COLUMNS = ["x", "p", "bifo", "n", "nu", "k", "k_sem", "k_without_contact",
+                   "k_without_contact_sem", "k_theory"]
+
+
+def contact_cell(x, p, bifo=(0.3, 1.0, 3.0), n=64, nu=0.3, replicas=32, collisions=400, seed=0):
+    """Conductivity with contact conduction (X, p) against the same run without it, for
+    the BiFo channels and an isothermal (sigma = 0) one."""
+    out = {}
+    for contact in (None, (x, p)):
+        scene = Scene(n, nu, bifo=tuple(bifo), sigma=(0.0,), contact_conductance=contact)
+        out[contact] = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
+                                seed=seed, progress=False).summary()
+    with_contact, without = out[(x, p)], out[None]
+    # k = nu omega <epsilon>/4 with the measured collision frequency (Enskog's omega
+    # with Henderson's g0 is theory.conductivity_contact)
+    omega = with_contact["collision_frequency"]["mean"]
+    rows = []
+    for a, b in zip(with_contact["conductivity"], without["conductivity"]):
+        isothermal = not math.isfinite(a["bifo"])
+        rows.append({"x": x, "p": p, "bifo": a["bifo"], "n": n, "nu": nu,
+                     "k": a["k_flux"]["mean"], "k_sem": a["k_flux"]["sem"],
+                     "k_without_contact": b["k_flux"]["mean"],
+                     "k_without_contact_sem": b["k_flux"]["sem"],
+                     "k_theory": nu * omega * float(theory.mean_contact_fraction(x, p)) / 4.0
+                     if isothermal else math.nan})
     return rows
 
 
@@ -94,5 +132,17 @@ def main(argv=None):
                      + (f"{against_theory(r, 'correction')} |" if r["a"] != 0.0 else "1 | 1 | |"))
     text = write_study_table(args.out, "heat_transfer_models", rows, COLUMNS, lines)
     _plot(rows, args.out)
+    contacts = ((0.5, -0.2),) if args.quick else ((0.1, -0.2), (0.5, -0.2), (math.inf, 0.0))
+    crows = [r for x, p in contacts for r in contact_cell(
+        x, p, **(dict(replicas=8, collisions=100) if args.quick else {}))]
+    clines = ["| X | p | BiFo | k with contact | isothermal theory (measured omega) | diff/sem | "
+              "k without | ", "|---|---|---|---|---|---|---|"]
+    for r in crows:
+        iso = math.isfinite(r["k_theory"])
+        clines.append(f"| {r['x']:g} | {r['p']:g} | {r['bifo']:g} | "
+                      + (against_theory(r, "k") if iso else f"{r['k']:.4f} ± {r['k_sem']:.4f} | | ")
+                      + f" | {r['k_without_contact']:.4f} ± {r['k_without_contact_sem']:.4f} |")
+    ctext = write_study_table(args.out, "contact_conduction", crows, CONTACT_COLUMNS, clines)
     print(text)
+    print(ctext)
     return 0

@@ -66,8 +66,8 @@ class CollisionRecord(NamedTuple):
     """What a collision hands to observers (shape S, the scene's dtype)."""
 
     b: jax.Array              # r . (v_p - v_k) before the collision (< 0)
-    dist_sq: jax.Array        # |r|^2 at contact (1 up to round-off); sized disks:
-    #                           1 + |r|^2 - sigma^2 (sigma the contact distance)
+    dist_sq: jax.Array        # |r|^2 / sigma^2 at contact (1 up to round-off; sigma = 1
+    #                           for unit disks, (d_k + d_p)/2 for sized ones)
     virial: jax.Array         # r . (impulse on p) = collisional virial of the pair (>= 0)
     energy_change: jax.Array | None = None   # kinetic energy gained (<= 0); None: 0 exactly
     rotational_change: jax.Array | None = None   # of it, rotational energy gained (rough disks)
@@ -220,7 +220,7 @@ class Granular:
             mu = 1.0 / (inv_mass[0] + inv_mass[1])
             radius = pair.radius.astype(wide)
             sigma = radius[0] + radius[1]
-            dist_sq = 1.0 + rr_w - sigma * sigma
+            dist_sq = rr_w / (sigma * sigma)      # one division per event, not per row
         else:
             inv_mass, mu, radius, dist_sq = None, 0.5, None, rr_w
         f = jnp.where(valid, mu * (1.0 + e) * b_w / rr_w, 0.0)

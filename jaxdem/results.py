@@ -309,9 +309,13 @@ def cooling_summary(result) -> dict:
         extra["rotational_ratio"] = mean_sem(ratio, healthy)
         if scene.friction is None:      # constant beta: Luding et al. 1998
             beta, q = scene.roughness, scene.inertia
+            n = scene.n_disks
+            # the asymptotes of the infinite system, and of N disks at zero momentum
             rough_theory = {
                 "rotational_ratio": float(theory.rough_temperature_ratio(e, beta, q)),
-                "kappa_rough": float(theory.rough_cooling_rate(e, beta, q))}
+                "kappa_rough": float(theory.rough_cooling_rate(e, beta, q)),
+                "rotational_ratio_n": float(theory.rough_temperature_ratio(e, beta, q, n)),
+                "kappa_rough_n": float(theory.rough_cooling_rate(e, beta, q, n))}
     out = {
         "tau": mean(arr["tau"]), "time": mean(arr["time"]), "psi": mean(arr["psi"]),
         "psi_sem": [mean_sem(row, healthy)["sem"] for row in arr["psi"]],

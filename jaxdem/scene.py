@@ -160,6 +160,12 @@ class Scene:
         in the particle Reynolds number; Ranz-Marshall: b = 1/2), a in [0, inf]
         (0: constant h, Hunt; inf: the power law (C/C_bar)^b), b in [0, 4].  The
         channels' sigma and BiFo are those at the mean speed.  None: constant h.
+      contact_conductance: (X, p): heat conducted between two disks while they
+        touch: each moves by (1 - exp(-2 X s^p))/2 of their temperature difference,
+        s the normal impact speed over its mean (the contact time scales as s^p;
+        Hertz: p = -1/5).  X in [0, inf] (0: Hunt), p in [-1, 1].  The flux
+        estimator counts the heat moved (the slice estimator would not: refused
+        with slices).  None: no conduction.
       transport: measure the gas's shear viscosity and thermal conductivity at
         rest by the Einstein-Helfand relations (:mod:`jaxdem.observers.transport`);
         like ``diffusion`` the scene then advances in sample intervals and uses
@@ -195,6 +201,7 @@ class Scene:
     stress: bool = False
     transport: bool = False
     nusselt: tuple | None = None
+    contact_conductance: tuple | None = None
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -339,6 +346,23 @@ class Scene:
                 raise ValueError("nusselt (a speed-dependent h) needs thermal channels: give "
                                  "bifo and/or sigma values")
             set_("nusselt", (a, b))
+        if self.contact_conductance is not None:
+            values = self.contact_conductance
+            if not isinstance(values, (tuple, list)) or len(values) != 2:
+                raise ValueError(f"contact_conductance must be (X, p), got {values!r}")
+            x = number("contact_conductance X", values[0], finite=False)
+            p = number("contact_conductance p", values[1])
+            if not (x >= 0 and -1 <= p <= 1):
+                raise ValueError(f"contact_conductance (X, p) needs X in [0, inf] and p in "
+                                 f"[-1, 1], got ({x}, {p})")
+            if not self.thermal:
+                raise ValueError("contact_conductance needs thermal channels: give bifo and/or "
+                                 "sigma values")
+            if self.slices:
+                raise ValueError("contact_conductance: the slice estimator does not count heat "
+                                 "conducted between touching disks; use slices = 0 (the flux "
+                                 "estimator)")
+            set_("contact_conductance", (x, p))
         if self.dissipative and self.thermal:
             raise ValueError("thermal channels need a gas in a steady state: an undriven "
                              "dissipative gas (restitution < 1, rough disks) cools, and Hunt's "

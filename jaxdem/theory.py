@@ -48,6 +48,8 @@ __all__ = [
     "enskog_viscosity",
     "enskog_conductivity",
     "conductivity_ratio_speed",
+    "mean_contact_fraction",
+    "conductivity_contact",
 ]
 
 
@@ -352,8 +354,9 @@ def rough_cooling_coefficients(e, beta, q=0.5, n_disks=None):
         A = (1 - e^2)/2 + eta (1 - eta),   B = eta^2 / q,   C = (eta/q)(1 - eta/q).
 
     Smooth disks (beta = -1, eta = 0): A = (1 - e^2)/2, B = C = 0 (the smooth
-    kappa).  Elastic perfectly rough disks (e = beta = 1) conserve energy
-    and A = B, C = B/2 keep psi = psi_rot (equipartition) fixed.
+    kappa).  Elastic perfectly rough disks (e = beta = 1) conserve energy:
+    eta/q = 1/(1 + q), so A = B = C = q/(1 + q)^2, which keeps psi = psi_rot
+    (equipartition) fixed.
 
     ``n_disks``: N disks at zero total momentum have <|v_i - v_j|^2> = 2 <v^2> N/(N - 1)
     (the correction of the smooth kappa, :mod:`jaxdem.cooling`); it multiplies the
@@ -526,3 +529,34 @@ def conductivity_ratio_speed(bifo, a, b):
     safe_a = jnp.where(finite, a, 0.0)
     f = jnp.where(finite, (2.0 + safe_a * power) / (2.0 + safe_a), power)
     return jnp.sum(w * x / (1.0 + bifo * f), axis=-1)
+
+
+def mean_contact_fraction(x, p):
+    """<epsilon> over collisions of jaxdem.thermal.contact_fraction, epsilon =
+    (1 - exp(-2 X s^p))/2 with s = g_n/<g_n>: the normal impact speed of a Maxwellian
+    gas, weighted by the collision rate, is Rayleigh distributed, g_n^2/(4 psi) =
+    w with density e^{-w} and <g_n> = sqrt(pi psi), so s = 2 sqrt(w/pi) and
+    <epsilon> = int e^{-w} epsilon(2 sqrt(w/pi)) dw (64-point Gauss-Laguerre)."""
+    w, weights = _laguerre()
+    s = 2.0 * jnp.sqrt(w / jnp.pi)
+    x = jnp.asarray(x, dtype=w.dtype)
+    z = jnp.where(jnp.isfinite(x), 2.0 * x * s ** jnp.asarray(p, dtype=w.dtype), jnp.inf)
+    eps = jnp.where(x > 0, -0.5 * jnp.expm1(-z), 0.0)
+    return jnp.sum(weights * eps)
+
+
+def conductivity_contact(nu, x, p, g0=None):
+    """k/(rho c d psi^(1/2)) carried by contact conduction when the disks keep the
+    fluid's temperature (BiFo = inf, sigma = 0):  (2/sqrt(pi)) nu^2 g0 <epsilon>.
+
+    Derivation: the disks are at theta = y/L, so a collision moves epsilon r_y/L of
+    temperature from p to k across a height -r_y (r = x_p - x_k); the contact normal
+    is isotropic and independent of the impact speed, <r_y^2> = d^2/2; collisions
+    per area and time are n omega/2 with omega = 2 sqrt(pi) n d g0 psi^(1/2) (eq. 9),
+    so q_y = -(n omega/2) <epsilon> (d^2/2) m c dT/dy, k = n omega <epsilon> d^2 m c/4,
+    and with rho = 4 m/(pi d^2), n = 4 nu/(pi d^2) that is nu omega <epsilon>/4 in
+    these units (omega in psi^(1/2)/d: a measured collision frequency may be used),
+    the line above with Enskog's omega (:func:`mean_contact_fraction`)."""
+    nu = jnp.asarray(nu)
+    g0 = contact_value_henderson(nu) if g0 is None else g0
+    return 2.0 / jnp.sqrt(jnp.pi) * nu**2 * g0 * mean_contact_fraction(x, p)

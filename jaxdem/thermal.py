@@ -89,6 +89,8 @@ class ThermalState(NamedTuple):
     slice_spacing: jax.Array | None = None  # () L/K; None when the scene has no slices
     nusselt: jax.Array | None = None  # (2,) (a, b) of a speed-dependent h; None: constant h
     inv_mean_speed: jax.Array | None = None  # () 1/C_bar in the simulation's units (with nusselt)
+    contact: jax.Array | None = None  # (2,) (X, exponent) of contact conduction; None: none
+    inv_impact_speed: jax.Array | None = None  # () 1/sqrt(pi psi), the mean normal impact speed
 
 
 class ThermalTally(NamedTuple):
@@ -204,6 +206,43 @@ def speed_factor(nusselt, speed_ratio):
     finite = jnp.isfinite(a)
     safe_a = jnp.where(finite, a, 0.0)
     return jnp.where(finite, (2.0 + safe_a * power) / (2.0 + safe_a), power)
+
+
+def contact_fraction(contact, impact_ratio):
+    """epsilon = (1 - exp(-2 X s^p)) / 2: the fraction of their temperature difference two
+    equal disks exchange in one contact, s = g_n / <g_n> the normal impact speed over its
+    collision-weighted mean sqrt(pi psi).
+
+    Derivation: over a contact of duration t_h two disks of heat capacity m c joined by a
+    conductance H obey m c d(theta_k - theta_p)/dt = -2 H (theta_k - theta_p), so the
+    difference falls by exp(-2 H t_h / (m c)); each disk moves by half of what is lost.
+    X = H t_h / (m c) at the mean impact speed, and t_h scales as s^p (Hertz: p = -1/5).
+    X = 0: no conduction (Hunt); X = inf: the two disks leave at their mean temperature.
+    ``contact`` (..., 2) = (X, p)."""
+    x, p = contact[..., 0], contact[..., 1]
+    s = jnp.where(impact_ratio > 0, impact_ratio, 1.0)
+    z = jnp.where(jnp.isfinite(x), 2.0 * x * s**p, jnp.inf)
+    return jnp.where(x > 0, -0.5 * jnp.expm1(-z), 0.0)
+
+
+def contact_exchange(thermal: ThermalState, tally: ThermalTally, phi, r_y, b, dist_sq, valid,
+                     gamma):
+    """Contact conduction at a collision: the pair's deviations ``phi`` (2, *B, C) after
+    their flights closed, the contact vector's r_y = y_p - y_k (minimum image) and the
+    law's b = r . (v_p - v_k), |r|^2.  The temperature difference across the contact is
+    theta_p - theta_k = phi_p - phi_k + r_y gamma (phi is image invariant, the fluid
+    temperature at p's image is (y_k + r_y)/L); each disk moves by epsilon of it
+    (:func:`contact_fraction`), and the heat epsilon (theta_p - theta_k) moved from p
+    to k, a height -r_y, joins the flux estimator (in the slice average a transfer
+    between heights y_p and y_k carries energy x height difference / L, as a flight
+    does)."""
+    g_n = jnp.abs(b) / jnp.sqrt(jnp.where(valid, dist_sq, 1.0))
+    eps = contact_fraction(thermal.contact, g_n * thermal.inv_impact_speed)
+    eps = jnp.where(valid, eps, 0.0)[..., None]                       # (*B, 1)
+    dtheta = phi[1] - phi[0] + r_y[..., None] * gamma                 # (*B, C)
+    moved = eps * dtheta
+    phi = jnp.stack([phi[0] + moved, phi[1] - moved])
+    return phi, tally._replace(flux=tally.flux - moved * r_y[..., None])
 
 
 def close_flights(thermal: ThermalState, tally: ThermalTally, phi0, tau, u_y, y_now, gamma,

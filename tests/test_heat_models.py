@@ -81,3 +81,66 @@ def test_bad_values(kw, message):
     with pytest.raises(ValueError, match=message) as info:
         jd.Scene(16, 0.3, **kw)
     assert "\n" not in str(info.value)
+
+
+# --------------------------------------------------------------------------- contact conduction
+
+
+def test_contact_exchange_conserves_heat_and_equalises_at_infinite_conductance():
+    """theta_k + theta_p is unchanged by a contact (equal heat capacities); X = inf
+    leaves both at their mean; the heat moved enters the flux estimator as the heat
+    times the height it moved, -r_y."""
+    phi = jnp.asarray([[[0.2, -0.1]], [[-0.3, 0.4]]])           # (2, *B = (1,), C = 2)
+    r_y, gamma = jnp.asarray([0.6]), jnp.asarray([[0.1]])
+    tally = thermal.ThermalTally(flux=jnp.zeros((1, 2)), slices=None)
+    for x in (0.7, math.inf):
+        state = thermal.ThermalState(deviation=None, age=None, rate=None,
+                                     contact=jnp.asarray([[x, -0.2]]),
+                                     inv_impact_speed=jnp.asarray([1.0]))
+        new, t = thermal.contact_exchange(state, tally, phi, r_y, jnp.asarray([-1.3]),
+                                          jnp.asarray([1.0]), jnp.asarray([True]), gamma)
+        theta = lambda p: np.asarray(p) + np.array([0.0, 0.06])[:, None, None]   # y_k = 0, y_p = r_y
+        np.testing.assert_allclose(theta(new).sum(axis=0), theta(phi).sum(axis=0), atol=1e-15)
+        moved = np.asarray(new[0] - phi[0])
+        np.testing.assert_allclose(np.asarray(t.flux), -moved * 0.6, atol=1e-15)
+        if x == math.inf:
+            np.testing.assert_allclose(theta(new)[0], theta(new)[1], atol=1e-15)
+
+
+def test_zero_conductance_is_hunts_model():
+    kw = dict(bifo=(0.3, 3.0))
+    runs = [jd.simulate(jd.Scene(32, 0.3, contact_conductance=cc, **kw), replicas=3,
+                        collisions_per_particle=60, seed=4, progress=False)
+            for cc in (None, (0.0, -0.2))]
+    np.testing.assert_allclose(runs[1].per_replica["k_flux"], runs[0].per_replica["k_flux"],
+                               rtol=1e-12)
+
+
+@pytest.mark.parametrize("contact", [(math.inf, 0.0), (0.5, -0.2)])
+def test_contact_conduction_of_isothermal_disks_against_theory(contact):
+    """Disks kept at the fluid temperature (sigma = 0): all the heat goes by contact,
+    k = nu omega <epsilon>/4 (theory.conductivity_contact with Enskog's omega), with
+    omega the measured collision frequency so that the comparison tests the
+    conduction, not Henderson's g0.  Allowance 3 sem plus 1 % (measured -0.1 %).
+    Without the heat moved in the flux estimator the channel would read 0."""
+    nu = 0.3
+    scene = jd.Scene(64, nu, sigma=(0.0,), contact_conductance=contact)
+    summary = jd.simulate(scene, replicas=16, collisions_per_particle=200, seed=1,
+                          progress=False).summary()
+    omega = summary["collision_frequency"]["mean"]
+    k = summary["conductivity"][0]["k_flux"]
+    expected = nu * omega * float(theory.mean_contact_fraction(*contact)) / 4.0
+    assert abs(k["mean"] - expected) < 3 * k["sem"] + 0.01 * expected, (k, expected)
+    assert summary["conductivity"][0]["theory"]["contact_conductance"] == list(contact)
+
+
+@pytest.mark.parametrize("kw,message", [
+    (dict(contact_conductance=(1.0, -0.2)), "needs thermal channels"),
+    (dict(bifo=(1.0,), contact_conductance=(-1.0, 0.0)), "contact_conductance"),
+    (dict(bifo=(1.0,), contact_conductance=(1.0, 2.0)), "contact_conductance"),
+    (dict(bifo=(1.0,), slices=4, contact_conductance=(1.0, 0.0)), "slice estimator"),
+])
+def test_contact_bad_values(kw, message):
+    with pytest.raises(ValueError, match=message) as info:
+        jd.Scene(16, 0.3, **kw)
+    assert "\n" not in str(info.value)

@@ -31,14 +31,14 @@ def test_tensor_of_each_collision_matches_the_oracle(kw):
                             roughness=scene.roughness, inertia=scene.inertia, spin=spin)
         i, j = ref["pairs"][0]
         t = ref["times"][0]
-        kinetic = np.array([np.sum(m * vel[:, 0] ** 2), np.sum(m * vel[:, 1] ** 2),
-                            np.sum(m * vel[:, 0] * vel[:, 1])]) * t
+        xy = np.sum(m * vel[:, 0] * vel[:, 1])
+        kinetic = np.array([np.sum(m * vel[:, 0] ** 2), np.sum(m * vel[:, 1] ** 2), xy, xy]) * t
         np.testing.assert_allclose(np.asarray(tally.stress_kinetic), kinetic, rtol=1e-9,
                                    atol=1e-12)
         r = minimum_image_np(pos[j] + vel[j] * t - pos[i] - vel[i] * t, scene.box_length)
         dp = m[j] * (ref["vel"][j] - vel[j])
         # the engine's pair is (k, p) in its own order: r_a dp_b is the same for either
-        collisional = np.array([r[0] * dp[0], r[1] * dp[1], r[0] * dp[1]])
+        collisional = np.array([r[0] * dp[0], r[1] * dp[1], r[0] * dp[1], r[1] * dp[0]])
         np.testing.assert_allclose(np.asarray(tally.stress_collisional), collisional,
                                    rtol=1e-8, atol=1e-11)
 
@@ -59,6 +59,7 @@ def test_trace_is_the_virial_pressure_and_a_gas_at_rest_is_isotropic(kw):
     assert abs(s["n1"]["mean"]) < 4 * s["n1"]["sem"] + 1e-12, s
     assert abs(s["xy"]["mean"]) < 4 * s["xy"]["sem"], s
     assert s["xy"]["n"] == 8
+    assert abs(s["antisymmetric"]["mean"]) < 1e-12 * n          # smooth disks: r parallel to dp
 
 
 def test_scenes_without_it_compile_none_of_it():
@@ -77,7 +78,7 @@ def test_helfand_moments_are_the_integrated_stress_and_heat_flux():
     scene = jd.Scene(32, 0.3, stress=True, transport=True, diffusion_lags=41)
     state, _ = jd.initial_ensemble(scene, 3, seed=2)
     step = jd.batched(jd.run_sampled(scene))
-    total = np.zeros((3, 3))
+    total = np.zeros((3, 4))
     for _ in range(5):
         state, tally = step(state, np.int32(20), np.int32(10_000))
         total += np.asarray(tally.stress_kinetic) + np.asarray(tally.stress_collisional)

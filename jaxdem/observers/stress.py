@@ -14,12 +14,14 @@ last stretch to its sample time included) and changes K by the pair's
 m (v'_a v'_b - v_a v_b); the collisional sum adds r_a dp_b.  Its isotropic part
 (P_xx + P_yy)/2 is the pressure of :mod:`jaxdem.observers.virial` exactly.
 
-* Device: ``ChunkTally.stress_kinetic``, ``stress_collisional`` (3,) per replica:
-  the integrals of xx, yy, xy over the chunk.
+* Device: ``ChunkTally.stress_kinetic``, ``stress_collisional`` (4,) per replica:
+  the integrals of xx, yy, xy, yx over the chunk.
 * Host: ``stress_xx``, ``stress_yy``, ``stress_xy`` per replica in m psi/d^2
   (psi measured over the run), with per-chunk series for blocking; the summary
-  key ``stress`` (``xx, yy, xy`` each ``{mean, sem, n}``, and the normal stress
-  difference ``n1 = xx - yy``).  The sign is that of a momentum flux: P_xx =
+  key ``stress`` (``xx, yy, xy`` each ``{mean, sem, n}``, xy the symmetric part
+  (P_xy + P_yx)/2; the normal stress difference ``n1 = xx - yy`` and
+  ``antisymmetric`` = (P_xy - P_yx)/2, zero for smooth disks, the couple stress
+  of rough ones).  The sign is that of a momentum flux: P_xx =
   P_yy = n m psi Z at rest, P_xy = -eta du_x/dy in a shear flow.
 """
 
@@ -36,14 +38,16 @@ from .base import Observer
 
 __all__ = ["Stress", "COMPONENTS"]
 
-#: Order of the components in the tallies.
-COMPONENTS = ("xx", "yy", "xy")
+#: Order of the components in the tallies: P_xy and P_yx differ for rough disks, whose
+#: tangential impulses are not along r (the antisymmetric part exchanges angular momentum).
+COMPONENTS = ("xx", "yy", "xy", "yx")
 
 
 def _kinetic(vx, vy, mass, axis):
-    """(3, ...) sum of m v_a v_b over ``axis``."""
+    """(4, ...) sum of m v_a v_b over ``axis`` (symmetric: xy = yx)."""
+    xy = jnp.sum(mass * vx * vy, axis=axis)
     return jnp.stack([jnp.sum(mass * vx * vx, axis=axis), jnp.sum(mass * vy * vy, axis=axis),
-                      jnp.sum(mass * vx * vy, axis=axis)])
+                      xy, xy])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,7 +59,7 @@ class Stress(Observer):
         vx = to_loop(state.velocity[..., 0], nb)
         vy = to_loop(state.velocity[..., 1], nb)
         mass = 1.0 if state.inv_mass is None else 1.0 / to_loop(state.inv_mass, nb)
-        zero = jnp.zeros((3,) + ctx.batch_shape, ctx.dtype)
+        zero = jnp.zeros((4,) + ctx.batch_shape, ctx.dtype)
         return {"kinetic": _kinetic(vx, vy, mass, 0), "kinetic_time": zero,
                 "collisional": zero, "last": jnp.zeros(ctx.batch_shape, ctx.dtype)}
 
@@ -69,7 +73,7 @@ class Stress(Observer):
         m_p = 1.0 if ev.old.inv_mass is None else mass[1]
         dpx = m_p * (ev.new.vx[1] - ev.old.vx[1])
         dpy = m_p * (ev.new.vy[1] - ev.old.vy[1])
-        collisional = jnp.stack([ev.rx * dpx, ev.ry * dpy, ev.rx * dpy])
+        collisional = jnp.stack([ev.rx * dpx, ev.ry * dpy, ev.rx * dpy, ev.ry * dpx])
         valid = ev.valid[None]
         return acc, {"kinetic": carry["kinetic"] + jnp.where(valid, change, 0.0),
                      "kinetic_time": kinetic_time, "last": last,
@@ -81,7 +85,7 @@ class Stress(Observer):
                     last=jnp.zeros_like(carry["last"]))
 
     def finish(self, ctx, carry, acc, F):
-        move = lambda a: jnp.moveaxis(a, 0, -1)          # (3, *B) -> (*B, 3)
+        move = lambda a: jnp.moveaxis(a, 0, -1)          # (4, *B) -> (*B, 4)
         return {}, {"stress_kinetic": move(carry["kinetic_time"]),
                     "stress_collisional": move(carry["collisional"])}
 
@@ -102,9 +106,13 @@ class Stress(Observer):
 
     def summary(self, result):
         healthy = result.healthy
-        out = {c: mean_sem(result.per_replica[f"stress_{c}"], healthy,
-                           result.per_chunk.get(f"stress_{c}")) for c in COMPONENTS}
-        out["n1"] = mean_sem(result.per_replica["stress_xx"] - result.per_replica["stress_yy"],
-                             healthy)
+        pr, pc = result.per_replica, result.per_chunk
+        out = {c: mean_sem(pr[f"stress_{c}"], healthy, pc.get(f"stress_{c}"))
+               for c in ("xx", "yy")}
+        # xy: the symmetric part; the antisymmetric part is 0 for smooth disks
+        half = lambda d, sign: 0.5 * (d["stress_xy"] + sign * d["stress_yx"])
+        out["xy"] = mean_sem(half(pr, 1.0), healthy, half(pc, 1.0) if pc else None)
+        out["antisymmetric"] = mean_sem(half(pr, -1.0), healthy)
+        out["n1"] = mean_sem(pr["stress_xx"] - pr["stress_yy"], healthy)
         out["units"] = "m psi / d^2 (momentum flux: P_xx = P_yy = n m psi Z at rest)"
         return {"stress": out}

@@ -79,6 +79,10 @@ class ThermalObserver(Observer):
         phi0 = jnp.moveaxis(lay.gather(carry["deviation"], at), 0, -1)    # (2, *B, C)
         phi, tally = _thermal.close_flights(carry["consts"], carry["tally"], phi0, tau,
                                             ev.old.vy, y_now, carry["gamma"], ev.speed)
+        if carry["consts"].contact is not None:
+            phi, tally = _thermal.contact_exchange(
+                carry["consts"], tally, phi, ev.ry, ev.record.b, ev.record.dist_sq,
+                ev.valid & ~same, carry["gamma"])
         phi = jnp.stack([phi[0], jnp.where(same[..., None], phi[0], phi[1])])
         return acc, dict(
             carry, tally=tally,
@@ -123,6 +127,10 @@ class ThermalObserver(Observer):
             # exponential flights at constant h, 1/(1 + BiFo), and its speed average
             out = {"k_ratio_exponential_flights": float(1.0 / (1.0 + bifo))
                    if math.isfinite(bifo) else 0.0}
+            if scene.contact_conductance is not None:
+                out["contact_conductance"] = list(scene.contact_conductance)
+                out["k_contact_isothermal"] = float(theory.conductivity_contact(
+                    nu, *scene.contact_conductance))
             if scene.nusselt is not None:
                 out["nusselt"] = list(scene.nusselt)
                 out["k_ratio_speed"] = float(theory.conductivity_ratio_speed(

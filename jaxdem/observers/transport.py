@@ -17,8 +17,10 @@ second is G_xy in axes turned by 45 degrees), so each gives eta.  Then
     eta    = lim 1/(2 A k_B T) d<(G(t0 + t) - G(t0))^2>/dt,
     lambda = lim 1/(2 A k_B T^2) d<(G_q,a(t0 + t) - G_q,a(t0))^2>/dt,
 
-with k_B T = m psi (2D, m = k_B = 1), the slope fitted over the diffusion fit
-window (after the first collision times, where the flux correlation decays).
+with k_B T = m psi N/(N - 1) (N disks at zero total momentum: 2N - 2 degrees of
+freedom share the kinetic energy N m psi; m = k_B = 1), the slope fitted over the
+diffusion fit window (after the first collision times, where the flux
+correlation decays).  The Enskog values are taken at the same T.
 In 2D both coefficients grow with ln N (long-time tails): report N.
 
 * Device: ``EngineState.transport`` (the moments since the measurement began,
@@ -172,8 +174,12 @@ class Transport(Observer):
         replicas = squares.shape[0]
         eta, lam = np.empty(replicas), np.empty(replicas)
         curve = np.empty_like(squares)
+        # the temperature of N disks at zero total momentum: 2N - 2 degrees of freedom
+        # share the kinetic energy N m psi, so k_B T = m psi N/(N - 1)
+        finite = scene.n_disks / (scene.n_disks - 1.0)
         for r in range(replicas):
-            psi, sqrt_psi = run.psi[r], math.sqrt(run.psi[r])
+            sqrt_psi = math.sqrt(run.psi[r])
+            kt = run.psi[r] * finite
             with np.errstate(invalid="ignore", divide="ignore"):
                 mean_sq = squares[r] / pairs[r][:, None]
             lag_time = np.arange(self.lags) * interval[r]
@@ -182,9 +188,10 @@ class Transport(Observer):
             slopes = [np.polyfit(lag_time[use], mean_sq[use, c], 1)[0]
                       if use.sum() >= 2 else np.nan for c in range(4)]
             # in the replica's own units, then to m sqrt(psi)/d and k_B sqrt(psi)/d
-            eta[r] = 0.5 * (slopes[0] + slopes[1]) / (2.0 * area * psi) / sqrt_psi
-            lam[r] = 0.5 * (slopes[2] + slopes[3]) / (2.0 * area * psi**2) / sqrt_psi
-            curve[r] = mean_sq / (area * np.array([psi, psi, psi**2, psi**2]) * sqrt_psi)
+            eta[r] = 0.5 * (slopes[0] + slopes[1]) / (2.0 * area * kt) / sqrt_psi
+            lam[r] = 0.5 * (slopes[2] + slopes[3]) / (2.0 * area * kt**2) / sqrt_psi
+            # <dG^2>/(A k_B T) (and /(A k_B T^2)) against lag time in d/sqrt(psi): slope 2 eta
+            curve[r] = mean_sq / (area * np.array([kt, kt, kt**2, kt**2]))
         per_replica.update(viscosity_gk=eta, thermal_conductivity_gk=lam)
         curves.update(transport_lag_time=np.arange(self.lags) * scene.sample_time,
                       transport_helfand=curve)
@@ -192,15 +199,18 @@ class Transport(Observer):
     def summary(self, result):
         scene, healthy = result.scene, result.healthy
         nu = scene.solid_fraction
+        # Enskog at the system's k_B T = m psi N/(N - 1), in sqrt(psi) units
+        psi_t = scene.n_disks / (scene.n_disks - 1.0)
         return {"transport": {
             "viscosity": mean_sem(result.per_replica["viscosity_gk"], healthy),
             "thermal_conductivity": mean_sem(result.per_replica["thermal_conductivity_gk"],
                                              healthy),
-            "theory": {"viscosity": float(theory.enskog_viscosity(nu)),
-                       "thermal_conductivity": float(theory.enskog_conductivity(nu)),
-                       "viscosity_dilute": float(theory.enskog_viscosity(nu, dilute=True)),
+            "theory": {"viscosity": float(theory.enskog_viscosity(nu, psi_t)),
+                       "thermal_conductivity": float(theory.enskog_conductivity(nu, psi_t)),
+                       "viscosity_dilute": float(theory.enskog_viscosity(nu, psi_t, dilute=True)),
                        "thermal_conductivity_dilute": float(
-                           theory.enskog_conductivity(nu, dilute=True))},
+                           theory.enskog_conductivity(nu, psi_t, dilute=True)),
+                       "temperature": "k_B T = m psi N/(N - 1) (zero total momentum)"},
             "n": scene.n_disks,
             "method": "Einstein-Helfand (impulsive moments), slope over fit_window",
             "fit_window": list(scene.fit_window_time),
