@@ -334,35 +334,14 @@ class Scene:
             raise ValueError(f"spin_ratio (psi_rot/psi at the start) must be >= 0, got {ratio}")
         set_("spin_ratio", ratio)
         if self.nusselt is not None:
-            values = self.nusselt
-            if not isinstance(values, (tuple, list)) or len(values) != 2:
-                raise ValueError(f"nusselt must be (a, b), got {values!r}")
-            a = number("nusselt a", values[0], finite=False)
-            b = number("nusselt b", values[1])
-            if not (a >= 0 and 0 <= b <= 4):
-                raise ValueError(f"nusselt (a, b) needs a in [0, inf] and b in [0, 4], got "
-                                 f"({a}, {b})")
-            if not self.thermal:
-                raise ValueError("nusselt (a speed-dependent h) needs thermal channels: give "
-                                 "bifo and/or sigma values")
-            set_("nusselt", (a, b))
+            set_("nusselt", self._heat_model("nusselt", ("a", "b"), (0.0, 4.0)))
         if self.contact_conductance is not None:
-            values = self.contact_conductance
-            if not isinstance(values, (tuple, list)) or len(values) != 2:
-                raise ValueError(f"contact_conductance must be (X, p), got {values!r}")
-            x = number("contact_conductance X", values[0], finite=False)
-            p = number("contact_conductance p", values[1])
-            if not (x >= 0 and -1 <= p <= 1):
-                raise ValueError(f"contact_conductance (X, p) needs X in [0, inf] and p in "
-                                 f"[-1, 1], got ({x}, {p})")
-            if not self.thermal:
-                raise ValueError("contact_conductance needs thermal channels: give bifo and/or "
-                                 "sigma values")
+            set_("contact_conductance",
+                 self._heat_model("contact_conductance", ("X", "p"), (-1.0, 1.0)))
             if self.slices:
                 raise ValueError("contact_conductance: the slice estimator does not count heat "
                                  "conducted between touching disks; use slices = 0 (the flux "
                                  "estimator)")
-            set_("contact_conductance", (x, p))
         if self.dissipative and self.thermal:
             raise ValueError("thermal channels need a gas in a steady state: an undriven "
                              "dissipative gas (restitution < 1, rough disks) cools, and Hunt's "
@@ -400,6 +379,22 @@ class Scene:
                 return float(v)
             return v
         return cls(**{k: value(v) for k, v in values.items()})
+
+    def _heat_model(self, name, names, exponent_range):
+        """(coefficient in [0, inf], exponent in ``exponent_range``) of a heat-transfer
+        model that needs thermal channels, or ValueError naming ``name``."""
+        values = getattr(self, name)
+        if not isinstance(values, (tuple, list)) or len(values) != 2:
+            raise ValueError(f"{name} must be ({names[0]}, {names[1]}), got {values!r}")
+        x = number(f"{name} {names[0]}", values[0], finite=False)
+        p = number(f"{name} {names[1]}", values[1])
+        lo, hi = exponent_range
+        if not (x >= 0 and lo <= p <= hi):
+            raise ValueError(f"{name} ({names[0]}, {names[1]}) needs {names[0]} in [0, inf] "
+                             f"and {names[1]} in [{lo:g}, {hi:g}], got ({x}, {p})")
+        if not self.thermal:
+            raise ValueError(f"{name} needs thermal channels: give bifo and/or sigma values")
+        return (x, p)
 
     def _check_sizes(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)

@@ -99,7 +99,8 @@ def test_contact_exchange_conserves_heat_and_equalises_at_infinite_conductance()
                                      inv_impact_speed=jnp.asarray([1.0]))
         new, t = thermal.contact_exchange(state, tally, phi, r_y, jnp.asarray([-1.3]),
                                           jnp.asarray([1.0]), jnp.asarray([True]), gamma)
-        theta = lambda p: np.asarray(p) + np.array([0.0, 0.06])[:, None, None]   # y_k = 0, y_p = r_y
+        # theta = phi + y/L with y_k = 0 and y_p = r_y = 0.6, 1/L = 0.1
+        theta = lambda p: np.asarray(p) + np.array([0.0, 0.06])[:, None, None]
         np.testing.assert_allclose(theta(new).sum(axis=0), theta(phi).sum(axis=0), atol=1e-15)
         moved = np.asarray(new[0] - phi[0])
         np.testing.assert_allclose(np.asarray(t.flux), -moved * 0.6, atol=1e-15)
