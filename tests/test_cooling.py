@@ -176,3 +176,15 @@ def test_a_gas_that_cools_within_one_chunk_keeps_its_events_per_collision():
         a, ta = step_row(a, np.int32(1), np.int32(10_000))
         b, tb = step_pair(b, np.int32(1), np.int32(10_000))
         np.testing.assert_array_equal(np.asarray(ta.last_pair), np.asarray(tb.last_pair))
+
+
+def test_psi_of_a_sampled_dissipative_run_integrates_up_to_every_sample_time():
+    """In a sampled chunk (diffusion) the clock jumps from the last event to the sample
+    time; the energy's time integral must cover that stretch too.  With e = 1 - 1e-9
+    (the dissipative code path, no measurable loss) psi is the constant E/N; the
+    stretch left out made it 20 % low."""
+    scene = jd.Scene(64, 0.3, restitution=1.0 - 1e-9, diffusion=True, diffusion_lags=41)
+    result = jd.simulate(scene, replicas=3, collisions_per_particle=40, equilibrate=5,
+                         seed=1, progress=False)
+    psi_end = jd.ensemble.energies(result.final_state)[0] / scene.n_disks
+    np.testing.assert_allclose(result.per_replica["granular_temperature"], psi_end, rtol=1e-6)

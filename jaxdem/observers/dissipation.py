@@ -45,28 +45,42 @@ class DissipationObserver(Observer):
     name: str = "dissipation"
     int_fields: tuple = ("rapid",)
 
-    @property
-    def float_fields(self) -> tuple:
-        rotational = ("rotational", "rotational_time") if self.rotates else ()
-        return ("energy", "energy_time", "energy_lost", "since_collision") + rotational
+    float_fields: tuple = ("energy_lost", "since_collision")
 
-    def initial_fields(self, ctx, state):
-        out = {"energy": state.kinetic_energy}
+    # The energies and their time integrals ride in the carry, not in the loop's
+    # accumulators, so that a clock reset can integrate up to it: in a sampled chunk
+    # the clock jumps from the last event to the sample time, a stretch no event
+    # sees (it was missed once: psi 20 % low in a dissipative diffusion scene).
+    def init(self, ctx, state):
+        dtype = ctx.dtype
+        zero = jnp.zeros(ctx.batch_shape, dtype)
+        carry = {"energy": state.kinetic_energy.astype(dtype), "energy_time": zero,
+                 "last": zero}
         if self.rotates:
-            out["rotational"] = state.rotational_energy
+            carry.update(rotational=state.rotational_energy.astype(dtype), rotational_time=zero)
+        return carry
+
+    @staticmethod
+    def _integrate(carry, dt):
+        out = dict(carry, energy_time=carry["energy_time"] + carry["energy"] * dt)
+        if "rotational" in carry:
+            out["rotational_time"] = carry["rotational_time"] + carry["rotational"] * dt
         return out
 
+    def on_rebase(self, ctx, carry, shift):
+        return dict(self._integrate(carry, shift.clock - carry["last"]),
+                    last=jnp.zeros_like(carry["last"]))
+
     def on_event(self, ctx, ev, acc, carry):
-        dt = jnp.where(ev.active, ev.clock - acc["clock"], 0.0)
-        energy = acc["energy"]
-        acc["energy_time"] = acc["energy_time"] + energy * dt
+        dt = jnp.where(ev.active, ev.clock - carry["last"], 0.0)
+        carry = dict(self._integrate(carry, dt), last=jnp.where(ev.active, ev.clock,
+                                                                 carry["last"]))
+        energy = carry["energy"]
         change = jnp.where(ev.valid, ev.record.energy_change, 0.0).astype(energy.dtype)
-        acc["energy"] = energy + change
+        carry["energy"] = energy + change
         acc["energy_lost"] = acc["energy_lost"] + change
         if self.rotates:
-            rotational = acc["rotational"]
-            acc["rotational_time"] = acc["rotational_time"] + rotational * dt
-            acc["rotational"] = rotational + jnp.where(
+            carry["rotational"] = carry["rotational"] + jnp.where(
                 ev.valid, ev.record.rotational_change, 0.0).astype(energy.dtype)
         since = acc["since_collision"] + dt
         floor = jnp.finfo(energy.dtype).tiny
@@ -80,11 +94,11 @@ class DissipationObserver(Observer):
         return acc, carry
 
     def finish(self, ctx, carry, acc, F):
-        state = {"kinetic_energy": acc["energy"].astype(jnp.float64)}
-        tally = {"energy_time": acc["energy_time"], "energy_lost": acc["energy_lost"]}
+        state = {"kinetic_energy": carry["energy"].astype(jnp.float64)}
+        tally = {"energy_time": carry["energy_time"], "energy_lost": acc["energy_lost"]}
         if self.rotates:
-            state["rotational_energy"] = acc["rotational"].astype(jnp.float64)
-            tally["rotational_time"] = acc["rotational_time"]
+            state["rotational_energy"] = carry["rotational"].astype(jnp.float64)
+            tally["rotational_time"] = carry["rotational_time"]
         return state, tally
 
     def measure(self, run, per_replica, per_chunk, curves):
