@@ -65,15 +65,21 @@ CONTACT_COLUMNS = ["x", "p", "bifo", "n", "nu", "k", "k_sem", "k_without_contact
                    "k_without_contact_sem", "k_theory"]
 
 
-def contact_cell(x, p, bifo=(0.3, 1.0, 3.0), n=64, nu=0.3, replicas=32, collisions=400, seed=0):
+def _contact_run(contact, bifo, n, nu, replicas, collisions, seed):
+    scene = Scene(n, nu, bifo=tuple(bifo), sigma=(0.0,), contact_conductance=contact)
+    return simulate(scene, replicas=replicas, collisions_per_particle=collisions, seed=seed,
+                    progress=False).summary()
+
+
+def contact_cell(x, p, bifo=(0.3, 1.0, 3.0), n=64, nu=0.3, replicas=32, collisions=400, seed=0,
+                 without=None):
     """Conductivity with contact conduction (X, p) against the same run without it, for
-    the BiFo channels and an isothermal (sigma = 0) one."""
-    out = {}
-    for contact in (None, (x, p)):
-        scene = Scene(n, nu, bifo=tuple(bifo), sigma=(0.0,), contact_conductance=contact)
-        out[contact] = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
-                                seed=seed, progress=False).summary()
-    with_contact, without = out[(x, p)], out[None]
+    the BiFo channels and an isothermal (sigma = 0) one; ``without``: that run's summary
+    when the caller has it already (the same for every (X, p))."""
+    settings = (bifo, n, nu, replicas, collisions, seed)
+    with_contact = _contact_run((x, p), *settings)
+    if without is None:
+        without = _contact_run(None, *settings)
     # k = nu omega <epsilon>/4 with the measured collision frequency (Enskog's omega
     # with Henderson's g0 is theory.conductivity_contact)
     omega = with_contact["collision_frequency"]["mean"]
@@ -133,8 +139,9 @@ def main(argv=None):
     text = write_study_table(args.out, "heat_transfer_models", rows, COLUMNS, lines)
     _plot(rows, args.out)
     contacts = ((0.5, -0.2),) if args.quick else ((0.1, -0.2), (0.5, -0.2), (math.inf, 0.0))
-    crows = [r for x, p in contacts for r in contact_cell(
-        x, p, **(dict(replicas=8, collisions=100) if args.quick else {}))]
+    size = dict(replicas=8, collisions=100) if args.quick else dict(replicas=32, collisions=400)
+    without = _contact_run(None, (0.3, 1.0, 3.0), 64, 0.3, seed=0, **size)
+    crows = [r for x, p in contacts for r in contact_cell(x, p, without=without, **size)]
     clines = ["| X | p | BiFo | k with contact | isothermal theory (measured omega) | diff/sem | "
               "k without | ", "|---|---|---|---|---|---|---|"]
     for r in crows:

@@ -155,6 +155,12 @@ def test_a_cooling_run_resumes_bit_for_bit(tmp_path, kw):
     assert a["cooling"] == b["cooling"]
     np.testing.assert_array_equal(np.asarray(whole.final_state.velocity),
                                   np.asarray(resumed.final_state.velocity))
+    # the device's displacement tally against the host's, from the final state's tracer
+    # (positions, images crossed, origin): both unwrap across the periodic box
+    from jaxdem.observers.tracer import mean_square_displacement
+
+    np.testing.assert_allclose(whole.cooling["msd"][-1],
+                               mean_square_displacement(whole.final_state), rtol=1e-10)
 
 
 def test_a_gas_that_cools_within_one_chunk_keeps_its_events_per_collision():

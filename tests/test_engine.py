@@ -159,10 +159,16 @@ def test_determinism_for_a_seed():
     assert not np.allclose(np.asarray(a.final_state.position), np.asarray(c.final_state.position))
 
 
-def test_vmap_ensemble_equals_replicas_run_one_by_one():
+@pytest.mark.parametrize("kw", [
+    dict(),
+    dict(diameters="binary:1,1.4,0.5", friction=0.2, beta0=0.4, restitution=0.85, inertia=0.4),
+    dict(diameters="uniform:0.8,1.6", masses="equal", roughness=0.2)],
+    ids=["hunt", "binary-walton", "uniform-equal-mass"])
+def test_vmap_ensemble_equals_replicas_run_one_by_one(kw):
     """Same collisions, same order, same state up to round-off (vmapped code may
-    fuse differently; chaos amplifies ulps, so compare over 40 collisions)."""
-    scene = jd.Scene(24, 0.35)
+    fuse differently; chaos amplifies ulps, so compare over 40 collisions), for
+    Hunt's disks and for rough disks of their own sizes and masses."""
+    scene = jd.Scene(24, 0.35, **kw)
     state, _ = initial_ensemble(scene, 3, seed=4)
     chunk = jd.run_chunk(scene)
     batched = jax.jit(jax.vmap(chunk, in_axes=(0, None, None)))
@@ -177,6 +183,11 @@ def test_vmap_ensemble_equals_replicas_run_one_by_one():
     for r in range(3):
         np.testing.assert_allclose(np.asarray(ones[r].position), np.asarray(state.position[r]),
                                    atol=1e-9)
+        np.testing.assert_allclose(np.asarray(ones[r].velocity), np.asarray(state.velocity[r]),
+                                   atol=1e-9)
+        if scene.rough:
+            np.testing.assert_allclose(np.asarray(ones[r].angular_velocity),
+                                       np.asarray(state.angular_velocity[r]), atol=1e-9)
 
 
 def test_bad_replica_is_flagged_and_excluded():

@@ -178,27 +178,6 @@ def test_smooth_unit_limits_take_hunts_collisions():
     np.testing.assert_array_equal(np.asarray(others[0][1].angular_velocity), spins0)
 
 
-@pytest.mark.parametrize("kw", [LAWS["binary-walton"], LAWS["uniform-equal-mass"]])
-def test_batched_layout_equals_replicas_one_by_one(kw):
-    scene = jd.Scene(24, 0.35, **kw)
-    state, _ = jd.initial_ensemble(scene, 3, seed=4)
-    chunk = jd.run_chunk(scene)
-    batched = jax.jit(jax.vmap(chunk, in_axes=(0, None, None)))
-    single = jax.jit(chunk)
-    ones = [jax.tree_util.tree_map(lambda x: x[r], state) for r in range(3)]
-    for _ in range(30):
-        state, tally = batched(state, 1, 10_000)
-        for r in range(3):
-            ones[r], one_tally = single(ones[r], 1, 10_000)
-            assert tuple(np.asarray(one_tally.last_pair)) == tuple(np.asarray(tally.last_pair[r]))
-    for r in range(3):
-        np.testing.assert_allclose(np.asarray(ones[r].velocity), np.asarray(state.velocity[r]),
-                                   atol=1e-9)
-        if scene.rough:
-            np.testing.assert_allclose(np.asarray(ones[r].angular_velocity),
-                                       np.asarray(state.angular_velocity[r]), atol=1e-9)
-
-
 def test_perfectly_rough_elastic_disks_conserve_energy_and_reach_equipartition():
     """e = beta = 1 conserves energy exactly, and the rotational temperature reaches
     equipartition with the translational one -- exact statistical mechanics, not
