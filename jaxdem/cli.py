@@ -147,7 +147,8 @@ def _scene_from(args, file_diameters=None):
                  beta0=args.beta0, inertia=args.inertia, spin_ratio=args.spin_ratio,
                  diameters=diameters, masses=masses, stress=args.stress,
                  transport=args.transport, nusselt=args.nusselt,
-                 contact_conductance=args.contact_conductance)
+                 contact_conductance=args.contact_conductance, shear_rate=args.shear_rate,
+                 thermostat=args.thermostat)
 
 
 def _trajectory_from(args, append=False):
@@ -444,6 +445,13 @@ def _parser():
     sim.add_argument("--transport", action="store_true",
                      help="the gas's shear viscosity and thermal conductivity at rest "
                           "(Einstein-Helfand; JSON key transport, with the Enskog values)")
+    sim.add_argument("--shear-rate", type=float, default=0.0, metavar="G",
+                     help="simple shear u_x = G y by Lees-Edwards images, G in sqrt(psi_0)/d "
+                          "(negative: the mirror image); needs --restitution < 1 / --roughness, "
+                          "or --thermostat isokinetic (JSON keys stress, viscosity, shear)")
+    sim.add_argument("--thermostat", choices=("isokinetic",), default=None,
+                     help="sheared scenes: rescale the peculiar velocities to the initial psi "
+                          "between chunks (exact inside each chunk)")
     sim.add_argument("--cooling", action="store_true",
                      help="homogeneous cooling: the series of psi, a2, collision rate and "
                           "pressure against tau and t, and the fitted cooling rate kappa")

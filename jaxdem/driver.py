@@ -54,7 +54,7 @@ from . import diffusion as _diffusion
 from .observers import transport as _transport
 from . import theory
 from .engine import EngineConfig, EngineState, Status, compiler_options, run_chunk, run_sampled
-from .ensemble import collisions_per_replica, energies, initial_ensemble
+from .ensemble import collisions_per_replica, energies, initial_ensemble, isokinetic
 from .observers.tracer import start_tracer
 from .progress import Progress
 from .resources import check_run
@@ -170,6 +170,21 @@ def kinetic_energy(state) -> np.ndarray:
     disks), host float64, (R,) (:func:`jaxdem.ensemble.energies`)."""
     translational, rotational = energies(state)
     return translational + rotational
+
+
+#: Relative heating a thermostatted chunk may accumulate before its rescaling.
+THERMOSTAT_HEATING = 0.01
+
+
+def thermostat_chunk(scene: Scene) -> int:
+    """Collisions per replica in a chunk of an isokinetic sheared scene: the viscous
+    heating per collision per particle is d(ln psi)/d tau = eta* gamma*^2 / (n omega*)
+    (Enskog eta and omega at psi = 1, n = 4 nu/pi), and a chunk heats by at most
+    THERMOSTAT_HEATING (1 %) by that estimate before it is rescaled."""
+    nu = scene.solid_fraction
+    per_tau = float(theory.enskog_viscosity(nu)) * scene.shear_rate**2 / (
+        4.0 * nu / math.pi * float(theory.collision_frequency(nu)))
+    return max(1, int(THERMOSTAT_HEATING / per_tau * scene.n_disks / 2.0))
 
 
 def chunk_size(scene: Scene, replicas: int, n_devices: int = 1, sampled: bool = False,
@@ -307,6 +322,8 @@ class _Run:
         equilibrate = collisions_per_replica(scene, s["equilibrate"])
         seconds = s.get("chunk_seconds", CHUNK_SECONDS)
         chunk = chunk_size(scene, replicas, n_dev, seconds=seconds)
+        if scene.thermostat:
+            chunk = min(chunk, thermostat_chunk(scene))
         out = []
         if equilibrate:
             out.append(_Phase("equilibrate", equilibrate, min(chunk, equilibrate), False))
@@ -375,7 +392,8 @@ class _Run:
                 step = self.step_for(phase)
                 if self.scene.dissipative:
                     # the gas is melted elastically (e = 1) and cools from there
-                    self.state = _set_law(self.scene, self.state, phase.name == "equilibrate")
+                    self.state = _set_law(self.scene, self.state, phase.name == "equilibrate"
+                                           and not self.scene.shear_rate)
                 energy = None
                 if phase.name == "measure":
                     # an energy-conserving law keeps the energy of the measurement's
@@ -402,6 +420,8 @@ class _Run:
                     self.state, tally = step(self.state, np.int32(units),
                                              np.int32(self.budget(phase, units)))
                     tally = jax.tree_util.tree_map(np.asarray, tally)
+                    if self.scene.thermostat:      # back to the start's psi (info, checkpointed)
+                        self.state = isokinetic(self.state, np.asarray(info["thermostat_psi"]))
                     if phase.name == "measure":
                         self.tallies.append(tally)
                         if self.scene.cooling:
@@ -687,6 +707,8 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
                 "time": [0.0] * settings["replicas"],
                 "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 "run_info": run_info or {}}
+        if scene.thermostat:
+            info["thermostat_psi"] = (energies(state)[0] / scene.n_disks).tolist()
     run = _Run(scene, settings, state, vel0, devices, progress, checkpoint, checkpoint_every,
                trajectory, info)
     # Compiled ahead of time so compile time is reported on its own.

@@ -139,7 +139,7 @@ from .layout import (BATCHED, SINGLE, DiskRows, Layout, disk_fields, from_loop, 
 from .observers import observers_for
 from .observers.speed_bins import SpeedBins
 from .scene import Scene
-from .space import PERIODIC, Geometry, Periodic
+from .space import PERIODIC, Geometry, Periodic, boundary_for, streaming_velocity
 from .status import Status, merge_status
 from .thermal import ThermalState, ThermalTally
 
@@ -203,6 +203,8 @@ class EngineState(NamedTuple):
     rotational_energy: jax.Array | None = None  # () sum I omega^2 / 2, rough disks only
     tracer: object | None = None  # observers.tracer.TracerState, cooling scenes only
     transport: object | None = None  # observers.transport.TransportState, transport scenes
+    image_offset: jax.Array | None = None  # () Lees-Edwards offset delta in [0, L), sheared only
+    shear_speed: jax.Array | None = None   # () gamma L in the replica's velocity unit, sheared only
 
 
 class ChunkTally(NamedTuple):
@@ -249,7 +251,8 @@ class EngineConfig:
     def from_scene(cls, scene: Scene) -> "EngineConfig":
         return cls(thermal=scene.thermal, slices=scene.slices > 0, speed_bins=scene.speed_bins,
                    diffusion_lags=scene.diffusion_lags if scene.diffusion else 0,
-                   row_horizons=scene.row_horizons, law=law_for(scene), tracer=scene.cooling,
+                   row_horizons=scene.row_horizons, boundary=boundary_for(scene),
+                   law=law_for(scene), tracer=scene.cooling,
                    stress=scene.stress,
                    transport_lags=scene.diffusion_lags if scene.transport else 0)
 
@@ -337,13 +340,20 @@ def _first_entry(boundary, position, velocity, g, k, radius=None):
 
 
 @functools.partial(jax.jit, static_argnames=("boundary",))
-def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODIC, radius=None):
+def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODIC, radius=None,
+                image_offset=None, shear_speed=None):
     """Every disk's first entry (overlaps are left to the first event to flag).
-    ``radius``: (N,) radii of disks of their own sizes (None: unit disks).
+    ``radius``: (N,) radii of disks of their own sizes (None: unit disks);
+    ``image_offset``, ``shear_speed``: a sheared box's delta and gamma L
+    (``boundary`` :data:`jaxdem.space.LEES_EDWARDS`; kept in the state).
 
     O(N) memory: rows are computed in batches of about 2^20 pair slots."""
     n = position.shape[0]
-    g = boundary.geometry(box_length, 1.0 if radius is None else 2.0 * jnp.max(radius))
+    reach = 1.0 if radius is None else 2.0 * jnp.max(radius)
+    if boundary.shears:
+        g = boundary.geometry(box_length, reach, image_offset, shear_speed)
+    else:
+        g = boundary.geometry(box_length, reach)
     time, partner, collision = jax.lax.map(
         lambda k: _first_entry(boundary, position, velocity, g, k, radius), jnp.arange(n),
         batch_size=max(1, min(n, 2**20 // n)))
@@ -360,6 +370,8 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
         flight_age=jnp.full(n, jnp.inf, position.dtype),
         status=jnp.asarray(Status.OK, jnp.int32),
         radius=radius,
+        image_offset=None if not boundary.shears else jnp.asarray(image_offset, position.dtype),
+        shear_speed=None if not boundary.shears else jnp.asarray(shear_speed, position.dtype),
     )
 
 
@@ -367,7 +379,9 @@ def init_state(scene: Scene, positions, velocities, angular_velocities=None) -> 
     """Build the state of one replica and predict every disk's first event.
 
     Velocities are in the replica's own unit (the law's threshold speed and
-    contact time are converted with its psi); ``angular_velocities`` (N,) for
+    contact time are converted with its psi); in a sheared scene they are the
+    peculiar velocities, and the state holds them plus the streaming profile
+    gamma (y - L/2) e_x (:func:`jaxdem.space.streaming_velocity`); ``angular_velocities`` (N,) for
     rough disks (default: at rest); disks of their own sizes take the
     scene's diameters and masses."""
     from .ensemble import energies, law_params
@@ -382,7 +396,21 @@ def init_state(scene: Scene, positions, velocities, angular_velocities=None) -> 
             f"{position.shape} and {velocity.shape}")
     box_length = jnp.asarray(scene.box_length, dtype=dtype)
     radius = jnp.asarray(0.5 * scene.disk_diameters, dtype) if scene.sized else None
-    state = predict_all(position, velocity, box_length, overlap_tol_sq(scene), radius=radius)
+    shear = {}
+    if scene.shear_rate:
+        # the velocities given are peculiar; gamma in sqrt(psi_0)/d of this replica's
+        # start, times L; the offset starts at 0, the disks on the streaming profile
+        peculiar = np.asarray(velocities, np.float64)
+        psi0 = np.sum(scene.disk_masses[:, None] * peculiar ** 2) / (2.0 * n)
+        gamma = scene.shear_rate * np.sqrt(psi0)
+        lab = peculiar.copy()
+        lab[:, 0] += streaming_velocity(np.asarray(positions, np.float64)[:, 1], gamma,
+                                        scene.box_length)
+        velocity = jnp.asarray(lab, dtype=dtype)
+        shear = dict(boundary=boundary_for(scene), image_offset=0.0,
+                     shear_speed=gamma * scene.box_length)
+    state = predict_all(position, velocity, box_length, overlap_tol_sq(scene), radius=radius,
+                        **shear)
     if scene.sized:
         state = state._replace(inv_mass=jnp.asarray(1.0 / scene.disk_masses, dtype))
     if scene.rough:
@@ -440,6 +468,9 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     fields = disk_fields(law.rotates, law.sized)
     g = boundary.geometry(state.box_length.astype(dtype), 2.0 * jnp.max(
         to_loop(state.radius, nb), axis=0).astype(dtype) if law.sized else 1.0)
+    if boundary.shears:
+        # the offset at the last clock reset rides in the carry (extra["offset"])
+        g = g._replace(shear_speed=to_loop(state.shear_speed, nb).astype(dtype))
     ctx = LoopContext(lay, boundary, dtype, batch_shape, state.position.shape[-2], g, g)
     observers = cfg.observers
     floats = _Rows(_CORE_FLOATS + sum((o.float_fields for o in observers), ()) + ("min_sq",))
@@ -468,6 +499,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
                     **{k: v for k, v in start.items() if k in ints.names}})
     obs = tuple(o.init(ctx, state) for o in observers)
     extra = {"limit": max_events}
+    if boundary.shears:
+        extra["offset"] = to_loop(state.image_offset, nb).astype(dtype)
     if sampled:
         extra["deadline"] = zero
         source = state.diffusion if state.diffusion is not None else state.transport
@@ -497,16 +530,23 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         valid = active & events.is_contact(stamp, cnt_old[1])
         clock_old = acc["clock"]
         clock = jnp.where(active, t, clock_old)
+        g_reset = g._replace(image_offset=extra["offset"]) if boundary.shears else g
 
         # The collision law on the image in contact (velocities in float64, rounded once).
         o = rows(old, fields)
         # contact vector at the event (at the clock reset where it is no collision, so
         # that it stays finite for a replica whose next event is at t = inf)
         contact = jnp.where(valid, clock, 0.0)
-        rx, ry = boundary.minimum_image(
-            g, (o.x[1] - o.x[0]) + (o.vx[1] - o.vx[0]) * contact,
-            (o.y[1] - o.y[0]) + (o.vy[1] - o.vy[0]) * contact)
-        kick, record = law.collide(rx, ry, o, valid, state.law,
+        dvx_pair, dvy_pair = o.vx[1] - o.vx[0], o.vy[1] - o.vy[0]
+        rx, ry, dvx_image, _ = boundary.image(
+            boundary.at_clock(g_reset, contact), (o.x[1] - o.x[0]) + dvx_pair * contact,
+            (o.y[1] - o.y[0]) + dvy_pair * contact, dvx_pair, dvy_pair)
+        o_law = o
+        if boundary.shears:
+            # the law sees the velocity of p's image in contact (a sliding cell's is
+            # u_x -/+ gamma L); the impulse it returns is frame-free
+            o_law = o._replace(vx=jnp.stack([o.vx[0], o.vx[0] + dvx_image]))
+        kick, record = law.collide(rx, ry, o_law, valid, state.law,
                                    (clock - o.flight_start) if law.needs_age else None)
         jx_w, jy_w = kick.jx, kick.jy
         jx, jy = jx_w.astype(dtype), jy_w.astype(dtype)
@@ -559,7 +599,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         contact_sq = None
         if law.sized:
             contact_sq = jnp.square(F[fields.index("radius")][None] + nr.radius[:, None])
-        s = row_fn(boundary, g, (F[0][None] - nr.x[:, None]) + row_dvx * c,
+        s = row_fn(boundary, boundary.at_clock(g_reset, clock[None]),
+                   (F[0][None] - nr.x[:, None]) + row_dvx * c,
                    (F[1][None] - nr.y[:, None]) + row_dvy * c, row_dvx, row_dvy, tol_sq,
                    contact_sq)
         s = jax.lax.optimization_barrier(s)                      # one loop, materialized
@@ -608,8 +649,17 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         """Clock reset: every position advanced to the clock and wrapped."""
         F, ET, I, TF, TI, obs, extra = carry
         clock = TF[_CLOCK]
-        x, y, sx, sy = boundary.wrap(g, F[0] + F[2] * clock[None], F[1] + F[3] * clock[None])
-        moved = jnp.stack([x, y, F[2], F[3], F[4] - clock[None]])
+        vx = F[2]
+        if boundary.shears:
+            g_now = boundary.at_clock(g._replace(image_offset=extra["offset"]), clock)
+            x, y, sx, sy = boundary.wrap(g_now, F[0] + F[2] * clock[None],
+                                         F[1] + F[3] * clock[None])
+            vx = boundary.crossing_velocity(g_now, vx, sy)
+            extra = dict(extra, offset=boundary.advance_offset(
+                g._replace(image_offset=extra["offset"]), clock))
+        else:
+            x, y, sx, sy = boundary.wrap(g, F[0] + F[2] * clock[None], F[1] + F[3] * clock[None])
+        moved = jnp.stack([x, y, vx, F[3], F[4] - clock[None]])
         F = moved if len(fields) == 5 else jnp.concatenate([moved, F[5:]])
         shift = Shift(clock, sx, sy)
         obs = tuple(o.on_rebase(ctx, c, shift) for o, c in zip(observers, obs))
@@ -694,6 +744,9 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         flight_age=-from_loop(F[4], nb), status=status, **state_fields)
     if law.rotates:
         out = out._replace(angular_velocity=from_loop(F[5], nb))
+    if boundary.shears:
+        out = out._replace(image_offset=from_loop(extra["offset"], nb).astype(
+            state.image_offset.dtype))
     tally = ChunkTally(
         elapsed=acc["elapsed"], collisions=acc["collisions"], events=acc["events"],
         min_separation_sq=acc["min_sq"],

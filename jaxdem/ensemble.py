@@ -42,10 +42,11 @@ from .observers.speed_bins import bin_width
 from .observers import transport as _transport
 from .observers.tracer import start_tracer
 from .scene import Scene
+from .space import LEES_EDWARDS, streaming_velocity
 from .thermal import ThermalState
 
 __all__ = ["initial_ensemble", "collisions_per_replica", "energies", "law_params",
-           "moments_of_inertia", "disk_velocities"]
+           "moments_of_inertia", "disk_velocities", "repredict", "isokinetic"]
 
 
 def moments_of_inertia(scene: Scene) -> np.ndarray:
@@ -57,8 +58,16 @@ def energies(state, inertia_q=None):
     """(translational, rotational) kinetic energy of every replica of a batched
     state, host float64 (R,) each: sum m |v|^2 / 2 and sum I omega^2 / 2 (zero
     for smooth disks).  Masses and radii come from the state (1 and 1/2 for unit
-    disks), q from the law's parameters."""
+    disks), q from the law's parameters.  Under shear the translational energy is
+    that of the peculiar velocities, v - gamma (y - L/2) e_x (positions wrapped,
+    as after every chunk)."""
     vel = np.asarray(state.velocity, np.float64)
+    if state.shear_speed is not None:
+        box = np.asarray(state.box_length, np.float64)[:, None]
+        gamma = np.asarray(state.shear_speed, np.float64)[:, None] / box
+        vel = vel.copy()
+        vel[..., 0] -= streaming_velocity(np.asarray(state.position, np.float64)[..., 1], gamma,
+                                          box)
     speed_sq = np.sum(vel**2, axis=-1)                         # (R, N)
     inv_mass = None if state.inv_mass is None else np.asarray(state.inv_mass, np.float64)
     mass = 1.0 if inv_mass is None else 1.0 / inv_mass
@@ -70,6 +79,30 @@ def energies(state, inertia_q=None):
     omega = np.asarray(state.angular_velocity, np.float64)
     rotational = 0.5 * np.sum(q * mass * radius**2 * omega**2, axis=-1)
     return translational, rotational
+
+
+def isokinetic(state, psi_target):
+    """The isokinetic thermostat of a sheared scene, between chunks: every healthy
+    replica's peculiar velocities c = v - gamma (y - L/2) e_x rescaled so that its
+    psi = sum m |c|^2 / (2N) is ``psi_target`` (R,), the streaming profile kept,
+    and its events predicted afresh (:func:`repredict`).  Exact for the dynamics
+    of each chunk; what it removes is the chunk's viscous heating."""
+    translational, _ = energies(state)
+    n = state.position.shape[1]
+    box = np.asarray(state.box_length, np.float64)[:, None]
+    gamma = np.asarray(state.shear_speed, np.float64)[:, None] / box
+    stream = streaming_velocity(np.asarray(state.position, np.float64)[..., 1], gamma, box)
+    vel = np.asarray(state.velocity, np.float64).copy()
+    healthy = np.asarray(state.status) == 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(healthy, np.sqrt(np.asarray(psi_target) / (translational / n)), 1.0)
+    scale = np.where(np.isfinite(scale), scale, 1.0)[:, None]
+    vel[..., 0] = (vel[..., 0] - stream) * scale + stream
+    vel[..., 1] = vel[..., 1] * scale
+    fresh = repredict(state._replace(velocity=jnp.asarray(vel, state.velocity.dtype)))
+    keep = lambda new, old: jnp.where(
+        jnp.asarray(healthy).reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+    return jax.tree_util.tree_map(keep, fresh, state)
 
 
 def disk_velocities(scene: Scene, rng) -> np.ndarray:
@@ -149,6 +182,15 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         pos_all[r] = positions[r] if positions is not None else initial_positions(
             n, L, rng, scene.disk_diameters if scene.sized else None)
     dtype = jnp.dtype(scene.dtype)
+    mass = scene.disk_masses[None, :, None]
+    sqrt_psi = np.sqrt(np.sum(mass * vel_all**2, axis=(1, 2)) / (2.0 * n))
+    shear_speed = None
+    if scene.shear_rate:
+        # gamma in each replica's own unit (sqrt(psi_0)/d), and the disks start on the
+        # streaming profile u_x = gamma (y - L/2) with Hunt's peculiar velocities
+        gamma = scene.shear_rate * sqrt_psi
+        vel_all[:, :, 0] += streaming_velocity(pos_all[:, :, 1], gamma[:, None], L)
+        shear_speed = jnp.asarray(gamma * L, dtype)
     box = jnp.full((replicas,), L, dtype)
     tol_sq = jnp.full((replicas,), overlap_tol_sq(scene), dtype)
     # replicas in batches of ~2^20 / N^2 (each replica's rows are themselves
@@ -157,14 +199,13 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     if scene.sized:
         radius = jnp.asarray(np.broadcast_to(0.5 * scene.disk_diameters, (replicas, n)), dtype)
     state = _predict_ensemble(jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box,
-                              tol_sq, radius, batch_size=max(1, min(replicas, 2**20 // (n * n))))
+                              tol_sq, radius, shear_speed,
+                              batch_size=max(1, min(replicas, 2**20 // (n * n))))
     if scene.sized:
         state = state._replace(inv_mass=jnp.asarray(
             np.broadcast_to(1.0 / scene.disk_masses, (replicas, n)), dtype))
     if scene.thermal:
         state = state._replace(thermal=_initial_thermal(scene, pos_all, vel_all, seed, dtype))
-    mass = scene.disk_masses[None, :, None]
-    sqrt_psi = np.sqrt(np.sum(mass * vel_all**2, axis=(1, 2)) / (2.0 * n))
     if scene.diffusion:
         # sample interval in each replica's own time unit: t_sim = t / psi_sim^(1/2)
         interval = jnp.asarray(scene.sample_time / sqrt_psi, dtype)
@@ -196,14 +237,36 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
 
 
 @functools.partial(jax.jit, static_argnames="batch_size")
-def _predict_ensemble(positions, velocities, box, tol_sq, radius, batch_size):
-    """First predictions of every replica; jitted at module level so repeated
-    ``simulate`` calls with the same shapes reuse one compilation."""
-    if radius is None:
-        return jax.lax.map(lambda a: predict_all(*a), (positions, velocities, box, tol_sq),
-                           batch_size=batch_size)
-    return jax.lax.map(lambda a: predict_all(*a[:4], radius=a[4]),
-                       (positions, velocities, box, tol_sq, radius), batch_size=batch_size)
+def _predict_ensemble(positions, velocities, box, tol_sq, radius, shear_speed, batch_size,
+                      image_offset=None):
+    """Every replica's predictions from scratch; jitted at module level so repeated
+    ``simulate`` calls with the same shapes reuse one compilation.  ``shear_speed``
+    (R,) gamma L of a sheared scene and ``image_offset`` (R,) its offsets (None:
+    0, a new start), None at rest."""
+    if shear_speed is not None and image_offset is None:
+        image_offset = jnp.zeros_like(shear_speed)
+
+    def one(a):
+        position, velocity, box_length, tol, radius, speed, offset = a
+        if speed is None:
+            return predict_all(position, velocity, box_length, tol, radius=radius)
+        return predict_all(position, velocity, box_length, tol, boundary=LEES_EDWARDS,
+                           radius=radius, image_offset=offset, shear_speed=speed)
+
+    return jax.lax.map(one, (positions, velocities, box, tol_sq, radius, shear_speed,
+                             image_offset), batch_size=batch_size)
+
+
+def repredict(state):
+    """``state`` with every replica's events predicted afresh from its positions and
+    velocities (after a change of the velocities that is not a common rescaling,
+    e.g. the isokinetic thermostat of a sheared scene).  Collision counts restart."""
+    replicas, n = state.position.shape[:2]
+    fresh = _predict_ensemble(state.position, state.velocity, state.box_length,
+                              state.overlap_tol_sq, state.radius, state.shear_speed,
+                              max(1, min(replicas, 2**20 // (n * n))), state.image_offset)
+    return state._replace(event_time=fresh.event_time, event_partner=fresh.event_partner,
+                          event_stamp=fresh.event_stamp, collision_count=fresh.collision_count)
 
 
 def _initial_thermal(scene, positions, velocities, seed, dtype):

@@ -63,8 +63,9 @@ def is_boundary_event(stamp):
 def pair_geometry(boundary, g, dx, dy, dvx, dvy, contact_sq=None):
     """The minimum image r of x_j - x_k = (dx, dy) and what both row kinds need:
     (rx, ry, b = r . v, |r|^2, |r|^2 - sigma^2, discriminant, hit = approaching
-    and touching some time); sigma^2 = ``contact_sq`` (per pair), 1 if None."""
-    rx, ry = boundary.minimum_image(g, dx, dy)
+    and touching some time, and the image's relative velocity v = (dvx, dvy));
+    sigma^2 = ``contact_sq`` (per pair), 1 if None."""
+    rx, ry, dvx, dvy = boundary.image(g, dx, dy, dvx, dvy)
     b = rx * dvx + ry * dvy
     dist_sq = rx * rx + ry * ry
     speed_sq = dvx * dvx + dvy * dvy
@@ -75,7 +76,7 @@ def pair_geometry(boundary, g, dx, dy, dvx, dvy, contact_sq=None):
     cross = rx * dvy - ry * dvx
     disc = (speed_sq if contact_sq is None else speed_sq * contact_sq) - cross * cross
     hit = (b < 0) & (disc >= 0)
-    return rx, ry, b, dist_sq, excess, disc, hit
+    return rx, ry, b, dist_sq, excess, disc, hit, dvx, dvy
 
 
 def _int_type(dtype):
@@ -104,8 +105,8 @@ def row_times(boundary, g, dx, dy, dvx, dvy, tol_sq, contact_sq=None):
     get 0.  The divisions of the horizon and the root are merged into one
     (tau_hit < tau_safe  <=>  num * den_safe < num_safe * q).
     """
-    rx, ry, b, dist_sq, excess, disc, hit = pair_geometry(boundary, g, dx, dy, dvx, dvy,
-                                                          contact_sq)
+    rx, ry, b, dist_sq, excess, disc, hit, dvx, dvy = pair_geometry(boundary, g, dx, dy, dvx,
+                                                                    dvy, contact_sq)
     q = jnp.sqrt(jnp.where(hit, disc, 1.0)) - b          # contact time = num / q
     num = jnp.where(excess > 0, excess, 0.0)
     num_safe, den_safe = boundary.pair_horizon(g, rx, ry, dvx, dvy)
@@ -129,8 +130,8 @@ def row_contacts(boundary, g, dx, dy, dvx, dvy, tol_sq, contact_sq=None):
     :func:`row_times`.  Same root, discriminant and overlap rule, so a contact
     time is bit-identical in both; without the per-pair horizon a row costs
     ~40 % less (N = 64, float64)."""
-    _, _, b, dist_sq, excess, disc, hit = pair_geometry(boundary, g, dx, dy, dvx, dvy,
-                                                        contact_sq)
+    _, _, b, dist_sq, excess, disc, hit, _, _ = pair_geometry(boundary, g, dx, dy, dvx, dvy,
+                                                              contact_sq)
     # sqrt(disc) - b for a hit (b < 0), and >= 1 otherwise, so inf / q stays +inf
     q = jnp.sqrt(jnp.where(hit, disc, 1.0)) + jnp.abs(b)
     t = jnp.where(hit, jnp.where(excess > 0, excess, 0.0), jnp.inf) / q
@@ -175,7 +176,8 @@ def pair_prediction(delta, dvel, box_length, boundary=None):
     g = boundary.geometry(jnp.asarray(box_length, jnp.asarray(delta).dtype))
     dx, dy = delta[..., 0], delta[..., 1]
     dvx, dvy = dvel[..., 0], dvel[..., 1]
-    rx, ry, b, dist_sq, excess, disc, hit = pair_geometry(boundary, g, dx, dy, dvx, dvy)
+    rx, ry, b, dist_sq, excess, disc, hit, dvx, dvy = pair_geometry(boundary, g, dx, dy, dvx,
+                                                                    dvy)
     root = excess / (-b + jnp.sqrt(jnp.where(hit, disc, 1.0)))
     tau_hit = jnp.where(hit, jnp.maximum(root, 0.0), jnp.inf)
     num, den = boundary.pair_horizon(g, rx, ry, dvx, dvy)

@@ -31,6 +31,17 @@ P_n n + mu |P_n| sign(g_t) t, when its tangential part exceeds mu |P_n|.  It
 then applies P and the torques a P_t to both disks.  (The engine instead uses
 the closed-form impulse of jaxdem.law.Granular.)
 
+Simple shear (Lees-Edwards): with ``shear_rate`` gamma the copy of the box one
+cell up is displaced along x by the offset delta(t) = delta_0 + gamma L t and
+moves faster by gamma L.  The oracle then tests, for each pair, the y images
+b = -1, 0, 1 of j (at (x_j + b delta + a L, y_j + b L), moving with
+v_j + b gamma L e_x) and, for each, the x images a = -1, 0, 1 around the
+nearest; the collision uses that image's velocity, and a disk that leaves
+through y = L (0) re-enters at y - L (+ L) with x -/+ delta and u_x -/+ gamma L.
+Untested images are either two cells away in y (a gap >= L - 1, closed at
+|v_y|) or 1.5 L away in x (closed at |v_x| + |gamma| L), so tau_cap becomes
+0.99 min((L - 1) / max |v_y|, (1.5 L - 1) / (max |v_x| + |gamma| L)).
+
 Bound on the image search (tau_cap)
 -----------------------------------
 Let r0 be the minimum image of x_j - x_i, so each component satisfies
@@ -106,10 +117,38 @@ def _collision_impulse(r, vi, vj, wi, wj, ai, aj, mi, mj, Ii, Ij, e, beta, frict
     return impulse
 
 
+def _sheared_wrap(pos, vel, L, offset, gamma):
+    """Lees-Edwards wrap: through y = L re-enter at y - L, x - offset, u_x - gamma L."""
+    for _ in range(4):                      # a disk a few cells out comes back in steps
+        up, down = pos[:, 1] >= L, pos[:, 1] < 0.0
+        pos[up, 1] -= L
+        pos[up, 0] -= offset
+        vel[up, 0] -= gamma * L
+        pos[down, 1] += L
+        pos[down, 0] += offset
+        vel[down, 0] += gamma * L
+    pos[:, 0] = _wrap(pos[:, 0], L)
+    return pos, vel
+
+
+def _sheared_images(pos, vel, ii, jj, L, offset, gamma):
+    """(P, 9, 2) displacements and velocities of the tested sheared images."""
+    d = pos[jj] - pos[ii]
+    v = vel[jj] - vel[ii]
+    r_all, v_all = [], []
+    for b in (-1.0, 0.0, 1.0):
+        dx = d[:, 0] + b * offset
+        dx = dx - L * np.round(dx / L)
+        for a in (-1.0, 0.0, 1.0):
+            r_all.append(np.stack([dx + a * L, d[:, 1] + b * L], axis=-1))
+            v_all.append(np.stack([v[:, 0] + b * gamma * L, v[:, 1]], axis=-1))
+    return np.stack(r_all, axis=1), np.stack(v_all, axis=1)
+
+
 def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, restitution=1.0,
                   restitution_threshold=None, contact_time=None, last_collision=None,
                   diameters=None, masses=None, roughness=-1.0, friction=None, beta0=None,
-                  inertia=0.5, spin=None):
+                  inertia=0.5, spin=None, shear_rate=0.0, image_offset=0.0):
     """Run exactly `n_collisions` collisions.
 
     ``last_collision`` (N,): for the TC model, the time before the start at which
@@ -117,7 +156,9 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
     ``diameters``, ``masses`` (N,): disks of their own sizes (default 1 and 1);
     ``roughness`` (beta), or ``friction`` (mu) with ``beta0`` (Walton), with
     ``inertia`` q and angular velocities ``spin`` (N,): rough disks, returned
-    as 'spin'.
+    as 'spin'.  ``shear_rate`` gamma (velocity units per d) and ``image_offset``
+    delta_0: Lees-Edwards shear (module doc); the offset is returned as
+    'image_offset' (mod L).
 
     Returns dict:
       'times'  (n_collisions,) absolute collision times (Python-float sum of steps)
@@ -150,7 +191,12 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
     n_collisions = int(n_collisions)
     if n_collisions < 0:
         raise ValueError("n_collisions must be >= 0")
-    pos = _wrap(pos, L)
+    gamma, offset = float(shear_rate), float(image_offset)
+    sheared = gamma != 0.0 or offset != 0.0
+    if sheared:
+        pos, vel = _sheared_wrap(pos, vel, L, offset, gamma)
+    else:
+        pos = _wrap(pos, L)
 
     ii, jj = np.triu_indices(n, k=1)  # all pairs i < j
     sigma = 0.5 * (diam[ii] + diam[jj])  # contact distance of each pair
@@ -174,39 +220,59 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         if steps > max_steps:
             raise RuntimeError("max_steps exceeded without reaching n_collisions")
         vrel = vel[jj] - vel[ii]  # (P, 2)
-        vmax = float(np.max(np.abs(vrel)))
-        if vmax == 0.0:
-            raise RuntimeError("all relative velocities are zero: no collision can occur")
-        tau_cap = _SAFETY * (1.5 * L - d_max) / vmax
-
-        r0 = _min_image(pos[jj] - pos[ii], L)  # (P, 2)
-        r_img = r0[:, None, :] + L * _IMAGES[None, :, :]  # (P, 9, 2)
-        t_img = pair_collision_time(r_img, vrel[:, None, :], sigma[:, None])  # (P, 9)
+        if sheared:
+            r_img, v_img = _sheared_images(pos, vel, ii, jj, L, offset, gamma)
+            vy_max = float(np.max(np.abs(vrel[:, 1])))
+            vx_max = float(np.max(np.abs(vrel[:, 0]))) + abs(gamma) * L
+            if vx_max == 0.0 and vy_max == 0.0:
+                raise RuntimeError("all relative velocities are zero: no collision can occur")
+            with np.errstate(divide="ignore"):
+                tau_cap = _SAFETY * min((L - d_max) / vy_max, (1.5 * L - d_max) / vx_max)
+        else:
+            vmax = float(np.max(np.abs(vrel)))
+            if vmax == 0.0:
+                raise RuntimeError("all relative velocities are zero: no collision can occur")
+            tau_cap = _SAFETY * (1.5 * L - d_max) / vmax
+            r0 = _min_image(pos[jj] - pos[ii], L)  # (P, 2)
+            r_img = r0[:, None, :] + L * _IMAGES[None, :, :]  # (P, 9, 2)
+            v_img = np.broadcast_to(vrel[:, None, :], r_img.shape)
+        t_img = pair_collision_time(r_img, v_img, sigma[:, None])  # (P, 9)
         flat = int(np.argmin(t_img))
         p, m = divmod(flat, t_img.shape[1])
         t_min = float(t_img[p, m])
 
+        def advance(pos, vel, dt):
+            if not sheared:
+                return _wrap(pos + vel * dt, L), vel, offset
+            moved = offset + gamma * L * dt
+            pos, vel = _sheared_wrap(pos + vel * dt, vel, L, moved, gamma)
+            return pos, vel, moved - L * np.floor(moved / L)
+
         if t_min > tau_cap:
-            pos = _wrap(pos + vel * tau_cap, L)
+            pos, vel, offset = advance(pos, vel, tau_cap)
             t_abs += tau_cap
             age += tau_cap
             continue
 
         # Advance everyone to the collision.
-        pos = _wrap(pos + vel * t_min, L)
+        i, j = int(ii[p]), int(jj[p])
+        # Contact displacement of the colliding image, propagated exactly (the
+        # impulse depends on velocities only through the image's relative one,
+        # v_img, which the wraps of the advance leave unchanged)
+        r = r_img[p, m] + v_img[p, m] * t_min
+        pos, vel, offset = advance(pos, vel, t_min)
         t_abs += t_min
         age += t_min
-        i, j = int(ii[p]), int(jj[p])
-        # Contact displacement of the colliding image, propagated exactly.
-        r = r_img[p, m] + vrel[p] * t_min
-        b = float(r @ vrel[p])
+        b = float(r @ v_img[p, m])
         rr = float(r @ r)
         e = restitution
         if restitution_threshold is not None and abs(b) / np.sqrt(rr) < restitution_threshold:
             e = 1.0
         if contact_time is not None and min(age[i], age[j]) < contact_time:
             e = 1.0
-        impulse = _collision_impulse(r, vel[i], vel[j], omega[i], omega[j], 0.5 * diam[i],
+        vj = vel[i] + v_img[p, m] if sheared else vel[j]
+        impulse = _collision_impulse(r, vel[i], vj, omega[i], omega[j],
+                                     0.5 * diam[i],
                                      0.5 * diam[j], mass[i], mass[j], moment[i], moment[j],
                                      e, beta, friction)
         vel[i] += impulse / mass[i]
@@ -219,7 +285,11 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
 
         times[k] = t_abs
         pairs[k] = (i, j)
-        d_all = np.linalg.norm(_min_image(pos[jj] - pos[ii], L), axis=1)
+        if sheared:
+            d_img, _ = _sheared_images(pos, vel, ii, jj, L, offset, gamma)
+            d_all = np.min(np.linalg.norm(d_img, axis=-1), axis=1)
+        else:
+            d_all = np.linalg.norm(_min_image(pos[jj] - pos[ii], L), axis=1)
         contact_dist[k] = d_all[p]
         min_dist[k] = float(np.min(d_all))
         virial += -float(r @ impulse)
@@ -235,4 +305,5 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         "min_dist": min_dist,
         "last_collision": age,
         "spin": omega,
+        "image_offset": offset,
     }

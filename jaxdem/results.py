@@ -72,7 +72,14 @@ class RunData:
         self.totals = {f: self.series[f].sum(axis=0) for f in TALLY_FIELDS}
         #: psi of each chunk: (chunks, R); where collisions lose energy the time
         #: average the loop measured (int E dt / (N T)), else the energy at its start
-        if self.tallies and getattr(self.tallies[0], "energy_time", None) is not None:
+        if self.tallies and getattr(self.scene, "shear_rate", 0.0):
+            # under shear psi is that of the peculiar velocities, which change along
+            # a flight: the stress observer's exact int (K_xx + K_yy) dt / (2 N T)
+            kinetic = np.stack([np.asarray(t.stress_kinetic, np.float64) for t in self.tallies])
+            with np.errstate(invalid="ignore", divide="ignore"):
+                self.psi_chunks = (kinetic[..., 0] + kinetic[..., 1]) / (
+                    2.0 * self.scene.n_disks * self.series["elapsed"])
+        elif self.tallies and getattr(self.tallies[0], "energy_time", None) is not None:
             energy_time = np.stack([np.asarray(t.energy_time, np.float64) for t in self.tallies])
             if getattr(self.tallies[0], "rotational_time", None) is not None:
                 # psi is translational: rough disks' rotational share taken out

@@ -171,6 +171,18 @@ class Scene:
         like ``diffusion`` the scene then advances in sample intervals and uses
         ``sample_interval``, ``diffusion_lags``, ``diffusion_origins`` and
         ``fit_window`` for its lag grid.  Elastic disks of one size only.
+      shear_rate: gamma of simple shear u_x = gamma y by Lees-Edwards images
+        (:class:`jaxdem.space.LeesEdwards`), in sqrt(psi_0)/d of each
+        replica's start; 0: the periodic box at rest.  Negative values shear
+        the other way (the mirror image).  A sheared scene measures the stress
+        (its psi is the peculiar one, from it) and the NEMD viscosity; it needs
+        dissipation (restitution < 1 or rough disks: a steady state where shear
+        heating balances the collisions' loss) or ``thermostat``.  Not yet with
+        thermal channels, diffusion, transport, speed bins or cooling.
+      thermostat: None, or "isokinetic": between chunks every replica's
+        peculiar velocities are rescaled to its initial psi and its events
+        predicted afresh (exact inside a chunk; the chunk's heating,
+        eta gamma^2 t / n, is what it removes).
     """
 
     n_disks: int
@@ -202,6 +214,8 @@ class Scene:
     transport: bool = False
     nusselt: tuple | None = None
     contact_conductance: tuple | None = None
+    shear_rate: float = 0.0
+    thermostat: str | None = None
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -352,6 +366,30 @@ class Scene:
         if self.cooling and (self.thermal or self.diffusion or self.speed_bins):
             raise ValueError("cooling runs do not carry thermal channels, diffusion or speed "
                              "bins yet (their time units are those of the initial state)")
+        self._check_shear()
+
+    def _check_shear(self):
+        set_ = lambda name, value: object.__setattr__(self, name, value)
+        gamma = number("shear_rate", self.shear_rate)
+        set_("shear_rate", gamma)
+        if self.thermostat is not None and self.thermostat != "isokinetic":
+            raise ValueError(f"thermostat must be 'isokinetic' or None, got {self.thermostat!r}")
+        if self.thermostat is not None and not gamma:
+            raise ValueError("thermostat: an isokinetic thermostat is for sheared scenes "
+                             "(shear_rate != 0); a gas at rest keeps its psi by itself")
+        if not gamma:
+            return
+        if not self.dissipative and self.thermostat is None:
+            raise ValueError("shear_rate: elastic disks under shear heat without bound; give "
+                             "thermostat='isokinetic' (--thermostat isokinetic) or "
+                             "restitution < 1 / roughness")
+        if self.thermal or self.diffusion or self.transport or self.speed_bins or self.cooling:
+            raise ValueError("shear_rate: sheared scenes do not carry thermal channels, "
+                             "diffusion, transport, speed bins or cooling yet")
+        if self.horizons == "row":
+            raise ValueError("horizons='row' is not exact under shear (the sliding images' "
+                             "velocity is unbounded over a chunk): use 'pair' or 'auto'")
+        set_("stress", True)     # psi and the viscosity of a sheared scene come from it
 
     def to_dict(self) -> dict:
         """The scene as JSON-ready values (inf as the string "inf"); :meth:`from_dict`
@@ -560,6 +598,8 @@ class Scene:
         or ``"auto"`` in boxes more than ROW_HORIZON_MIN_PATHS mean free paths
         across (half width), where the cheaper rows win and the extra horizon
         events are rare.  Collisions are the same either way."""
+        if self.shear_rate:
+            return False
         if self.horizons != "auto":
             return self.horizons == "row"
         from . import theory

@@ -31,11 +31,17 @@ Methods every boundary provides (d = 1: lengths in disk diameters)
   -> (time, kind)`` and applies them with ``apply_disk_event(g, kind, x, y,
   vx, vy) -> (vx, vy)``; the event loop encodes the kind in the entry's stamp
   (:mod:`jaxdem.events`) and never traces either method when the count is 0.
-  A sheared periodic box (Lees-Edwards) changes ``minimum_image`` and the
-  horizons (the image offset grows with time, carried in the geometry) and
-  changes a velocity at an image crossing, which ``wrap`` reports.
+* ``image(g, dx, dy, dvx, dvy) -> (rx, ry, dvx, dvy)``: the minimum image and
+  the relative velocity *of that image* (in a periodic box the velocity is the
+  partner's own; in a sheared box an image one cell up moves faster by gamma L).
+* ``at_clock(g, clock)``: the geometry at ``clock`` after the last clock reset
+  (the identity for a box that does not move; a sheared box's image offset
+  grows with time).
+* ``shears`` (static): whether a crossing of the y boundary changes u_x
+  (``crossing_velocity``), so the loop traces that only where it happens.
 
-:class:`Periodic` is the square periodic box of side L > 2 of Hunt (1997).
+:class:`Periodic` is the square periodic box of side L > 2 of Hunt (1997);
+:class:`LeesEdwards` the same box under simple shear.
 :func:`minimum_image_np` is the same minimum image for host-side NumPy code
 (initial states, position checks).
 """
@@ -49,7 +55,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Geometry", "Periodic", "PERIODIC", "minimum_image_np", "neighbour_pairs_np"]
+__all__ = ["Geometry", "Periodic", "PERIODIC", "LeesEdwards", "LEES_EDWARDS", "boundary_for",
+           "minimum_image_np", "neighbour_pairs_np", "sheared_image_np", "streaming_velocity"]
 
 
 class Geometry(NamedTuple):
@@ -58,6 +65,8 @@ class Geometry(NamedTuple):
     box_length: jax.Array    # L in d
     inv_box: jax.Array       # 1 / L (multiplying is cheaper than dividing per pair)
     reach: object = 1.0      # the largest contact distance (the largest diameter; 1: unit disks)
+    image_offset: object = 0.0   # Lees-Edwards: x offset of the images one cell up, in d
+    shear_speed: object = 0.0    # Lees-Edwards: gamma L, their x velocity relative to the cell
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +82,7 @@ class Periodic:
 
     name: str = "periodic"
     disk_event_kinds: int = 0
+    shears: bool = False
 
     @staticmethod
     def geometry(box_length, reach=1.0) -> Geometry:
@@ -80,9 +90,18 @@ class Periodic:
         return Geometry(box_length, 1.0 / box_length, reach)
 
     @staticmethod
+    def at_clock(g: Geometry, clock) -> Geometry:
+        return g
+
+    @staticmethod
     def minimum_image(g: Geometry, dx, dy):
         return (dx - g.box_length * jnp.round(dx * g.inv_box),
                 dy - g.box_length * jnp.round(dy * g.inv_box))
+
+    @classmethod
+    def image(cls, g: Geometry, dx, dy, dvx, dvy):
+        rx, ry = cls.minimum_image(g, dx, dy)
+        return rx, ry, dvx, dvy
 
     @staticmethod
     def wrap(g: Geometry, x, y):
@@ -127,6 +146,108 @@ class Periodic:
 
 #: The periodic box (the boundary of every scene so far).
 PERIODIC = Periodic()
+
+
+@dataclasses.dataclass(frozen=True)
+class LeesEdwards(Periodic):
+    """The periodic box under simple shear u_x = gamma y (Lees & Edwards 1972).
+
+    The cells above and below slide: the copy of the box one cell up (y + L)
+    is displaced by the image offset delta(t) = delta_0 + gamma L t along x
+    (taken mod L) and moves faster by gamma L.  The geometry carries delta at
+    the last clock reset and gamma L (``image_offset``, ``shear_speed``, traced
+    per replica); :meth:`at_clock` advances delta to a time after the reset.
+
+    * Minimum image of x_j - x_k = (dx, dy): the y image n = round(dy / L)
+      first, then along x the image of dx - n delta: r = (dx - n delta - L m,
+      dy - n L), whose velocity relative to k is (dvx - n gamma L, dvy).
+    * Horizons: any other image either has another y image (|dy'| >= L/2, the
+      same y gap as in :class:`Periodic`, closed at |dvy|, which shear does
+      not change) or the same y image and another x image (the x gap closed at
+      the image's own |dvx - n gamma L|): :meth:`Periodic.pair_horizon` with
+      the image's relative velocity (which :func:`jaxdem.events.pair_geometry`
+      passes) is exact.  A row horizon would need a bound on n over a chunk;
+      there is none, so sheared scenes use per-pair horizons.
+    * Crossings: a disk that leaves through y = L re-enters at y - L with
+      x - delta and u_x - gamma L (its peculiar velocity u_x - gamma (y - L/2)
+      is continuous).  Positions only wrap at clock resets (a row finds the
+      right image of a disk outside the cell just as well), so :meth:`wrap`
+      applies the offset and :meth:`crossing_velocity` the velocity change there.
+    * Unwrapped positions: x + L sx + sy delta, y + L sy (``wrap``'s counts).
+    """
+
+    name: str = "lees-edwards"
+    shears: bool = True
+
+    @staticmethod
+    def geometry(box_length, reach=1.0, image_offset=0.0, shear_speed=0.0) -> Geometry:
+        box_length = jnp.asarray(box_length)
+        return Geometry(box_length, 1.0 / box_length, reach, image_offset, shear_speed)
+
+    @staticmethod
+    def at_clock(g: Geometry, clock) -> Geometry:
+        return g._replace(image_offset=g.image_offset + g.shear_speed * clock)
+
+    @staticmethod
+    def minimum_image(g: Geometry, dx, dy):
+        n = jnp.round(dy * g.inv_box)
+        dx = dx - n * g.image_offset
+        return dx - g.box_length * jnp.round(dx * g.inv_box), dy - g.box_length * n
+
+    @staticmethod
+    def image(g: Geometry, dx, dy, dvx, dvy):
+        n = jnp.round(dy * g.inv_box)
+        dx = dx - n * g.image_offset
+        return (dx - g.box_length * jnp.round(dx * g.inv_box), dy - g.box_length * n,
+                dvx - n * g.shear_speed, dvy)
+
+    @staticmethod
+    def wrap(g: Geometry, x, y):
+        sy = jnp.floor(y * g.inv_box)
+        x = x - sy * g.image_offset
+        sx = jnp.floor(x * g.inv_box)
+        return x - g.box_length * sx, y - g.box_length * sy, sx, sy
+
+    @staticmethod
+    def crossing_velocity(g: Geometry, vx, sy):
+        """u_x after ``sy`` crossings of the top boundary (negative: bottom)."""
+        return vx - sy * g.shear_speed
+
+    @staticmethod
+    def advance_offset(g: Geometry, clock):
+        """delta at ``clock`` after the reset, mod L (in [0, L))."""
+        offset = g.image_offset + g.shear_speed * clock
+        return offset - g.box_length * jnp.floor(offset * g.inv_box)
+
+    @staticmethod
+    def row_horizon(g: Geometry, speed_k, speed_max):
+        raise NotImplementedError("a sheared box uses per-pair horizons (LeesEdwards docstring)")
+
+
+#: The sheared periodic box (its shear rate and offset are per replica, in the state).
+LEES_EDWARDS = LeesEdwards()
+
+
+def boundary_for(scene) -> Periodic:
+    """The boundary a scene compiles: Lees-Edwards where it shears, else the periodic box."""
+    return LEES_EDWARDS if getattr(scene, "shear_rate", 0.0) else PERIODIC
+
+
+def streaming_velocity(y, shear_rate, box_length):
+    """The streaming profile u_x = gamma (y - L/2) of a sheared cell (zero mean over
+    the cell, so a gas at rest in it has no net momentum); y in [0, L) wrapped."""
+    return shear_rate * (y - 0.5 * box_length)
+
+
+def sheared_image_np(delta, box_length, offset):
+    """NumPy Lees-Edwards minimum image of displacements ``delta`` (..., 2) and the
+    y image counts n: (r, n) with r = (dx - n offset - L m, dy - n L)."""
+    delta = np.asarray(delta, np.float64)
+    n = np.round(delta[..., 1] / box_length)
+    dx = delta[..., 0] - n * offset
+    r = np.stack([dx - box_length * np.round(dx / box_length), delta[..., 1] - n * box_length],
+                 axis=-1)
+    return r, n
 
 
 def minimum_image_np(delta, box_length):

@@ -22,6 +22,7 @@ __all__ = [
     "a2_sonine",
     "cooling_rate_per_collision",
     "haff_time",
+    "steady_shear_temperature",
     "msd_per_collision_cooling",
     "contact_value_virial",
     "contact_value",
@@ -463,6 +464,28 @@ def enskog_viscosity(nu, psi=1.0, g0=None, dilute=False):
     eta_0 = (1/(2 d)) sqrt(m k_B T/pi) is the first Chapman-Enskog approximation
     for disks (also :func:`jaxdem.cooling.critical_size`).  ``dilute``: eta_0 only."""
     return _enskog(nu, psi, g0, dilute, 0.5, 2.0, 1.0 + 8.0 / jnp.pi)
+
+
+def steady_shear_temperature(nu, e, g0=None):
+    """psi / (gamma d)^2 of smooth inelastic disks in steady simple shear, at the
+    order of the elastic transport coefficients (valid as e -> 1).
+
+    Derivation: per disk, shear heating -P_xy gamma / n = eta gamma^2 / n balances
+    the collisional loss kappa omega psi (the homogeneous cooling rate,
+    :func:`cooling_rate_per_collision`, kappa = (1 - e^2)/2 at Maxwellian order,
+    times the collision frequency omega per disk, eq. 9's Enskog form).  Both eta
+    (:func:`enskog_viscosity`) and omega scale as sqrt(psi), so
+
+        psi / gamma^2 = eta* / (n kappa omega*),   n = 4 nu / pi,
+
+    with eta*, omega* at psi = 1.  Left out at this order: the (1 + e)/2 of the
+    collisional stress, the anisotropy of the sheared velocity distribution and
+    the normal stress differences (Jenkins & Richman 1985 carry them); the
+    simulation measures what they add."""
+    eta = enskog_viscosity(nu, 1.0, g0)
+    omega = collision_frequency(nu, 1.0, g0)
+    density = 4.0 * jnp.asarray(nu) / jnp.pi
+    return eta / (density * cooling_rate_per_collision(e) * omega)
 
 
 def _enskog(nu, psi, g0, dilute, dilute_factor, linear, quadratic):

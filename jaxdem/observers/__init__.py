@@ -62,7 +62,8 @@ def observers_for(config) -> tuple:
     if config.diffusion_lags:
         out.append(DiffusionObserver(config.diffusion_lags))
     if not config.law.conserves_energy:
-        out.append(DissipationObserver(rotates=config.law.rotates))
+        out.append(DissipationObserver(rotates=config.law.rotates,
+                                       sheared=config.boundary.shears))
     if config.tracer:
         out.append(Tracer())
     if config.stress:

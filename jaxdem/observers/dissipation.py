@@ -18,6 +18,12 @@ Only scenes with a dissipative law (``Scene.dissipative``) carry it.
   flagged INELASTIC_COLLAPSE instead of spinning until its event budget.  In
   a healthy gas consecutive collisions of a replica are ~1e-4 box crossings
   apart at N = 64; zero-time chains (Newton's cradle) are a handful long.
+* Under shear (``sheared``) the peculiar kinetic energy also changes along
+  every flight and at every collision by the shear work, which this observer
+  does not follow: E stays the chunk's start value (the driver measures it
+  each chunk), used only for the collapse time scale, and ``energy_time`` is
+  NaN (psi comes from the stress observer's exact kinetic integral, which the
+  results take instead).  ``energy_lost`` and the rotational part are exact.
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ COLLAPSE_FRACTION = 1e-10
 @dataclasses.dataclass(frozen=True)
 class DissipationObserver(Observer):
     rotates: bool = False
+    sheared: bool = False
     name: str = "dissipation"
     int_fields: tuple = ("rapid",)
 
@@ -77,7 +84,8 @@ class DissipationObserver(Observer):
                                                                  carry["last"]))
         energy = carry["energy"]
         change = jnp.where(ev.valid, ev.record.energy_change, 0.0).astype(energy.dtype)
-        carry["energy"] = energy + change
+        if not self.sheared:
+            carry["energy"] = energy + change
         acc["energy_lost"] = acc["energy_lost"] + change
         if self.rotates:
             carry["rotational"] = carry["rotational"] + jnp.where(
@@ -95,7 +103,10 @@ class DissipationObserver(Observer):
 
     def finish(self, ctx, carry, acc, F):
         state = {"kinetic_energy": carry["energy"].astype(jnp.float64)}
-        tally = {"energy_time": carry["energy_time"], "energy_lost": acc["energy_lost"]}
+        energy_time = carry["energy_time"]
+        if self.sheared:
+            energy_time = jnp.full_like(energy_time, jnp.nan)
+        tally = {"energy_time": energy_time, "energy_lost": acc["energy_lost"]}
         if self.rotates:
             state["rotational_energy"] = carry["rotational"].astype(jnp.float64)
             tally["rotational_time"] = carry["rotational_time"]

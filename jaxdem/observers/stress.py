@@ -23,6 +23,22 @@ m (v'_a v'_b - v_a v_b); the collisional sum adds r_a dp_b.  Its isotropic part
   ``antisymmetric`` = (P_xy - P_yx)/2, zero for smooth disks, the couple stress
   of rough ones).  The sign is that of a momentum flux: P_xx =
   P_yy = n m psi Z at rest, P_xy = -eta du_x/dy in a shear flow.
+
+Under shear (a Lees-Edwards box, :class:`jaxdem.space.LeesEdwards`) the kinetic
+part is that of the *peculiar* velocities c = v - gamma (y - L/2) e_x, and it
+changes along a flight: c_x = A + B t with A = v_x - gamma (y_0 - L/2) and
+B = -gamma v_y at the loop's time t since the last clock reset (y_0 the
+position extrapolated to it).  The products are quadratic in t, so their sums
+are carried as six moments M = sum m (A^2, 2AB, B^2, v_y^2, A v_y, B v_y), which
+change at collisions only for the two disks and at a clock reset by A -> A + B T
+(a closed form in M itself: no pass over the disks), and integrated exactly
+between events.  A crossing of the sheared boundary leaves c unchanged.  The
+contact vector of the collisional part is that of the image in contact.  The
+sheared scene's psi is the peculiar one, int (K_xx + K_yy) dt / (2 N T), and
+the summary adds ``viscosity`` (NEMD, eta = -P_xy / gamma, in m sqrt(psi)/d)
+and ``shear`` (gamma d/sqrt(psi) and psi/(gamma d)^2 measured; the kinetic
+theory of :func:`jaxdem.theory.steady_shear_temperature` where the disks
+dissipate).
 """
 
 from __future__ import annotations
@@ -50,11 +66,87 @@ def _kinetic(vx, vy, mass, axis):
                       xy, xy])
 
 
+def _moments(vx, y, vy, mass, gamma, half_box, axis):
+    """(6, ...) the sheared kinetic moments (module docstring) summed over ``axis``."""
+    a = vx - gamma * (y - half_box)
+    b = -gamma * vy
+    total = lambda v: jnp.sum(mass * v, axis=axis)
+    return jnp.stack([total(a * a), total(2.0 * a * b), total(b * b), total(vy * vy),
+                      total(a * vy), total(b * vy)])
+
+
+def _integrate_moments(m, t1, t2):
+    """(4, ...) int_t1^t2 of K_xx, K_yy, K_xy, K_yx from the moments (6, ...)."""
+    d1, d2, d3 = t2 - t1, (t2 * t2 - t1 * t1) / 2.0, (t2 ** 3 - t1 ** 3) / 3.0
+    xy = m[4] * d1 + m[5] * d2
+    return jnp.stack([m[0] * d1 + m[1] * d2 + m[2] * d3, m[3] * d1, xy, xy])
+
+
+def _rebase_moments(m, t):
+    """The moments after a clock reset at t (A -> A + B t)."""
+    return jnp.stack([m[0] + m[1] * t + m[2] * t * t, m[1] + 2.0 * m[2] * t, m[2], m[3],
+                      m[4] + m[5] * t, m[5]])
+
+
 @dataclasses.dataclass(frozen=True)
 class Stress(Observer):
     name: str = "stress"
 
     def init(self, ctx, state):
+        if ctx.boundary.shears:
+            return self._init_sheared(ctx, state)
+        return self._init(ctx, state)
+
+    def on_event(self, ctx, ev, acc, carry):
+        if ctx.boundary.shears:
+            return self._on_event_sheared(ctx, ev, acc, carry)
+        return self._on_event(ctx, ev, acc, carry)
+
+    def on_rebase(self, ctx, carry, shift):
+        if ctx.boundary.shears:
+            kinetic_time = carry["kinetic_time"] + _integrate_moments(
+                carry["moments"], carry["last"], shift.clock)
+            return dict(carry, kinetic_time=kinetic_time,
+                        moments=_rebase_moments(carry["moments"], shift.clock),
+                        last=jnp.zeros_like(carry["last"]))
+        return self._on_rebase(ctx, carry, shift)
+
+    @staticmethod
+    def _gamma(ctx):
+        return ctx.geometry.shear_speed * ctx.geometry.inv_box, 0.5 * ctx.geometry.box_length
+
+    def _init_sheared(self, ctx, state):
+        nb = ctx.layout.batch_dims
+        vx, vy = to_loop(state.velocity[..., 0], nb), to_loop(state.velocity[..., 1], nb)
+        y = to_loop(state.position[..., 1], nb)
+        mass = 1.0 if state.inv_mass is None else 1.0 / to_loop(state.inv_mass, nb)
+        gamma, half = self._gamma(ctx)
+        zero = jnp.zeros((4,) + ctx.batch_shape, ctx.dtype)
+        return {"moments": _moments(vx, y, vy, mass, gamma, half, 0), "kinetic_time": zero,
+                "collisional": zero, "last": jnp.zeros(ctx.batch_shape, ctx.dtype)}
+
+    def _on_event_sheared(self, ctx, ev, acc, carry):
+        t1 = carry["last"]
+        t2 = jnp.where(ev.active, ev.clock, t1)
+        kinetic_time = carry["kinetic_time"] + _integrate_moments(carry["moments"], t1, t2)
+        mass = 1.0 if ev.old.inv_mass is None else 1.0 / ev.old.inv_mass
+        gamma, half = self._gamma(ctx)
+        change = (_moments(ev.new.vx, ev.new.y, ev.new.vy, mass, gamma, half, 0)
+                  - _moments(ev.old.vx, ev.old.y, ev.old.vy, mass, gamma, half, 0))
+        collisional = self._collisional(ev, mass)
+        valid = ev.valid[None]
+        return acc, {"moments": carry["moments"] + jnp.where(valid, change, 0.0),
+                     "kinetic_time": kinetic_time, "last": t2,
+                     "collisional": carry["collisional"] + jnp.where(valid, collisional, 0.0)}
+
+    @staticmethod
+    def _collisional(ev, mass):
+        m_p = 1.0 if ev.old.inv_mass is None else mass[1]
+        dpx = m_p * (ev.new.vx[1] - ev.old.vx[1])
+        dpy = m_p * (ev.new.vy[1] - ev.old.vy[1])
+        return jnp.stack([ev.rx * dpx, ev.ry * dpy, ev.rx * dpy, ev.ry * dpx])
+
+    def _init(self, ctx, state):
         nb = ctx.layout.batch_dims
         vx = to_loop(state.velocity[..., 0], nb)
         vy = to_loop(state.velocity[..., 1], nb)
@@ -63,23 +155,20 @@ class Stress(Observer):
         return {"kinetic": _kinetic(vx, vy, mass, 0), "kinetic_time": zero,
                 "collisional": zero, "last": jnp.zeros(ctx.batch_shape, ctx.dtype)}
 
-    def on_event(self, ctx, ev, acc, carry):
+    def _on_event(self, ctx, ev, acc, carry):
         dt = jnp.where(ev.active, ev.clock - carry["last"], 0.0)
         kinetic_time = carry["kinetic_time"] + carry["kinetic"] * dt[None]
         last = jnp.where(ev.active, ev.clock, carry["last"])
         mass = 1.0 if ev.old.inv_mass is None else 1.0 / ev.old.inv_mass
         change = (_kinetic(ev.new.vx, ev.new.vy, mass, 0)
                   - _kinetic(ev.old.vx, ev.old.vy, mass, 0))
-        m_p = 1.0 if ev.old.inv_mass is None else mass[1]
-        dpx = m_p * (ev.new.vx[1] - ev.old.vx[1])
-        dpy = m_p * (ev.new.vy[1] - ev.old.vy[1])
-        collisional = jnp.stack([ev.rx * dpx, ev.ry * dpy, ev.rx * dpy, ev.ry * dpx])
+        collisional = self._collisional(ev, mass)
         valid = ev.valid[None]
         return acc, {"kinetic": carry["kinetic"] + jnp.where(valid, change, 0.0),
                      "kinetic_time": kinetic_time, "last": last,
                      "collisional": carry["collisional"] + jnp.where(valid, collisional, 0.0)}
 
-    def on_rebase(self, ctx, carry, shift):
+    def _on_rebase(self, ctx, carry, shift):
         dt = shift.clock - carry["last"]
         return dict(carry, kinetic_time=carry["kinetic_time"] + carry["kinetic"] * dt[None],
                     last=jnp.zeros_like(carry["last"]))
@@ -103,6 +192,17 @@ class Stress(Observer):
         per_replica.update(self.values(area, run.psi, run.totals["elapsed"], kin.sum(0),
                                        col.sum(0)))
         per_chunk.update(self.values(area, run.psi_chunks, run.series["elapsed"], kin, col))
+        if run.scene.shear_rate:
+            # gamma of each replica in its own velocity unit, then in sqrt(psi)/d
+            gamma = (np.asarray(run.final_state.shear_speed, np.float64)
+                     / np.asarray(run.final_state.box_length, np.float64))
+            for out, psi in ((per_replica, run.psi), (per_chunk, run.psi_chunks)):
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    reduced = gamma / np.sqrt(psi)
+                    shear_xy = 0.5 * (out["stress_xy"] + out["stress_yx"])
+                    out["shear_rate"] = reduced
+                    out["viscosity"] = -shear_xy / reduced        # m sqrt(psi)/d
+                    out["shear_temperature"] = 1.0 / reduced**2   # psi/(gamma d)^2
 
     def summary(self, result):
         healthy = result.healthy
@@ -115,4 +215,22 @@ class Stress(Observer):
         out["antisymmetric"] = mean_sem(half(pr, -1.0), healthy)
         out["n1"] = mean_sem(pr["stress_xx"] - pr["stress_yy"], healthy)
         out["units"] = "m psi / d^2 (momentum flux: P_xx = P_yy = n m psi Z at rest)"
-        return {"stress": out}
+        summary = {"stress": out}
+        scene = result.scene
+        if scene.shear_rate:
+            from .. import theory
+
+            summary["viscosity"] = dict(mean_sem(pr["viscosity"], healthy, pc.get("viscosity")),
+                                        units="m sqrt(psi)/d (NEMD: eta = -P_xy / gamma)")
+            nu = scene.solid_fraction
+            shear = {"shear_rate": mean_sem(pr["shear_rate"], healthy, pc.get("shear_rate")),
+                     "temperature_ratio": mean_sem(pr["shear_temperature"], healthy,
+                                                   pc.get("shear_temperature")),
+                     "thermostat": scene.thermostat,
+                     "units": "shear_rate in sqrt(psi)/d, temperature_ratio = psi/(gamma d)^2",
+                     "theory": {"viscosity_enskog": float(theory.enskog_viscosity(nu))}}
+            if scene.dissipative and not scene.rough and scene.thermostat is None:
+                shear["theory"]["temperature_ratio"] = float(
+                    theory.steady_shear_temperature(nu, scene.restitution))
+            summary["shear"] = shear
+        return summary

@@ -1,0 +1,287 @@
+"""Simple shear by Lees-Edwards images: the engine against the NumPy oracle (taught
+the sliding images independently), collision by collision; the peculiar stress
+against its closed form per interval and against the exact energy balance; the
+steady state of inelastic disks against kinetic theory; the isokinetic
+thermostat; bad input."""
+
+import json
+import math
+
+import jax
+import numpy as np
+import pytest
+
+import jaxdem as jd
+from jaxdem import Status, initial_ensemble
+from jaxdem.ensemble import energies, isokinetic
+from jaxdem.reference import reference_run
+
+
+def _one(scene, seed):
+    state, _ = initial_ensemble(scene, 1, seed=seed)
+    return jax.tree_util.tree_map(lambda x: x[0], state)
+
+
+def _oracle_step(scene, before):
+    L = scene.box_length
+    spin = None if before.angular_velocity is None else np.asarray(before.angular_velocity)
+    return reference_run(np.asarray(before.position), np.asarray(before.velocity), L, 1,
+                         restitution=scene.restitution, diameters=scene.disk_diameters,
+                         masses=scene.disk_masses, roughness=scene.roughness,
+                         friction=scene.friction, beta0=scene.beta0, inertia=scene.inertia,
+                         spin=spin, shear_rate=float(before.shear_speed) / L,
+                         image_offset=float(before.image_offset))
+
+
+# dense; dilute (flights of several L: disks cross the sliding boundary within one
+# flight and meet their partners' images); the smallest boxes (images of one partner
+# again and again); a rough Walton mixture; elastic disks kept by the thermostat
+CASES = [(64, 0.5, 1.0, dict(restitution=0.7)),
+         (50, 0.015, 0.3, dict(restitution=0.9)),
+         (3, 0.05, 0.5, dict(restitution=0.8)),
+         (2, 0.2, -1.0, dict(thermostat="isokinetic")),
+         (20, 0.3, 0.8, dict(restitution=0.9, friction=0.3, beta0=0.6,
+                             diameters="binary:1,1.4,0.5"))]
+
+
+@pytest.mark.parametrize("n,nu,gamma,kw", CASES)
+def test_every_sheared_collision_matches_the_oracle(n, nu, gamma, kw):
+    """From the engine's state before each collision the oracle predicts the same
+    pair and interval, and the same velocities, positions and image offset after
+    it (a crossing of the sliding boundary changes u_x by gamma L in both)."""
+    scene = jd.Scene(n, nu, shear_rate=gamma, **kw)
+    one = _one(scene, 5)
+    chunk = jax.jit(jd.run_chunk(scene))
+    L = scene.box_length
+    longest = 0.0
+    last = np.zeros(n)
+    clock = 0.0
+    for _ in range(150):
+        before = one
+        one, tally = chunk(one, 1, 10_000)
+        ref = _oracle_step(scene, before)
+        pair = tuple(np.asarray(tally.last_pair))
+        assert pair == tuple(ref["pairs"][0])
+        assert float(tally.elapsed) == pytest.approx(ref["times"][0], rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(np.asarray(one.velocity), ref["vel"], atol=1e-9)
+        np.testing.assert_allclose(np.asarray(one.position), ref["pos"], atol=1e-9)
+        assert float(one.image_offset) == pytest.approx(ref["image_offset"], abs=1e-9)
+        if one.angular_velocity is not None:
+            np.testing.assert_allclose(np.asarray(one.angular_velocity), ref["spin"], atol=1e-9)
+        assert int(one.status) == Status.OK
+        clock += float(tally.elapsed)
+        for k in pair:       # the flight that ended here, in the cell's frame
+            speed = np.linalg.norm(np.asarray(before.velocity)[k])
+            longest = max(longest, speed * (clock - last[k]))
+            last[k] = clock
+    if nu < 0.1:
+        assert longest > L           # some flight crossed the whole cell
+
+
+def test_a_sheared_sequence_matches_the_oracle_in_a_dense_box():
+    """200 collisions in one run of the oracle against one chunk per collision."""
+    scene = jd.Scene(86, 0.6, shear_rate=1.0, restitution=0.95)
+    one = _one(scene, 3)
+    L = scene.box_length
+    ref = reference_run(np.asarray(one.position), np.asarray(one.velocity), L, 200,
+                        restitution=0.95, shear_rate=float(one.shear_speed) / L)
+    chunk = jax.jit(jd.run_chunk(scene))
+    t = 0.0
+    for i in range(200):
+        one, tally = chunk(one, 1, 10_000)
+        t += float(tally.elapsed)
+        assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][i]), f"collision {i}"
+        assert t == pytest.approx(ref["times"][i], rel=1e-8)
+
+
+def test_batched_sheared_replicas_equal_replicas_run_one_by_one():
+    scene = jd.Scene(50, 0.05, shear_rate=0.7, restitution=0.9)
+    state, _ = initial_ensemble(scene, 4, seed=2)
+    batched, tb = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
+        state, 300, 100_000)
+    chunk = jax.jit(jd.run_chunk(scene))
+    for r in range(4):
+        one, t = chunk(jax.tree_util.tree_map(lambda x: x[r], state), 300, 100_000)
+        np.testing.assert_array_equal(np.asarray(one.velocity), np.asarray(batched.velocity[r]))
+        assert float(one.image_offset) == float(batched.image_offset[r])
+        assert int(t.events) == int(tb.events[r])
+
+
+def _peculiar_integrals(pos, vel, gamma, L, T, mass):
+    """int_0^T sum m c_a c_b dt of free flights (c_x = v_x - gamma (y(t) - L/2)), by
+    Simpson's rule, exact for these quadratics."""
+    def c(t):
+        y = pos[:, 1] + vel[:, 1] * t
+        return vel[:, 0] - gamma * (y - 0.5 * L), vel[:, 1]
+
+    def k(t):
+        cx, cy = c(t)
+        return np.array([np.sum(mass * cx * cx), np.sum(mass * cy * cy), np.sum(mass * cx * cy)])
+
+    return T / 6.0 * (k(0.0) + 4.0 * k(0.5 * T) + k(T))
+
+
+def test_peculiar_kinetic_stress_of_each_interval_has_its_closed_form():
+    """One collision per chunk: the kinetic integral is that of the peculiar
+    velocities along straight flights, from the positions before (an independent
+    closed form; the engine carries six moments and a reset rule instead)."""
+    scene = jd.Scene(30, 0.2, shear_rate=0.9, restitution=0.8)
+    one = _one(scene, 4)
+    chunk = jax.jit(jd.run_chunk(scene))
+    L = scene.box_length
+    for _ in range(40):
+        before = one
+        one, tally = chunk(one, 1, 10_000)
+        gamma = float(before.shear_speed) / L
+        xx, yy, xy = _peculiar_integrals(np.asarray(before.position),
+                                         np.asarray(before.velocity), gamma, L,
+                                         float(tally.elapsed), scene.disk_masses)
+        np.testing.assert_allclose(np.asarray(tally.stress_kinetic), [xx, yy, xy, xy],
+                                   rtol=1e-9, atol=1e-11)
+
+
+@pytest.mark.parametrize("kw", [dict(restitution=0.8), dict(restitution=0.9, roughness=0.5),
+                                dict(thermostat="isokinetic"),
+                                dict(restitution=0.9, diameters="binary:1,1.4,0.5")])
+def test_energy_balance_of_a_chunk_is_exact(kw):
+    """Over any stretch, the peculiar energy changes by the shear work -gamma A int P_yx dt
+    (kinetic and collisional, the flux of x momentum across y) plus what the
+    collisions lost: to round-off, thousands of collisions and crossings later."""
+    scene = jd.Scene(40, 0.4, shear_rate=0.8, **kw)
+    state, _ = initial_ensemble(scene, 3, seed=1)
+    e0 = sum(energies(state))
+    state, t = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
+        state, 3000, 100_000)
+    assert np.all(np.asarray(state.status) == Status.OK)
+    gamma = np.asarray(state.shear_speed) / scene.box_length
+    work = -gamma * (np.asarray(t.stress_kinetic)[:, 3] + np.asarray(t.stress_collisional)[:, 3])
+    lost = 0.0 if t.energy_lost is None else np.asarray(t.energy_lost)
+    np.testing.assert_allclose(sum(energies(state)) - e0 - lost, work, rtol=1e-8)
+    assert np.all(work > 0)          # shear heats
+
+
+def _steady(e, nu, gamma, seed=1, cpp=100, equilibrate=30):
+    scene = jd.Scene(64, nu, shear_rate=gamma, restitution=e)
+    return jd.simulate(scene, replicas=8, collisions_per_particle=cpp, equilibrate=equilibrate,
+                       seed=seed, progress=False)
+
+
+def test_steady_shear_temperature_approaches_kinetic_theory_as_e_goes_to_1():
+    """Shear heating balances the collisions' loss.  psi/(gamma d)^2 against the
+    elastic-transport closure (theory.steady_shear_temperature: Enskog eta over
+    n kappa omega), exact as e -> 1: at e = 0.98 within 3 sem + 3 %; at e = 0.9
+    the reduced shear rate is larger and the gas shear-thins (eta below Enskog's),
+    so psi/(gamma d)^2 falls below the closure, as Burnett-order theory says."""
+    nu = 0.3
+    near = float(jd.theory.steady_shear_temperature(nu, 0.98))
+    s = _steady(0.98, nu, 1.0 / math.sqrt(near)).summary()     # started near its steady state
+    ratio = s["shear"]["temperature_ratio"]
+    assert s["shear"]["theory"]["temperature_ratio"] == pytest.approx(near)
+    assert abs(ratio["mean"] - near) < 3 * ratio["sem"] + 0.03 * near, (ratio, near)
+    far = float(jd.theory.steady_shear_temperature(nu, 0.9))
+    s = _steady(0.9, nu, 1.0 / math.sqrt(far)).summary()
+    ratio = s["shear"]["temperature_ratio"]
+    assert ratio["mean"] < far - 3 * ratio["sem"], (ratio, far)
+    assert s["viscosity"]["mean"] < s["shear"]["theory"]["viscosity_enskog"]
+    assert s["stress"]["xy"]["mean"] < -20 * s["stress"]["xy"]["sem"]      # momentum flows down
+    assert s["stress"]["n1"]["mean"] > 3 * s["stress"]["n1"]["sem"]        # P_xx > P_yy
+
+
+def test_steady_shear_temperature_does_not_depend_on_the_shear_rate():
+    """Hard disks have no time scale of their own: the steady psi/(gamma d)^2 and
+    gamma d/sqrt(psi) at e = 0.8 are the same whether the box is sheared at 0.5 or
+    at 2 sqrt(psi_0)/d (started 16x apart in psi/(gamma d)^2), within 3 sem; and psi
+    is the peculiar one (the streaming part, gamma^2 L^2/12, is not in it)."""
+    slow, fast = _steady(0.8, 0.3, 0.5, equilibrate=40), _steady(0.8, 0.3, 2.0, equilibrate=40)
+    a = slow.summary()["shear"]["temperature_ratio"]
+    b = fast.summary()["shear"]["temperature_ratio"]
+    assert abs(a["mean"] - b["mean"]) < 3 * math.hypot(a["sem"], b["sem"]), (a, b)
+    scene = slow.scene
+    gamma = np.asarray(slow.final_state.shear_speed) / scene.box_length
+    psi = slow.per_replica["granular_temperature"]
+    np.testing.assert_allclose(psi / gamma**2, slow.per_replica["shear_temperature"], rtol=1e-12)
+    assert np.all(psi < (gamma * scene.box_length) ** 2 / 12)
+
+
+def test_isokinetic_thermostat_holds_psi_and_gives_the_enskog_viscosity():
+    """Elastic disks at gamma d/sqrt(psi) = 0.2: the thermostat keeps psi at its start
+    (within its 1 % per chunk), and the NEMD viscosity is Enskog's within 15 % at
+    nu = 0.2 (the finite-N long-time tail and shear thinning are a few %)."""
+    scene = jd.Scene(64, 0.2, shear_rate=0.2, thermostat="isokinetic")
+    state, _ = initial_ensemble(scene, 4, seed=0)
+    psi0 = energies(state)[0] / scene.n_disks
+    result = jd.simulate(scene, replicas=4, collisions_per_particle=60, equilibrate=10,
+                         seed=0, progress=False)
+    psi = result.per_replica["granular_temperature"]
+    np.testing.assert_allclose(psi, psi0, rtol=0.01)
+    s = result.summary()
+    eta = s["viscosity"]
+    assert abs(eta["mean"] / s["shear"]["theory"]["viscosity_enskog"] - 1) < 0.15, eta
+    assert s["shear"]["shear_rate"]["mean"] == pytest.approx(0.2, rel=0.01)
+
+
+def test_thermostat_rescales_peculiar_velocities_and_repredicts():
+    scene = jd.Scene(32, 0.3, shear_rate=1.0, thermostat="isokinetic")
+    state, _ = initial_ensemble(scene, 2, seed=3)
+    psi0 = energies(state)[0] / scene.n_disks
+    hot, _ = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(state, 400, 10**5)
+    assert np.all(energies(hot)[0] / scene.n_disks > 1.05 * psi0)
+    cooled = isokinetic(hot, psi0)
+    np.testing.assert_allclose(energies(cooled)[0] / scene.n_disks, psi0, rtol=1e-12)
+    one = jax.tree_util.tree_map(lambda x: x[0], cooled)
+    ref = _oracle_step(scene, one)
+    _, tally = jax.jit(jd.run_chunk(scene))(one, 1, 10_000)
+    assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][0])
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(shear_rate=float("nan"), restitution=0.9), "shear_rate must be finite"),
+    (dict(shear_rate=0.5), "heat without bound"),
+    (dict(thermostat="isokinetic"), "thermostat: an isokinetic thermostat is for sheared"),
+    (dict(shear_rate=0.5, thermostat="berendsen"), "thermostat must be 'isokinetic'"),
+    (dict(shear_rate=0.5, thermostat="isokinetic", bifo=(1.0,)), "sheared scenes do not carry"),
+    (dict(shear_rate=0.5, restitution=0.9, diffusion=True), "sheared scenes do not carry"),
+    (dict(shear_rate=0.5, restitution=0.9, horizons="row"), "horizons='row' is not exact"),
+])
+def test_bad_shear_input_is_one_line_error(kw, match):
+    with pytest.raises(ValueError, match=match) as err:
+        jd.Scene(64, 0.3, **kw)
+    assert "\n" not in str(err.value)
+
+
+def test_negative_shear_rate_is_the_mirror_image():
+    """gamma < 0 is allowed: mirrored in x (x -> L - x, u_x -> -u_x) the sheared gas
+    at -gamma takes the same collisions as at +gamma."""
+    up = jd.Scene(20, 0.3, shear_rate=0.8, restitution=0.9)
+    down = jd.Scene(20, 0.3, shear_rate=-0.8, restitution=0.9)
+    rng = np.random.default_rng(7)
+    pos = jd.initial.initial_positions(20, up.box_length, rng)
+    vel = jd.initial.hunt_velocities(20, rng)            # peculiar velocities
+    one = jd.init_state(up, pos, vel)
+    flip = np.array([-1.0, 1.0])
+    mirror = jd.init_state(down, np.stack([up.box_length - pos[:, 0], pos[:, 1]], axis=1),
+                           vel * flip)
+    np.testing.assert_allclose(np.asarray(mirror.velocity), np.asarray(one.velocity) * flip,
+                               atol=1e-12)
+    a, ta = jax.jit(jd.run_chunk(up))(one, 100, 10**5)
+    b, tb = jax.jit(jd.run_chunk(down))(mirror, 100, 10**5)
+    # (L - x rounds: chaos grows that ulp by ~e^(collisions/N), hence 1e-7)
+    assert tuple(np.asarray(ta.last_pair)) == tuple(np.asarray(tb.last_pair))
+    assert float(ta.elapsed) == pytest.approx(float(tb.elapsed), rel=1e-7)
+    np.testing.assert_allclose(np.asarray(a.velocity[:, 1]), np.asarray(b.velocity[:, 1]),
+                               atol=1e-6)
+
+
+def test_cli_shear_run_writes_the_contract_keys(tmp_path):
+    from jaxdem.cli import main
+
+    out = tmp_path / "run"
+    main(["simulate", "--n", "32", "--nu", "0.3", "--replicas", "2", "--collisions", "20",
+          "--equilibrate", "5", "--restitution", "0.9", "--shear-rate", "0.5", "--out",
+          str(out), "--progress" if False else "--no-progress"])
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("xx", "yy", "xy"):
+        assert set(summary["stress"][key]) >= {"mean", "sem", "n"}
+    assert set(summary["viscosity"]) >= {"mean", "sem", "n"}
+    assert math.isfinite(summary["shear"]["temperature_ratio"]["mean"])
+    assert summary["scene"]["shear_rate"] == 0.5 if "scene" in summary else True
