@@ -54,6 +54,11 @@ class DiffusionState(NamedTuple):
     origin_sample: jax.Array    # (O,) int32 sample index of each origin, -1 = empty
     sample: jax.Array           # () int32 samples taken since the measurement started
     interval: jax.Array         # () sample interval in the simulation's time unit
+    # sheared scenes only (jaxdem.observers.diffusion): per disk the x displacement the
+    # sliding images added at crossings (sum of sy delta), and int (y_u - L/2) dt at
+    # the last clock reset, whose gamma multiple is the streaming part of x_u
+    offset_shift: jax.Array | None = None   # (N,)
+    y_integral: jax.Array | None = None     # (N,)
 
 
 class DiffusionTally(NamedTuple):
@@ -62,8 +67,12 @@ class DiffusionTally(NamedTuple):
     pairs: jax.Array  # (G,) int32 (origin, sample) pairs per lag (x N disks)
 
 
-def initial_state(n_disks, lags, origins, interval, dtype):
-    return DiffusionState(
+def initial_state(n_disks, lags, origins, interval, dtype, sheared=False):
+    extra = {}
+    if sheared:
+        extra = dict(offset_shift=jnp.zeros((n_disks,), dtype),
+                     y_integral=jnp.zeros((n_disks,), dtype))
+    return DiffusionState(**extra,
         image=jnp.zeros((n_disks, 2), jnp.int32),
         origin_position=jnp.zeros((origins, 2, n_disks), dtype),
         origin_velocity=jnp.zeros((origins, 2, n_disks), dtype),
@@ -137,13 +146,14 @@ def correlate(layout, state: DiffusionState, tally: DiffusionTally, unwrapped, v
 #: layout (:func:`jaxdem.layout.to_loop`); ``pairs`` also gains a leading size-1 axis.
 _LOOP_AXES = {"image": (1, 0), "origin_position": None, "origin_velocity": None,
               "origin_sample": None, "sample": None, "interval": None,
+              "offset_shift": None, "y_integral": None,
               "msd": (1, 0), "vacf": (1, 0), "pairs": None}
 
 
 def to_loop_layout(state: DiffusionState, tally: DiffusionTally, batch_dims: int):
     """Public pytrees (leading batch axes, ``image`` (N, 2), ``msd`` (G, 3)) ->
     the layout of :func:`correlate` (batch axes last, component-major)."""
-    move = lambda name, x: to_loop(x, batch_dims, _LOOP_AXES[name])
+    move = lambda name, x: None if x is None else to_loop(x, batch_dims, _LOOP_AXES[name])
     state = DiffusionState(**{f: move(f, getattr(state, f)) for f in DiffusionState._fields})
     tally = DiffusionTally(msd=move("msd", tally.msd), vacf=move("vacf", tally.vacf),
                            pairs=move("pairs", tally.pairs)[None])
@@ -152,7 +162,7 @@ def to_loop_layout(state: DiffusionState, tally: DiffusionTally, batch_dims: int
 
 def from_loop_layout(state: DiffusionState, tally: DiffusionTally, batch_dims: int):
     """Inverse of :func:`to_loop_layout`."""
-    move = lambda name, x: from_loop(x, batch_dims, _LOOP_AXES[name])
+    move = lambda name, x: None if x is None else from_loop(x, batch_dims, _LOOP_AXES[name])
     state = DiffusionState(**{f: move(f, getattr(state, f)) for f in DiffusionState._fields})
     tally = DiffusionTally(msd=move("msd", tally.msd), vacf=move("vacf", tally.vacf),
                            pairs=move("pairs", tally.pairs[0]))

@@ -333,6 +333,10 @@ class _Run:
             sample_chunk = chunk_size(scene, replicas, n_dev, sampled=True, seconds=seconds)
             if replicas == 1:    # blocking errors of a single replica need >= 8 chunks
                 sample_chunk = min(sample_chunk, max(1, n_samples // 8))
+            if scene.thermostat:     # the thermostat's chunk, in sample intervals
+                per_sample = scene.n_disks / 2.0 * scene.sample_time / scene.collision_interval
+                sample_chunk = min(sample_chunk, max(1, int(thermostat_chunk(scene)
+                                                            / max(per_sample, 1.0))))
             out.append(_Phase("measure", n_samples, min(sample_chunk, n_samples), True))
         else:
             measure = max(1, collisions_per_replica(scene, s["collisions_per_particle"]))

@@ -298,6 +298,8 @@ class Shift(NamedTuple):
     clock: jax.Array            # (*B)
     sx: jax.Array               # (N, *B) whole box lengths subtracted from x
     sy: jax.Array
+    old: DiskRows | None = None  # the disks' rows before the reset (x0 form, at clock 0)
+    offset: jax.Array | None = None  # (*B) a sheared box's image offset the wrap applied
 
 
 # Rows of the per-disk int array I (3, N, *B).
@@ -649,9 +651,12 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         """Clock reset: every position advanced to the clock and wrapped."""
         F, ET, I, TF, TI, obs, extra = carry
         clock = TF[_CLOCK]
+        old = rows(F, fields)
         vx = F[2]
+        offset_now = None
         if boundary.shears:
             g_now = boundary.at_clock(g._replace(image_offset=extra["offset"]), clock)
+            offset_now = g_now.image_offset
             x, y, sx, sy = boundary.wrap(g_now, F[0] + F[2] * clock[None],
                                          F[1] + F[3] * clock[None])
             vx = boundary.crossing_velocity(g_now, vx, sy)
@@ -661,7 +666,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
             x, y, sx, sy = boundary.wrap(g, F[0] + F[2] * clock[None], F[1] + F[3] * clock[None])
         moved = jnp.stack([x, y, vx, F[3], F[4] - clock[None]])
         F = moved if len(fields) == 5 else jnp.concatenate([moved, F[5:]])
-        shift = Shift(clock, sx, sy)
+        shift = Shift(clock, sx, sy, old, offset_now)
         obs = tuple(o.on_rebase(ctx, c, shift) for o, c in zip(observers, obs))
         if sampled:
             extra = dict(extra, deadline=extra["deadline"] - clock)

@@ -211,7 +211,8 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         interval = jnp.asarray(scene.sample_time / sqrt_psi, dtype)
         origins = min(scene.diffusion_origins, scene.diffusion_lags)
         state = state._replace(diffusion=jax.vmap(
-            lambda dt: _diffusion.initial_state(n, scene.diffusion_lags, origins, dt, dtype))(
+            lambda dt: _diffusion.initial_state(n, scene.diffusion_lags, origins, dt, dtype,
+                                                bool(scene.shear_rate)))(
                 interval))
     if scene.transport:
         interval = np.asarray(scene.sample_time / sqrt_psi)

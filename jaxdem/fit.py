@@ -25,7 +25,10 @@ all reduce to the uncorrected theory of Hunt (1997) at ``theory_params``:
   against e, c (1 + 3 a2/16)/(1 - a2/16) with a2 = A a2_vNE(e);
 * ``a2_sonine``: the cooling state's a2 against e, A a2_vNE(e) + b;
 * ``viscosity_enskog``, ``gas_conductivity_enskog``: the gas's eta and lambda
-  (``--transport``) against nu, Enskog (Gass 1971) x (1 + c1 nu + c2 nu^2).
+  (``--transport``) against nu, Enskog (Gass 1971) x (1 + c1 nu + c2 nu^2);
+* ``shear_temperature``: psi/(gamma d)^2 of inelastic disks in steady simple
+  shear (``--shear-rate``) against e at the given nu, the elastic-transport
+  closure x (1 + c1 (1 - e^2) + c2 (1 - e^2)^2) (c = 0: exact as e -> 1).
 
 Covariance convention: ``covariance`` is (J^T W J)^-1 at the minimum, J the
 Jacobian of the model, W = diag(1/yerr^2): the errors are taken as absolute
@@ -225,6 +228,11 @@ def _gas_conductivity_enskog(p, x, nu):
     return theory.enskog_conductivity(x) * (1.0 + p[0] * x + p[1] * x**2)
 
 
+def _shear_temperature(p, x, nu):
+    loss = 1.0 - x**2
+    return theory.steady_shear_temperature(nu, x) * (1.0 + p[0] * loss + p[1] * loss**2)
+
+
 MODELS: dict = {}
 
 
@@ -293,6 +301,13 @@ for _m in (
              "the gas's own conductivity, jaxdem simulate --transport]",
              ("c1", "c2"), (0.0, 0.0), _gas_conductivity_enskog, "nu", "lambda/(k_B sqrt(psi)/d)",
              False, (0.0, 0.0)),
+    FitModel("shear_temperature",
+             "psi/(gamma d)^2 = eta*(nu)/(n kappa(e) omega*(nu)) (1 + c1 (1 - e^2) + c2 (1 - e^2)^2), "
+             "kappa = (1 - e^2)/2, Enskog eta* and omega*, n = 4 nu/pi   [c = 0: the "
+             "elastic-transport closure, exact as e -> 1; x = e; smooth disks in steady simple "
+             "shear, jaxdem simulate --shear-rate]",
+             ("c1", "c2"), (0.0, 0.0), _shear_temperature, "e", "psi/(gamma d)^2", True,
+             (0.0, 0.0)),
 ):
     register_model(_m)
 del _m

@@ -383,9 +383,9 @@ class Scene:
             raise ValueError("shear_rate: elastic disks under shear heat without bound; give "
                              "thermostat='isokinetic' (--thermostat isokinetic) or "
                              "restitution < 1 / roughness")
-        if self.thermal or self.diffusion or self.transport or self.speed_bins or self.cooling:
+        if self.thermal or self.transport or self.speed_bins or self.cooling:
             raise ValueError("shear_rate: sheared scenes do not carry thermal channels, "
-                             "diffusion, transport, speed bins or cooling yet")
+                             "transport (at rest by definition), speed bins or cooling yet")
         if self.horizons == "row":
             raise ValueError("horizons='row' is not exact under shear (the sliding images' "
                              "velocity is unbounded over a chunk): use 'pair' or 'auto'")

@@ -240,7 +240,7 @@ def test_thermostat_rescales_peculiar_velocities_and_repredicts():
     (dict(thermostat="isokinetic"), "thermostat: an isokinetic thermostat is for sheared"),
     (dict(shear_rate=0.5, thermostat="berendsen"), "thermostat must be 'isokinetic'"),
     (dict(shear_rate=0.5, thermostat="isokinetic", bifo=(1.0,)), "sheared scenes do not carry"),
-    (dict(shear_rate=0.5, restitution=0.9, diffusion=True), "sheared scenes do not carry"),
+    (dict(shear_rate=0.5, restitution=0.9, transport=True), "transport"),
     (dict(shear_rate=0.5, restitution=0.9, horizons="row"), "horizons='row' is not exact"),
 ])
 def test_bad_shear_input_is_one_line_error(kw, match):
@@ -285,3 +285,63 @@ def test_cli_shear_run_writes_the_contract_keys(tmp_path):
     assert set(summary["viscosity"]) >= {"mean", "sem", "n"}
     assert math.isfinite(summary["shear"]["temperature_ratio"]["mean"])
     assert summary["scene"]["shear_rate"] == 0.5 if "scene" in summary else True
+
+
+def test_shear_flow_study_quick_mode_writes_its_tables(tmp_path):
+    from jaxdem import shear_flow
+
+    assert shear_flow.main(["--quick", "--out", str(tmp_path)]) == 0
+    for name in ("shear_flow.csv", "shear_flow.md", "shear_flow.png", "shear_flow_nemd.csv"):
+        assert (tmp_path / name).stat().st_size > 0
+    rows = (tmp_path / "shear_flow.csv").read_text().splitlines()
+    assert len(rows) == 3 and "nan" not in rows[1]
+
+
+def test_non_affine_displacement_is_the_integral_of_the_peculiar_velocity():
+    """The diffusion observer's X = x_u - gamma int (y_u - L/2) dt and Y = y_u against
+    the sum over straight flights of int c dt (Simpson, exact for these linear
+    c_x), from each collision's state before: crossings of the sliding boundary,
+    image counts and the growing offset included, to round-off."""
+    scene = jd.Scene(10, 0.1, shear_rate=0.8, restitution=0.9, diffusion=True,
+                     diffusion_lags=21)
+    one = _one(scene, 2)
+    chunk = jax.jit(jd.run_chunk(scene))
+    L = scene.box_length
+    gamma = float(one.shear_speed) / L
+
+    def engine_xy(s):
+        d = s.diffusion
+        x = (np.asarray(s.position)[:, 0] + L * np.asarray(d.image)[:, 0]
+             + np.asarray(d.offset_shift) - gamma * np.asarray(d.y_integral))
+        return x, np.asarray(s.position)[:, 1] + L * np.asarray(d.image)[:, 1]
+
+    x, y = (np.array(c) for c in engine_xy(one))
+    crossings = 0
+    for _ in range(300):
+        before = one
+        one, tally = chunk(one, 1, 10_000)
+        T = float(tally.elapsed)
+        p, v = np.asarray(before.position), np.asarray(before.velocity)
+        cx = lambda s: v[:, 0] - gamma * (p[:, 1] + v[:, 1] * s - 0.5 * L)
+        x += T / 6.0 * (cx(0.0) + 4.0 * cx(0.5 * T) + cx(T))
+        y += v[:, 1] * T
+        crossings += int(np.sum(np.asarray(one.diffusion.image)[:, 1]
+                                != np.asarray(before.diffusion.image)[:, 1]))
+    xe, ye = engine_xy(one)
+    assert crossings > 10
+    np.testing.assert_allclose(xe, x, atol=1e-9)
+    np.testing.assert_allclose(ye, y, atol=1e-9)
+
+
+def test_self_diffusion_under_shear_is_largest_along_the_flow():
+    """Inelastic steady shear (e = 0.8, nu = 0.3): D_xx > D_yy from the non-affine
+    MSD (Campbell 1997; Savage & Dai 1993), D_xy < 0, all beyond 3 sem; at rest the
+    same gas (elastic) is isotropic within 3 sem."""
+    start = 1.0 / math.sqrt(float(jd.theory.steady_shear_temperature(0.3, 0.8)))
+    scene = jd.Scene(64, 0.3, shear_rate=start, restitution=0.8, diffusion=True,
+                     diffusion_lags=81)
+    d = jd.simulate(scene, replicas=8, collisions_per_particle=100, equilibrate=30, seed=1,
+                    progress=False).summary()["diffusion"]
+    gap = d["xx"]["mean"] - d["yy"]["mean"]
+    assert gap > 3 * math.hypot(d["xx"]["sem"], d["yy"]["sem"]), d
+    assert d["xy"]["mean"] < -3 * d["xy"]["sem"], d

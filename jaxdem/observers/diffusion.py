@@ -12,6 +12,23 @@ grid) and the host analysis are in :mod:`jaxdem.diffusion`.  This observer
 * Host: ``D_xx``, ``D_yy``, ``D_xy`` (MSD slopes) and ``D_green_kubo`` per
   replica in d psi^(1/2), the curves ``lag_time``, ``msd``, ``vacf``; the
   summary key ``diffusion``.
+
+Under shear (Lees-Edwards) the lab-frame x displacement grows super-diffusively
+(the streaming gamma int Delta y dt gives <Delta x^2> ~ gamma^2 D t^3), so the
+correlator takes the *non-affine* displacement, the time integral of the
+peculiar velocity c = v - gamma (y - L/2) e_x:
+
+    X(t) = x_u(t) - gamma int_0^t (y_u(s) - L/2) ds,   Y(t) = y_u(t),
+
+with x_u, y_u unwrapped in the sheared plane and the VACF that of c.  A disk
+whose image count is n_y sits in the cell n_y up, whose copy of the box slides
+with gamma L: x_u = x + L n_x + ``offset_shift``, which grows by n_y gamma L T over
+a clock reset's interval T and by the offset delta a crossing subtracts from x.  The
+integral is kept exactly per disk like the positions (``y_integral`` at the
+last clock reset, in an "S_0" form: S(t) = S_0 + (y_0 - L/2) t + v_y t^2/2 for
+the loop's x0-form y_0, corrected by dv_y t^2/2 at a collision that changes v_y
+at t, and carried to the reset there).  D_xx, D_yy, D_xy are then the halved
+slopes of <dX dX>, <dY dY>, <dX dY>.
 """
 
 from __future__ import annotations
@@ -45,15 +62,45 @@ class DiffusionObserver(Observer):
         return {"state": dstate, "tally": dtally}
 
     def on_rebase(self, ctx, carry, shift):
-        image = advance_images(carry["state"].image, shift)
-        return dict(carry, state=carry["state"]._replace(image=image))
+        state = carry["state"]
+        image = advance_images(state.image, shift)
+        if ctx.boundary.shears:
+            L, T = ctx.geometry.box_length, shift.clock
+            y_u = shift.old.y + L * state.image[1].astype(ctx.dtype)      # at clock 0
+            state = state._replace(
+                y_integral=state.y_integral + (y_u - 0.5 * L) * T + 0.5 * shift.old.vy * T * T,
+                # x_u - x - L sx: a disk n cells up drifts with the images' gamma L, and
+                # a crossing moves x by the offset the wrap applied
+                offset_shift=state.offset_shift + state.image[1].astype(ctx.dtype) * (
+                    ctx.geometry.shear_speed * T) + shift.sy * shift.offset)
+        return dict(carry, state=state._replace(image=image))
+
+    def on_event(self, ctx, ev, acc, carry):
+        if not ctx.boundary.shears:
+            return acc, carry
+        # S_0 keeps S(t) continuous when v_y of k or p changes at t (x0-form y_0 moves too)
+        state = carry["state"]
+        t = ev.clock
+        change = jnp.where(ev.valid, 0.5 * (ev.new.vy - ev.old.vy) * t * t, 0.0)
+        lay = ctx.layout
+        integral = lay.scatter_one(state.y_integral, ev.at,
+                                   lay.gather_one(state.y_integral, ev.at) + change)
+        return acc, dict(carry, state=state._replace(y_integral=integral))
 
     def at_sample(self, ctx, carry, F, ok):
         image = carry["state"].image
         L = ctx.geometry.box_length
         unwrapped = jnp.stack([F.x + L * image[0], F.y + L * image[1]])
+        velocity = jnp.stack([F.vx, F.vy])
+        if ctx.boundary.shears:
+            # the loop has just reset its clock: S = S_0 (module docstring)
+            state = carry["state"]
+            gamma = ctx.geometry.shear_speed * ctx.geometry.inv_box
+            unwrapped = jnp.stack([unwrapped[0] + state.offset_shift - gamma * state.y_integral,
+                                   unwrapped[1]])
+            velocity = jnp.stack([F.vx - gamma * (F.y - 0.5 * L), F.vy])
         state, tally = _diffusion.correlate(ctx.layout, carry["state"], carry["tally"],
-                                            unwrapped, jnp.stack([F.vx, F.vy]), ok)
+                                            unwrapped, velocity, ok)
         return {"state": state, "tally": tally}
 
     def finish(self, ctx, carry, acc, F):

@@ -1,0 +1,179 @@
+"""Simple shear flow (Lees-Edwards): the steady state of inelastic disks and the NEMD
+viscosity of elastic ones, the study behind ``scripts/shear_flow.py``.
+
+Public: :func:`steady_cell`, :func:`nemd_cell`, :func:`main`.
+
+What is measured and against what:
+
+* **Inelastic steady shear** (no thermostat: shear heating balances the
+  collisions' loss): psi/(gamma d)^2, the reduced shear rate gamma d/sqrt(psi),
+  the stress components P_xx, P_yy, P_xy (kinetic + collisional, peculiar
+  velocities) and eta = -P_xy/gamma, against ``nu`` at fixed e and against e at
+  fixed nu.  The reference is the elastic-transport closure
+  (:func:`jaxdem.theory.steady_shear_temperature`), exact as e -> 1; the
+  departures at smaller e (shear thinning, normal stress differences) are what
+  the study measures, and ``jaxdem fit shear_temperature`` fits them.  Each
+  run starts at the closure's gamma so that the transient is short.
+* **NEMD viscosity** of elastic disks held at their psi by the isokinetic
+  thermostat, against gamma d/sqrt(psi), beside the equilibrium
+  Einstein-Helfand value of the same N and nu (:mod:`jaxdem.gas_transport`):
+  the two must agree as gamma -> 0 (the Green-Kubo check of the issue).  2D
+  long-time tails make both depend on N (ln N): N is reported with them.
+
+Not yet here (needs the sheared diffusion and thermal observers): the
+self-diffusion tensor and the conductivity tensor under shear.
+"""
+
+from __future__ import annotations
+
+import math
+
+from . import theory
+from .driver import simulate
+from .gas_transport import transport_cell
+from .outputs import pyplot, save_figure, study_arguments, write_study_table
+from .scene import Scene
+
+__all__ = ["steady_cell", "nemd_cell", "main", "STEADY_COLUMNS", "NEMD_COLUMNS"]
+
+STEADY_COLUMNS = ["n", "nu", "e", "replicas", "collisions", "temperature_ratio",
+                  "temperature_ratio_sem", "temperature_ratio_theory", "shear_rate",
+                  "shear_rate_sem", "viscosity", "viscosity_sem", "viscosity_enskog", "p_xx",
+                  "p_xx_sem", "p_yy", "p_yy_sem", "p_xy", "p_xy_sem", "n1", "n1_sem", "status"]
+NEMD_COLUMNS = ["n", "nu", "shear_rate", "shear_rate_sem", "replicas", "collisions",
+                "viscosity", "viscosity_sem", "viscosity_helfand", "viscosity_helfand_sem",
+                "viscosity_enskog", "temperature", "status"]
+
+
+def _status(summary):
+    return ",".join(f"{k}:{v}" for k, v in summary["status"].items() if v)
+
+
+def steady_cell(n, nu, e, replicas=16, collisions=300, equilibrate=60.0, seed=0):
+    """One inelastic steady-shear run started at the closure's shear rate."""
+    start = 1.0 / math.sqrt(float(theory.steady_shear_temperature(nu, e)))
+    scene = Scene(n, nu, restitution=e, shear_rate=start)
+    summary = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
+                       equilibrate=equilibrate, seed=seed, progress=False).summary()
+    shear, stress = summary["shear"], summary["stress"]
+    row = {"n": n, "nu": nu, "e": e, "replicas": replicas, "collisions": collisions,
+           "temperature_ratio_theory": shear["theory"]["temperature_ratio"],
+           "viscosity_enskog": shear["theory"]["viscosity_enskog"], "status": _status(summary)}
+    for key, value in (("temperature_ratio", shear["temperature_ratio"]),
+                       ("shear_rate", shear["shear_rate"]), ("viscosity", summary["viscosity"]),
+                       ("p_xx", stress["xx"]), ("p_yy", stress["yy"]), ("p_xy", stress["xy"]),
+                       ("n1", stress["n1"])):
+        row[key], row[f"{key}_sem"] = value["mean"], value["sem"]
+    return row
+
+
+def nemd_cell(n, nu, gamma, replicas=16, collisions=300, equilibrate=20.0, seed=0):
+    """One thermostatted elastic run at gamma d/sqrt(psi) = ``gamma``."""
+    scene = Scene(n, nu, shear_rate=gamma, thermostat="isokinetic")
+    summary = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
+                       equilibrate=equilibrate, seed=seed, progress=False).summary()
+    return {"n": n, "nu": nu, "shear_rate": summary["shear"]["shear_rate"]["mean"],
+            "shear_rate_sem": summary["shear"]["shear_rate"]["sem"], "replicas": replicas,
+            "collisions": collisions, "viscosity": summary["viscosity"]["mean"],
+            "viscosity_sem": summary["viscosity"]["sem"],
+            "viscosity_enskog": summary["shear"]["theory"]["viscosity_enskog"],
+            "temperature": summary["granular_temperature"]["mean"], "status": _status(summary)}
+
+
+def _plot(steady, nemd, out):
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    fixed_e = [r for r in steady if r["e"] == steady[0]["e"]]
+    fixed_e.sort(key=lambda r: r["nu"])
+    nus = [r["nu"] for r in fixed_e]
+    ax = axes[0]
+    for key, label in (("p_xx", "P_xx"), ("p_yy", "P_yy"), ("p_xy", "-P_xy")):
+        sign = -1.0 if key == "p_xy" else 1.0
+        ax.errorbar(nus, [sign * r[key] for r in fixed_e], [r[f"{key}_sem"] for r in fixed_e],
+                    fmt="o-", capsize=3, label=label)
+    ax.set_yscale("log")
+    ax.set_xlabel("nu")
+    ax.set_ylabel("stress (m psi/d^2)")
+    ax.set_title(f"steady shear, e = {fixed_e[0]['e']}")
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    for group in sorted({r["e"] for r in steady}):
+        sel = sorted((r for r in steady if r["e"] == group), key=lambda r: r["nu"])
+        if len(sel) < 2:
+            continue
+        ax.errorbar([r["nu"] for r in sel], [r["temperature_ratio"] for r in sel],
+                    [r["temperature_ratio_sem"] for r in sel], fmt="o", capsize=3,
+                    label=f"jaxdem, e = {group}")
+        ax.plot([r["nu"] for r in sel], [r["temperature_ratio_theory"] for r in sel], "k--",
+                lw=0.8, label="closure (Enskog eta, Haff loss)")
+    fixed_nu = sorted((r for r in steady if r["nu"] == steady[-1]["nu"]), key=lambda r: r["e"])
+    ax.set_yscale("log")
+    ax.set_xlabel("nu")
+    ax.set_ylabel("psi / (gamma d)^2")
+    ax.legend(fontsize=7)
+    ax = axes[2]
+    if nemd:
+        ax.errorbar([r["shear_rate"] for r in nemd], [r["viscosity"] for r in nemd],
+                    [r["viscosity_sem"] for r in nemd], fmt="o-", capsize=3,
+                    label=f"NEMD, elastic, isokinetic (N = {nemd[0]['n']}, nu = {nemd[0]['nu']})")
+        h, hs = nemd[0]["viscosity_helfand"], nemd[0]["viscosity_helfand_sem"]
+        ax.axhspan(h - hs, h + hs, color="C1", alpha=0.3, label="Einstein-Helfand (equilibrium)")
+        ax.axhline(nemd[0]["viscosity_enskog"], color="k", lw=0.8, label="Enskog (Gass 1971)")
+    if len(fixed_nu) > 1:
+        ax.errorbar([r["shear_rate"] for r in fixed_nu], [r["viscosity"] for r in fixed_nu],
+                    [r["viscosity_sem"] for r in fixed_nu], fmt="s", capsize=3,
+                    label=f"inelastic steady states, nu = {fixed_nu[0]['nu']}")
+    ax.set_xlabel("gamma d / sqrt(psi)")
+    ax.set_ylabel("eta (m sqrt(psi)/d)")
+    ax.legend(fontsize=7)
+    save_figure(fig, out, "shear_flow.png")
+
+
+def main(argv=None):
+    args = study_arguments("simple shear: steady inelastic states and NEMD viscosity", argv)
+    if args.quick:
+        steady_plan = [dict(n=64, nu=0.3, e=0.9, replicas=4, collisions=40, equilibrate=20.0),
+                       dict(n=64, nu=0.1, e=0.9, replicas=4, collisions=40, equilibrate=20.0)]
+        nemd_plan = [dict(n=64, nu=0.3, gamma=0.4, replicas=4, collisions=40)]
+        helfand = dict(n=64, nu=0.3, replicas=4, collisions=100, lags=41)
+    else:
+        steady_plan = ([dict(n=256, nu=nu, e=0.9, replicas=32, collisions=500)
+                        for nu in (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)]
+                       + [dict(n=256, nu=0.3, e=e, replicas=32, collisions=500)
+                          for e in (0.6, 0.7, 0.8, 0.95, 0.98)])
+        nemd_plan = [dict(n=256, nu=0.3, gamma=g, replicas=32, collisions=1000)
+                     for g in (0.1, 0.2, 0.4, 0.8)]
+        helfand = dict(n=256, nu=0.3, replicas=32, collisions=1000)
+    steady = [steady_cell(**p) for p in steady_plan]
+    nemd = [nemd_cell(**p) for p in nemd_plan]
+    eq = transport_cell(**helfand)
+    for r in nemd:
+        r["viscosity_helfand"], r["viscosity_helfand_sem"] = eq["viscosity"], eq["viscosity_sem"]
+    lines = ["## Inelastic steady shear", "",
+             "| N | nu | e | psi/(gamma d)^2 | closure | ratio | gamma d/sqrt(psi) | eta | "
+             "eta_Enskog | P_xx | P_yy | P_xy | N1 |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in steady:
+        lines.append(
+            f"| {r['n']} | {r['nu']} | {r['e']} | {r['temperature_ratio']:.4g} ± "
+            f"{r['temperature_ratio_sem']:.2g} | {r['temperature_ratio_theory']:.4g} | "
+            f"{r['temperature_ratio'] / r['temperature_ratio_theory']:.3f} | "
+            f"{r['shear_rate']:.3f} | {r['viscosity']:.4f} ± {r['viscosity_sem']:.2g} | "
+            f"{r['viscosity_enskog']:.4f} | {r['p_xx']:.4f} | {r['p_yy']:.4f} | "
+            f"{r['p_xy']:.4f} | {r['n1']:.4f} ± {r['n1_sem']:.2g} |")
+    lines += ["", "## NEMD viscosity of elastic disks (isokinetic)", "",
+              "| N | nu | gamma d/sqrt(psi) | eta (NEMD) | eta (Einstein-Helfand) | "
+              "(NEMD - EH)/sem | eta_Enskog |", "|---|---|---|---|---|---|---|"]
+    for r in nemd:
+        sem = math.hypot(r["viscosity_sem"], r["viscosity_helfand_sem"])
+        lines.append(
+            f"| {r['n']} | {r['nu']} | {r['shear_rate']:.3f} | {r['viscosity']:.4f} ± "
+            f"{r['viscosity_sem']:.2g} | {r['viscosity_helfand']:.4f} ± "
+            f"{r['viscosity_helfand_sem']:.2g} | "
+            f"{(r['viscosity'] - r['viscosity_helfand']) / sem:+.1f} | "
+            f"{r['viscosity_enskog']:.4f} |")
+    text = write_study_table(args.out, "shear_flow", steady, STEADY_COLUMNS, lines)
+    write_study_table(args.out, "shear_flow_nemd", nemd, NEMD_COLUMNS, [])
+    _plot(steady, nemd, args.out)
+    print(text)
+    return 0
