@@ -96,7 +96,7 @@ RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dt
                  "trajectory_replica", "chunk_seconds", "restitution", "restitution_threshold",
                  "tc_model", "cooling", "roughness", "friction", "beta0", "inertia",
                  "spin_ratio", "diameters", "masses", "stress", "transport", "nusselt",
-                 "contact_conductance")
+                 "contact_conductance", "shear_rate", "thermostat")
 
 #: Exit status of a run that ended with no healthy replica, and of interrupted runs.
 EXIT_NO_HEALTHY = 3
@@ -171,6 +171,11 @@ def _trajectory_from(args, append=False):
 def _simulate(args) -> int:
     from .sharding import device_request
 
+    if args.num_processes is not None or args.coordinator is not None \
+            or args.process_id is not None:
+        from .distributed import initialize
+
+        initialize(args.coordinator, args.num_processes, args.process_id)
     devices = device_request(args.devices)
     from .driver import simulate
     from .outputs import check_output_dir
@@ -182,13 +187,22 @@ def _simulate(args) -> int:
     scene = _scene_from(args, file_diameters)
     if args.checkpoint_every is not None and not args.out:
         raise ValueError("checkpoint-every: checkpoints go to the output directory; give --out DIR")
-    out = check_output_dir(args.out, force=args.force) if args.out else None
+    import jax
+
+    distributed = jax.process_count() > 1
+    if distributed and args.checkpoint_every is not None:
+        raise ValueError("checkpoint-every is not available in a distributed run")
+    # a distributed run keeps no checkpoint, and only process 0 writes the outputs
+    out = None
+    if args.out and jax.process_index() == 0:
+        out = check_output_dir(args.out, force=args.force)
     trajectory = _trajectory_from(args)
     result = simulate(scene, replicas=args.replicas, collisions_per_particle=args.collisions,
                       equilibrate=args.equilibrate, seed=args.seed, positions=positions,
                       progress=args.progress, target_sem=args.target_sem,
                       target_quantity=args.target_quantity, devices=devices,
-                      checkpoint=os.path.join(out, "checkpoint.npz") if out else None,
+                      checkpoint=os.path.join(out, "checkpoint.npz") if out and not distributed
+                      else None,
                       checkpoint_every=args.checkpoint_every, trajectory=trajectory,
                       chunk_seconds=args.chunk_seconds,
                       run_info={"command_line": sys.argv, "arguments": _arguments(args)})
@@ -196,8 +210,13 @@ def _simulate(args) -> int:
 
 
 def _report(args, result, out) -> int:
-    """Print and write a result; the exit status."""
+    """Print and write a result; the exit status.  In a distributed run every
+    process holds the whole result and only process 0 prints and writes it."""
+    import jax
+
     summary = result.summary()
+    if jax.process_index() != 0:
+        return 0 if summary["status"].get("ok") else EXIT_NO_HEALTHY
     files = {}
     if out:
         from .outputs import file_manifest
@@ -463,6 +482,12 @@ def _parser():
     sim.add_argument("--devices", type=int, default=None,
                      help="split the replicas over this many devices (default and 0: all local "
                           "devices, on a CPU one per core; 1: one device)")
+    sim.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                     help="distributed run (jax.distributed): the coordinator's address; "
+                          "with --num-processes and --process-id (replicas split into blocks, "
+                          "summary.json written by process 0)")
+    sim.add_argument("--num-processes", type=int, default=None, metavar="P")
+    sim.add_argument("--process-id", type=int, default=None, metavar="I")
     sim.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     sim.add_argument("--out", help="directory for summary.json, replicas.csv, "
                                    "diffusion_curves.csv and checkpoint.npz (checked first)")

@@ -50,6 +50,7 @@ import jax
 import numpy as np
 
 from . import checkpoint as _checkpoint
+from . import distributed as _distributed
 from . import diffusion as _diffusion
 from .observers import transport as _transport
 from . import theory
@@ -306,6 +307,8 @@ class _Run:
         self.energies = []
         self.last_checkpoint = time.perf_counter()
         self.chunk_fn = self.sampled_fn = None   # the compiled chunks (simulate sets them)
+        #: devices the chunk schedule counts (all processes' in a distributed run)
+        self.plan_devices = None
 
     # -------------------------------------------------------------- phases
     def phases(self):
@@ -317,7 +320,7 @@ class _Run:
 
     def _plan(self):
         s, scene = self.settings, self.scene
-        n_dev = len(self.devices) if self.devices else 1
+        n_dev = self.plan_devices or (len(self.devices) if self.devices else 1)
         replicas = s["replicas"]
         equilibrate = collisions_per_replica(scene, s["equilibrate"])
         seconds = s.get("chunk_seconds", CHUNK_SECONDS)
@@ -692,10 +695,27 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
     if trajectory is not None and not 0 <= trajectory.replica < settings["replicas"]:
         raise ValueError(f"trajectory replica must be in [0, {settings['replicas'] - 1}], "
                          f"got {trajectory.replica}")
-    devices = resolve_devices(devices, settings["replicas"])
+    block = None
+    if _distributed.process_count() > 1:
+        for name, value in (("checkpoint", checkpoint), ("resume", resume),
+                            ("trajectory", trajectory), ("target_sem", settings["target_sem"]),
+                            ("stop_after_chunks", stop_after_chunks)):
+            if value is not None:
+                raise ValueError(f"{name} is not available in a distributed run "
+                                 "(jaxdem.distributed)")
+        if scene.cooling:
+            raise ValueError("cooling runs are not available in a distributed run "
+                             "(their series are host state per replica)")
+        block = _distributed.replica_block(settings["replicas"])
+    local_replicas = settings["replicas"] if block is None else block.stop - block.start
+    devices = resolve_devices(devices, local_replicas)
 
     state, vel0 = initial_ensemble(scene, settings["replicas"], settings["seed"],
                                    None if ck is not None else positions)
+    vel0_all = vel0
+    if block is not None:        # every process draws the whole ensemble, keeps its block
+        state = jax.tree_util.tree_map(lambda x: x[block], state)
+        vel0 = vel0[block]
     if ck is not None:
         state = jax.tree_util.tree_map(jax.numpy.asarray, ck.state(state))
         vel0 = ck.velocities_initial()
@@ -707,14 +727,16 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
     else:
         info = {"run_id": uuid.uuid4().hex, "phase_index": 0, "done": 0, "chunks": 0,
                 "measure_started": False, "wall_seconds": 0.0, "measure_seconds": 0.0,
-                "compile_seconds": 0.0, "collisions": [0] * settings["replicas"],
-                "time": [0.0] * settings["replicas"],
+                "compile_seconds": 0.0, "collisions": [0] * local_replicas,
+                "time": [0.0] * local_replicas,
                 "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 "run_info": run_info or {}}
         if scene.thermostat:
             info["thermostat_psi"] = (energies(state)[0] / scene.n_disks).tolist()
     run = _Run(scene, settings, state, vel0, devices, progress, checkpoint, checkpoint_every,
                trajectory, info)
+    if block is not None:
+        run.plan_devices = (len(devices) if devices else 1) * _distributed.process_count()
     # Compiled ahead of time so compile time is reported on its own.
     run.chunk_fn, compile_seconds = compile_ensemble(scene, state, devices=devices)
     if scene.sampled:
@@ -746,8 +768,13 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
                            settings=settings, devices=len(devices) if devices else 1,
                            started=info["started"], finished=info["finished"],
                            resumed=info.get("resumed", 0), chunks=info["chunks"],
+                           processes=_distributed.process_count(),
                            interruptions=info.get("interruptions", [])))
     state = run.state
+    if block is not None:        # every process's block, in process order (the only exchange)
+        run.tallies, run.energies, state = _distributed.gather(
+            (run.tallies, run.energies, state))
+        vel0 = vel0_all
     per_replica, per_chunk, curves = measure(RunData(scene, run.tallies, run.energies, state),
                                              vel0, np.asarray(state.velocity, np.float64))
     return EnsembleResult(

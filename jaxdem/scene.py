@@ -383,9 +383,14 @@ class Scene:
             raise ValueError("shear_rate: elastic disks under shear heat without bound; give "
                              "thermostat='isokinetic' (--thermostat isokinetic) or "
                              "restitution < 1 / roughness")
-        if self.thermal or self.transport or self.speed_bins or self.cooling:
-            raise ValueError("shear_rate: sheared scenes do not carry thermal channels, "
-                             "transport (at rest by definition), speed bins or cooling yet")
+        if self.transport or self.speed_bins or self.cooling:
+            raise ValueError("shear_rate: sheared scenes do not carry transport (at rest by "
+                             "definition), speed bins or cooling yet")
+        if self.thermal and (self.thermostat is None or self.contact_conductance is not None
+                             or self.nusselt is not None):
+            raise ValueError("shear_rate: thermal channels under shear need the isokinetic "
+                             "thermostat (psi, hence BiFo, held at its start) and Hunt's "
+                             "heat-transfer model (no nusselt, contact_conductance yet)")
         if self.horizons == "row":
             raise ValueError("horizons='row' is not exact under shear (the sliding images' "
                              "velocity is unbounded over a chunk): use 'pair' or 'auto'")

@@ -39,6 +39,11 @@ does this for you.
 
 Several hosts (``jax.distributed``)
 -----------------------------------
+The tested path is :mod:`jaxdem.distributed` (``jaxdem simulate --coordinator
+HOST:PORT --num-processes P --process-id I``): each process runs its block of
+replicas on its own devices and the blocks are gathered once at the end.  The
+recipe below (one global array over every process's devices) is the
+alternative for very large ensembles; it is not tested here.
 Run one process per host, and before anything else in each::
 
     import jax

@@ -239,7 +239,9 @@ def test_thermostat_rescales_peculiar_velocities_and_repredicts():
     (dict(shear_rate=0.5), "heat without bound"),
     (dict(thermostat="isokinetic"), "thermostat: an isokinetic thermostat is for sheared"),
     (dict(shear_rate=0.5, thermostat="berendsen"), "thermostat must be 'isokinetic'"),
-    (dict(shear_rate=0.5, thermostat="isokinetic", bifo=(1.0,)), "sheared scenes do not carry"),
+    (dict(shear_rate=0.5, restitution=0.9, bifo=(1.0,)), "steady state"),
+    (dict(shear_rate=0.5, thermostat="isokinetic", bifo=(1.0,), nusselt=(0.6, 0.5)),
+     "thermal channels under shear need"),
     (dict(shear_rate=0.5, restitution=0.9, transport=True), "transport"),
     (dict(shear_rate=0.5, restitution=0.9, horizons="row"), "horizons='row' is not exact"),
 ])
@@ -345,3 +347,22 @@ def test_self_diffusion_under_shear_is_largest_along_the_flow():
     gap = d["xx"]["mean"] - d["yy"]["mean"]
     assert gap > 3 * math.hypot(d["xx"]["sem"], d["yy"]["sem"]), d
     assert d["xy"]["mean"] < -3 * d["xy"]["sem"], d
+
+
+def test_conductivity_across_the_shear_gradient():
+    """Hunt's channels under shear measure k_yy (the imposed fluid gradient along y,
+    the velocity gradient: the streaming along x leaves that field unchanged).  At
+    gamma d/sqrt(psi) = 0.1 it is the gas at rest's within 3 sem (both estimators);
+    at 0.6 the transverse motion is slower (D_yy falls) and k_yy at small BiFo with it."""
+    def k(**kw):
+        scene = jd.Scene(64, 0.3, bifo=(0.1,), slices=8, **kw)
+        c = jd.simulate(scene, replicas=8, collisions_per_particle=60, equilibrate=10, seed=1,
+                        progress=False).summary()["conductivity"][0]
+        return c["k_flux"], c["k_slices"]
+
+    rest, rest_slices = k()
+    weak, weak_slices = k(shear_rate=0.1, thermostat="isokinetic")
+    strong, _ = k(shear_rate=0.6, thermostat="isokinetic")
+    assert abs(weak["mean"] - rest["mean"]) < 3 * math.hypot(weak["sem"], rest["sem"])
+    assert abs(weak_slices["mean"] - weak["mean"]) < 3 * weak["sem"]
+    assert strong["mean"] < rest["mean"] - 3 * math.hypot(strong["sem"], rest["sem"])
