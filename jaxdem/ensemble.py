@@ -185,10 +185,12 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     mass = scene.disk_masses[None, :, None]
     sqrt_psi = np.sqrt(np.sum(mass * vel_all**2, axis=(1, 2)) / (2.0 * n))
     shear_speed = None
+    peculiar = vel_all
     if scene.shear_rate:
         # gamma in each replica's own unit (sqrt(psi_0)/d), and the disks start on the
         # streaming profile u_x = gamma (y - L/2) with Hunt's peculiar velocities
         gamma = scene.shear_rate * sqrt_psi
+        peculiar = vel_all.copy()
         vel_all[:, :, 0] += streaming_velocity(pos_all[:, :, 1], gamma[:, None], L)
         shear_speed = jnp.asarray(gamma * L, dtype)
     box = jnp.full((replicas,), L, dtype)
@@ -205,7 +207,7 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         state = state._replace(inv_mass=jnp.asarray(
             np.broadcast_to(1.0 / scene.disk_masses, (replicas, n)), dtype))
     if scene.thermal:
-        state = state._replace(thermal=_initial_thermal(scene, pos_all, vel_all, seed, dtype))
+        state = state._replace(thermal=_initial_thermal(scene, pos_all, peculiar, seed, dtype))
     if scene.diffusion:
         # sample interval in each replica's own time unit: t_sim = t / psi_sim^(1/2)
         interval = jnp.asarray(scene.sample_time / sqrt_psi, dtype)
@@ -292,7 +294,12 @@ def _initial_thermal(scene, positions, velocities, seed, dtype):
         # C_bar = (pi psi / 2)^(1/2) (eq. 8) in each replica's own units
         nusselt = jnp.asarray(np.broadcast_to(scene.nusselt, (replicas, 2)), dtype)
         inv_mean_speed = jnp.asarray(1.0 / np.sqrt(0.5 * np.pi * sqrt_psi**2), dtype)
+    heating = None
+    if scene.heat_capacity is not None:
+        # theta per unit of kinetic energy lost, per disk of the pair: 1/(2 c* psi_0)
+        heating = jnp.asarray(1.0 / (2.0 * scene.heat_capacity * sqrt_psi**2), dtype)
     return ThermalState(
+        heating=heating,
         deviation=jnp.asarray(np.repeat(deviation[:, :, None], channels, axis=2), dtype),
         age=jnp.zeros((replicas, n), dtype),
         rate=jnp.asarray(rate, dtype),

@@ -177,12 +177,25 @@ class Scene:
         the other way (the mirror image).  A sheared scene measures the stress
         (its psi is the peculiar one, from it) and the NEMD viscosity; it needs
         dissipation (restitution < 1 or rough disks: a steady state where shear
-        heating balances the collisions' loss) or ``thermostat``.  Not yet with
-        thermal channels, diffusion, transport, speed bins or cooling.
+        heating balances the collisions' loss) or ``thermostat``.  With
+        ``diffusion`` the MSD is that of the non-affine displacement
+        (:mod:`jaxdem.observers.diffusion`).  Thermal channels measure k_yy: the
+        fluid's temperature y/L varies along the velocity gradient only, so the
+        streaming along x leaves it unchanged and a crossing of the sliding
+        boundary is Hunt's periodic jump (sigma is in d/sqrt(psi_0): with the
+        thermostat BiFo is the one asked for; in an inelastic steady state psi
+        moves and the summary's ``bifo_effective`` converts with the measured
+        psi).  Not yet with transport, speed bins or cooling.
       thermostat: None, or "isokinetic": between chunks every replica's
         peculiar velocities are rescaled to its initial psi and its events
         predicted afresh (exact inside a chunk; the chunk's heating,
         eta gamma^2 t / n, is what it removes).
+      heat_capacity: c* = m c Delta T / (m psi_0) > 0, dissipation heating: the
+        kinetic energy a collision loses heats the pair's lumped temperatures,
+        half each, by (-dE/2)/(m c Delta T) in units of the box's temperature
+        difference Delta T (:func:`jaxdem.thermal.dissipation_heating`); needs
+        thermal channels in a dissipative steady state (inelastic shear).  None:
+        Hunt's passive thermal state.
     """
 
     n_disks: int
@@ -216,6 +229,7 @@ class Scene:
     contact_conductance: tuple | None = None
     shear_rate: float = 0.0
     thermostat: str | None = None
+    heat_capacity: float | None = None
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -356,10 +370,10 @@ class Scene:
                 raise ValueError("contact_conductance: the slice estimator does not count heat "
                                  "conducted between touching disks; use slices = 0 (the flux "
                                  "estimator)")
-        if self.dissipative and self.thermal:
+        if self.dissipative and self.thermal and not self.shear_rate:
             raise ValueError("thermal channels need a gas in a steady state: an undriven "
                              "dissipative gas (restitution < 1, rough disks) cools, and Hunt's "
-                             "estimators assume a steady psi")
+                             "estimators assume a steady psi (shear it: shear_rate)")
         if self.sized and (self.thermal or self.speed_bins):
             raise ValueError("disks of their own diameters do not carry thermal channels or "
                              "speed bins (Hunt's estimators assume identical disks)")
@@ -370,6 +384,15 @@ class Scene:
 
     def _check_shear(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
+        if self.heat_capacity is not None:
+            c = number("heat_capacity", self.heat_capacity)
+            if not c > 0:
+                raise ValueError(f"heat_capacity (c* = m c Delta T/(m psi_0)) must be > 0, got {c}")
+            set_("heat_capacity", c)
+            if not (self.thermal and self.dissipative):
+                raise ValueError("heat_capacity (dissipation heating) needs thermal channels "
+                                 "(bifo/sigma) and a dissipative law (restitution < 1 or rough "
+                                 "disks) in a steady state (shear_rate)")
         gamma = number("shear_rate", self.shear_rate)
         set_("shear_rate", gamma)
         if self.thermostat is not None and self.thermostat != "isokinetic":
@@ -386,10 +409,8 @@ class Scene:
         if self.transport or self.speed_bins or self.cooling:
             raise ValueError("shear_rate: sheared scenes do not carry transport (at rest by "
                              "definition), speed bins or cooling yet")
-        if self.thermal and (self.thermostat is None or self.contact_conductance is not None
-                             or self.nusselt is not None):
-            raise ValueError("shear_rate: thermal channels under shear need the isokinetic "
-                             "thermostat (psi, hence BiFo, held at its start) and Hunt's "
+        if self.thermal and (self.contact_conductance is not None or self.nusselt is not None):
+            raise ValueError("shear_rate: thermal channels under shear take Hunt's "
                              "heat-transfer model (no nusselt, contact_conductance yet)")
         if self.horizons == "row":
             raise ValueError("horizons='row' is not exact under shear (the sliding images' "

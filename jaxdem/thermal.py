@@ -91,11 +91,14 @@ class ThermalState(NamedTuple):
     inv_mean_speed: jax.Array | None = None  # () 1/C_bar in the simulation's units (with nusselt)
     contact: jax.Array | None = None  # (2,) (X, exponent) of contact conduction; None: none
     inv_impact_speed: jax.Array | None = None  # () 1/sqrt(pi psi), the mean normal impact speed
+    heating: jax.Array | None = None  # () 1/(2 c* psi_0): theta per unit of energy lost, per disk
 
 
 class ThermalTally(NamedTuple):
     flux: jax.Array                 # (C,) sum over flights of int u_y phi dt
     slices: jax.Array | None        # (C,) sum over crossings of sign(u_y) phi, None w/o slices
+    exchange: jax.Array | None = None  # (C,) heat passed to the fluid, sum of int phi/sigma dt
+    #                                    (theta units; scenes with dissipation heating only)
 
 
 def _expm1_ratio(z):
@@ -268,4 +271,21 @@ def close_flights(thermal: ThermalState, tally: ThermalTally, phi0, tau, u_y, y_
     if slices is not None:
         slices = slices + jnp.sum(slice_crossing_sum(
             phi0, tau, u_y, y_now, rate, gamma, thermal.slice_spacing), axis=0)
-    return relax(phi0, tau, u_y, rate, gamma), ThermalTally(flux=flux, slices=slices)
+    phi = relax(phi0, tau, u_y, rate, gamma)
+    exchange = tally.exchange
+    if exchange is not None:
+        # int phi/sigma dt = -(phi - phi0) - u_y gamma tau (from dphi/dt = -r phi - u_y gamma):
+        # exact for every sigma in [0, inf], where r int phi dt would be inf * 0 at sigma = 0
+        exchange = exchange + jnp.sum(phi0 - phi - (u_y * tau)[..., None] * gamma, axis=0)
+    return phi, ThermalTally(flux=flux, slices=slices, exchange=exchange)
+
+
+def dissipation_heating(thermal: ThermalState, phi, energy_change, valid):
+    """Dissipation heating at a collision: the kinetic energy lost, -``energy_change``
+    (*B), heats the two disks' lumped temperatures equally, theta += (-dE/2)/(m c Delta T)
+    each, i.e. ``thermal.heating`` x (-dE) in units of the box's temperature
+    difference (c* = m c Delta T / (m psi_0), ``Scene.heat_capacity``); ``phi``
+    (2, *B, C).  Energy and heat balance exactly: kinetic energy lost = c* psi_0
+    (the disks' theta gained + the heat passed to the fluid)."""
+    gain = jnp.where(valid, -energy_change * thermal.heating, 0.0)[..., None]   # (*B, 1)
+    return phi + gain[None]

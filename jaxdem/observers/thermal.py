@@ -65,8 +65,9 @@ class ThermalObserver(Observer):
             "gamma": ctx.geometry.inv_box[..., None],
             "deviation": to_loop(th.deviation, nb, (1, 0)),                 # (C, N, *B)
             "start": -to_loop(th.age, nb)[None],                           # (1, N, *B)
-            "tally": _thermal.ThermalTally(flux=channels,
-                                           slices=channels if self.slices else None),
+            "tally": _thermal.ThermalTally(
+                flux=channels, slices=channels if self.slices else None,
+                exchange=channels if th.heating is not None else None),
         }
 
     def on_event(self, ctx, ev, acc, carry):
@@ -83,6 +84,9 @@ class ThermalObserver(Observer):
             phi, tally = _thermal.contact_exchange(
                 carry["consts"], tally, phi, ev.ry, ev.record.b, ev.record.dist_sq,
                 ev.valid & ~same, carry["gamma"])
+        if carry["consts"].heating is not None:
+            phi = _thermal.dissipation_heating(carry["consts"], phi, ev.record.energy_change,
+                                               ev.valid & ~same)
         phi = jnp.stack([phi[0], jnp.where(same[..., None], phi[0], phi[1])])
         return acc, dict(
             carry, tally=tally,
@@ -115,6 +119,23 @@ class ThermalObserver(Observer):
                                            run.psi_chunks[..., None], norm)
             per_replica[name] = conductivity(series.sum(axis=0), run.totals["elapsed"][:, None],
                                              run.psi[:, None], norm)
+        thermal = run.final_state.thermal
+        if thermal.heating is not None:
+            # theta units: what the collisions put into the disks (both of a pair), what
+            # left them for the fluid, and the disks' mean excess over the fluid
+            exchange = sum(np.asarray(t.thermal.exchange, np.float64) for t in run.tallies)
+            lost = -sum(np.asarray(t.energy_lost, np.float64) for t in run.tallies)
+            dissipated = 2.0 * lost * np.asarray(thermal.heating, np.float64)        # (R,)
+            rate = np.asarray(thermal.rate, np.float64)                              # (R, C)
+            time = run.totals["elapsed"][:, None] * scene.n_disks
+            finite = (rate > 0) & np.isfinite(rate)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                per_replica["heat_to_fluid_fraction"] = exchange / dissipated[:, None]
+                per_replica["excess_temperature"] = np.where(
+                    finite, exchange / (rate * time), 0.0)
+                # the same in steady state, from the heating alone: <phi> = sigma P
+                per_replica["excess_temperature_balance"] = np.where(
+                    finite, dissipated[:, None] / (rate * time), 0.0)
 
     def summary(self, result):
         scene, healthy = result.scene, result.healthy
@@ -137,12 +158,28 @@ class ThermalObserver(Observer):
                     bifo, *scene.nusselt)) if math.isfinite(bifo) else 0.0
             return out
 
+        rate = np.asarray(result.final_state.thermal.rate, np.float64)
         for c, (bifo, sigma) in enumerate(zip(scene.channel_bifo, scene.channel_sigma)):
             def channel(name, scale=1.0):
                 series = result.per_chunk.get(name)
                 return mean_sem(result.per_replica[name][:, c] / scale, healthy,
                                 None if series is None else series[:, :, c] / scale)
+            extra = {}
+            if scene.shear_rate and scene.dissipative and 0 < sigma < math.inf:
+                # sigma is in d/sqrt(psi_0); the steady psi of an inelastic sheared gas
+                # differs: BiFo = lambda/(sigma C_bar) at the measured psi
+                sqrt_psi0 = rate[:, c] * sigma
+                extra["bifo_effective"] = mean_sem(bifo * sqrt_psi0 / sqrt_psi, healthy)
+            if scene.heat_capacity is not None:
+                extra["heating"] = {
+                    "heat_capacity": scene.heat_capacity,
+                    "to_fluid_fraction": channel("heat_to_fluid_fraction"),
+                    "excess_temperature": channel("excess_temperature"),
+                    "excess_temperature_balance": channel("excess_temperature_balance"),
+                    "units": "theta in Delta T (the box's fluid temperature difference)"}
             entries.append({
+                "axis": "y",
+                **extra,
                 "bifo": bifo,
                 "sigma": sigma,
                 # beta = u_m sigma / L with u_m = 1 and sigma in the simulation's time unit
