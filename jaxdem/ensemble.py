@@ -86,23 +86,38 @@ def isokinetic(state, psi_target):
     replica's peculiar velocities c = v - gamma (y - L/2) e_x rescaled so that its
     psi = sum m |c|^2 / (2N) is ``psi_target`` (R,), the streaming profile kept,
     and its events predicted afresh (:func:`repredict`).  Exact for the dynamics
-    of each chunk; what it removes is the chunk's viscous heating."""
-    translational, _ = energies(state)
+    of each chunk; what it removes is the chunk's viscous heating.  One compiled
+    call (a chunk of a strongly sheared gas is a few collisions per replica, so
+    the host work per chunk is what a thermostatted run costs)."""
+    replicas, n = state.position.shape[:2]
+    return _isokinetic(state, jnp.asarray(psi_target, jnp.float64),
+                       max(1, min(replicas, 2**20 // (n * n))))
+
+
+@functools.partial(jax.jit, static_argnames="batch_size")
+def _isokinetic(state, psi_target, batch_size):
     n = state.position.shape[1]
-    box = np.asarray(state.box_length, np.float64)[:, None]
-    gamma = np.asarray(state.shear_speed, np.float64)[:, None] / box
-    stream = streaming_velocity(np.asarray(state.position, np.float64)[..., 1], gamma, box)
-    vel = np.asarray(state.velocity, np.float64).copy()
-    healthy = np.asarray(state.status) == 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        scale = np.where(healthy, np.sqrt(np.asarray(psi_target) / (translational / n)), 1.0)
-    scale = np.where(np.isfinite(scale), scale, 1.0)[:, None]
-    vel[..., 0] = (vel[..., 0] - stream) * scale + stream
-    vel[..., 1] = vel[..., 1] * scale
-    fresh = repredict(state._replace(velocity=jnp.asarray(vel, state.velocity.dtype)))
-    keep = lambda new, old: jnp.where(
-        jnp.asarray(healthy).reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
-    return jax.tree_util.tree_map(keep, fresh, state)
+    wide = jnp.float64
+    box = state.box_length.astype(wide)[:, None]
+    gamma = state.shear_speed.astype(wide)[:, None] / box
+    stream = streaming_velocity(state.position[..., 1].astype(wide), gamma, box)
+    cx = state.velocity[..., 0].astype(wide) - stream
+    cy = state.velocity[..., 1].astype(wide)
+    mass = 1.0 if state.inv_mass is None else 1.0 / state.inv_mass.astype(wide)
+    psi = jnp.sum(mass * (cx * cx + cy * cy), axis=1) / (2.0 * n)
+    healthy = state.status == 0
+    scale = jnp.sqrt(psi_target / psi)
+    scale = jnp.where(healthy & jnp.isfinite(scale), scale, 1.0)[:, None]
+    velocity = jnp.stack([cx * scale + stream, cy * scale], axis=-1).astype(state.velocity.dtype)
+    fresh = _predict_ensemble(state.position, velocity, state.box_length, state.overlap_tol_sq,
+                              state.radius, state.shear_speed, batch_size, state.image_offset)
+    keep = lambda new, old: jnp.where(healthy.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+    return state._replace(
+        velocity=keep(velocity, state.velocity),
+        event_time=keep(fresh.event_time, state.event_time),
+        event_partner=keep(fresh.event_partner, state.event_partner),
+        event_stamp=keep(fresh.event_stamp, state.event_stamp),
+        collision_count=keep(fresh.collision_count, state.collision_count))
 
 
 def disk_velocities(scene: Scene, rng) -> np.ndarray:

@@ -20,7 +20,16 @@ k = nu omega <epsilon>/4 = (2/sqrt(pi)) nu^2 g0 <epsilon> with Enskog's omega
 (:func:`jaxdem.theory.conductivity_contact`), compared with the measured collision
 frequency omega; at finite BiFo the table gives
 the measured k with and without contact (no closed form is claimed there).
-Dissipation heating, finite Biot numbers and thermal walls are not implemented yet.
+
+Third model, dissipation heating (``Scene.heat_capacity`` c* = m c Delta T/(m psi_0)):
+in inelastic steady shear the energy collisions lose heats the disks, which run
+hotter than the fluid by <phi> = sigma x (heating per disk) in the steady state.
+With the Haff loss rate at the steady psi, kappa omega psi (kappa = (1 - e^2)/2,
+Enskog omega), <phi> = sigma kappa omega*(nu) r^(3/2) / c* with r = psi/psi_0
+(sigma in d/sqrt(psi_0)); the table compares that with the measured excess,
+and the conductivity with and without heating (the heat is deposited
+symmetrically in y: no mean flux).  Finite Biot numbers and thermal walls are
+not implemented yet.
 """
 
 from __future__ import annotations
@@ -35,7 +44,38 @@ from .outputs import pyplot, save_figure, study_arguments, write_study_table
 from .scene import Scene
 from .stats import against_theory
 
-__all__ = ["speed_h_cell", "main", "COLUMNS", "FORMS"]
+__all__ = ["speed_h_cell", "heating_cell", "main", "COLUMNS", "FORMS", "HEATING_COLUMNS"]
+
+HEATING_COLUMNS = ["heat_capacity", "e", "nu", "bifo", "bifo_effective", "replicas",
+                   "excess", "excess_sem", "excess_theory", "to_fluid", "to_fluid_sem", "k",
+                   "k_sem", "k_without", "k_without_sem"]
+
+
+def heating_cell(heat_capacity, e=0.8, nu=0.3, bifo=(0.5, 2.0), n=64, replicas=16,
+                 collisions=200, seed=0):
+    """Dissipation heating in inelastic steady shear (started at the closure's gamma):
+    the disks' excess temperature against sigma kappa omega* r^(3/2) / c*."""
+    start = 1.0 / math.sqrt(float(theory.steady_shear_temperature(nu, e)))
+    out = []
+    runs = [simulate(Scene(n, nu, restitution=e, shear_rate=start, bifo=bifo, **extra),
+                     replicas=replicas, collisions_per_particle=collisions, equilibrate=40.0,
+                     seed=seed, progress=False).summary()
+            for extra in ({"heat_capacity": heat_capacity}, {})]
+    kappa = float(theory.cooling_rate_per_collision(e))
+    omega = float(theory.collision_frequency(nu))
+    for heated, plain in zip(runs[0]["conductivity"], runs[1]["conductivity"]):
+        ratio = (heated["bifo"] / heated["bifo_effective"]["mean"]) ** 2      # psi / psi_0
+        h = heated["heating"]
+        out.append({"heat_capacity": heat_capacity, "e": e, "nu": nu, "bifo": heated["bifo"],
+                    "bifo_effective": heated["bifo_effective"]["mean"], "replicas": replicas,
+                    "excess": h["excess_temperature"]["mean"],
+                    "excess_sem": h["excess_temperature"]["sem"],
+                    "excess_theory": heated["sigma"] * kappa * omega * ratio**1.5 / heat_capacity,
+                    "to_fluid": h["to_fluid_fraction"]["mean"],
+                    "to_fluid_sem": h["to_fluid_fraction"]["sem"],
+                    "k": heated["k_flux"]["mean"], "k_sem": heated["k_flux"]["sem"],
+                    "k_without": plain["k_flux"]["mean"], "k_without_sem": plain["k_flux"]["sem"]})
+    return out
 
 COLUMNS = ["a", "b", "bifo", "n", "nu", "replicas", "k_ratio", "k_ratio_sem", "k_ratio_theory",
            "k_ratio_constant_h", "correction", "correction_sem", "correction_theory"]
@@ -150,6 +190,19 @@ def main(argv=None):
                       + (against_theory(r, "k") if iso else f"{r['k']:.4f} ± {r['k_sem']:.4f} | | ")
                       + f" | {r['k_without_contact']:.4f} ± {r['k_without_contact_sem']:.4f} |")
     ctext = write_study_table(args.out, "contact_conduction", crows, CONTACT_COLUMNS, clines)
+    capacities = (2.0,) if args.quick else (0.5, 2.0, 8.0)
+    hsize = dict(replicas=4, collisions=60) if args.quick else {}
+    hrows = [r for c in capacities for r in heating_cell(c, **hsize)]
+    hlines = ["| c* | BiFo (asked) | BiFo (at the steady psi) | <theta - T_f> (Delta T) | "
+              "Haff-rate estimate | heat to fluid / dissipated | k with heating | k without |",
+              "|---|---|---|---|---|---|---|---|"]
+    for r in hrows:
+        hlines.append(f"| {r['heat_capacity']:g} | {r['bifo']:g} | {r['bifo_effective']:.3f} | "
+                      f"{r['excess']:.4g} ± {r['excess_sem']:.2g} | {r['excess_theory']:.4g} | "
+                      f"{r['to_fluid']:.4f} ± {r['to_fluid_sem']:.2g} | {r['k']:.4f} ± "
+                      f"{r['k_sem']:.4f} | {r['k_without']:.4f} ± {r['k_without_sem']:.4f} |")
+    htext = write_study_table(args.out, "dissipation_heating", hrows, HEATING_COLUMNS, hlines)
     print(text)
     print(ctext)
+    print(htext)
     return 0

@@ -358,15 +358,16 @@ def test_conductivity_across_the_shear_gradient():
     the velocity gradient: the streaming along x leaves that field unchanged).  At
     gamma d/sqrt(psi) = 0.1 it is the gas at rest's within 3 sem (both estimators);
     at 0.6 the transverse motion is slower (D_yy falls) and k_yy at small BiFo with it."""
-    def k(**kw):
+    def k(collisions=60, **kw):
         scene = jd.Scene(64, 0.3, bifo=(0.1,), slices=8, **kw)
-        c = jd.simulate(scene, replicas=8, collisions_per_particle=60, equilibrate=10, seed=1,
-                        progress=False).summary()["conductivity"][0]
+        c = jd.simulate(scene, replicas=8, collisions_per_particle=collisions, equilibrate=10,
+                        seed=1, progress=False).summary()["conductivity"][0]
         return c["k_flux"], c["k_slices"]
 
     rest, rest_slices = k()
     weak, weak_slices = k(shear_rate=0.1, thermostat="isokinetic")
-    strong, _ = k(shear_rate=0.6, thermostat="isokinetic")
+    # (the thermostat's chunks hold 1 % of heating: ~0.05 collisions per particle here)
+    strong, _ = k(collisions=25, shear_rate=0.6, thermostat="isokinetic")
     assert abs(weak["mean"] - rest["mean"]) < 3 * math.hypot(weak["sem"], rest["sem"])
     assert abs(weak_slices["mean"] - weak["mean"]) < 3 * weak["sem"]
     assert strong["mean"] < rest["mean"] - 3 * math.hypot(strong["sem"], rest["sem"])
