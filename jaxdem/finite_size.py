@@ -20,8 +20,8 @@ To see the saturated D of a box the MSD has to be fitted past t_L, so each N
 gets its own lag grid: the fit window is [t_L, 3 t_L] and the run a few
 times longer.
 
-Reported: D (MSD slope and Green-Kubo) per N, with its sem over replicas, the
-slope fitted against ln N with its error, and the mode-coupling slope.
+Reported: D (MSD slope) per N, with its sem over replicas, the slope fitted
+against ln N with its error, and the mode-coupling slope.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from .driver import simulate
 from .outputs import pyplot, save_figure, study_arguments, write_study_table
 from .scene import Scene
 
-__all__ = ["size_cell", "tail_slope", "box_time", "main", "COLUMNS"]
+__all__ = ["size_cell", "tail_slope", "box_time", "report", "main", "COLUMNS"]
 
 COLUMNS = ["n", "nu", "replicas", "collisions", "box_time", "max_lag", "d_msd", "d_msd_sem",
            "d_green_kubo", "d_green_kubo_sem", "d_enskog", "status"]
@@ -94,38 +94,30 @@ def _fit_log(rows, key):
     return float(coef[1]), float(math.sqrt(cov[1, 1]))
 
 
-def main(argv=None):
-    args = study_arguments("self-diffusion against box size (2D long-time tail)", argv)
-    if args.quick:
-        plan = [dict(n=64, replicas=4, runs_of_max_lag=3.0, lags=41),
-                dict(n=256, replicas=4, runs_of_max_lag=3.0, lags=41)]
-    else:
-        plan = [dict(n=n, replicas=16 if n <= 256 else 8) for n in (64, 128, 256, 512, 1024)]
-    rows = [size_cell(**p) for p in plan]
+def report(rows, out) -> str:
+    """Write diffusion_size.{csv,md,png} for measured rows; returns the Markdown."""
     nu = rows[0]["nu"]
     predicted = tail_slope(nu)
-    lines = [f"nu = {nu}; fit window [t_L, 3 t_L] per N, t_L = L^2/(4 pi (D + nu_k)); "
-             f"mode-coupling slope dD/dln N = {predicted:.4f} d sqrt(psi)", "",
-             "| N | replicas | t_L (d/sqrt psi) | D (MSD) | D (Green-Kubo) | D (Enskog) |",
-             "|---|---|---|---|---|---|"]
+    slope, err = _fit_log(rows, "d_msd")
+    lines = [f"nu = {nu}; MSD fit window [t_L, 3 t_L] per N, t_L = L^2/(4 pi (D + nu_k))", "",
+             "| N | replicas | t_L (d/sqrt psi) | D (MSD) | D (Enskog, eq. 17) |",
+             "|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['n']} | {r['replicas']} | {r['box_time']:.1f} | {r['d_msd']:.4f} ± "
-                     f"{r['d_msd_sem']:.2g} | {r['d_green_kubo']:.4f} ± "
-                     f"{r['d_green_kubo_sem']:.2g} | {r['d_enskog']:.4f} |")
-    for key, label in (("d_msd", "MSD"), ("d_green_kubo", "Green-Kubo")):
-        slope, err = _fit_log(rows, key)
-        lines.append(f"\nslope dD/dln N ({label}): {slope:.4f} ± {err:.2g} "
-                     f"(mode coupling {predicted:.4f}; (fit - theory)/err = "
-                     f"{(slope - predicted) / err:+.1f})")
-    text = write_study_table(args.out, "diffusion_size", rows, COLUMNS, lines)
+                     f"{r['d_msd_sem']:.2g} | {r['d_enskog']:.4f} |")
+    lines += ["", f"slope dD/dln N: {slope:.4f} ± {err:.2g} d sqrt(psi); mode coupling "
+              f"k_BT/(8 pi (eta + m n D)) = {predicted:.4f} ((fit - theory)/err = "
+              f"{(slope - predicted) / err:+.1f})", "",
+              "(The lag grid spans 3 t_L in 120 steps, coarser than a collision time at "
+              "large N, so the VACF integral of this run is not a Green-Kubo estimate; "
+              "the CSV keeps it for completeness.)"]
+    text = write_study_table(out, "diffusion_size", rows, COLUMNS, lines)
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 4))
     n = np.array([r["n"] for r in rows])
-    for key, label in (("d_msd", "MSD slope"), ("d_green_kubo", "Green-Kubo")):
-        ax.errorbar(n, [r[key] for r in rows], [r[f"{key}_sem"] for r in rows], fmt="o",
-                    capsize=3, label=label)
-    base = rows[0]["d_msd"]
-    ax.plot(n, base + predicted * np.log(n / n[0]), "k--", lw=0.8,
+    ax.errorbar(n, [r["d_msd"] for r in rows], [r["d_msd_sem"] for r in rows], fmt="o",
+                capsize=3, label="jaxdem, MSD slope past t_L")
+    ax.plot(n, rows[0]["d_msd"] + predicted * np.log(n / n[0]), "k--", lw=0.8,
             label="mode coupling, k_BT ln N/(8 pi (eta + m n D))")
     ax.axhline(rows[0]["d_enskog"], color="0.5", lw=0.8, label="Enskog (eq. 17)")
     ax.set_xscale("log")
@@ -133,6 +125,16 @@ def main(argv=None):
     ax.set_ylabel("D / (d sqrt(psi))")
     ax.set_title(f"elastic disks, nu = {nu}")
     ax.legend(fontsize=7)
-    save_figure(fig, args.out, "diffusion_size.png")
-    print(text)
+    save_figure(fig, out, "diffusion_size.png")
+    return text
+
+
+def main(argv=None):
+    args = study_arguments("self-diffusion against box size (2D long-time tail)", argv)
+    if args.quick:
+        plan = [dict(n=64, replicas=4, runs_of_max_lag=3.0, lags=41),
+                dict(n=256, replicas=4, runs_of_max_lag=3.0, lags=41)]
+    else:
+        plan = [dict(n=n, replicas=16 if n <= 256 else 8) for n in (64, 128, 256, 512, 1024)]
+    print(report([size_cell(**p) for p in plan], args.out))
     return 0

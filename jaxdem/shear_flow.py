@@ -161,19 +161,20 @@ def main(argv=None):
             f"{r['shear_rate']:.3f} | {r['viscosity']:.4f} ± {r['viscosity_sem']:.2g} | "
             f"{r['viscosity_enskog']:.4f} | {r['p_xx']:.4f} | {r['p_yy']:.4f} | "
             f"{r['p_xy']:.4f} | {r['n1']:.4f} ± {r['n1_sem']:.2g} |")
-    lines += ["", "## NEMD viscosity of elastic disks (isokinetic)", "",
-              "| N | nu | gamma d/sqrt(psi) | eta (NEMD) | eta (Einstein-Helfand) | "
-              "(NEMD - EH)/sem | eta_Enskog |", "|---|---|---|---|---|---|---|"]
+    nemd_lines = ["## NEMD viscosity of elastic disks (isokinetic)", "",
+                  "| N | nu | gamma d/sqrt(psi) | eta (NEMD) | eta (Einstein-Helfand) | "
+                  "(NEMD - EH)/sem | eta_Enskog |", "|---|---|---|---|---|---|---|"]
     for r in nemd:
         sem = math.hypot(r["viscosity_sem"], r["viscosity_helfand_sem"])
-        lines.append(
+        nemd_lines.append(
             f"| {r['n']} | {r['nu']} | {r['shear_rate']:.3f} | {r['viscosity']:.4f} ± "
             f"{r['viscosity_sem']:.2g} | {r['viscosity_helfand']:.4f} ± "
             f"{r['viscosity_helfand_sem']:.2g} | "
             f"{(r['viscosity'] - r['viscosity_helfand']) / sem:+.1f} | "
             f"{r['viscosity_enskog']:.4f} |")
-    text = write_study_table(args.out, "shear_flow", steady, STEADY_COLUMNS, lines)
-    write_study_table(args.out, "shear_flow_nemd", nemd, NEMD_COLUMNS, [])
+    text = write_study_table(args.out, "shear_flow", steady, STEADY_COLUMNS,
+                             lines + [""] + nemd_lines)
+    write_study_table(args.out, "shear_flow_nemd", nemd, NEMD_COLUMNS, nemd_lines)
     _plot(steady, nemd, args.out)
     print(text)
     return 0

@@ -371,3 +371,20 @@ def test_conductivity_across_the_shear_gradient():
     assert abs(weak["mean"] - rest["mean"]) < 3 * math.hypot(weak["sem"], rest["sem"])
     assert abs(weak_slices["mean"] - weak["mean"]) < 3 * weak["sem"]
     assert strong["mean"] < rest["mean"] - 3 * math.hypot(strong["sem"], rest["sem"])
+
+
+@pytest.mark.parametrize("kw", [dict(shear_rate=0.5, restitution=0.9, diffusion=True,
+                                     diffusion_lags=21),
+                                dict(shear_rate=0.3, thermostat="isokinetic")])
+def test_a_sheared_run_stopped_and_resumed_repeats_bit_for_bit(tmp_path, kw):
+    """The image offset, gamma L, the non-affine bookkeeping and the thermostat's
+    target travel in the checkpoint."""
+    scene = jd.Scene(32, 0.3, **kw)
+    run = dict(replicas=2, collisions_per_particle=30, equilibrate=5, seed=1, progress=False,
+               chunk_seconds=0.001)
+    whole = jd.simulate(scene, **run).summary()
+    path = tmp_path / "c.npz"
+    assert jd.simulate(scene, checkpoint=path, stop_after_chunks=2, **run).partial
+    resumed = jd.simulate(resume=path, progress=False, checkpoint=path).summary()
+    for key in ("granular_temperature", "viscosity", "stress", "pressure"):
+        assert resumed[key] == whole[key], key
