@@ -70,8 +70,10 @@ class DiffusionTally(NamedTuple):
 def initial_state(n_disks, lags, origins, interval, dtype, sheared=False):
     extra = {}
     if sheared:
-        extra = dict(offset_shift=jnp.zeros((n_disks,), dtype),
-                     y_integral=jnp.zeros((n_disks,), dtype))
+        # float64 whatever the scene's dtype: both grow like L t (the non-affine
+        # displacement they give is small only as their difference)
+        extra = dict(offset_shift=jnp.zeros((n_disks,), jnp.float64),
+                     y_integral=jnp.zeros((n_disks,), jnp.float64))
     return DiffusionState(**extra,
         image=jnp.zeros((n_disks, 2), jnp.int32),
         origin_position=jnp.zeros((origins, 2, n_disks), dtype),

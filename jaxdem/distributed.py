@@ -3,10 +3,11 @@
 Contract
 --------
 * :func:`initialize` (``jaxdem simulate --coordinator HOST:PORT
-  --num-processes P --process-id I``, or JAX's own environment detection when
-  the three are omitted on a cluster) starts ``jax.distributed`` before
-  anything touches a JAX backend, with the gloo collectives on CPU (XLA:CPU has
-  no other cross-process collectives).
+  --num-processes P --process-id I``; from Python, ``initialize()`` with no
+  arguments takes JAX's cluster detection, e.g. SLURM, which the CLI does not
+  use: it needs the three flags) starts ``jax.distributed`` before anything
+  touches a JAX backend, with the gloo collectives on CPU (XLA:CPU has no other
+  cross-process collectives).
 * :func:`jaxdem.simulate` then splits the replica axis into P contiguous
   blocks (``replicas`` must be a multiple of P): every process draws the same
   ensemble from the seed, keeps its block, and runs it on its local devices
@@ -19,7 +20,10 @@ Contract
   process holds the whole result.  Only process 0 writes files (the CLI's
   ``summary.json``, ``replicas.csv``).
 * Not with checkpoints, resume, trajectories, target_sem or cooling runs
-  (their host state is per replica and per chunk; one-line errors).
+  (their host state is per replica and per chunk; one-line errors).  Every
+  process runs every chunk: a block whose replicas are all flagged keeps going
+  (idle, cheap) instead of stopping alone, and a signal aborts the run rather
+  than stopping it gracefully (the others could not be told).
 * ``tests/test_distributed.py`` starts two processes on 127.0.0.1 with one CPU
   device each and checks the gathered summary against one process with two
   devices.

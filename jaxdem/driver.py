@@ -55,7 +55,8 @@ from . import diffusion as _diffusion
 from .observers import transport as _transport
 from . import theory
 from .engine import EngineConfig, EngineState, Status, compiler_options, run_chunk, run_sampled
-from .ensemble import collisions_per_replica, energies, initial_ensemble, isokinetic
+from .ensemble import (collisions_per_replica, energies, initial_ensemble, isokinetic,
+                       peculiar_velocities)
 from .observers.tracer import start_tracer
 from .progress import Progress
 from .resources import check_run
@@ -261,9 +262,10 @@ class _Signals:
     """SIGINT/SIGTERM while a run is in a chunk: remember, finish the chunk, stop.
     A second SIGINT abandons the chunk (KeyboardInterrupt)."""
 
-    def __init__(self):
+    def __init__(self, enabled=True):
         self.caught = None
         self.previous = {}
+        self.enabled = enabled
 
     def _handle(self, signum, frame):
         name = signal.Signals(signum).name
@@ -272,7 +274,7 @@ class _Signals:
         self.caught = name
 
     def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
+        if self.enabled and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self.previous[sig] = signal.signal(sig, self._handle)
         return self
@@ -309,6 +311,9 @@ class _Run:
         self.chunk_fn = self.sampled_fn = None   # the compiled chunks (simulate sets them)
         #: devices the chunk schedule counts (all processes' in a distributed run)
         self.plan_devices = None
+        #: a distributed run: every process must run the same chunks to the end (no
+        #: early stop of one process, no graceful interrupt: a signal aborts it)
+        self.distributed = False
 
     # -------------------------------------------------------------- phases
     def phases(self):
@@ -382,7 +387,7 @@ class _Run:
         info = self.info
         conserves = EngineConfig.from_scene(self.scene).law.conserves_energy
         phases = self.phases()
-        with _Signals() as signals:
+        with _Signals(enabled=not self.distributed) as signals:
             for index, phase in enumerate(phases):
                 if index < info["phase_index"]:
                     continue
@@ -447,7 +452,8 @@ class _Run:
                     info["wall_seconds"] += seconds
                     if phase.name == "measure":
                         info["measure_seconds"] += seconds
-                    if not np.any(np.asarray(self.state.status) == Status.OK):
+                    if not self.distributed and not np.any(
+                            np.asarray(self.state.status) == Status.OK):
                         info["done"] = phase.amount
                         return self._finish_phases("no healthy replica")
                     if phase.name == "measure" and stop_rule is not None and stop_rule(
@@ -692,6 +698,9 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
         stop_rule = _target_stop(scene, settings["target_quantity"], settings["target_sem"])
     check_run(scene, settings["replicas"], settings["collisions_per_particle"],
               settings["equilibrate"])
+    if trajectory is not None and scene.shear_rate:
+        raise ValueError("trajectory: sheared scenes are not written to GSD yet (the box "
+                         "tilt and the peculiar velocities are not in the frames)")
     if trajectory is not None and not 0 <= trajectory.replica < settings["replicas"]:
         raise ValueError(f"trajectory replica must be in [0, {settings['replicas'] - 1}], "
                          f"got {trajectory.replica}")
@@ -737,6 +746,7 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
                trajectory, info)
     if block is not None:
         run.plan_devices = (len(devices) if devices else 1) * _distributed.process_count()
+        run.distributed = True
     # Compiled ahead of time so compile time is reported on its own.
     run.chunk_fn, compile_seconds = compile_ensemble(scene, state, devices=devices)
     if scene.sampled:
@@ -755,6 +765,8 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
     try:
         stopped = run.run(stop_rule, stop_after_chunks)
     except KeyboardInterrupt:
+        if block is not None:       # the other processes cannot be told: abort them all
+            raise
         info["interrupted"] = "SIGINT"
         stopped = "interrupted"
     finally:
@@ -776,7 +788,7 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
             (run.tallies, run.energies, state))
         vel0 = vel0_all
     per_replica, per_chunk, curves = measure(RunData(scene, run.tallies, run.energies, state),
-                                             vel0, np.asarray(state.velocity, np.float64))
+                                             vel0, peculiar_velocities(state))
     return EnsembleResult(
         scene=scene, replicas=settings["replicas"],
         collisions_per_particle=settings["collisions_per_particle"],

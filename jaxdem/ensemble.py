@@ -46,12 +46,27 @@ from .space import LEES_EDWARDS, streaming_velocity
 from .thermal import ThermalState
 
 __all__ = ["initial_ensemble", "collisions_per_replica", "energies", "law_params",
-           "moments_of_inertia", "disk_velocities", "repredict", "isokinetic"]
+           "moments_of_inertia", "disk_velocities", "repredict", "isokinetic",
+           "peculiar_velocities"]
 
 
 def moments_of_inertia(scene: Scene) -> np.ndarray:
     """(N,) I = q m (d/2)^2 of every disk (m d^2 units)."""
     return scene.inertia * scene.disk_masses * (0.5 * scene.disk_diameters) ** 2
+
+
+def peculiar_velocities(state) -> np.ndarray:
+    """(R, N, 2) host float64 velocities of a batched state relative to the streaming
+    profile gamma (y - L/2) e_x of a sheared scene (positions wrapped, as after every
+    chunk); the velocities themselves at rest."""
+    vel = np.asarray(state.velocity, np.float64)
+    if state.shear_speed is None:
+        return vel
+    box = np.asarray(state.box_length, np.float64)[:, None]
+    gamma = np.asarray(state.shear_speed, np.float64)[:, None] / box
+    vel = vel.copy()
+    vel[..., 0] -= streaming_velocity(np.asarray(state.position, np.float64)[..., 1], gamma, box)
+    return vel
 
 
 def energies(state, inertia_q=None):
@@ -61,13 +76,7 @@ def energies(state, inertia_q=None):
     disks), q from the law's parameters.  Under shear the translational energy is
     that of the peculiar velocities, v - gamma (y - L/2) e_x (positions wrapped,
     as after every chunk)."""
-    vel = np.asarray(state.velocity, np.float64)
-    if state.shear_speed is not None:
-        box = np.asarray(state.box_length, np.float64)[:, None]
-        gamma = np.asarray(state.shear_speed, np.float64)[:, None] / box
-        vel = vel.copy()
-        vel[..., 0] -= streaming_velocity(np.asarray(state.position, np.float64)[..., 1], gamma,
-                                          box)
+    vel = peculiar_velocities(state)
     speed_sq = np.sum(vel**2, axis=-1)                         # (R, N)
     inv_mass = None if state.inv_mass is None else np.asarray(state.inv_mass, np.float64)
     mass = 1.0 if inv_mass is None else 1.0 / inv_mass
@@ -174,7 +183,8 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     ``positions``: optional user positions, shape (N, 2) shared by all replicas
     or (R, N, 2); validated (inside [0, L), no overlap) before anything runs.
     Velocities are always Hunt's (see :func:`jaxdem.initial.hunt_velocities`).
-    Returns ``(state, velocities0)`` with NumPy float64 initial velocities.
+    Returns ``(state, velocities0)`` with NumPy float64 initial velocities (in a
+    sheared scene the peculiar ones: the state holds them plus the streaming profile).
     """
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
@@ -241,7 +251,7 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         state = state._replace(speed_bin_width=jnp.asarray(bin_width(scene.speed_bins, sqrt_psi),
                                                            dtype))
     if scene.rough:
-        state = state._replace(angular_velocity=jnp.asarray(_spins(scene, vel_all, seed), dtype))
+        state = state._replace(angular_velocity=jnp.asarray(_spins(scene, peculiar, seed), dtype))
     if scene.cooling:
         state = state._replace(tracer=start_tracer(state))
     if scene.dissipative:
@@ -251,7 +261,7 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
                                                           jnp.float64))
         if scene.rough:
             state = state._replace(rotational_energy=jnp.asarray(rotational, jnp.float64))
-    return state, vel_all
+    return state, peculiar
 
 
 @functools.partial(jax.jit, static_argnames="batch_size")

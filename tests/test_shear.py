@@ -8,6 +8,7 @@ import json
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -388,3 +389,52 @@ def test_a_sheared_run_stopped_and_resumed_repeats_bit_for_bit(tmp_path, kw):
     resumed = jd.simulate(resume=path, progress=False, checkpoint=path).summary()
     for key in ("granular_temperature", "viscosity", "stress", "pressure"):
         assert resumed[key] == whole[key], key
+
+
+def test_peculiar_path_integral_against_quadrature():
+    """int |c| dt along a flight whose c_x is linear, against a fine trapezoid, for
+    smooth, strongly varying, sign-changing and c_y = 0 flights."""
+    from jaxdem.observers.flights import peculiar_path
+
+    cases = [(1.0, 1.001, 0.5, 2.0), (1.0, -3.0, 0.2, 1.5), (-2.0, 2.0, 0.0, 1.0),
+             (0.3, 0.3, 0.0, 4.0), (5.0, 1.0, 2.0, 0.1), (1e-3, -1e-3, 1e-4, 1.0)]
+    for u0, u1, c, tau in cases:
+        t = np.linspace(0.0, tau, 200_001)
+        u = u0 + (u1 - u0) * t / tau
+        expected = np.trapezoid(np.sqrt(u * u + c * c), t)
+        got = float(peculiar_path(jnp.float64(u0), jnp.float64(u1), jnp.float64(c),
+                                  jnp.float64(tau)))
+        assert got == pytest.approx(expected, rel=1e-8, abs=1e-12), (u0, u1, c, tau)
+
+
+def test_sheared_mean_free_path_and_momentum_are_peculiar():
+    """The mean free path of a sheared gas is that of its peculiar motion: the same in
+    a box 4x larger (the lab speed would grow with the streaming, ~ gamma L), and
+    lambda omega = <|c|> within a few % of the Maxwellian sqrt(pi psi/2); the
+    peculiar momentum stays zero (the lab one jumps by m gamma L at each crossing)."""
+    runs = [jd.simulate(jd.Scene(n, 0.3, shear_rate=0.45, restitution=0.9), replicas=4,
+                        collisions_per_particle=60, equilibrate=20, seed=2,
+                        progress=False).summary() for n in (32, 128)]
+    lam = [r["mean_free_path"] for r in runs]
+    assert abs(lam[0]["mean"] - lam[1]["mean"]) < 0.05 * lam[1]["mean"], lam
+    speed = lam[1]["mean"] * runs[1]["collision_frequency"]["mean"]
+    assert speed == pytest.approx(math.sqrt(math.pi / 2.0), rel=0.05)
+    assert runs[1]["momentum"]["mean"] < 1e-9
+
+
+def test_rough_sheared_start_has_the_asked_spin_temperature():
+    scene = jd.Scene(64, 0.3, shear_rate=0.45, restitution=0.9, roughness=0.5, spin_ratio=1.0)
+    state, vel0 = initial_ensemble(scene, 2, seed=1)
+    translational, rotational = energies(state)
+    # psi_rot = <I omega^2>/m = psi: one rotational degree of freedom against two
+    np.testing.assert_allclose(rotational, 0.5 * translational, rtol=1e-9)
+    np.testing.assert_allclose(0.5 * np.sum(vel0**2, axis=(1, 2)), translational, rtol=1e-12)
+
+
+def test_sheared_trajectory_is_refused():
+    from jaxdem.trajectory import GSDTrajectory
+
+    scene = jd.Scene(32, 0.3, shear_rate=0.45, restitution=0.9)
+    with pytest.raises(ValueError, match="trajectory: sheared scenes"):
+        jd.simulate(scene, replicas=1, collisions_per_particle=1,
+                    trajectory=GSDTrajectory("/tmp/never.gsd", 1.0), progress=False)

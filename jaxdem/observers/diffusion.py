@@ -96,8 +96,9 @@ class DiffusionObserver(Observer):
             # the loop has just reset its clock: S = S_0 (module docstring)
             state = carry["state"]
             gamma = ctx.geometry.shear_speed * ctx.geometry.inv_box
-            unwrapped = jnp.stack([unwrapped[0] + state.offset_shift - gamma * state.y_integral,
-                                   unwrapped[1]])
+            x = (unwrapped[0].astype(jnp.float64) + state.offset_shift
+                 - gamma.astype(jnp.float64) * state.y_integral)
+            unwrapped = jnp.stack([x.astype(ctx.dtype), unwrapped[1]])
             velocity = jnp.stack([F.vx - gamma * (F.y - 0.5 * L), F.vy])
         state, tally = _diffusion.correlate(ctx.layout, carry["state"], carry["tally"],
                                             unwrapped, velocity, ok)
