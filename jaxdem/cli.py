@@ -96,7 +96,7 @@ RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dt
                  "trajectory_replica", "chunk_seconds", "restitution", "restitution_threshold",
                  "tc_model", "cooling", "roughness", "friction", "beta0", "inertia",
                  "spin_ratio", "diameters", "masses", "stress", "transport", "nusselt",
-                 "contact_conductance", "shear_rate", "thermostat", "heat_capacity")
+                 "contact_conductance", "shear_rate", "thermostat", "heat_capacity", "biot")
 
 #: Exit status of a run that ended with no healthy replica, and of interrupted runs.
 EXIT_NO_HEALTHY = 3
@@ -148,7 +148,8 @@ def _scene_from(args, file_diameters=None):
                  diameters=diameters, masses=masses, stress=args.stress,
                  transport=args.transport, nusselt=args.nusselt,
                  contact_conductance=args.contact_conductance, shear_rate=args.shear_rate,
-                 thermostat=args.thermostat, heat_capacity=args.heat_capacity)
+                 thermostat=args.thermostat, heat_capacity=args.heat_capacity,
+                 biot=args.biot)
 
 
 def _trajectory_from(args, append=False):
@@ -475,6 +476,9 @@ def _parser():
                      help="dissipation heating: the energy collisions lose heats the pair's "
                           "temperatures, C = m c Delta T/(m psi_0) (needs channels, restitution "
                           "< 1 and --shear-rate; JSON conductivity[].heating)")
+    sim.add_argument("--biot", type=_number_list("biot"), default=None, metavar="BI,FS",
+                     help="disks with internal conduction (two-node model): Bi = h A/K in "
+                          "[0, inf], surface heat-capacity share FS in (0, 1); needs channels")
     sim.add_argument("--cooling", action="store_true",
                      help="homogeneous cooling: the series of psi, a2, collision rate and "
                           "pressure against tau and t, and the fitted cooling rate kappa")

@@ -698,6 +698,9 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
         stop_rule = _target_stop(scene, settings["target_quantity"], settings["target_sem"])
     check_run(scene, settings["replicas"], settings["collisions_per_particle"],
               settings["equilibrate"])
+    if trajectory is not None and scene.biot is not None:
+        raise ValueError("trajectory: two-node disks (biot) are not written to GSD yet (the "
+                         "frames hold one theta per channel)")
     if trajectory is not None and scene.shear_rate:
         raise ValueError("trajectory: sheared scenes are not written to GSD yet (the box "
                          "tilt and the peculiar velocities are not in the frames)")

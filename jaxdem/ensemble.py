@@ -43,6 +43,7 @@ from .observers import transport as _transport
 from .observers.tracer import start_tracer
 from .scene import Scene
 from .space import LEES_EDWARDS, streaming_velocity
+from . import thermal as _thermal_modes
 from .thermal import ThermalState
 
 __all__ = ["initial_ensemble", "collisions_per_replica", "energies", "law_params",
@@ -323,9 +324,34 @@ def _initial_thermal(scene, positions, velocities, seed, dtype):
     if scene.heat_capacity is not None:
         # theta per unit of kinetic energy lost, per disk of the pair: 1/(2 c* psi_0)
         heating = jnp.asarray(1.0 / (2.0 * scene.heat_capacity * sqrt_psi**2), dtype)
+    deviation = np.repeat(deviation[:, :, None], channels, axis=2)
+    modes = {}
+    if scene.biot is not None:
+        # two modes per channel (thermal.two_node_modes); both nodes start at theta,
+        # i.e. phi = (phi0, phi0) = phi0 sum_i b_i v_i: mode i starts at phi0 b_i
+        rates, scale, weight = _thermal_modes.two_node_modes(*scene.biot)
+        with np.errstate(invalid="ignore"):
+            rate = np.repeat(rate, 2, axis=1) * np.tile(rates, channels)[None, :]
+        rate = np.where(np.isnan(rate), 0.0, rate)           # sigma = inf: 0 x inf
+        finite = np.isfinite(np.asarray(scene.channel_sigma)) & (
+            np.asarray(scene.channel_sigma) > 0)
+        # sigma = 0 (isothermal) and inf (no exchange) have no internal structure:
+        # the lumped disk, as mode 1 (its mode 2 idle)
+        lumped = (np.array([1.0, 0.0]),) * 2
+        scale = np.concatenate([scale if ok else lumped[0] for ok in finite])
+        weight = np.concatenate([weight if ok else lumped[1] for ok in finite])
+        for c, ok in enumerate(finite):
+            if not ok:
+                rate[:, 2 * c] = sqrt_psi * inv_sigma[c]
+                rate[:, 2 * c + 1] = 0.0
+        deviation = np.repeat(deviation, 2, axis=2) * scale[None, None, :]
+        modes = dict(mode_scale=jnp.asarray(np.broadcast_to(scale, (replicas, scale.size)),
+                                            dtype),
+                     mode_weight=jnp.asarray(np.broadcast_to(weight, (replicas, weight.size)),
+                                             dtype))
     return ThermalState(
-        heating=heating,
-        deviation=jnp.asarray(np.repeat(deviation[:, :, None], channels, axis=2), dtype),
+        heating=heating, **modes,
+        deviation=jnp.asarray(deviation, dtype),
         age=jnp.zeros((replicas, n), dtype),
         rate=jnp.asarray(rate, dtype),
         # only scenes with slices carry the slice spacing

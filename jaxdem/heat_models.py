@@ -28,8 +28,14 @@ With the Haff loss rate at the steady psi, kappa omega psi (kappa = (1 - e^2)/2,
 Enskog omega), <phi> = sigma kappa omega*(nu) r^(3/2) / c* with r = psi/psi_0
 (sigma in d/sqrt(psi_0)); the table compares that with the measured excess,
 and the conductivity with and without heating (the heat is deposited
-symmetrically in y: no mean flux).  Finite Biot numbers and thermal walls are
-not implemented yet.
+symmetrically in y: no mean flux).
+
+Fourth model, finite Biot numbers (``Scene.biot`` (Bi, f_s)): a two-node disk whose
+surface exchanges with the fluid and with its core through K = h A/Bi; each
+channel splits into two exact modes (:func:`jaxdem.thermal.two_node_modes`) and
+the flight-time theory becomes sum_i c_i b_i/(1 + BiFo r_i)
+(:func:`jaxdem.thermal.conductivity_ratio_two_node`); Bi = 0 is Hunt's disk.
+Thermal walls are not implemented yet.
 """
 
 from __future__ import annotations
@@ -44,7 +50,25 @@ from .outputs import pyplot, save_figure, study_arguments, write_study_table
 from .scene import Scene
 from .stats import against_theory
 
-__all__ = ["speed_h_cell", "heating_cell", "main", "COLUMNS", "FORMS", "HEATING_COLUMNS"]
+__all__ = ["speed_h_cell", "heating_cell", "biot_cell", "main", "COLUMNS", "FORMS",
+           "HEATING_COLUMNS", "BIOT_COLUMNS"]
+
+BIOT_COLUMNS = ["biot", "surface_fraction", "bifo", "replicas", "k_ratio", "k_ratio_sem",
+                "k_ratio_theory", "k_ratio_lumped_theory"]
+
+
+def biot_cell(biot, surface_fraction=0.5, bifo=(0.3, 1.0, 3.0), n=64, nu=0.3, replicas=16,
+              collisions=200, seed=0):
+    """Two-node disks: k/k_eq16 against the per-mode flight-time theory."""
+    summary = simulate(Scene(n, nu, bifo=bifo, biot=(biot, surface_fraction)),
+                       replicas=replicas, collisions_per_particle=collisions, equilibrate=20.0,
+                       seed=seed, progress=False).summary()
+    return [{"biot": biot, "surface_fraction": surface_fraction, "bifo": e["bifo"],
+             "replicas": replicas, "k_ratio": e["k_ratio"]["mean"],
+             "k_ratio_sem": e["k_ratio"]["sem"],
+             "k_ratio_theory": e["theory"]["k_ratio_two_node"],
+             "k_ratio_lumped_theory": e["theory"]["k_ratio_exponential_flights"]}
+            for e in summary["conductivity"]]
 
 HEATING_COLUMNS = ["heat_capacity", "e", "nu", "bifo", "bifo_effective", "replicas",
                    "excess", "excess_sem", "excess_theory", "to_fluid", "to_fluid_sem", "k",
@@ -202,7 +226,16 @@ def main(argv=None):
                       f"{r['to_fluid']:.4f} ± {r['to_fluid_sem']:.2g} | {r['k']:.4f} ± "
                       f"{r['k_sem']:.4f} | {r['k_without']:.4f} ± {r['k_without_sem']:.4f} |")
     htext = write_study_table(args.out, "dissipation_heating", hrows, HEATING_COLUMNS, hlines)
+    biots = (1.0,) if args.quick else (0.0, 0.3, 1.0, 3.0, 10.0, math.inf)
+    brows = [r for bi in biots for r in biot_cell(bi, **hsize)]
+    blines = ["| Bi | f_s | BiFo | k/k_eq16 | two-node theory | diff/sem | lumped 1/(1 + BiFo) |",
+              "|---|---|---|---|---|---|---|"]
+    for r in brows:
+        blines.append(f"| {r['biot']:g} | {r['surface_fraction']:g} | {r['bifo']:g} | "
+                      f"{against_theory(r, 'k_ratio')} | {r['k_ratio_lumped_theory']:.4f} |")
+    btext = write_study_table(args.out, "finite_biot", brows, BIOT_COLUMNS, blines)
     print(text)
     print(ctext)
     print(htext)
+    print(btext)
     return 0

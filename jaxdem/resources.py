@@ -68,7 +68,7 @@ def estimate_memory(scene, replicas: int) -> dict:
         "initial states (host)": r * n * 2 * 8 * 4,
     }
     if scene.thermal:
-        channels = len(scene.channel_sigma)
+        channels = len(scene.channel_sigma) * (2 if scene.biot is not None else 1)  # modes
         parts["thermal channels"] = r * n * (channels + 1) * word * 4
     if scene.diffusion:
         lags, origins = scene.diffusion_lags, min(scene.diffusion_origins, scene.diffusion_lags)

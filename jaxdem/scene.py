@@ -196,6 +196,12 @@ class Scene:
         difference Delta T (:func:`jaxdem.thermal.dissipation_heating`); needs
         thermal channels in a dissipative steady state (inelastic shear).  None:
         Hunt's passive thermal state.
+      biot: (Bi, f_s): disks with internal conduction (finite Biot number), a
+        two-node model: a surface node of heat-capacity share f_s in (0, 1)
+        exchanges with the fluid (sigma is still C/(h A)) and with a core node
+        through K = h A / Bi, Bi in [0, inf] (0: Hunt's isothermal disks)
+        (:func:`jaxdem.thermal.two_node_modes`: each channel becomes two exact
+        modes).  None: lumped disks.
     """
 
     n_disks: int
@@ -230,6 +236,7 @@ class Scene:
     shear_rate: float = 0.0
     thermostat: str | None = None
     heat_capacity: float | None = None
+    biot: tuple | None = None
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -384,6 +391,21 @@ class Scene:
 
     def _check_shear(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
+        if self.biot is not None:
+            if not isinstance(self.biot, (tuple, list)) or len(self.biot) != 2:
+                raise ValueError(f"biot must be (Bi, f_s), got {self.biot!r}")
+            bi = number("biot Bi", self.biot[0], finite=False)
+            fs = number("biot f_s", self.biot[1])
+            if not (bi >= 0 and 0.0 < fs < 1.0):
+                raise ValueError(f"biot (Bi, f_s) needs Bi in [0, inf] and the surface share "
+                                 f"f_s in (0, 1), got {self.biot!r}")
+            set_("biot", (bi, fs))
+            if not self.thermal:
+                raise ValueError("biot needs thermal channels: give bifo and/or sigma values")
+            if (self.nusselt is not None or self.contact_conductance is not None
+                    or self.heat_capacity is not None):
+                raise ValueError("biot (two-node disks) does not combine with nusselt, "
+                                 "contact_conductance or heat_capacity yet")
         if self.heat_capacity is not None:
             c = number("heat_capacity", self.heat_capacity)
             if not c > 0:

@@ -61,6 +61,8 @@ whatever sigma is; large sigma never forces runs of many sigma.
 
 from __future__ import annotations
 
+import math
+
 from typing import NamedTuple
 
 import jax
@@ -92,6 +94,11 @@ class ThermalState(NamedTuple):
     contact: jax.Array | None = None  # (2,) (X, exponent) of contact conduction; None: none
     inv_impact_speed: jax.Array | None = None  # () 1/sqrt(pi psi), the mean normal impact speed
     heating: jax.Array | None = None  # () 1/(2 c* psi_0): theta per unit of energy lost, per disk
+    # finite Biot (two-node disks, :func:`two_node_modes`): each channel is two modes,
+    # (C,) -> (2C,) in rate and deviation; the forcing of mode i is gamma x mode_scale[i]
+    # and a channel's energy relative to the fluid is sum_i mode_weight[i] a_i
+    mode_scale: jax.Array | None = None   # (2C,) b_i, None: lumped disks (Hunt)
+    mode_weight: jax.Array | None = None  # (2C,) c_i
 
 
 class ThermalTally(NamedTuple):
@@ -248,6 +255,56 @@ def contact_exchange(thermal: ThermalState, tally: ThermalTally, phi, r_y, b, di
     return phi, tally._replace(flux=tally.flux - moved * r_y[..., None])
 
 
+def two_node_modes(biot, surface_fraction):
+    """Modes of a disk with internal conduction, as a two-node model (finite Biot).
+
+    Model: a surface node (heat capacity f_s C) exchanges with the fluid,
+    h A (theta_s - T_f), and with a core node ((1 - f_s) C) through a conductance
+    K = h A / Bi:
+
+        f_s C dtheta_s/dt = -h A (theta_s - T_f) - K (theta_s - theta_c)
+        (1 - f_s) C dtheta_c/dt = -K (theta_c - theta_s).
+
+    In deviations phi = theta - y/L (T_f = y/L) along a flight, dphi/dt =
+    M phi - u_y gamma (1, 1), M in units of 1/sigma (sigma = C/(h A), Hunt's time
+    constant).  M has two real eigenvalues -r_i <= 0 (it is similar to a symmetric
+    matrix), so with right eigenvectors v_i and (1, 1) = sum b_i v_i each mode
+    a_i obeys Hunt's scalar equation da_i/dt = -r_i a_i - u_y (gamma b_i): the
+    exact flight update and both estimators of :mod:`jaxdem.thermal` apply mode
+    by mode.  The disk's heat relative to the fluid is f_s phi_s + (1 - f_s) phi_c
+    = sum c_i a_i, c_i = (f_s, 1 - f_s) . v_i, and sum c_i b_i = 1.
+
+    Returns (r, b, c), each (2,), r in units of 1/sigma.  Bi = 0 (infinite internal
+    conductance) is Hunt's lumped disk: r = (1, 0), b = (1, 0), c = (1, 0); Bi = inf
+    isolates the core (r = (1/f_s, 0)).  Lumped-disk limit: r_1 -> 1, c_1 b_1 -> 1
+    as Bi -> 0 (tests).
+    """
+    import numpy as np
+
+    f = float(surface_fraction)
+    if biot == 0.0:
+        return np.array([1.0, 0.0]), np.array([1.0, 0.0]), np.array([1.0, 0.0])
+    k = 0.0 if math.isinf(biot) else 1.0 / biot
+    m = np.array([[-(1.0 + k) / f, k / f], [k / (1.0 - f), -k / (1.0 - f)]])
+    eigenvalues, vectors = np.linalg.eig(m)
+    order = np.argsort(-eigenvalues.real)[::-1]          # the fast mode first
+    rates = -eigenvalues.real[order]
+    vectors = vectors.real[:, order]
+    scale = np.linalg.solve(vectors, np.ones(2))
+    weight = np.array([f, 1.0 - f]) @ vectors
+    return np.maximum(rates, 0.0), scale, weight
+
+
+def conductivity_ratio_two_node(bifo, biot, surface_fraction):
+    """k / k_eq16 of two-node disks with exponential flights: Hunt's 1/(1 + BiFo) per
+    mode, sum_i c_i b_i / (1 + BiFo r_i) (:func:`two_node_modes`); the lumped disk at
+    Bi = 0."""
+    rates, scale, weight = two_node_modes(biot, surface_fraction)
+    if math.isinf(bifo):
+        return float(sum(c * b for c, b, r in zip(weight, scale, rates) if r == 0.0))
+    return float(sum(c * b / (1.0 + bifo * r) for c, b, r in zip(weight, scale, rates)))
+
+
 def close_flights(thermal: ThermalState, tally: ThermalTally, phi0, tau, u_y, y_now, gamma,
                   speed=None):
     """Close the open flights of a set of disks at the present time.
@@ -262,6 +319,8 @@ def close_flights(thermal: ThermalState, tally: ThermalTally, phi0, tau, u_y, y_
     constant along a flight, so the update stays exact.
     """
     rate = thermal.rate
+    if thermal.mode_scale is not None:
+        gamma = gamma * thermal.mode_scale          # (*B, 1) x (2C,): each mode's forcing
     if thermal.nusselt is not None:
         # per-replica (a, b), 1/C_bar broadcast against the disks' (M, *B) speeds
         factor = speed_factor(thermal.nusselt, speed * thermal.inv_mean_speed)

@@ -114,6 +114,11 @@ class ThermalObserver(Observer):
                 continue
             series = np.stack([np.asarray(getattr(t.thermal, field), np.float64)
                                for t in run.tallies])                     # (chunks, R, C)
+            weight = run.final_state.thermal.mode_weight
+            if weight is not None:
+                # two-node disks: a channel's heat is sum_i c_i over its two modes
+                weighted = series * np.asarray(weight, np.float64)[None]
+                series = weighted.reshape(weighted.shape[:-1] + (-1, 2)).sum(axis=-1)
             norm = scene.box_length if field == "flux" else scene.slices
             per_chunk[name] = conductivity(series, run.series["elapsed"][..., None],
                                            run.psi_chunks[..., None], norm)
@@ -152,6 +157,10 @@ class ThermalObserver(Observer):
                 out["contact_conductance"] = list(scene.contact_conductance)
                 out["k_contact_isothermal"] = float(theory.conductivity_contact(
                     nu, *scene.contact_conductance))
+            if scene.biot is not None:
+                out["biot"] = list(scene.biot)
+                out["k_ratio_two_node"] = _thermal.conductivity_ratio_two_node(
+                    bifo, *scene.biot)
             if scene.nusselt is not None:
                 out["nusselt"] = list(scene.nusselt)
                 out["k_ratio_speed"] = float(theory.conductivity_ratio_speed(
@@ -159,6 +168,8 @@ class ThermalObserver(Observer):
             return out
 
         rate = np.asarray(result.final_state.thermal.rate, np.float64)
+        if scene.biot is not None:
+            rate = rate[:, ::2] / _thermal.two_node_modes(*scene.biot)[0][0]   # 1/sigma
         for c, (bifo, sigma) in enumerate(zip(scene.channel_bifo, scene.channel_sigma)):
             def channel(name, scale=1.0):
                 series = result.per_chunk.get(name)
