@@ -198,7 +198,8 @@ def chunk_size(scene: Scene, replicas: int, n_devices: int = 1, sampled: bool = 
     collisions per replica."""
     per_device = -(-replicas // max(1, n_devices))
     cost = EVENT_SECONDS + SLOT_SECONDS * 2 * scene.n_disks * per_device
-    cost *= 1.0 + 0.25 * len(scene.channel_sigma) + (3.0 if scene.diffusion else 0.0)
+    modes = len(scene.channel_sigma) * (2 if getattr(scene, "biot", None) is not None else 1)
+    cost *= 1.0 + 0.25 * modes + (3.0 if scene.diffusion else 0.0)
     collisions = int(max(1, min(seconds / (EVENTS_PER_COLLISION * cost), 2**24)))
     if not sampled:
         return collisions

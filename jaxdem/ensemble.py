@@ -332,18 +332,10 @@ def _initial_thermal(scene, positions, velocities, seed, dtype):
         rates, scale, weight = _thermal_modes.two_node_modes(*scene.biot)
         with np.errstate(invalid="ignore"):
             rate = np.repeat(rate, 2, axis=1) * np.tile(rates, channels)[None, :]
-        rate = np.where(np.isnan(rate), 0.0, rate)           # sigma = inf: 0 x inf
-        finite = np.isfinite(np.asarray(scene.channel_sigma)) & (
-            np.asarray(scene.channel_sigma) > 0)
-        # sigma = 0 (isothermal) and inf (no exchange) have no internal structure:
-        # the lumped disk, as mode 1 (its mode 2 idle)
-        lumped = (np.array([1.0, 0.0]),) * 2
-        scale = np.concatenate([scale if ok else lumped[0] for ok in finite])
-        weight = np.concatenate([weight if ok else lumped[1] for ok in finite])
-        for c, ok in enumerate(finite):
-            if not ok:
-                rate[:, 2 * c] = sqrt_psi * inv_sigma[c]
-                rate[:, 2 * c + 1] = 0.0
+        # sigma = 0 with a zero rate (the core at Bi = inf, the inert mode at Bi = 0):
+        # inf x 0, a mode that never exchanges
+        rate = np.where(np.isnan(rate), 0.0, rate)
+        scale, weight = np.tile(scale, channels), np.tile(weight, channels)
         deviation = np.repeat(deviation, 2, axis=2) * scale[None, None, :]
         modes = dict(mode_scale=jnp.asarray(np.broadcast_to(scale, (replicas, scale.size)),
                                             dtype),

@@ -274,25 +274,37 @@ def two_node_modes(biot, surface_fraction):
     by mode.  The disk's heat relative to the fluid is f_s phi_s + (1 - f_s) phi_c
     = sum c_i a_i, c_i = (f_s, 1 - f_s) . v_i, and sum c_i b_i = 1.
 
-    Returns (r, b, c), each (2,), r in units of 1/sigma.  Bi = 0 (infinite internal
-    conductance) is Hunt's lumped disk: r = (1, 0), b = (1, 0), c = (1, 0); Bi = inf
-    isolates the core (r = (1/f_s, 0)).  Lumped-disk limit: r_1 -> 1, c_1 b_1 -> 1
-    as Bi -> 0 (tests).
+    Returns (r, b, c), each (2,), r in units of 1/sigma, the fast (internal) mode
+    first.  Bi = 0 (infinite internal conductance) is Hunt's lumped disk: mode 0
+    inert (b = c = 0), mode 1 with r = b = c = 1; Bi = inf isolates the core
+    (r = (1/f_s, 0), b = (1, 1), c = (f_s, 1 - f_s)).  Lumped-disk limit: r_1 -> 1,
+    c_1 b_1 -> 1 as Bi -> 0 (tests, to Bi = 1e-14 and f_s = 1 - 1e-9: the rates come
+    from the trace and determinant in closed form, not from a general eigensolver,
+    whose absolute error eps/Bi left no digit of the slow rate at Bi ~ 1e-16).
     """
     import numpy as np
 
     f = float(surface_fraction)
-    if biot == 0.0:
-        return np.array([1.0, 0.0]), np.array([1.0, 0.0]), np.array([1.0, 0.0])
-    k = 0.0 if math.isinf(biot) else 1.0 / biot
-    m = np.array([[-(1.0 + k) / f, k / f], [k / (1.0 - f), -k / (1.0 - f)]])
-    eigenvalues, vectors = np.linalg.eig(m)
-    order = np.argsort(-eigenvalues.real)[::-1]          # the fast mode first
-    rates = -eigenvalues.real[order]
-    vectors = vectors.real[:, order]
-    scale = np.linalg.solve(vectors, np.ones(2))
-    weight = np.array([f, 1.0 - f]) @ vectors
-    return np.maximum(rates, 0.0), scale, weight
+    k = math.inf if biot == 0.0 else 1.0 / biot          # K / (h A), overflows to inf
+    if math.isinf(k):
+        # internal conduction infinitely fast: Hunt's lumped disk (mode 0 inert)
+        return np.array([0.0, 1.0]), np.array([0.0, 1.0]), np.array([0.0, 1.0])
+    if k == 0.0:
+        # no internal conduction: the surface alone exchanges (rate 1/f_s), the core never
+        return np.array([1.0 / f, 0.0]), np.array([1.0, 1.0]), np.array([f, 1.0 - f])
+    # eigenvalues -r of M without cancellation: r_fast from the trace S and a
+    # discriminant written as a sum of squares, r_slow = det(M)/r_fast
+    a, c = (1.0 + k) / f, k / (1.0 - f)
+    root = math.sqrt((a - c) ** 2 + 4.0 * k * k / (f * (1.0 - f)))
+    fast = 0.5 * (a + c + root)
+    slow = (k / (f * (1.0 - f))) / fast
+    rates = np.array([fast, slow])
+    # right eigenvectors v_i = (1 - t_i, 1), t_i = r_i (1 - f)/k (M's second row);
+    # (1, 1) = sum b_i v_i gives b = (t_1, -t_0)/(t_1 - t_0); c_i = (f, 1 - f) . v_i
+    t = rates * (1.0 - f) / k
+    scale = np.array([t[1], -t[0]]) / (t[1] - t[0])
+    weight = 1.0 - f * t
+    return rates, scale, weight
 
 
 def conductivity_ratio_two_node(bifo, biot, surface_fraction):

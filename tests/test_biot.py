@@ -21,24 +21,30 @@ def _flux(scene, seed=3):
     return np.asarray(tally.thermal.flux)
 
 
-@pytest.mark.parametrize("biot", [1e-8, 0.1, 1.0, 10.0, math.inf])
-def test_modes_decompose_the_two_node_model(biot):
-    """sum c_i b_i = 1 (a uniform deviation is all heat); M v_i = -r_i v_i for the
-    model's matrix; Bi -> 0 puts all weight on a mode of rate 1/sigma."""
-    f = 0.3
+@pytest.mark.parametrize("biot,f", [(1e-14, 0.3), (1e-8, 0.3), (1e-12, 1 - 1e-9), (0.1, 0.3),
+                                    (1.0, 0.5), (10.0, 0.02), (1e300, 0.3), (math.inf, 0.3)])
+def test_modes_decompose_the_two_node_model(biot, f):
+    """sum c_i b_i = 1 (a uniform deviation is all heat); the modes rebuild the model:
+    M (1, 1) = sum_i (-r_i) b_i v_i with v_i from b and c; Bi -> 0 puts all weight on
+    a mode of rate 1/sigma, to Bi = 1e-14 and f_s = 1 - 1e-9."""
     rates, scale, weight = two_node_modes(biot, f)
     assert float(np.sum(scale * weight)) == pytest.approx(1.0, rel=1e-9)
-    assert np.all(rates >= 0)
+    assert np.all(rates >= 0) and np.all(np.isfinite(rates))
     if biot < 1e-6:
         assert rates[1] == pytest.approx(1.0, rel=1e-6)
         assert scale[1] * weight[1] == pytest.approx(1.0, rel=1e-6)
+    if 0 < biot < math.inf and 1.0 / biot < 1e12:
+        k = 1.0 / biot
+        m = np.array([[-(1.0 + k) / f, k / f], [k / (1.0 - f), -k / (1.0 - f)]])
+        for r in rates:          # -r is an eigenvalue: det(M + r I) = 0, relative to |M|^2
+            assert abs(np.linalg.det(m + r * np.eye(2))) < 1e-9 * np.abs(m).max() ** 2
 
 
 def test_zero_biot_is_hunts_lumped_disk_to_round_off():
     hunt = _flux(jd.Scene(32, 0.3, sigma=(0.4,)))
     two_node = _flux(jd.Scene(32, 0.3, sigma=(0.4,), biot=(0.0, 0.5)))
-    np.testing.assert_allclose(two_node[:, 0], hunt[:, 0], rtol=1e-12)
-    assert np.all(two_node[:, 1] == 0.0)
+    np.testing.assert_allclose(two_node[:, 1], hunt[:, 0], rtol=1e-12)
+    assert np.all(two_node[:, 0] == 0.0)
 
 
 def test_infinite_biot_is_a_lumped_surface_and_an_isolated_core():
@@ -50,6 +56,17 @@ def test_infinite_biot_is_a_lumped_surface_and_an_isolated_core():
     two_node = _flux(jd.Scene(32, 0.3, sigma=(sigma,), biot=(math.inf, f)))
     weight = np.array([f, 1.0 - f])
     np.testing.assert_allclose(two_node @ weight, lumped @ weight, rtol=1e-10)
+
+
+def test_isothermal_channel_at_infinite_biot_keeps_its_isolated_core():
+    """sigma = 0 at Bi = inf: the surface is at the fluid's temperature, the core never
+    exchanges, so k = (1 - f_s) k(sigma = inf), to round-off; and the theory says so."""
+    f = 0.4
+    free = _flux(jd.Scene(32, 0.3, sigma=(math.inf,)))
+    two_node = _flux(jd.Scene(32, 0.3, sigma=(0.0,), biot=(math.inf, f)))
+    np.testing.assert_allclose(two_node @ np.array([f, 1.0 - f]), (1.0 - f) * free[:, 0],
+                               rtol=1e-10)
+    assert conductivity_ratio_two_node(math.inf, math.inf, f) == pytest.approx(1.0 - f)
 
 
 def test_finite_biot_against_the_per_mode_flight_time_theory():

@@ -169,7 +169,9 @@ class ThermalObserver(Observer):
 
         rate = np.asarray(result.final_state.thermal.rate, np.float64)
         if scene.biot is not None:
-            rate = rate[:, ::2] / _thermal.two_node_modes(*scene.biot)[0][0]   # 1/sigma
+            # 1/sigma from the mode that survives as Bi -> 0 (index 1: rate 1/sigma x r_1)
+            rates = _thermal.two_node_modes(*scene.biot)[0]
+            rate = rate[:, 1::2] / rates[1] if rates[1] > 0 else rate[:, ::2] / rates[0]
         for c, (bifo, sigma) in enumerate(zip(scene.channel_bifo, scene.channel_sigma)):
             def channel(name, scale=1.0):
                 series = result.per_chunk.get(name)
