@@ -702,9 +702,6 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
     if trajectory is not None and scene.biot is not None:
         raise ValueError("trajectory: two-node disks (biot) are not written to GSD yet (the "
                          "frames hold one theta per channel)")
-    if trajectory is not None and scene.shear_rate:
-        raise ValueError("trajectory: sheared scenes are not written to GSD yet (the box "
-                         "tilt and the peculiar velocities are not in the frames)")
     if trajectory is not None and not 0 <= trajectory.replica < settings["replicas"]:
         raise ValueError(f"trajectory replica must be in [0, {settings['replicas'] - 1}], "
                          f"got {trajectory.replica}")

@@ -7,14 +7,19 @@ Contract
   every ``every`` collisions per particle).  A frame holds:
 
   * ``configuration``: ``dimensions = 2``; ``box = [L, L, 0, 0, 0, 0]`` in d
-    (HOOMD's box is centred on the origin, so positions are shifted by -L/2;
-    a sheared box will write its Lees-Edwards offset as the tilt ``xy``);
+    (HOOMD's box is centred on the origin, so positions are shifted by -L/2);
+    a sheared box writes its Lees-Edwards offset delta as the tilt ``xy`` =
+    delta/L (the lattice vectors (L, 0) and (delta, L) are the sliding images'),
+    each position moved by whole box lengths along x into that parallelogram;
     ``step`` = collisions of the replica so far;
   * ``particles``: ``N``, ``position`` (z = 0), ``velocity`` in units of
-    sqrt(psi) of the frame (psi = E/N measured on the frame itself),
+    sqrt(psi) of the frame (psi = E/N measured on the frame itself; under
+    shear the peculiar velocities and their psi, the streaming in
+    ``jaxdem/streaming_velocity``),
     ``diameter`` (1, or each disk's), ``mass`` (1, or each disk's), ``image``
     (periodic images crossed, from the diffusion correlator's counters where the
-    scene keeps them, else 0), one type "A"; rough disks add the angular
+    scene keeps them, else 0; under shear such that HOOMD's unwrapping
+    x + L i_x + delta i_y gives the disk's unwrapped x), one type "A"; rough disks add the angular
     velocity as ``jaxdem/angular_velocity`` in the log (units sqrt(psi)/d);
   * ``log``: ``particles/theta`` (N, C) the disks' temperatures theta of each
     thermal channel (in units of the imposed difference across the cell,
@@ -88,21 +93,43 @@ class GSDTrajectory:
     def write(self, scene, state, collisions: int, time: float, at_collision: bool = True):
         """Append the frame of replica ``self.replica`` of batched ``state``
         (``at_collision``: the state is the one right after a collision)."""
+        from .ensemble import peculiar_velocities
+
         r = self.replica
         L = float(scene.box_length)
         pos = np.asarray(state.position[r], np.float64)
-        vel = np.asarray(state.velocity[r], np.float64)
+        lab = np.asarray(state.velocity[r], np.float64)
+        vel = peculiar_velocities(state)[r] if state.shear_speed is not None else lab
         n = pos.shape[0]
         mass = scene.disk_masses
         psi = float(np.sum(mass[:, None] * vel**2) / (2.0 * n))
         frame = self.hoomd.Frame()
         frame.configuration.step = int(collisions)
         frame.configuration.dimensions = 2
-        frame.configuration.box = [L, L, 0.0, 0.0, 0.0, 0.0]
+        centred = pos - 0.5 * L
+        image = np.zeros((n, 3), np.int32)
+        if state.diffusion is not None:
+            image[:, :2] = np.asarray(state.diffusion.image[r])
+        tilt = 0.0
+        if state.shear_speed is not None:
+            offset = float(np.asarray(state.image_offset[r]))
+            tilt = offset / L
+            # into the parallelogram of lattice vectors (L, 0), (delta, L): x - tilt y in
+            # [-L/2, L/2) (HOOMD's convention), by whole box lengths along x
+            moved = -np.round((centred[:, 0] - tilt * centred[:, 1]) / L)
+            centred[:, 0] += L * moved
+            frame.log["jaxdem/streaming_velocity"] = (lab[:, 0] - vel[:, 0]).astype(np.float32)
+            if state.diffusion is not None:
+                # HOOMD unwraps x + L i_x + delta i_y; ours is x + L n_x + offset_shift
+                unwrapped = (pos[:, 0] + L * image[:, 0]
+                             + np.asarray(state.diffusion.offset_shift[r], np.float64))
+                image[:, 0] = np.round((unwrapped - (centred[:, 0] + 0.5 * L)
+                                        - offset * image[:, 1]) / L).astype(np.int32)
+        frame.configuration.box = [L, L, 0.0, tilt, 0.0, 0.0]
         frame.particles.N = n
         frame.particles.types = ["A"]
         frame.particles.typeid = np.zeros(n, np.uint32)
-        frame.particles.position = np.column_stack([pos - 0.5 * L, np.zeros(n)]).astype(np.float32)
+        frame.particles.position = np.column_stack([centred, np.zeros(n)]).astype(np.float32)
         scale = 1.0 / np.sqrt(psi) if psi > 0 else 1.0
         frame.particles.velocity = np.column_stack([vel * scale, np.zeros(n)]).astype(np.float32)
         frame.particles.diameter = scene.disk_diameters.astype(np.float32)
@@ -110,9 +137,6 @@ class GSDTrajectory:
         if state.angular_velocity is not None:
             omega = np.asarray(state.angular_velocity[r], np.float64) * scale
             frame.log["jaxdem/angular_velocity"] = omega.astype(np.float32)
-        image = np.zeros((n, 3), np.int32)
-        if state.diffusion is not None:
-            image[:, :2] = np.asarray(state.diffusion.image[r])
         frame.particles.image = image
         if state.thermal is not None:
             theta = np.asarray(state.thermal.deviation[r], np.float64) + pos[:, 1:2] / L
@@ -149,11 +173,12 @@ def read_frame(path, frame: int = -1):
     except (OSError, RuntimeError) as exc:
         raise ValueError(f"positions: cannot read {path!r} as GSD ({exc})") from None
     box = np.asarray(snap.configuration.box, np.float64)
-    if box[0] != box[1] or np.any(box[3:] != 0):
+    exact = snap.log.get("jaxdem/position") if hasattr(snap, "log") else None
+    sheared = box[3] != 0 and exact is not None      # jaxdem's own sheared frames
+    if box[0] != box[1] or np.any(box[4:] != 0) or (box[3] != 0 and not sheared):
         raise ValueError(f"positions: {path!r} frame {frame} has box {box.tolist()}, "
                          "jaxdem needs a square box without tilt")
     L = float(box[0])
-    exact = snap.log.get("jaxdem/position") if hasattr(snap, "log") else None
     if exact is not None and np.shape(exact) == (len(snap.particles.position), 2):
         pos = np.array(exact, np.float64)
     else:

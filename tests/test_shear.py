@@ -431,10 +431,33 @@ def test_rough_sheared_start_has_the_asked_spin_temperature():
     np.testing.assert_allclose(0.5 * np.sum(vel0**2, axis=(1, 2)), translational, rtol=1e-12)
 
 
-def test_sheared_trajectory_is_refused():
-    from jaxdem.trajectory import GSDTrajectory
+def test_sheared_trajectory_frames_carry_the_tilt_and_peculiar_velocities(tmp_path):
+    """GSD frames of a sheared run: the box tilt xy = delta/L, every position inside the
+    parallelogram, HOOMD's unwrapping x + L i_x + delta i_y equal to the disk's
+    unwrapped x, velocities peculiar in units of their sqrt(psi), and the frame read
+    back exactly."""
+    gsd = pytest.importorskip("gsd.hoomd")
+    from jaxdem.trajectory import GSDTrajectory, read_frame
 
-    scene = jd.Scene(32, 0.3, shear_rate=0.45, restitution=0.9)
-    with pytest.raises(ValueError, match="trajectory: sheared scenes"):
-        jd.simulate(scene, replicas=1, collisions_per_particle=1,
-                    trajectory=GSDTrajectory("/tmp/never.gsd", 1.0), progress=False)
+    path = tmp_path / "t.gsd"
+    scene = jd.Scene(32, 0.3, shear_rate=0.6, restitution=0.9, diffusion=True,
+                     diffusion_lags=21)
+    state = jd.simulate(scene, replicas=2, collisions_per_particle=20, equilibrate=5, seed=1,
+                        progress=False, trajectory=GSDTrajectory(str(path), 5.0)).final_state
+    with gsd.open(str(path)) as frames:
+        frame = frames[-1]
+    box = frame.configuration.box
+    L = scene.box_length
+    assert box[3] == pytest.approx(float(state.image_offset[0]) / L, rel=1e-6)
+    x, y = (frame.particles.position[:, c].astype(np.float64) for c in (0, 1))
+    assert np.all(np.abs(x - box[3] * y) <= 0.5 * L + 1e-4)
+    image = frame.particles.image.astype(np.float64)
+    hoomd_x = x + 0.5 * L + L * image[:, 0] + box[3] * L * image[:, 1]
+    d = state.diffusion
+    ours = (np.asarray(state.position[0, :, 0]) + L * np.asarray(d.image[0][:, 0])
+            + np.asarray(d.offset_shift[0]))
+    np.testing.assert_allclose(hoomd_x, ours, atol=1e-4)       # float32 positions
+    v = frame.particles.velocity[:, :2].astype(np.float64)
+    assert 0.5 * np.mean(np.sum(v * v, axis=1)) == pytest.approx(1.0, rel=1e-5)
+    pos, _, _ = read_frame(str(path))
+    np.testing.assert_array_equal(pos, np.asarray(state.position[0]))
