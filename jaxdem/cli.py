@@ -96,7 +96,7 @@ RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dt
                  "trajectory_replica", "chunk_seconds", "restitution", "restitution_threshold",
                  "tc_model", "cooling", "roughness", "friction", "beta0", "inertia",
                  "spin_ratio", "diameters", "masses", "stress", "transport", "nusselt",
-                 "contact_conductance", "shear_rate", "thermostat", "heat_capacity", "biot")
+                 "contact_conductance", "shear_rate", "thermostat", "heat_capacity", "biot", "profiles")
 
 #: Exit status of a run that ended with no healthy replica, and of interrupted runs.
 EXIT_NO_HEALTHY = 3
@@ -149,7 +149,7 @@ def _scene_from(args, file_diameters=None):
                  transport=args.transport, nusselt=args.nusselt,
                  contact_conductance=args.contact_conductance, shear_rate=args.shear_rate,
                  thermostat=args.thermostat, heat_capacity=args.heat_capacity,
-                 biot=args.biot)
+                 biot=args.biot, profiles=args.profiles)
 
 
 def _trajectory_from(args, append=False):
@@ -225,6 +225,8 @@ def _report(args, result, out) -> int:
         files = {"replicas.csv": _replicas_csv(result).encode()}
         if result.curves:
             files["diffusion_curves.csv"] = _curves_csv(result).encode()
+        if "profiles" in summary:
+            files["profiles.csv"] = _profiles_csv(summary["profiles"]).encode()
         summary["files"] = file_manifest(files)
     text = _dumps(summary)
     if args.json:
@@ -313,6 +315,20 @@ def _curves_csv(result) -> str:
             q = mean_sem(values[:, g], healthy)
             row += [repr(q["mean"]), repr(q["sem"])]
         writer.writerow(row)
+    return fh.getvalue()
+
+
+def _profiles_csv(profiles) -> str:
+    """The profiles of the summary, one row per bin of y (mean and sem of each)."""
+    import io
+
+    names = ["solid_fraction", "velocity_x", "velocity_y", "temperature"]
+    fh = io.StringIO()
+    writer = csv.writer(fh)
+    writer.writerow(["y"] + [f"{n}{s}" for n in names for s in ("", "_sem")])
+    for b, y in enumerate(profiles["y"]):
+        writer.writerow([repr(float(y))] + [repr(float(profiles[n][k][b])) for n in names
+                                            for k in ("mean", "sem")])
     return fh.getvalue()
 
 
@@ -476,6 +492,9 @@ def _parser():
                      help="dissipation heating: the energy collisions lose heats the pair's "
                           "temperatures, C = m c Delta T/(m psi_0) (needs channels, restitution "
                           "< 1 and --shear-rate; JSON conductivity[].heating)")
+    sim.add_argument("--profiles", type=int, default=0, metavar="BINS",
+                     help="profiles in BINS bins of y: solid fraction, velocity, granular "
+                          "temperature (JSON key profiles, profiles.csv); samples at fixed times")
     sim.add_argument("--biot", type=_number_list("biot"), default=None, metavar="BI,FS",
                      help="disks with internal conduction (two-node model): Bi = h A/K in "
                           "[0, inf], surface heat-capacity share FS in (0, 1); needs channels")

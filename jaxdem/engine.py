@@ -205,6 +205,7 @@ class EngineState(NamedTuple):
     transport: object | None = None  # observers.transport.TransportState, transport scenes
     image_offset: jax.Array | None = None  # () Lees-Edwards offset delta in [0, L), sheared only
     shear_speed: jax.Array | None = None   # () gamma L in the replica's velocity unit, sheared only
+    profiles: object | None = None  # observers.profiles.ProfilesState, profile scenes only
 
 
 class ChunkTally(NamedTuple):
@@ -229,6 +230,7 @@ class ChunkTally(NamedTuple):
     stress_kinetic: jax.Array | None = None   # (4,) int sum m v_a v_b dt: xx, yy, xy, yx
     stress_collisional: jax.Array | None = None  # (4,) sum over collisions of r_a dp_b
     transport: object | None = None  # observers.transport.TransportTally
+    profiles: jax.Array | None = None  # (5, B) sums per bin of y (observers.profiles)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -246,6 +248,7 @@ class EngineConfig:
     tracer: bool = False
     stress: bool = False
     transport_lags: int = 0
+    profiles: int = 0
 
     @classmethod
     def from_scene(cls, scene: Scene) -> "EngineConfig":
@@ -254,7 +257,8 @@ class EngineConfig:
                    row_horizons=scene.row_horizons, boundary=boundary_for(scene),
                    law=law_for(scene), tracer=scene.cooling,
                    stress=scene.stress,
-                   transport_lags=scene.diffusion_lags if scene.transport else 0)
+                   transport_lags=scene.diffusion_lags if scene.transport else 0,
+                   profiles=scene.profiles)
 
     @property
     def observers(self) -> tuple:
@@ -505,7 +509,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         extra["offset"] = to_loop(state.image_offset, nb).astype(dtype)
     if sampled:
         extra["deadline"] = zero
-        source = state.diffusion if state.diffusion is not None else state.transport
+        source = next(s for s in (state.diffusion, state.transport, state.profiles)
+                      if s is not None)
         interval = to_loop(source.interval, nb).astype(dtype)
     if cfg.row_horizons:
         extra["vbound"] = jnp.max(jnp.maximum(jnp.abs(F[2]), jnp.abs(F[3])), axis=0)

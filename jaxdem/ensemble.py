@@ -39,6 +39,7 @@ from .engine import overlap_tol_sq, predict_all
 from .law import LawParams
 from .initial import hunt_velocities, initial_positions, validate_positions
 from .observers.speed_bins import bin_width
+from .observers import profiles as _profiles
 from .observers import transport as _transport
 from .observers.tracer import start_tracer
 from .scene import Scene
@@ -248,6 +249,9 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         state = state._replace(transport=jax.vmap(
             lambda dt: _transport.initial_state(scene.diffusion_lags, origins, dt, dtype))(
                 jnp.asarray(interval, dtype)))
+    if scene.profiles:
+        state = state._replace(profiles=jax.vmap(lambda dt: _profiles.initial_state(dt, dtype))(
+            jnp.asarray(scene.sample_time / sqrt_psi, dtype)))
     if scene.speed_bins:
         state = state._replace(speed_bin_width=jnp.asarray(bin_width(scene.speed_bins, sqrt_psi),
                                                            dtype))

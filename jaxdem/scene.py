@@ -196,6 +196,10 @@ class Scene:
         difference Delta T (:func:`jaxdem.thermal.dissipation_heating`); needs
         thermal channels in a dissipative steady state (inelastic shear).  None:
         Hunt's passive thermal state.
+      profiles: B >= 1 bins of y for profiles of the solid fraction, the velocity and the
+        granular temperature (:mod:`jaxdem.observers.profiles`), sampled at fixed
+        intervals of simulated time (``sample_interval``; the scene then advances
+        in sample intervals like ``diffusion``); 0: none.
       biot: (Bi, f_s): disks with internal conduction (finite Biot number), a
         two-node model: a surface node of heat-capacity share f_s in (0, 1)
         exchanges with the fluid (sigma is still C/(h A)) and with a core node
@@ -237,6 +241,7 @@ class Scene:
     thermostat: str | None = None
     heat_capacity: float | None = None
     biot: tuple | None = None
+    profiles: int = 0
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -295,6 +300,8 @@ class Scene:
         if self.slices and not self.thermal:
             raise ValueError("slices need thermal channels: give bifo and/or sigma values")
         set_("diffusion", flag("diffusion", self.diffusion))
+        set_("profiles", integer("profiles", self.profiles, 0,
+                                 "an integer >= 1 bins of y (or 0 for none)"))
         for name, low in (("diffusion_lags", 2), ("diffusion_origins", 1), ("speed_bins", 0)):
             set_(name, integer(name, getattr(self, name), low))
         if self.sample_interval is not None:
@@ -384,7 +391,7 @@ class Scene:
         if self.sized and (self.thermal or self.speed_bins):
             raise ValueError("disks of their own diameters do not carry thermal channels or "
                              "speed bins (Hunt's estimators assume identical disks)")
-        if self.cooling and (self.thermal or self.diffusion or self.speed_bins):
+        if self.cooling and (self.thermal or self.diffusion or self.speed_bins or self.profiles):
             raise ValueError("cooling runs do not carry thermal channels, diffusion or speed "
                              "bins yet (their time units are those of the initial state)")
         self._check_shear()
@@ -590,8 +597,8 @@ class Scene:
     @property
     def sampled(self) -> bool:
         """Whether the scene advances in sample intervals of simulated time
-        (diffusion or transport)."""
-        return self.diffusion or self.transport
+        (diffusion, transport or profiles)."""
+        return self.diffusion or self.transport or self.profiles > 0
 
     @property
     def thermal(self) -> bool:

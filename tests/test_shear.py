@@ -461,3 +461,37 @@ def test_sheared_trajectory_frames_carry_the_tilt_and_peculiar_velocities(tmp_pa
     assert 0.5 * np.mean(np.sum(v * v, axis=1)) == pytest.approx(1.0, rel=1e-5)
     pos, _, _ = read_frame(str(path))
     np.testing.assert_array_equal(pos, np.asarray(state.position[0]))
+
+
+def test_profiles_of_a_sheared_cell_show_the_imposed_streaming(tmp_path):
+    """--profiles: the velocity profile of inelastic steady shear is gamma (y - L/2)
+    (a least-squares slope within 3 of its standard errors of gamma d/sqrt(psi)), u_y
+    and the solid fraction profile flat (the mean solid fraction nu within 1 %); a gas
+    at rest has u_x = 0 everywhere; the CLI writes profiles.csv."""
+    start = 1.0 / math.sqrt(float(jd.theory.steady_shear_temperature(0.3, 0.8)))
+    scene = jd.Scene(64, 0.3, profiles=8, shear_rate=start, restitution=0.8)
+    result = jd.simulate(scene, replicas=8, collisions_per_particle=100, equilibrate=20, seed=1,
+                         progress=False)
+    p = result.summary()["profiles"]
+    y = np.asarray(p["y"]) - 0.5 * scene.box_length
+    u, sem = np.asarray(p["velocity_x"]["mean"]), np.asarray(p["velocity_x"]["sem"])
+    w = 1.0 / sem**2
+    slope = np.sum(w * y * u) / np.sum(w * y * y)
+    slope_sem = 1.0 / math.sqrt(np.sum(w * y * y))
+    gamma = result.summary()["shear"]["shear_rate"]["mean"]
+    assert abs(slope - gamma) < 3 * slope_sem + 0.01 * gamma, (slope, slope_sem, gamma)
+    assert np.mean(p["solid_fraction"]["mean"]) == pytest.approx(0.3, rel=0.01)
+    assert np.all(np.abs(np.asarray(p["velocity_y"]["mean"]))
+                  < 4 * np.asarray(p["velocity_y"]["sem"]) + 0.02)
+    assert np.allclose(p["theory"]["velocity_x"], gamma * y)
+
+    from jaxdem.cli import main
+
+    out = tmp_path / "run"
+    assert main(["simulate", "--n", "32", "--nu", "0.3", "--replicas", "2", "--collisions", "20",
+                 "--equilibrate", "5", "--profiles", "4", "--out", str(out),
+                 "--no-progress"]) == 0
+    rows = (out / "profiles.csv").read_text().splitlines()
+    assert rows[0].startswith("y,solid_fraction,solid_fraction_sem") and len(rows) == 5
+    summary = json.loads((out / "summary.json").read_text())
+    assert max(abs(v) for v in summary["profiles"]["velocity_x"]["mean"]) < 0.5

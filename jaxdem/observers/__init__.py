@@ -46,9 +46,10 @@ from .dissipation import DissipationObserver
 from .tracer import Tracer
 from .stress import Stress
 from .transport import Transport
+from .profiles import Profiles
 
 __all__ = ["Flights", "Virial", "SpeedBins", "SpeedBinsObserver", "ThermalObserver",
-           "DiffusionObserver", "DissipationObserver", "Tracer", "Stress", "Transport",
+           "DiffusionObserver", "DissipationObserver", "Tracer", "Stress", "Transport", "Profiles",
            "observers_for"]
 
 
@@ -70,4 +71,6 @@ def observers_for(config) -> tuple:
         out.append(Stress())
     if config.transport_lags:
         out.append(Transport(config.transport_lags))
+    if config.profiles:
+        out.append(Profiles(config.profiles))
     return tuple(out)
