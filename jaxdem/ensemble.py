@@ -48,7 +48,7 @@ from . import thermal as _thermal_modes
 from .thermal import ThermalState
 
 __all__ = ["initial_ensemble", "collisions_per_replica", "energies", "law_params",
-           "moments_of_inertia", "disk_velocities", "repredict", "isokinetic",
+           "moments_of_inertia", "disk_velocities", "isokinetic",
            "peculiar_velocities"]
 
 
@@ -96,8 +96,8 @@ def isokinetic(state, psi_target):
     """The isokinetic thermostat of a sheared scene, between chunks: every healthy
     replica's peculiar velocities c = v - gamma (y - L/2) e_x rescaled so that its
     psi = sum m |c|^2 / (2N) is ``psi_target`` (R,), the streaming profile kept,
-    and its events predicted afresh (:func:`repredict`).  Exact for the dynamics
-    of each chunk; what it removes is the chunk's viscous heating.  One compiled
+    and its events predicted afresh (every replica's first prediction again).
+    Exact for the dynamics of each chunk; what it removes is the chunk's viscous heating.  One compiled
     call (a chunk of a strongly sheared gas is a few collisions per replica, so
     the host work per chunk is what a thermostatted run costs)."""
     replicas, n = state.position.shape[:2]
@@ -288,18 +288,6 @@ def _predict_ensemble(positions, velocities, box, tol_sq, radius, shear_speed, b
 
     return jax.lax.map(one, (positions, velocities, box, tol_sq, radius, shear_speed,
                              image_offset), batch_size=batch_size)
-
-
-def repredict(state):
-    """``state`` with every replica's events predicted afresh from its positions and
-    velocities (after a change of the velocities that is not a common rescaling,
-    e.g. the isokinetic thermostat of a sheared scene).  Collision counts restart."""
-    replicas, n = state.position.shape[:2]
-    fresh = _predict_ensemble(state.position, state.velocity, state.box_length,
-                              state.overlap_tol_sq, state.radius, state.shear_speed,
-                              max(1, min(replicas, 2**20 // (n * n))), state.image_offset)
-    return state._replace(event_time=fresh.event_time, event_partner=fresh.event_partner,
-                          event_stamp=fresh.event_stamp, collision_count=fresh.collision_count)
 
 
 def _initial_thermal(scene, positions, velocities, seed, dtype):

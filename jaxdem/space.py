@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["Geometry", "Periodic", "PERIODIC", "LeesEdwards", "LEES_EDWARDS", "boundary_for",
-           "minimum_image_np", "neighbour_pairs_np", "sheared_image_np", "streaming_velocity"]
+           "minimum_image_np", "neighbour_pairs_np", "streaming_velocity"]
 
 
 class Geometry(NamedTuple):
@@ -188,11 +188,9 @@ class LeesEdwards(Periodic):
     def at_clock(g: Geometry, clock) -> Geometry:
         return g._replace(image_offset=g.image_offset + g.shear_speed * clock)
 
-    @staticmethod
-    def minimum_image(g: Geometry, dx, dy):
-        n = jnp.round(dy * g.inv_box)
-        dx = dx - n * g.image_offset
-        return dx - g.box_length * jnp.round(dx * g.inv_box), dy - g.box_length * n
+    @classmethod
+    def minimum_image(cls, g: Geometry, dx, dy):
+        return cls.image(g, dx, dy, 0.0, 0.0)[:2]
 
     @staticmethod
     def image(g: Geometry, dx, dy, dvx, dvy):
@@ -237,17 +235,6 @@ def streaming_velocity(y, shear_rate, box_length):
     """The streaming profile u_x = gamma (y - L/2) of a sheared cell (zero mean over
     the cell, so a gas at rest in it has no net momentum); y in [0, L) wrapped."""
     return shear_rate * (y - 0.5 * box_length)
-
-
-def sheared_image_np(delta, box_length, offset):
-    """NumPy Lees-Edwards minimum image of displacements ``delta`` (..., 2) and the
-    y image counts n: (r, n) with r = (dx - n offset - L m, dy - n L)."""
-    delta = np.asarray(delta, np.float64)
-    n = np.round(delta[..., 1] / box_length)
-    dx = delta[..., 0] - n * offset
-    r = np.stack([dx - box_length * np.round(dx / box_length), delta[..., 1] - n * box_length],
-                 axis=-1)
-    return r, n
 
 
 def minimum_image_np(delta, box_length):

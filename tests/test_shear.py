@@ -285,13 +285,13 @@ def test_cli_shear_run_writes_the_contract_keys(tmp_path):
     out = tmp_path / "run"
     main(["simulate", "--n", "32", "--nu", "0.3", "--replicas", "2", "--collisions", "20",
           "--equilibrate", "5", "--restitution", "0.9", "--shear-rate", "0.5", "--out",
-          str(out), "--progress" if False else "--no-progress"])
+          str(out), "--no-progress"])
     summary = json.loads((out / "summary.json").read_text())
     for key in ("xx", "yy", "xy"):
         assert set(summary["stress"][key]) >= {"mean", "sem", "n"}
     assert set(summary["viscosity"]) >= {"mean", "sem", "n"}
     assert math.isfinite(summary["shear"]["temperature_ratio"]["mean"])
-    assert summary["scene"]["shear_rate"] == 0.5 if "scene" in summary else True
+    assert summary["provenance"]["scene"]["shear_rate"] == 0.5
 
 
 def test_shear_flow_study_quick_mode_writes_its_tables(tmp_path):
