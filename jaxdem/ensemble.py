@@ -97,8 +97,8 @@ def isokinetic(state, psi_target):
     replica's peculiar velocities c = v - gamma (y - L/2) e_x rescaled so that its
     psi = sum m |c|^2 / (2N) is ``psi_target`` (R,), the streaming profile kept,
     and its events predicted afresh (every replica's first prediction again).
-    Exact for the dynamics of each chunk; what it removes is the chunk's viscous heating.  One compiled
-    call (a chunk of a strongly sheared gas is a few collisions per replica, so
+    Exact for the dynamics of each chunk; what it removes is the chunk's viscous
+    heating.  One compiled call (a chunk of a strongly sheared gas is a few collisions per replica, so
     the host work per chunk is what a thermostatted run costs)."""
     replicas, n = state.position.shape[:2]
     return _isokinetic(state, jnp.asarray(psi_target, jnp.float64),
