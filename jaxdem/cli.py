@@ -96,7 +96,8 @@ RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dt
                  "trajectory_replica", "chunk_seconds", "restitution", "restitution_threshold",
                  "tc_model", "cooling", "roughness", "friction", "beta0", "inertia",
                  "spin_ratio", "diameters", "masses", "stress", "transport", "nusselt",
-                 "contact_conductance", "shear_rate", "thermostat", "heat_capacity", "biot", "profiles")
+                 "contact_conductance", "shear_rate", "thermostat", "heat_capacity", "biot", "profiles",
+                 "walls", "wall_restitution", "wall_roughness")
 
 #: Exit status of a run that ended with no healthy replica, and of interrupted runs.
 EXIT_NO_HEALTHY = 3
@@ -149,7 +150,8 @@ def _scene_from(args, file_diameters=None):
                  transport=args.transport, nusselt=args.nusselt,
                  contact_conductance=args.contact_conductance, shear_rate=args.shear_rate,
                  thermostat=args.thermostat, heat_capacity=args.heat_capacity,
-                 biot=args.biot, profiles=args.profiles)
+                 biot=args.biot, profiles=args.profiles, walls=args.walls,
+                 wall_restitution=args.wall_restitution, wall_roughness=args.wall_roughness)
 
 
 def _trajectory_from(args, append=False):
@@ -495,6 +497,15 @@ def _parser():
     sim.add_argument("--profiles", type=int, default=0, metavar="BINS",
                      help="profiles in BINS bins of y: solid fraction, velocity, granular "
                           "temperature (JSON key profiles, profiles.csv); samples at fixed times")
+    sim.add_argument("--walls", default="none", metavar="flat|moving:U|none",
+                     help="a channel periodic in x between flat walls at y = 0 and y = L; "
+                          "moving:U slides them at -U/2 and +U/2 along x (plane Couette, U in "
+                          "sqrt(psi_0)); JSON key walls")
+    sim.add_argument("--wall-restitution", type=float, default=1.0, metavar="E",
+                     help="normal restitution of wall contacts, in (0, 1]")
+    sim.add_argument("--wall-roughness", type=float, default=None, metavar="B",
+                     help="tangential restitution of wall contacts in [-1, 1] (-1: smooth; "
+                          "default -1 for flat walls, 0 for moving ones)")
     sim.add_argument("--biot", type=_number_list("biot"), default=None, metavar="BI,FS",
                      help="disks with internal conduction (two-node model): Bi = h A/K in "
                           "[0, inf], surface heat-capacity share FS in (0, 1); needs channels")

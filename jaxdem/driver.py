@@ -386,7 +386,7 @@ class _Run:
     def run(self, stop_rule=None, stop_after_chunks=None):
         """Run the remaining phases; returns the reason it stopped early, or None."""
         info = self.info
-        conserves = EngineConfig.from_scene(self.scene).law.conserves_energy
+        conserves = EngineConfig.from_scene(self.scene).conserves_energy
         phases = self.phases()
         with _Signals(enabled=not self.distributed) as signals:
             for index, phase in enumerate(phases):
@@ -405,8 +405,11 @@ class _Run:
                 step = self.step_for(phase)
                 if self.scene.dissipative:
                     # the gas is melted elastically (e = 1) and cools from there
+                    # (a driven gas is not: sheared or between moving walls, it would heat
+                    # without bound)
                     self.state = _set_law(self.scene, self.state, phase.name == "equilibrate"
-                                           and not self.scene.shear_rate)
+                                           and not (self.scene.shear_rate
+                                                    or self.scene.wall_speed))
                 energy = None
                 if phase.name == "measure":
                     # an energy-conserving law keeps the energy of the measurement's

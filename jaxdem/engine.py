@@ -139,7 +139,7 @@ from .layout import (BATCHED, SINGLE, DiskRows, Layout, disk_fields, from_loop, 
 from .observers import observers_for
 from .observers.speed_bins import SpeedBins
 from .scene import Scene
-from .space import PERIODIC, Geometry, Periodic, boundary_for, streaming_velocity
+from .space import PERIODIC, Geometry, Periodic, WallKick, boundary_for, streaming_velocity
 from .status import Status, merge_status
 from .thermal import ThermalState, ThermalTally
 
@@ -148,6 +148,7 @@ __all__ = [
     "ChunkTally",
     "EngineConfig",
     "Event",
+    "WallContact",
     "LoopContext",
     "Status",
     "SpeedBins",
@@ -206,6 +207,8 @@ class EngineState(NamedTuple):
     image_offset: jax.Array | None = None  # () Lees-Edwards offset delta in [0, L), sheared only
     shear_speed: jax.Array | None = None   # () gamma L in the replica's velocity unit, sheared only
     profiles: object | None = None  # observers.profiles.ProfilesState, profile scenes only
+    walls: jax.Array | None = None  # (3,) wall restitution, roughness and half speed U/2 (in
+    #                                 the replica's velocity unit), channel scenes only
 
 
 class ChunkTally(NamedTuple):
@@ -231,6 +234,7 @@ class ChunkTally(NamedTuple):
     stress_collisional: jax.Array | None = None  # (4,) sum over collisions of r_a dp_b
     transport: object | None = None  # observers.transport.TransportTally
     profiles: jax.Array | None = None  # (5, B) sums per bin of y (observers.profiles)
+    walls: jax.Array | None = None  # (8,) observers.walls: contacts and impulses per wall
 
 
 @dataclasses.dataclass(frozen=True)
@@ -264,6 +268,11 @@ class EngineConfig:
     def observers(self) -> tuple:
         return observers_for(self)
 
+    @property
+    def conserves_energy(self) -> bool:
+        """Whether the kinetic energy is kept (the law's and the boundary's)."""
+        return self.law.conserves_energy and self.boundary.conserves_energy
+
 
 class LoopContext(NamedTuple):
     """What the loop hands to observers at trace time (not a pytree)."""
@@ -294,6 +303,21 @@ class Event(NamedTuple):
     speed: jax.Array            # (2, *B) speeds over those flights
     rx: jax.Array               # (*B) contact vector x_p - x_k of the image in contact
     ry: jax.Array
+    changed: jax.Array | None = None  # (2, *B) rows whose trajectory changed (channel scenes:
+    #                                   row 0 alone at a wall contact; None: both where valid)
+    wall: "WallContact | None" = None  # the wall contact of this event (channel scenes)
+
+
+class WallContact(NamedTuple):
+    """A popped wall contact, as observers see it (shapes (*B); disk k's)."""
+
+    hit: jax.Array              # the event is a wall contact
+    kind: jax.Array             # space.WALL_BOTTOM or space.WALL_TOP
+    dpx: jax.Array              # momentum the disk gained (the wall lost it), float64
+    dpy: jax.Array
+    energy_change: jax.Array    # kinetic energy the disk gained (translational + rotational)
+    rotational_change: jax.Array | None  # of it, rotational (rough disks)
+    y: jax.Array                # the centre's height at contact
 
 
 class Shift(NamedTuple):
@@ -335,14 +359,23 @@ def overlap_tol_sq(scene: Scene) -> float:
 
 
 def _first_entry(boundary, position, velocity, g, k, radius=None):
-    """Disk k's entry from a per-pair row against every disk: (time, partner, is_collision)."""
+    """Disk k's entry from a per-pair row against every disk (and, with walls, its
+    wall contact): (time, partner, stamp) with every collision count 0."""
     delta = position - position[k]
     dvel = velocity - velocity[k]
     contact_sq = None if radius is None else (radius + radius[k]) ** 2
     s = events.row_times(boundary, g, delta[:, 0], delta[:, 1], dvel[:, 0], dvel[:, 1], 0.0,
                          contact_sq)
     t, m = events.argmin(s)
-    return t, m, events.row_entry_is_contact(t)
+    stamp = events.stamp_for(events.row_entry_is_contact(t), 0)
+    if boundary.disk_event_kinds:
+        # overlaps are left to the first event to flag (tolerance inf here)
+        tw, kind = boundary.disk_event(g, position[k, 1], velocity[k, 1], 0.0,
+                                       0.5 if radius is None else radius[k], jnp.inf)
+        first = tw < t
+        t, m = jnp.where(first, tw, t), jnp.where(first, k, m)
+        stamp = jnp.where(first, events.BOUNDARY - kind, stamp)
+    return t, m, stamp
 
 
 @functools.partial(jax.jit, static_argnames=("boundary",))
@@ -360,7 +393,7 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
         g = boundary.geometry(box_length, reach, image_offset, shear_speed)
     else:
         g = boundary.geometry(box_length, reach)
-    time, partner, collision = jax.lax.map(
+    time, partner, stamp = jax.lax.map(
         lambda k: _first_entry(boundary, position, velocity, g, k, radius), jnp.arange(n),
         batch_size=max(1, min(n, 2**20 // n)))
     zeros = jnp.zeros(n, jnp.int32)
@@ -371,7 +404,7 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
         overlap_tol_sq=jnp.asarray(overlap_tol_sq, position.dtype),
         event_time=time,
         event_partner=partner.astype(jnp.int32),
-        event_stamp=events.stamp_for(collision, zeros).astype(jnp.int32),
+        event_stamp=stamp.astype(jnp.int32),
         collision_count=zeros,
         flight_age=jnp.full(n, jnp.inf, position.dtype),
         status=jnp.asarray(Status.OK, jnp.int32),
@@ -390,7 +423,7 @@ def init_state(scene: Scene, positions, velocities, angular_velocities=None) -> 
     gamma (y - L/2) e_x (:func:`jaxdem.space.streaming_velocity`); ``angular_velocities`` (N,) for
     rough disks (default: at rest); disks of their own sizes take the
     scene's diameters and masses."""
-    from .ensemble import energies, law_params
+    from .ensemble import energies, law_params, wall_params
 
     dtype = jnp.dtype(scene.dtype)
     n = scene.n_disks
@@ -415,6 +448,8 @@ def init_state(scene: Scene, positions, velocities, angular_velocities=None) -> 
         velocity = jnp.asarray(lab, dtype=dtype)
         shear = dict(boundary=boundary_for(scene), image_offset=0.0,
                      shear_speed=gamma * scene.box_length)
+    if scene.walled:
+        shear = dict(boundary=boundary_for(scene))
     state = predict_all(position, velocity, box_length, overlap_tol_sq(scene), radius=radius,
                         **shear)
     if scene.sized:
@@ -424,11 +459,15 @@ def init_state(scene: Scene, positions, velocities, angular_velocities=None) -> 
         if omega.shape != (n,):
             raise ValueError(f"angular_velocities must have shape ({n},), got {omega.shape}")
         state = state._replace(angular_velocity=jnp.asarray(omega, dtype))
+    mass = scene.disk_masses[:, None]
+    sqrt_psi = np.sqrt(np.sum(mass * np.asarray(velocities, np.float64) ** 2) / (2.0 * n))
+    if scene.walled:
+        state = state._replace(walls=jnp.asarray(wall_params(scene, np.asarray([sqrt_psi]))[0],
+                                                 dtype))
     if scene.dissipative:
-        mass = scene.disk_masses[:, None]
-        sqrt_psi = np.sqrt(np.sum(mass * np.asarray(velocities, np.float64) ** 2) / (2.0 * n))
         state = state._replace(law=jax.tree_util.tree_map(
             lambda x: x[0], law_params(scene, np.asarray([sqrt_psi]))))
+    if scene.tracks_energy:
         batched = jax.tree_util.tree_map(lambda x: x[None], state)
         translational, rotational = (float(e[0]) for e in energies(batched))
         state = state._replace(kinetic_energy=jnp.asarray(translational + rotational,
@@ -439,6 +478,33 @@ def init_state(scene: Scene, positions, velocities, angular_velocities=None) -> 
 
 
 # --------------------------------------------------------------------------- the event loop
+
+
+def _wall_kick(boundary, g, law, params, o, wall, kind, clock):
+    """The wall law of the boundary for a contact of disk k (``wall``, (*B); both of
+    the pair's rows ``o`` are k's): the :class:`~jaxdem.space.WallKick` per unit
+    mass, zero where there is no contact, (2, *B) float64, and the
+    :class:`WallContact` observers see."""
+    wide, dtype = jnp.float64, o.x.dtype
+    kick = boundary.apply_disk_event(
+        g, kind[None], o.vx, o.vy, o.spin if law.rotates else None,
+        o.radius if law.sized else None, params.inertia if law.rotates else None)
+    hit = wall[None]
+    dvx, dvy = jnp.where(hit, kick.dvx, 0.0), jnp.where(hit, kick.dvy, 0.0)
+    mass = 1.0 if not law.sized else 1.0 / o.inv_mass[0].astype(wide)
+    vx, vy, ex, ey = o.vx[0].astype(wide), o.vy[0].astype(wide), dvx[0], dvy[0]
+    gained = mass * (vx * ex + 0.5 * ex * ex + vy * ey + 0.5 * ey * ey)
+    rotational, dspin = None, None
+    if law.rotates:
+        dspin = jnp.where(hit, kick.dspin, 0.0)
+        radius = 0.5 if not law.sized else o.radius[0].astype(wide)
+        moment = params.inertia.astype(wide) * mass * radius * radius
+        w = o.spin[0].astype(wide)
+        rotational = (moment * (w * dspin[0] + 0.5 * dspin[0] * dspin[0])).astype(dtype)
+        gained = gained + rotational
+    return WallKick(dvx, dvy, dspin), WallContact(
+        hit=wall, kind=kind, dpx=mass * ex, dpy=mass * ey, energy_change=gained.astype(dtype),
+        rotational_change=rotational, y=o.y[0] + o.vy[0] * clock)
 
 
 class _Rows:
@@ -477,12 +543,18 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     if boundary.shears:
         # the offset at the last clock reset rides in the carry (extra["offset"])
         g = g._replace(shear_speed=to_loop(state.shear_speed, nb).astype(dtype))
+    walled = boundary.disk_event_kinds > 0
+    if walled:
+        g = g._replace(walls=to_loop(state.walls, nb).astype(dtype))
+        # k's row and "p's" (k again) at a wall contact: only row 0 changes
+        row0 = jnp.array([True, False]).reshape((2,) + (1,) * nb)
     ctx = LoopContext(lay, boundary, dtype, batch_shape, state.position.shape[-2], g, g)
     observers = cfg.observers
     floats = _Rows(_CORE_FLOATS + sum((o.float_fields for o in observers), ()) + ("min_sq",))
     ints = _Rows(_CORE_INTS + sum((o.int_fields for o in observers), ()))
     row_fn = events.row_contacts if cfg.row_horizons else events.row_times
     tol_sq = state.overlap_tol_sq.astype(dtype)
+    tol_length = 1.0 - jnp.sqrt(tol_sq)            # a wall overlap's tolerance, in d
 
     F = jnp.stack([to_loop(state.position[..., 0], nb), to_loop(state.position[..., 1], nb),
                    to_loop(state.velocity[..., 0], nb), to_loop(state.velocity[..., 1], nb),
@@ -514,7 +586,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         interval = to_loop(source.interval, nb).astype(dtype)
     if cfg.row_horizons:
         extra["vbound"] = jnp.max(jnp.maximum(jnp.abs(F[2]), jnp.abs(F[3])), axis=0)
-        if not law.conserves_energy:
+        if not cfg.conserves_energy:
             extra["resets"] = jnp.zeros((), jnp.int32)
 
     def active_of(TI, extra):
@@ -535,6 +607,10 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         old_i = lay.gather(I, at)                                 # (3, 2, *B)
         cnt_old = old_i[_COUNT]
         valid = active & events.is_contact(stamp, cnt_old[1])
+        if walled:
+            # a wall contact of k: its partner is k itself, both rows are k's
+            wall = active & events.is_boundary_event(stamp)
+            wall_kind = events.BOUNDARY - stamp
         clock_old = acc["clock"]
         clock = jnp.where(active, t, clock_old)
         g_reset = g._replace(image_offset=extra["offset"]) if boundary.shears else g
@@ -556,25 +632,40 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         kick, record = law.collide(rx, ry, o_law, valid, state.law,
                                    (clock - o.flight_start) if law.needs_age else None)
         jx_w, jy_w = kick.jx, kick.jy
-        jx, jy = jx_w.astype(dtype), jy_w.astype(dtype)
         sign_w = jnp.array([1.0, -1.0], wide).reshape((2,) + (1,) * nb)   # k gains J, p loses it
+        moved, spin_w = valid, kick.spin if law.rotates else None
+        wall_contact, changed = None, None
+        if walled:
+            # A wall contact rides on the pair update (one code path, so both layouts
+            # round it alike): both rows are k's, each gains the wall's impulse.
+            wall_kick, wall_contact = _wall_kick(boundary, g, law, state.law, o, wall,
+                                                 wall_kind, clock)
+            mass_k = 1.0 if kick.inv_mass is None else 1.0 / o.inv_mass[0].astype(wide)
+            jx_w = jnp.where(wall, wall_kick.dvx[0] * mass_k, jx_w)
+            jy_w = jnp.where(wall, wall_kick.dvy[0] * mass_k, jy_w)
+            sign_w = jnp.where(wall[None], 1.0, sign_w)
+            moved = valid | wall
+            if law.rotates:
+                spin_w = spin_w + wall_kick.dspin
+            changed = jnp.where(wall[None], row0, valid[None])
+        jx, jy = jx_w.astype(dtype), jy_w.astype(dtype)
         sign = sign_w.astype(dtype)
         # x0 = x - v t: a velocity change dv at time t moves x0 by -dv t
         # (where(valid): not 0 * inf for a replica at rest)
         if kick.inv_mass is None:
-            new = [o.x - sign * jnp.where(valid, jx * clock, 0.0),
-                   o.y - sign * jnp.where(valid, jy * clock, 0.0),
+            new = [o.x - sign * jnp.where(moved, jx * clock, 0.0),
+                   o.y - sign * jnp.where(moved, jy * clock, 0.0),
                    (o.vx.astype(wide) + sign_w * jx_w).astype(dtype),
                    (o.vy.astype(wide) + sign_w * jy_w).astype(dtype)]
         else:
             dvx_w, dvy_w = sign_w * jx_w * kick.inv_mass, sign_w * jy_w * kick.inv_mass
-            new = [o.x - jnp.where(valid, dvx_w.astype(dtype) * clock, 0.0),
-                   o.y - jnp.where(valid, dvy_w.astype(dtype) * clock, 0.0),
+            new = [o.x - jnp.where(moved, dvx_w.astype(dtype) * clock, 0.0),
+                   o.y - jnp.where(moved, dvy_w.astype(dtype) * clock, 0.0),
                    (o.vx.astype(wide) + dvx_w).astype(dtype),
                    (o.vy.astype(wide) + dvy_w).astype(dtype)]
-        new.append(jnp.where(valid, clock, o.flight_start))
+        new.append(jnp.where(moved, clock, o.flight_start))
         if law.rotates:
-            new.append((o.spin.astype(wide) + kick.spin).astype(dtype))
+            new.append((o.spin.astype(wide) + spin_w).astype(dtype))
         if law.sized:
             new += [o.radius, o.inv_mass]
         new = jnp.stack(new)
@@ -582,11 +673,14 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         # loop and repeats it for every particle slot (measured 4x slower rows).
         new, clock = jax.lax.optimization_barrier((new, clock))
         vi = valid.astype(jnp.int32)
-        cnt_new = cnt_old + vi
+        # a disk's count is that of its trajectory changes (partners' entries check it)
+        cnt_new = cnt_old + (jnp.where(wall, 1, vi) if walled else vi)
         age = clock - o.flight_start
+        closed = (changed if walled else valid) & jnp.isfinite(age)
         ev = Event(k=k, p=p, at=at, active=active, valid=valid, clock=clock, old=o,
-                   new=rows(new, fields), record=record, age=age, closed=valid & jnp.isfinite(age),
-                   speed=jnp.sqrt(o.vx ** 2 + o.vy ** 2), rx=rx, ry=ry)
+                   new=rows(new, fields), record=record, age=age, closed=closed,
+                   speed=jnp.sqrt(o.vx ** 2 + o.vy ** 2), rx=rx, ry=ry, changed=changed,
+                   wall=wall_contact)
         F = lay.scatter(F, at, new)
         new_obs = []
         for observer, carry_o in zip(observers, obs):
@@ -620,6 +714,15 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         cnt_at = jnp.where(m == k[None], cnt_new[0][None],
                            jnp.where(m == p[None], cnt_new[1][None],
                                      lay.gather(I, lay.index(m))[_COUNT]))
+        stamp_new = events.stamp_for(collision, cnt_at)
+        if walled:
+            # each disk's entry: the earlier of its row and its own wall contact
+            tw, kind_new = boundary.disk_event(g, nr.y, nr.vy, clock[None],
+                                               nr.radius if law.sized else 0.5, tol_length)
+            first = tw < smin
+            smin = jnp.where(first, tw, smin)
+            m = jnp.where(first, jnp.stack([k, p]), m)
+            stamp_new = jnp.where(first, events.BOUNDARY - kind_new, stamp_new)
 
         row_min = jnp.minimum(smin[0], smin[1])
         overlap = row_min < 0
@@ -635,7 +738,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         # excluded from every result and never move again.)
         own_t = jnp.where(active[None], smin + clock[None], lay.gather_one(ET, at))
         own_i = jnp.where(active[None, None],
-                          jnp.stack([m, events.stamp_for(collision, cnt_at), cnt_new]), old_i)
+                          jnp.stack([m, stamp_new, cnt_new]), old_i)
         ET = lay.scatter_one(ET, at, own_t)
         I = lay.scatter(I, at, own_i)
 
@@ -675,7 +778,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         obs = tuple(o.on_rebase(ctx, c, shift) for o, c in zip(observers, obs))
         if sampled:
             extra = dict(extra, deadline=extra["deadline"] - clock)
-        if cfg.row_horizons and not law.conserves_energy:
+        if cfg.row_horizons and not cfg.conserves_energy:
             # A cooling gas slows down within a chunk: a speed bound kept from the
             # chunk's start makes every row horizon ever shorter against the flights
             # (N = 64, nu = 0.3, e = 0.9: 120 events per collision after psi fell by

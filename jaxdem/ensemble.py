@@ -43,7 +43,7 @@ from .observers import profiles as _profiles
 from .observers import transport as _transport
 from .observers.tracer import start_tracer
 from .scene import Scene
-from .space import LEES_EDWARDS, streaming_velocity
+from .space import LEES_EDWARDS, boundary_for, streaming_velocity
 from . import thermal as _thermal_modes
 from .thermal import ThermalState
 
@@ -174,6 +174,16 @@ def law_params(scene: Scene, sqrt_psi) -> LawParams:
                      contact_time=full((scene.tc or 0.0) / sqrt_psi), **rough)
 
 
+def wall_params(scene: Scene, sqrt_psi) -> np.ndarray:
+    """(R, 3) the traced wall numbers of a channel scene (``EngineState.walls``):
+    restitution e_w, roughness beta_w and the top wall's speed U/2, converted
+    from sqrt(psi_0) to each replica's own velocity unit ``sqrt_psi`` (R,)."""
+    sqrt_psi = np.asarray(sqrt_psi, np.float64)
+    return np.stack([np.full_like(sqrt_psi, scene.wall_restitution),
+                     np.full_like(sqrt_psi, scene.wall_roughness),
+                     0.5 * scene.wall_speed * sqrt_psi], axis=-1)
+
+
 def collisions_per_replica(scene: Scene, collisions_per_particle: float) -> int:
     """Collisions one replica performs for ``collisions_per_particle`` (= 2 C / N)."""
     return int(round(collisions_per_particle * scene.n_disks / 2.0))
@@ -198,8 +208,8 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         if positions.shape != (replicas, n, 2):
             raise ValueError(
                 f"positions must have shape ({n}, 2) or ({replicas}, {n}, 2), got {positions.shape}")
-        positions = np.stack([validate_positions(p, L, scene.tolerance, scene.disk_diameters)
-                              for p in positions])
+        positions = np.stack([validate_positions(p, L, scene.tolerance, scene.disk_diameters,
+                                                 walls=scene.walled) for p in positions])
     streams = np.random.SeedSequence(int(seed)).spawn(replicas)
     pos_all = np.empty((replicas, n, 2))
     vel_all = np.empty((replicas, n, 2))
@@ -207,7 +217,7 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         rng = np.random.default_rng(stream)
         vel_all[r] = disk_velocities(scene, rng)
         pos_all[r] = positions[r] if positions is not None else initial_positions(
-            n, L, rng, scene.disk_diameters if scene.sized else None)
+            n, L, rng, scene.disk_diameters if scene.sized else None, walls=scene.walled)
     dtype = jnp.dtype(scene.dtype)
     mass = scene.disk_masses[None, :, None]
     sqrt_psi = np.sqrt(np.sum(mass * vel_all**2, axis=(1, 2)) / (2.0 * n))
@@ -229,7 +239,10 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         radius = jnp.asarray(np.broadcast_to(0.5 * scene.disk_diameters, (replicas, n)), dtype)
     state = _predict_ensemble(jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box,
                               tol_sq, radius, shear_speed,
-                              batch_size=max(1, min(replicas, 2**20 // (n * n))))
+                              batch_size=max(1, min(replicas, 2**20 // (n * n))),
+                              boundary=boundary_for(scene) if scene.walled else None)
+    if scene.walled:
+        state = state._replace(walls=jnp.asarray(wall_params(scene, sqrt_psi), dtype))
     if scene.sized:
         state = state._replace(inv_mass=jnp.asarray(
             np.broadcast_to(1.0 / scene.disk_masses, (replicas, n)), dtype))
@@ -261,6 +274,7 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         state = state._replace(tracer=start_tracer(state))
     if scene.dissipative:
         state = state._replace(law=law_params(scene, sqrt_psi))
+    if scene.tracks_energy:
         translational, rotational = energies(state)
         state = state._replace(kinetic_energy=jnp.asarray(translational + rotational,
                                                           jnp.float64))
@@ -269,18 +283,22 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     return state, peculiar
 
 
-@functools.partial(jax.jit, static_argnames="batch_size")
+@functools.partial(jax.jit, static_argnames=("batch_size", "boundary"))
 def _predict_ensemble(positions, velocities, box, tol_sq, radius, shear_speed, batch_size,
-                      image_offset=None):
+                      image_offset=None, boundary=None):
     """Every replica's predictions from scratch; jitted at module level so repeated
     ``simulate`` calls with the same shapes reuse one compilation.  ``shear_speed``
     (R,) gamma L of a sheared scene and ``image_offset`` (R,) its offsets (None:
-    0, a new start), None at rest."""
+    0, a new start), None at rest; ``boundary`` a channel's (None: the periodic or
+    sheared box)."""
     if shear_speed is not None and image_offset is None:
         image_offset = jnp.zeros_like(shear_speed)
 
     def one(a):
         position, velocity, box_length, tol, radius, speed, offset = a
+        if boundary is not None:
+            return predict_all(position, velocity, box_length, tol, boundary=boundary,
+                               radius=radius)
         if speed is None:
             return predict_all(position, velocity, box_length, tol, radius=radius)
         return predict_all(position, velocity, box_length, tol, boundary=LEES_EDWARDS,

@@ -48,6 +48,7 @@ from .space import minimum_image_np, neighbour_pairs_np
 __all__ = [
     "random_positions",
     "lattice_positions",
+    "channel_positions",
     "initial_positions",
     "hunt_velocities",
     "validate_positions",
@@ -76,12 +77,15 @@ def closest_pair(positions, box_length, diameters=None):
     return float(dist[k]), int(i[k]), int(j[k])
 
 
-def validate_positions(positions, box_length, tolerance=0.0, diameters=None):
+def validate_positions(positions, box_length, tolerance=0.0, diameters=None, walls=False):
     """Check a user's positions: shape (N, 2), finite, inside [0, L), no overlap.
 
     ``tolerance``: the overlap (in d) accepted, as the engine does (pass the
     scene's ``tolerance``: disks touching to round-off are not an overlap);
-    ``diameters``: (N,) for disks of their own sizes.
+    ``diameters``: (N,) for disks of their own sizes; ``walls``: a channel,
+    whose centres must also keep their radius from y = 0 and y = L (the
+    periodic check of the pairs is then conservative: it also tests pairs
+    across the walls, which are at least a diameter apart there).
     Returns the positions as float64.  Raises ValueError naming ``positions``.
     """
     positions = np.asarray(positions, dtype=np.float64)
@@ -91,6 +95,13 @@ def validate_positions(positions, box_length, tolerance=0.0, diameters=None):
         raise ValueError("positions must be finite")
     if np.any(positions < 0.0) or np.any(positions >= box_length):
         raise ValueError(f"positions must lie in [0, L) with L = {box_length:.6g}")
+    if walls:
+        radius = 0.5 if diameters is None else 0.5 * np.asarray(diameters, np.float64)
+        gap = np.minimum(positions[:, 1] - radius, box_length - radius - positions[:, 1])
+        if np.min(gap) < -tolerance:
+            k = int(np.argmin(gap))
+            raise ValueError(f"positions: disk {k} overlaps a wall (its centre is "
+                             f"{-gap[k]:.6g} d past its contact height)")
     closest, i, j = closest_pair(positions, box_length, diameters)
     if closest < 1.0 - tolerance:
         unit = "d" if diameters is None else "contact distances"
@@ -100,9 +111,11 @@ def validate_positions(positions, box_length, tolerance=0.0, diameters=None):
     return positions
 
 
-def random_positions(n_disks, box_length, rng, max_trials_per_disk=20000, diameters=None):
+def random_positions(n_disks, box_length, rng, max_trials_per_disk=20000, diameters=None,
+                     strip=None):
     """Random sequential addition of ``n_disks`` disks (unit, or of ``diameters``,
-    placed largest first) in the periodic box."""
+    placed largest first) in the periodic box; ``strip`` (y_low, y_high): centres
+    drawn with y in that range only (a channel's)."""
     positions = np.empty((n_disks, 2))
     order = np.arange(n_disks) if diameters is None else np.argsort(-diameters, kind="stable")
     radius = None if diameters is None else 0.5 * np.asarray(diameters, np.float64)[order]
@@ -116,6 +129,8 @@ def random_positions(n_disks, box_length, rng, max_trials_per_disk=20000, diamet
                 "solid_fraction (nu) too high for random sequential addition "
                 f"(placed {placed} of {n_disks}); use the lattice initializer")
         candidates = rng.uniform(0.0, box_length, size=(batch, 2))
+        if strip is not None:
+            candidates[:, 1] = strip[0] + candidates[:, 1] * ((strip[1] - strip[0]) / box_length)
         trials += batch
         for c in candidates:
             if placed:
@@ -204,9 +219,52 @@ def lattice_positions(n_disks, box_length, rng, diameters=None):
     return np.mod(positions, box_length)
 
 
-def initial_positions(n_disks, box_length, rng, diameters=None):
+def channel_positions(n_disks, box_length, rng, diameters=None):
+    """Disks between walls at y = 0 and y = L (periodic along x), every centre at
+    least the largest radius a from both walls: random sequential addition for
+    nu <= 0.3 and N <= RSA_MAX_DISKS, else a staggered lattice whose first and
+    last rows sit at a and L - a, jittered within half its slack (and clipped
+    into [a, L - a], which keeps each disk inside its own jitter disk)."""
+    reach = 1.0 if diameters is None else float(np.max(diameters))
+    a = 0.5 * reach
+    area = n_disks if diameters is None else float(np.sum(np.square(diameters)))
+    nu = area * math.pi / (4.0 * box_length**2)
+    height = box_length - reach                       # the centres' range in y
+    if nu <= RSA_MAX_SOLID_FRACTION and n_disks <= RSA_MAX_DISKS:
+        # RSA on the centres' strip, checked through the periodic box (conservative)
+        return random_positions(n_disks, box_length, rng, diameters=diameters,
+                                strip=(a, box_length - a))
+    best = None
+    for rows in range(2, 2 * int(math.ceil(math.sqrt(n_disks))) + 4):
+        cols = int(math.ceil(n_disks / rows))
+        ax, ay = box_length / cols, height / (rows - 1)
+        nearest = min(ax, math.hypot(ax / 2.0, ay), 2.0 * ay)
+        if best is None or nearest > best[0]:
+            best = (nearest, rows, cols)
+    nearest, rows, cols = best
+    if nearest < reach:
+        raise ValueError(
+            f"solid_fraction (nu) = {nu:.4g} cannot be reached with n_disks = {n_disks} "
+            f"in a channel between walls (lattice spacing {nearest:.4g} d < {reach:g} d)")
+    ax, ay = box_length / cols, height / (rows - 1)
+    iy, ix = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    sites = np.stack([(ix + 0.5 * (iy % 2) + 0.25) * ax, a + iy * ay], axis=-1).reshape(-1, 2)
+    positions = sites[rng.choice(len(sites), size=n_disks, replace=False)]
+    jitter = 0.5 * (nearest - reach) * 0.999
+    angle = rng.uniform(0.0, 2.0 * np.pi, n_disks)
+    radius = jitter * np.sqrt(rng.uniform(0.0, 1.0, n_disks))
+    positions = positions + radius[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1)
+    positions[:, 1] = np.clip(positions[:, 1], a, box_length - a)
+    positions[:, 0] = np.mod(positions[:, 0], box_length)
+    return positions
+
+
+def initial_positions(n_disks, box_length, rng, diameters=None, walls=False):
     """RSA for nu <= 0.3 and N <= RSA_MAX_DISKS (uniform, no lattice memory), the
-    jittered lattice otherwise (``diameters``: (N,) for disks of their own sizes)."""
+    jittered lattice otherwise (``diameters``: (N,) for disks of their own sizes;
+    ``walls``: a channel, :func:`channel_positions`)."""
+    if walls:
+        return channel_positions(n_disks, box_length, rng, diameters)
     area = n_disks if diameters is None else float(np.sum(np.square(diameters)))
     nu = area * math.pi / (4.0 * box_length**2)
     if nu <= RSA_MAX_SOLID_FRACTION and n_disks <= RSA_MAX_DISKS:

@@ -42,6 +42,18 @@ Untested images are either two cells away in y (a gap >= L - 1, closed at
 |v_y|) or 1.5 L away in x (closed at |v_x| + |gamma| L), so tau_cap becomes
 0.99 min((L - 1) / max |v_y|, (1.5 L - 1) / (max |v_x| + |gamma| L)).
 
+Walls (a channel): with ``walls`` the box is periodic along x only, between
+flat walls at y = 0 and y = L that slide along x at -U/2 and +U/2
+(``wall_speed`` U).  Pairs then test the x images a = -1, 0, 1 only (any
+other is 1.5 L away along x: tau_cap = 0.99 (1.5 L - 1) / max |v_x|), and
+every disk's wall contact, at y = a_i moving down or y = L - a_i moving up,
+is an event of its own.  At contact the oracle takes the contact point
+c = -a n from the centre (n the wall's normal into the gas), its velocity
+relative to the wall g = v + omega z x c - (U_w, 0), and solves K P =
+-(1 + e_w) g_n n - (1 + beta_w) g_t t (t = e_x, beta_w = -1: no tangential
+term) with the compliance K = 1/m + (z x c)(z x c)^T / I, then applies P and
+the torque (c x P)_z.
+
 Bound on the image search (tau_cap)
 -----------------------------------
 Let r0 be the minimum image of x_j - x_i, so each component satisfies
@@ -148,7 +160,8 @@ def _sheared_images(pos, vel, ii, jj, L, offset, gamma):
 def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, restitution=1.0,
                   restitution_threshold=None, contact_time=None, last_collision=None,
                   diameters=None, masses=None, roughness=-1.0, friction=None, beta0=None,
-                  inertia=0.5, spin=None, shear_rate=0.0, image_offset=0.0):
+                  inertia=0.5, spin=None, shear_rate=0.0, image_offset=0.0, walls=False,
+                  wall_restitution=1.0, wall_roughness=-1.0, wall_speed=0.0):
     """Run exactly `n_collisions` collisions.
 
     ``last_collision`` (N,): for the TC model, the time before the start at which
@@ -158,7 +171,10 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
     ``inertia`` q and angular velocities ``spin`` (N,): rough disks, returned
     as 'spin'.  ``shear_rate`` gamma (velocity units per d) and ``image_offset``
     delta_0: Lees-Edwards shear (module doc); the offset is returned as
-    'image_offset' (mod L).
+    'image_offset' (mod L).  ``walls``: a channel (module doc) with the walls'
+    restitution, roughness and relative speed; its wall contacts (they do not
+    count as collisions) come back as 'wall_times', 'wall_disks' and
+    'wall_kinds' (0 bottom, 1 top), up to the last collision.
 
     Returns dict:
       'times'  (n_collisions,) absolute collision times (Python-float sum of steps)
@@ -193,6 +209,9 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         raise ValueError("n_collisions must be >= 0")
     gamma, offset = float(shear_rate), float(image_offset)
     sheared = gamma != 0.0 or offset != 0.0
+    wall_times, wall_disks, wall_kinds = [], [], []
+    if walls and sheared:
+        raise ValueError("walls and shear do not combine")
     if sheared:
         pos, vel = _sheared_wrap(pos, vel, L, offset, gamma)
     else:
@@ -220,7 +239,15 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         if steps > max_steps:
             raise RuntimeError("max_steps exceeded without reaching n_collisions")
         vrel = vel[jj] - vel[ii]  # (P, 2)
-        if sheared:
+        if walls:
+            vx_max = float(np.max(np.abs(vrel[:, 0])))
+            with np.errstate(divide="ignore"):
+                tau_cap = _SAFETY * (1.5 * L - d_max) / vx_max
+            dx = _min_image(pos[jj, 0] - pos[ii, 0], L)
+            r_img = np.stack([np.stack([dx + a * L, pos[jj, 1] - pos[ii, 1]], axis=-1)
+                              for a in (-1.0, 0.0, 1.0)], axis=1)       # (P, 3, 2)
+            v_img = np.broadcast_to(vrel[:, None, :], r_img.shape)
+        elif sheared:
             r_img, v_img = _sheared_images(pos, vel, ii, jj, L, offset, gamma)
             vy_max = float(np.max(np.abs(vrel[:, 1])))
             vx_max = float(np.max(np.abs(vrel[:, 0]))) + abs(gamma) * L
@@ -240,8 +267,49 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         flat = int(np.argmin(t_img))
         p, m = divmod(flat, t_img.shape[1])
         t_min = float(t_img[p, m])
+        if walls:
+            radius = 0.5 * diam
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t_wall = np.where(vel[:, 1] < 0, (pos[:, 1] - radius) / -vel[:, 1],
+                                  np.where(vel[:, 1] > 0, (L - radius - pos[:, 1]) / vel[:, 1],
+                                           np.inf))
+            t_wall = np.maximum(t_wall, 0.0)
+            w = int(np.argmin(t_wall))
+            if t_wall[w] < min(t_min, tau_cap):
+                dt = float(t_wall[w])
+                pos = pos + vel * dt
+                pos[:, 0] = _wrap(pos[:, 0], L)
+                t_abs += dt
+                age += dt
+                kind = 0 if vel[w, 1] < 0 else 1
+                normal = np.array([0.0, 1.0 if kind == 0 else -1.0])
+                c = -radius[w] * normal                       # centre -> contact point
+                zc = np.array([-c[1], c[0]])                  # z x c
+                wall_velocity = np.array([(-0.5 if kind == 0 else 0.5) * wall_speed, 0.0])
+                g = vel[w] + omega[w] * zc - wall_velocity
+                target = -(1.0 + wall_restitution) * (g @ normal) * normal
+                if wall_roughness > -1.0:
+                    target = target - (1.0 + wall_roughness) * g[0] * np.array([1.0, 0.0])
+                compliance = np.eye(2) / mass[w]
+                if rough:
+                    compliance = compliance + np.outer(zc, zc) / moment[w]
+                impulse = np.linalg.solve(compliance, target)
+                vel[w] += impulse / mass[w]
+                if rough:
+                    omega[w] += (c[0] * impulse[1] - c[1] * impulse[0]) / moment[w]
+                age[w] = 0.0
+                wall_times.append(t_abs)
+                wall_disks.append(w)
+                wall_kinds.append(kind)
+                continue
+            if not (np.isfinite(t_min) or np.isfinite(tau_cap)):
+                raise RuntimeError("no disk moves towards another or a wall: no event can occur")
 
         def advance(pos, vel, dt):
+            if walls:
+                pos = pos + vel * dt
+                pos[:, 0] = _wrap(pos[:, 0], L)
+                return pos, vel, offset
             if not sheared:
                 return _wrap(pos + vel * dt, L), vel, offset
             moved = offset + gamma * L * dt
@@ -285,7 +353,11 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
 
         times[k] = t_abs
         pairs[k] = (i, j)
-        if sheared:
+        if walls:
+            d = pos[jj] - pos[ii]
+            d[:, 0] = _min_image(d[:, 0], L)
+            d_all = np.linalg.norm(d, axis=1)
+        elif sheared:
             d_img, _ = _sheared_images(pos, vel, ii, jj, L, offset, gamma)
             d_all = np.min(np.linalg.norm(d_img, axis=-1), axis=1)
         else:
@@ -306,4 +378,7 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         "last_collision": age,
         "spin": omega,
         "image_offset": offset,
+        "wall_times": np.asarray(wall_times),
+        "wall_disks": np.asarray(wall_disks, np.int64),
+        "wall_kinds": np.asarray(wall_kinds, np.int64),
     }

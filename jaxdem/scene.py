@@ -206,6 +206,19 @@ class Scene:
         through K = h A / Bi, Bi in [0, inf] (0: Hunt's isothermal disks)
         (:func:`jaxdem.thermal.two_node_modes`: each channel becomes two exact
         modes).  None: lumped disks.
+      walls: "none" (Hunt's periodic box), "flat" or "moving:U": a channel
+        periodic along x between flat walls at y = 0 and y = L
+        (:class:`jaxdem.space.Channel`; the gap is the box side, so nu is the
+        channel's solid fraction); "moving:U" slides the walls along x at
+        -U/2 (bottom) and +U/2 (top), plane Couette flow, U in sqrt(psi_0)
+        (nonzero; either sign).  Wall contacts are events of their own.  Not
+        yet with shear_rate, thermal channels, diffusion, transport, speed
+        bins, cooling or the thermostat; "bumpy" walls (fixed disks) not yet.
+      wall_restitution: normal restitution e_w of wall contacts, in (0, 1].
+      wall_roughness: tangential restitution beta_w of wall contacts in
+        [-1, 1] (the contact point's velocity relative to the wall becomes
+        -beta_w times itself; -1: smooth walls); None: -1 for "flat", 0 for
+        "moving" (the walls grip: smooth walls would do no work on the gas).
     """
 
     n_disks: int
@@ -242,6 +255,9 @@ class Scene:
     heat_capacity: float | None = None
     biot: tuple | None = None
     profiles: int = 0
+    walls: str = "none"
+    wall_restitution: float = 1.0
+    wall_roughness: float | None = None
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -395,6 +411,7 @@ class Scene:
             raise ValueError("cooling runs do not carry thermal channels, diffusion or speed "
                              "bins yet (their time units are those of the initial state)")
         self._check_shear()
+        self._check_walls()
 
     def _check_shear(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -445,6 +462,53 @@ class Scene:
             raise ValueError("horizons='row' is not exact under shear (the sliding images' "
                              "velocity is unbounded over a chunk): use 'pair' or 'auto'")
         set_("stress", True)     # psi and the viscosity of a sheared scene come from it
+
+    def _check_walls(self):
+        set_ = lambda name, value: object.__setattr__(self, name, value)
+        walls = self.walls
+        if not isinstance(walls, str):
+            raise ValueError(f"walls must be 'none', 'flat' or 'moving:U', got {walls!r}")
+        kind, _, speed = walls.partition(":")
+        if kind == "bumpy":
+            raise ValueError("walls='bumpy' (fixed disks along the walls) is not implemented "
+                             "yet: use 'flat' or 'moving:U'")
+        if kind not in ("none", "flat", "moving") or (kind == "moving") != bool(_):
+            raise ValueError(f"walls must be 'none', 'flat' or 'moving:U' (U the walls' "
+                             f"relative speed in sqrt(psi_0)), got {walls!r}")
+        if kind == "moving":
+            try:
+                u = float(speed)
+            except ValueError:
+                raise ValueError(f"walls: the speed U of 'moving:U' must be a number, got "
+                                 f"{speed!r}") from None
+            if not math.isfinite(u) or u == 0.0:
+                raise ValueError(f"walls: the speed U of 'moving:U' must be finite and nonzero "
+                                 f"(sqrt(psi_0)), got {speed!r}")
+            set_("walls", f"moving:{u!r}")
+        e_w = number("wall_restitution", self.wall_restitution)
+        if not 0.0 < e_w <= 1.0:
+            raise ValueError(f"wall_restitution must be in (0, 1], got {e_w}")
+        set_("wall_restitution", e_w)
+        if self.wall_roughness is not None:
+            beta = number("wall_roughness", self.wall_roughness)
+            if not -1.0 <= beta <= 1.0:
+                raise ValueError(f"wall_roughness (tangential restitution beta_w) must be in "
+                                 f"[-1, 1], got {beta}")
+            set_("wall_roughness", beta)
+        if kind == "none":
+            if e_w != 1.0 or self.wall_roughness is not None:
+                raise ValueError("wall_restitution / wall_roughness need walls ('flat' or "
+                                 "'moving:U')")
+            return
+        if self.wall_roughness is None:
+            set_("wall_roughness", 0.0 if kind == "moving" else -1.0)
+        if self.shear_rate:
+            raise ValueError("walls: a channel with walls is not sheared by Lees-Edwards "
+                             "images (shear_rate); drive it with walls='moving:U'")
+        if (self.thermal or self.diffusion or self.transport or self.speed_bins
+                or self.cooling):
+            raise ValueError("walls: channels do not carry thermal channels, diffusion, "
+                             "transport, speed bins or cooling yet")
 
     def to_dict(self) -> dict:
         """The scene as JSON-ready values (inf as the string "inf"); :meth:`from_dict`
@@ -593,6 +657,33 @@ class Scene:
         """Whether collisions may lose energy (compiles the granular law)."""
         return (self.restitution < 1.0 or self.restitution_threshold is not None
                 or self.tc is not None or self.rough)
+
+    @property
+    def walled(self) -> bool:
+        """Whether the scene is a channel between walls (:class:`jaxdem.space.Channel`)."""
+        return self.walls != "none"
+
+    @property
+    def wall_speed(self) -> float:
+        """U of ``walls="moving:U"`` in sqrt(psi_0) (the top wall moves at +U/2); 0 else."""
+        kind, _, speed = self.walls.partition(":")
+        return float(speed) if kind == "moving" else 0.0
+
+    @property
+    def walls_conserve_energy(self) -> bool:
+        """Whether wall contacts keep the kinetic energy (e_w = 1 with smooth walls, or
+        with perfectly rough ones at rest)."""
+        if not self.walled:
+            return True
+        beta = self.wall_roughness
+        return self.wall_restitution == 1.0 and (
+            beta == -1.0 or (beta == 1.0 and self.wall_speed == 0.0))
+
+    @property
+    def tracks_energy(self) -> bool:
+        """Whether the loop follows the kinetic energy event by event (a dissipative
+        law, or walls that change it)."""
+        return self.dissipative or not self.walls_conserve_energy
 
     @property
     def sampled(self) -> bool:

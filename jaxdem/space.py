@@ -41,7 +41,9 @@ Methods every boundary provides (d = 1: lengths in disk diameters)
   (``crossing_velocity``), so the loop traces that only where it happens.
 
 :class:`Periodic` is the square periodic box of side L > 2 of Hunt (1997);
-:class:`LeesEdwards` the same box under simple shear.
+:class:`LeesEdwards` the same box under simple shear; :class:`Channel` the
+box periodic along x between two flat walls at y = 0 and y = L (their
+contacts are disk events).
 :func:`minimum_image_np` is the same minimum image for host-side NumPy code
 (initial states, position checks).
 """
@@ -55,8 +57,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Geometry", "Periodic", "PERIODIC", "LeesEdwards", "LEES_EDWARDS", "boundary_for",
-           "minimum_image_np", "neighbour_pairs_np", "streaming_velocity"]
+__all__ = ["Geometry", "Periodic", "PERIODIC", "LeesEdwards", "LEES_EDWARDS", "Channel",
+           "WallKick", "WALL_BOTTOM", "WALL_TOP", "boundary_for", "minimum_image_np",
+           "neighbour_pairs_np", "streaming_velocity"]
 
 
 class Geometry(NamedTuple):
@@ -67,6 +70,7 @@ class Geometry(NamedTuple):
     reach: object = 1.0      # the largest contact distance (the largest diameter; 1: unit disks)
     image_offset: object = 0.0   # Lees-Edwards: x offset of the images one cell up, in d
     shear_speed: object = 0.0    # Lees-Edwards: gamma L, their x velocity relative to the cell
+    walls: object = None         # Channel: (3, *B) wall restitution, roughness, half speed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,6 +87,7 @@ class Periodic:
     name: str = "periodic"
     disk_event_kinds: int = 0
     shears: bool = False
+    conserves_energy: bool = True   # the boundary itself never changes the kinetic energy
 
     @staticmethod
     def geometry(box_length, reach=1.0) -> Geometry:
@@ -226,9 +231,143 @@ class LeesEdwards(Periodic):
 LEES_EDWARDS = LeesEdwards()
 
 
+#: Kinds of a wall contact (the event's ``kind``): the wall at y = 0 and the one at y = L.
+WALL_BOTTOM, WALL_TOP = 0, 1
+
+
+class WallKick(NamedTuple):
+    """A wall contact's velocity changes, in float64 (per unit mass: the wall is
+    infinitely heavy, so the disk's mass only enters its momentum and energy)."""
+
+    dvx: jax.Array
+    dvy: jax.Array
+    dspin: jax.Array | None = None   # rough disks only
+
+
+@dataclasses.dataclass(frozen=True)
+class Channel(Periodic):
+    """A channel periodic along x (period L) between flat walls at y = 0 and y = L.
+
+    Hunt's square cell with its y boundary replaced by two walls (the gap is
+    the box side L, so nu = N pi d^2 / (4 L^2) is the solid fraction of the
+    channel between the walls; centres move in [a, L - a], a = d/2 the radius).
+
+    * Pairs: the minimum image along x only; no image along y exists, so the
+      horizon of :meth:`Periodic.pair_horizon` keeps its x gap alone (a pair
+      that does not move along x never meets another image: den = 0), and the
+      row horizon (L/2 - D)/(|v_k| + V) stays valid (it bounds the x gap's
+      closing time from below).
+    * Wall contacts are *disk events* (``disk_event_kinds`` = 2, kinds
+      :data:`WALL_BOTTOM`, :data:`WALL_TOP`): a centre at y moving at v_y < 0
+      meets the bottom wall after (y - a) / (-v_y), one moving up the top wall
+      after (L - a - y) / v_y (:meth:`disk_event`; straight flights, so no
+      quadratic).  The event loop keeps each disk's entry at the minimum of its
+      pair row and its wall time, and recomputes both whenever the disk's
+      trajectory changes, so the engine's invariant (an entry bounds all of the
+      disk's events) holds for wall contacts as well.
+    * The wall law (:meth:`apply_disk_event`), with n the wall's normal into the
+      gas, s = +1 at the bottom and -1 at the top, and the walls sliding along x
+      at -/+ U/2 (``moving:U``; plane Couette flow; 0: at rest):
+        normal: v_y' = -e_w v_y (restitution e_w in (0, 1]);
+        tangential (only where the scene gives the walls a roughness beta_w > -1,
+        ``tangential``): the contact point's velocity relative to the wall,
+        g_t = v_x - U_w + s a omega (the omega term for rough disks), becomes
+        -beta_w g_t.  The impulse per mass is dv_x = -(1 + beta_w) g_t K with
+        K = 1 for disks that do not rotate and K = q/(1 + q) for rough disks of
+        I = q m a^2, which also turn by d omega = s dv_x / (q a)
+        (d g_t = dv_x + s a d omega = dv_x / K).  beta_w = -1: smooth walls
+        (no tangential impulse); 0: the contact point leaves with the wall.
+      Kinetic energy is kept where e_w = 1 and beta_w = +-1 at rest, and where
+      e_w = 1 and beta_w = -1 when moving (``conserves_energy``, static: it
+      decides whether the loop tracks the energy).
+    * Positions wrap along x only (``wrap``'s sy is always 0).
+    """
+
+    name: str = "channel"
+    disk_event_kinds: int = 2
+    tangential: bool = False
+    conserves_energy: bool = True
+
+    @staticmethod
+    def geometry(box_length, reach=1.0, walls=None) -> Geometry:
+        box_length = jnp.asarray(box_length)
+        return Geometry(box_length, 1.0 / box_length, reach, walls=walls)
+
+    @staticmethod
+    def minimum_image(g: Geometry, dx, dy):
+        """The x image; y as it is, written dy - L round(0 dy) (= dy exactly): the same
+        operations as the periodic y image, so that XLA contracts the row's
+        multiply-adds the same way in both layouts (with a bare dy the one-replica
+        and batched rows differed in the last bit, measured)."""
+        return (dx - g.box_length * jnp.round(dx * g.inv_box),
+                dy - g.box_length * jnp.round(dy * 0.0))
+
+    @staticmethod
+    def wrap(g: Geometry, x, y):
+        sx = jnp.floor(x * g.inv_box)
+        return x - g.box_length * sx, y, sx, jnp.zeros_like(y)
+
+    @staticmethod
+    def pair_horizon(g: Geometry, rx, ry, dvx, dvy):
+        """tau_safe = (L - D - sign(v_x) r_x) / |v_x| as num / den (den = 0: the pair
+        never meets another image)."""
+        ax = jnp.abs(dvx)
+        gx = g.box_length - g.reach - jnp.where(dvx >= 0, rx, -rx)
+        return jnp.where(ax > 0, gx, 1.0), ax
+
+    @staticmethod
+    def disk_event(g: Geometry, y0, vy, clock, radius, tolerance):
+        """(time after ``clock``, kind) of the next wall contact of a centre moving at
+        vy whose height is y0 + vy t (t the time since the last clock reset: the
+        loop's x0 form; any shape; ``radius`` a = d/2, a scalar or the same shape).
+
+        The contact is at t = (y0 - a) / (-vy) (bottom) or (L - a - y0) / vy
+        (top), minus the clock: a quotient and a difference, no product to fuse
+        into a multiply-add, so both layouts round it alike.  A centre found more
+        than ``tolerance`` (d) beyond its contact height at ``clock`` is an
+        overlap: the time is then s - 2 < 0 with s = ((a + gap) / a)^2 the
+        squared distance to the wall in radii (the event rows' convention, whose
+        overlaps read as squared distance - 2), which flags the replica."""
+        down = vy < 0
+        gap0 = jnp.where(down, y0 - radius, (g.box_length - radius) - y0)
+        speed = jnp.abs(vy)
+        hit = jnp.where(speed > 0, gap0 / jnp.where(speed > 0, speed, 1.0), jnp.inf)
+        time = jnp.maximum(hit - clock, 0.0)
+        y = y0 + vy * clock
+        near = jnp.minimum(y - radius, (g.box_length - radius) - y)
+        time = jnp.where(near < -tolerance, jnp.square(1.0 + near / radius) - 2.0, time)
+        return time, jnp.where(down, WALL_BOTTOM, WALL_TOP).astype(jnp.int32)
+
+    def apply_disk_event(self, g: Geometry, kind, vx, vy, spin=None, radius=None,
+                         inertia=None) -> WallKick:
+        """The wall law (class docstring) for a contact of ``kind``, in float64."""
+        wide = jnp.float64
+        restitution, roughness, half_speed = (w.astype(wide) for w in g.walls)
+        vx_w, vy_w = vx.astype(wide), vy.astype(wide)
+        dvy = -(1.0 + restitution) * vy_w
+        if not self.tangential:
+            return WallKick(jnp.zeros_like(dvy), dvy,
+                            None if spin is None else jnp.zeros_like(dvy))
+        s = jnp.where(kind == WALL_BOTTOM, 1.0, -1.0)
+        slip = vx_w + s * half_speed        # v_x - U_w, U_w = -/+ U/2
+        if spin is None:
+            return WallKick(-(1.0 + roughness) * slip, dvy)
+        a = radius.astype(wide) if radius is not None else 0.5
+        q = inertia.astype(wide)
+        slip = slip + s * a * spin.astype(wide)
+        dvx = -(1.0 + roughness) * slip * (q / (1.0 + q))
+        return WallKick(dvx, dvy, s * dvx / (q * a))
+
+
 def boundary_for(scene) -> Periodic:
-    """The boundary a scene compiles: Lees-Edwards where it shears, else the periodic box."""
-    return LEES_EDWARDS if getattr(scene, "shear_rate", 0.0) else PERIODIC
+    """The boundary a scene compiles: Lees-Edwards where it shears, a channel where it
+    has walls, else the periodic box."""
+    if getattr(scene, "shear_rate", 0.0):
+        return LEES_EDWARDS
+    if getattr(scene, "walled", False):
+        return Channel(tangential=scene.wall_roughness > -1.0,
+                       conserves_energy=scene.walls_conserve_energy)
+    return PERIODIC
 
 
 def streaming_velocity(y, shear_rate, box_length):

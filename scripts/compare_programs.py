@@ -33,6 +33,9 @@ SCENES = {
     "restitution 0.9": dict(n_disks=64, solid_fraction=0.3, restitution=0.9),
     "stress": dict(n_disks=64, solid_fraction=0.3, stress=True),
     "rough, e = 0.9": dict(n_disks=64, solid_fraction=0.3, roughness=0.5, restitution=0.9),
+    "sheared, e = 0.7": dict(n_disks=64, solid_fraction=0.5, shear_rate=1.0, restitution=0.7),
+    "binary mixture": dict(n_disks=64, solid_fraction=0.5, diameters="binary:1,1.4,0.5"),
+    "profiles": dict(n_disks=64, solid_fraction=0.3, profiles=8),
 }
 
 _CHILD = r"""

@@ -47,10 +47,11 @@ from .tracer import Tracer
 from .stress import Stress
 from .transport import Transport
 from .profiles import Profiles
+from .walls import Walls
 
 __all__ = ["Flights", "Virial", "SpeedBins", "SpeedBinsObserver", "ThermalObserver",
            "DiffusionObserver", "DissipationObserver", "Tracer", "Stress", "Transport", "Profiles",
-           "observers_for"]
+           "Walls", "observers_for"]
 
 
 def observers_for(config) -> tuple:
@@ -62,7 +63,7 @@ def observers_for(config) -> tuple:
         out.append(ThermalObserver(slices=config.slices))
     if config.diffusion_lags:
         out.append(DiffusionObserver(config.diffusion_lags))
-    if not config.law.conserves_energy:
+    if not config.conserves_energy:
         out.append(DissipationObserver(rotates=config.law.rotates,
                                        sheared=config.boundary.shears))
     if config.tracer:
@@ -73,4 +74,6 @@ def observers_for(config) -> tuple:
         out.append(Transport(config.transport_lags))
     if config.profiles:
         out.append(Profiles(config.profiles))
+    if config.boundary.disk_event_kinds:
+        out.append(Walls())
     return tuple(out)

@@ -1,6 +1,8 @@
 """Dissipation: the kinetic energy of a gas whose collisions lose energy, and collapse.
 
-Only scenes with a dissipative law (``Scene.dissipative``) carry it.
+Only scenes whose kinetic energy changes carry it (``Scene.tracks_energy``: a
+dissipative law, or walls that lose energy or do work, whose contacts add their
+``WallContact.energy_change``).
 
 * The replica's kinetic energy E travels in ``EngineState.kinetic_energy``
   (set by the driver from the velocities, in float64, at the start of every
@@ -83,13 +85,20 @@ class DissipationObserver(Observer):
         carry = dict(self._integrate(carry, dt), last=jnp.where(ev.active, ev.clock,
                                                                  carry["last"]))
         energy = carry["energy"]
-        change = jnp.where(ev.valid, ev.record.energy_change, 0.0).astype(energy.dtype)
+        change = 0.0
+        if ev.record.energy_change is not None:
+            change = jnp.where(ev.valid, ev.record.energy_change, 0.0).astype(energy.dtype)
+        acc["energy_lost"] = acc["energy_lost"] + change
+        if ev.wall is not None:      # a wall contact's loss (or a moving wall's work)
+            change = change + jnp.where(ev.wall.hit, ev.wall.energy_change, 0.0)
         if not self.sheared:
             carry["energy"] = energy + change
-        acc["energy_lost"] = acc["energy_lost"] + change
         if self.rotates:
             carry["rotational"] = carry["rotational"] + jnp.where(
                 ev.valid, ev.record.rotational_change, 0.0).astype(energy.dtype)
+            if ev.wall is not None:
+                carry["rotational"] = carry["rotational"] + jnp.where(
+                    ev.wall.hit, ev.wall.rotational_change, 0.0)
         since = acc["since_collision"] + dt
         floor = jnp.finfo(energy.dtype).tiny
         crossing = ctx.geometry.box_length / jnp.sqrt(jnp.maximum(energy, floor) / ctx.n_disks)

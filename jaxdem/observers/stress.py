@@ -160,11 +160,16 @@ class Stress(Observer):
         kinetic_time = carry["kinetic_time"] + carry["kinetic"] * dt[None]
         last = jnp.where(ev.active, ev.clock, carry["last"])
         mass = 1.0 if ev.old.inv_mass is None else 1.0 / ev.old.inv_mass
-        change = (_kinetic(ev.new.vx, ev.new.vy, mass, 0)
-                  - _kinetic(ev.old.vx, ev.old.vy, mass, 0))
         collisional = self._collisional(ev, mass)
         valid = ev.valid[None]
-        return acc, {"kinetic": carry["kinetic"] + jnp.where(valid, change, 0.0),
+        changed = valid
+        if ev.changed is not None:
+            # a wall contact changes row 0 only (both rows are disk k's): weight the rows
+            mass = mass * ev.changed.astype(ctx.dtype)
+            changed = jnp.any(ev.changed, axis=0)[None]
+        change = (_kinetic(ev.new.vx, ev.new.vy, mass, 0)
+                  - _kinetic(ev.old.vx, ev.old.vy, mass, 0))
+        return acc, {"kinetic": carry["kinetic"] + jnp.where(changed, change, 0.0),
                      "kinetic_time": kinetic_time, "last": last,
                      "collisional": carry["collisional"] + jnp.where(valid, collisional, 0.0)}
 

@@ -1,0 +1,209 @@
+"""Channels between walls (flat, inelastic, sliding): the engine against the NumPy
+oracle (taught the walls independently), event by event; the exact momentum,
+energy and virial balances of a chunk; batched replicas; the contact theorem;
+bad input."""
+
+import json
+import math
+
+import jax
+import numpy as np
+import pytest
+
+import jaxdem as jd
+from jaxdem import Status, initial_ensemble
+from jaxdem.cli import main as cli_main
+from jaxdem.ensemble import energies
+from jaxdem.observers.walls import FIELDS, Walls
+from jaxdem.reference import reference_run
+
+
+def _one(scene, seed):
+    state, _ = initial_ensemble(scene, 1, seed=seed)
+    return jax.tree_util.tree_map(lambda x: x[0], state)
+
+
+def _oracle(scene, before, n_collisions=1):
+    spin = None if before.angular_velocity is None else np.asarray(before.angular_velocity)
+    return reference_run(np.asarray(before.position), np.asarray(before.velocity),
+                         scene.box_length, n_collisions, restitution=scene.restitution,
+                         diameters=scene.disk_diameters, masses=scene.disk_masses,
+                         roughness=scene.roughness, inertia=scene.inertia, spin=spin,
+                         walls=True, wall_restitution=scene.wall_restitution,
+                         wall_roughness=scene.wall_roughness,
+                         wall_speed=2.0 * float(before.walls[2]))
+
+
+# elastic flat walls (a dilute box: many wall contacts between collisions); inelastic
+# walls and disks; sliding walls that grip, dense; rough disks on rough sliding walls
+# (the contact point's spin term); a binary mixture (each disk's own contact height)
+CASES = [(20, 0.05, dict(walls="flat")),
+         (16, 0.3, dict(walls="flat", wall_restitution=0.8, restitution=0.9)),
+         (64, 0.6, dict(walls="moving:2.0", wall_restitution=0.9, restitution=0.9)),
+         (16, 0.3, dict(walls="moving:-1.5", wall_roughness=0.4, roughness=0.3,
+                        restitution=0.95)),
+         (20, 0.3, dict(walls="moving:1.0", wall_restitution=0.95, restitution=0.9,
+                        diameters="binary:1,1.4,0.5"))]
+
+
+@pytest.mark.parametrize("n, nu, kw", CASES)
+def test_every_collision_and_wall_contact_matches_the_oracle(n, nu, kw):
+    """From the engine's state before each collision the oracle finds the same
+    wall contacts on the way, the same pair and interval, and the same
+    velocities, spins and positions after it."""
+    scene = jd.Scene(n, nu, **kw)
+    one = _one(scene, 5)
+    chunk = jax.jit(jd.run_chunk(scene))
+    contacts = 0
+    for _ in range(120):
+        before = one
+        one, tally = chunk(one, 1, 10_000)
+        ref = _oracle(scene, before)
+        walls = np.asarray(tally.walls)
+        assert int(walls[0] + walls[1]) == len(ref["wall_times"])
+        contacts += len(ref["wall_times"])
+        assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][0])
+        assert float(tally.elapsed) == pytest.approx(ref["times"][0], rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(np.asarray(one.velocity), ref["vel"], atol=1e-9)
+        np.testing.assert_allclose(np.asarray(one.position), ref["pos"], atol=1e-9)
+        if one.angular_velocity is not None:
+            np.testing.assert_allclose(np.asarray(one.angular_velocity), ref["spin"], atol=1e-9)
+        assert int(one.status) == Status.OK
+    assert contacts >= 5                      # the walls were hit
+    radius = 0.5 * scene.disk_diameters
+    y = np.asarray(one.position)[:, 1]
+    assert np.all(y >= radius - 1e-9) and np.all(y <= scene.box_length - radius + 1e-9)
+
+
+def test_a_channel_sequence_matches_the_oracle_in_one_run():
+    """200 collisions of one oracle run against one chunk per collision (dense,
+    sliding inelastic walls)."""
+    scene = jd.Scene(64, 0.5, walls="moving:2.0", wall_restitution=0.9, restitution=0.95)
+    one = _one(scene, 3)
+    ref = _oracle(scene, one, 200)
+    chunk = jax.jit(jd.run_chunk(scene))
+    t, contacts = 0.0, 0
+    for i in range(200):
+        one, tally = chunk(one, 1, 10_000)
+        t += float(tally.elapsed)
+        contacts += int(np.asarray(tally.walls)[:2].sum())
+        assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][i]), f"collision {i}"
+        assert t == pytest.approx(ref["times"][i], rel=1e-8)
+    assert contacts == len(ref["wall_times"])
+
+
+def test_batched_channel_replicas_equal_replicas_run_one_by_one():
+    scene = jd.Scene(30, 0.2, walls="moving:1.0", wall_restitution=0.9, restitution=0.9)
+    state, _ = initial_ensemble(scene, 4, seed=2)
+    batched, tb = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
+        state, 300, 100_000)
+    chunk = jax.jit(jd.run_chunk(scene))
+    for r in range(4):
+        one, t = chunk(jax.tree_util.tree_map(lambda x: x[r], state), 300, 100_000)
+        np.testing.assert_array_equal(np.asarray(one.velocity), np.asarray(batched.velocity[r]))
+        np.testing.assert_array_equal(np.asarray(t.walls), np.asarray(tb.walls[r]))
+        assert int(t.events) == int(tb.events[r])
+
+
+def test_a_chunk_balances_momentum_energy_and_the_wall_virial_exactly():
+    """Over one chunk, to round-off: the gas's momentum changes by the walls'
+    impulses (pairs conserve it); its kinetic energy by the pairs' loss plus the
+    walls' work; and d(sum m y v_y) = int sum m v_y^2 dt + sum_pairs r_y dp_y +
+    sum_walls y dp_y (the stress observer's kinetic and collisional P_yy, the
+    walls observer's virial)."""
+    scene = jd.Scene(40, 0.4, walls="moving:2.0", wall_restitution=0.85, wall_roughness=0.2,
+                     restitution=0.9, stress=True)
+    state, _ = initial_ensemble(scene, 3, seed=4)
+    out, tally = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
+        state, 3000, 1_000_000)
+    assert np.all(np.asarray(out.status) == Status.OK)
+    w = {f: np.asarray(tally.walls, np.float64)[:, i] for i, f in enumerate(FIELDS)}
+    assert np.all(w["contacts_bottom"] > 50) and np.all(w["contacts_top"] > 50)
+    v0, v1 = np.asarray(state.velocity), np.asarray(out.velocity)
+    np.testing.assert_allclose(v1.sum(axis=1)[:, 0] - v0.sum(axis=1)[:, 0],
+                               w["px_bottom"] + w["px_top"], atol=1e-9)
+    np.testing.assert_allclose(v1.sum(axis=1)[:, 1] - v0.sum(axis=1)[:, 1],
+                               w["py_bottom"] + w["py_top"], atol=1e-9)
+    e0, e1 = energies(state)[0], energies(out)[0]
+    lost = np.asarray(tally.energy_lost, np.float64)
+    np.testing.assert_allclose(e1 - e0, lost + w["work"], rtol=0, atol=1e-9 * e0.max())
+    assert np.all(lost < 0) and np.all(w["work"] > 0)      # the sliding walls heat it
+    g0 = np.sum(np.asarray(state.position)[..., 1] * v0[..., 1], axis=1)
+    g1 = np.sum(np.asarray(out.position)[..., 1] * v1[..., 1], axis=1)
+    kinetic_yy = np.asarray(tally.stress_kinetic, np.float64)[:, 1]
+    collisional_yy = np.asarray(tally.stress_collisional, np.float64)[:, 1]
+    np.testing.assert_allclose(g1 - g0, kinetic_yy + collisional_yy + w["virial_y"],
+                               rtol=0, atol=1e-8 * np.abs(kinetic_yy).max())
+
+
+def test_flat_elastic_walls_keep_the_energy_and_press_with_the_bulk_pressure():
+    """Elastic smooth walls conserve the energy (the scene tracks none), and in
+    equilibrium the normal stress is the same across the channel, so the force
+    per length on a wall is the bulk pressure: n psi Z(nu) of Henderson's
+    equation of state at the solid fraction measured in the channel's middle
+    half (the layers at the walls hold more disks than the mean nu), within 4
+    sem and Henderson's ~1 % at nu = 0.3."""
+    scene = jd.Scene(256, 0.3, walls="flat", profiles=32)
+    assert "dissipation" not in [o.name for o in jd.EngineConfig.from_scene(scene).observers]
+    result = jd.simulate(scene, replicas=8, collisions_per_particle=300, equilibrate=50,
+                         seed=7)
+    s = result.summary()
+    assert abs(s["energy_drift"]["mean"]) < 1e-10
+    pr, healthy = result.per_replica, result.healthy
+    wall = 0.5 * (pr["wall_normal_stress_bottom"] + pr["wall_normal_stress_top"])
+    middle = pr["profile_solid_fraction"][:, 8:24].mean(axis=1)
+    bulk = middle / (math.pi / 4.0) * np.asarray(jd.theory.compressibility_factor(middle))
+    difference = (wall - bulk)[healthy]
+    sem = np.std(difference, ddof=1) / math.sqrt(difference.size)
+    assert abs(difference.mean()) < 4 * sem + 0.01 * bulk.mean()
+    assert np.all(np.abs(pr["wall_shear_stress_bottom"]) < 0.05 * wall)   # smooth walls
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(walls="bumpy"), "bumpy"),
+    (dict(walls="moving:0"), "nonzero"),
+    (dict(walls="moving:fast"), "must be a number"),
+    (dict(walls="flat:2"), "walls must be"),
+    (dict(walls="wavy"), "walls must be"),
+    (dict(walls="flat", wall_restitution=0.0), "wall_restitution must be in"),
+    (dict(walls="flat", wall_restitution=1.5), "wall_restitution must be in"),
+    (dict(walls="flat", wall_roughness=2.0), "wall_roughness"),
+    (dict(wall_restitution=0.9), "need walls"),
+    (dict(walls="flat", shear_rate=1.0, restitution=0.9), "not sheared"),
+    (dict(walls="flat", bifo=(1.0,)), "do not carry thermal"),
+    (dict(walls="flat", diffusion=True), "do not carry thermal"),
+    (dict(walls="moving:nan"), "finite"),
+])
+def test_bad_channels_are_refused_before_compiling(kw, match):
+    with pytest.raises(ValueError, match=match):
+        jd.Scene(32, 0.3, **kw)
+
+
+def test_user_positions_through_a_wall_are_refused():
+    scene = jd.Scene(2, 0.1, walls="flat")
+    with pytest.raises(ValueError, match="overlaps a wall"):
+        initial_ensemble(scene, 1, positions=np.array([[1.0, 0.2], [2.0, 2.0]]))
+
+
+def test_cli_runs_a_couette_channel_and_writes_the_walls_key(tmp_path):
+    out = tmp_path / "run"
+    code = cli_main(["simulate", "--n", "24", "--nu", "0.3", "--replicas", "2",
+                     "--collisions", "40", "--walls", "moving:2", "--wall-restitution", "0.9",
+                     "--restitution", "0.9", "--profiles", "4", "--out", str(out)])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["provenance"]["scene"]["walls"] == "moving:2.0"
+    walls = summary["walls"]
+    assert walls["kind"] == "moving" and walls["speed"] == 2.0 and walls["roughness"] == 0.0
+    for key in ("normal_stress", "shear_stress"):
+        assert set(walls[key]) == {"bottom", "top"}
+    assert walls["apparent_viscosity"]["n"] == 2
+    assert cli_main(["simulate", "--n", "24", "--nu", "0.3", "--walls", "bumpy", "--out",
+                     str(tmp_path / "bad")]) == 2
+
+
+def test_the_walls_observer_is_compiled_only_in_channels():
+    assert "walls" not in [o.name for o in jd.EngineConfig.from_scene(
+        jd.Scene(16, 0.3)).observers]
+    assert isinstance(jd.EngineConfig.from_scene(jd.Scene(16, 0.3, walls="flat")).observers[-1],
+                      Walls)
