@@ -97,7 +97,7 @@ RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dt
                  "tc_model", "cooling", "roughness", "friction", "beta0", "inertia",
                  "spin_ratio", "diameters", "masses", "stress", "transport", "nusselt",
                  "contact_conductance", "shear_rate", "thermostat", "heat_capacity", "biot", "profiles",
-                 "walls", "wall_restitution", "wall_roughness")
+                 "walls", "wall_restitution", "wall_roughness", "gravity")
 
 #: Exit status of a run that ended with no healthy replica, and of interrupted runs.
 EXIT_NO_HEALTHY = 3
@@ -151,7 +151,8 @@ def _scene_from(args, file_diameters=None):
                  contact_conductance=args.contact_conductance, shear_rate=args.shear_rate,
                  thermostat=args.thermostat, heat_capacity=args.heat_capacity,
                  biot=args.biot, profiles=args.profiles, walls=args.walls,
-                 wall_restitution=args.wall_restitution, wall_roughness=args.wall_roughness)
+                 wall_restitution=args.wall_restitution, wall_roughness=args.wall_roughness,
+                 gravity=args.gravity)
 
 
 def _trajectory_from(args, append=False):
@@ -506,6 +507,9 @@ def _parser():
     sim.add_argument("--wall-roughness", type=float, default=None, metavar="B",
                      help="tangential restitution of wall contacts in [-1, 1] (-1: smooth; "
                           "default -1 for flat walls, 0 for moving ones)")
+    sim.add_argument("--gravity", type=float, default=0.0, metavar="G",
+                     help="gravity along -y, G = g d/psi_0 >= 0 (needs --walls: a bed on the "
+                          "bottom wall; exact parabolic flights)")
     sim.add_argument("--biot", type=_number_list("biot"), default=None, metavar="BI,FS",
                      help="disks with internal conduction (two-node model): Bi = h A/K in "
                           "[0, inf], surface heat-capacity share FS in (0, 1); needs channels")

@@ -65,6 +65,18 @@ also lowered every other disk's entry with the two new rows; not needed for
 the invariant, it cost a dense pass per event and left more stale entries:
 1.36 -> 1.23 events per collision at N = 64, nu = 0.6.)
 
+Wall contacts (a :class:`~jaxdem.space.Channel`): a disk's entry is the
+earlier of its row's minimum and its own next wall contact (stamp
+``BOUNDARY - kind``, partner the disk itself).  The contact depends on the
+disk's trajectory alone, and every recomputation of its row (the only way its
+entry is ever replaced) takes it again, so the entry bounds the wall contact
+as it bounds the disk's pairs: the invariant above holds with walls.  A
+popped wall contact is always valid; it is applied through the same update
+as a collision (both of the pair's rows are the disk's: its impulse is the
+wall's, ``jaxdem.space.Channel.apply_disk_event``) and counts as a change of
+the disk's trajectory (its count grows, so partners' entries with it go
+stale), not as a collision.
+
 Periodic images (horizons): a pair's prediction uses the minimum image.  Any
 other image must first close a gap (``Periodic.pair_horizon``), so it cannot
 touch before tau_safe; a minimum-image collision predicted before tau_safe is
@@ -207,8 +219,8 @@ class EngineState(NamedTuple):
     image_offset: jax.Array | None = None  # () Lees-Edwards offset delta in [0, L), sheared only
     shear_speed: jax.Array | None = None   # () gamma L in the replica's velocity unit, sheared only
     profiles: object | None = None  # observers.profiles.ProfilesState, profile scenes only
-    walls: jax.Array | None = None  # (3,) wall restitution, roughness and half speed U/2 (in
-    #                                 the replica's velocity unit), channel scenes only
+    walls: jax.Array | None = None  # (5,) wall restitution, roughness, half speed U/2, gravity
+    #                                 g, threshold speed (the replica's units), channels only
 
 
 class ChunkTally(NamedTuple):
@@ -380,11 +392,12 @@ def _first_entry(boundary, position, velocity, g, k, radius=None):
 
 @functools.partial(jax.jit, static_argnames=("boundary",))
 def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODIC, radius=None,
-                image_offset=None, shear_speed=None):
+                image_offset=None, shear_speed=None, walls=None):
     """Every disk's first entry (overlaps are left to the first event to flag).
     ``radius``: (N,) radii of disks of their own sizes (None: unit disks);
     ``image_offset``, ``shear_speed``: a sheared box's delta and gamma L
-    (``boundary`` :data:`jaxdem.space.LEES_EDWARDS`; kept in the state).
+    (``boundary`` :data:`jaxdem.space.LEES_EDWARDS`; kept in the state);
+    ``walls``: a channel's (5,) wall numbers (``EngineState.walls``, kept).
 
     O(N) memory: rows are computed in batches of about 2^20 pair slots."""
     n = position.shape[0]
@@ -393,6 +406,9 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
         g = boundary.geometry(box_length, reach, image_offset, shear_speed)
     else:
         g = boundary.geometry(box_length, reach)
+    if boundary.disk_event_kinds:
+        walls = jnp.asarray(walls, position.dtype)
+        g = g._replace(walls=walls)
     time, partner, stamp = jax.lax.map(
         lambda k: _first_entry(boundary, position, velocity, g, k, radius), jnp.arange(n),
         batch_size=max(1, min(n, 2**20 // n)))
@@ -411,6 +427,7 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
         radius=radius,
         image_offset=None if not boundary.shears else jnp.asarray(image_offset, position.dtype),
         shear_speed=None if not boundary.shears else jnp.asarray(shear_speed, position.dtype),
+        walls=walls if boundary.disk_event_kinds else None,
     )
 
 
@@ -448,8 +465,11 @@ def init_state(scene: Scene, positions, velocities, angular_velocities=None) -> 
         velocity = jnp.asarray(lab, dtype=dtype)
         shear = dict(boundary=boundary_for(scene), image_offset=0.0,
                      shear_speed=gamma * scene.box_length)
+    mass = scene.disk_masses[:, None]
+    sqrt_psi = np.sqrt(np.sum(mass * np.asarray(velocities, np.float64) ** 2) / (2.0 * n))
     if scene.walled:
-        shear = dict(boundary=boundary_for(scene))
+        shear = dict(boundary=boundary_for(scene),
+                     walls=wall_params(scene, np.asarray([sqrt_psi]))[0])
     state = predict_all(position, velocity, box_length, overlap_tol_sq(scene), radius=radius,
                         **shear)
     if scene.sized:
@@ -459,11 +479,6 @@ def init_state(scene: Scene, positions, velocities, angular_velocities=None) -> 
         if omega.shape != (n,):
             raise ValueError(f"angular_velocities must have shape ({n},), got {omega.shape}")
         state = state._replace(angular_velocity=jnp.asarray(omega, dtype))
-    mass = scene.disk_masses[:, None]
-    sqrt_psi = np.sqrt(np.sum(mass * np.asarray(velocities, np.float64) ** 2) / (2.0 * n))
-    if scene.walled:
-        state = state._replace(walls=jnp.asarray(wall_params(scene, np.asarray([sqrt_psi]))[0],
-                                                 dtype))
     if scene.dissipative:
         state = state._replace(law=jax.tree_util.tree_map(
             lambda x: x[0], law_params(scene, np.asarray([sqrt_psi]))))
@@ -486,13 +501,14 @@ def _wall_kick(boundary, g, law, params, o, wall, kind, clock):
     mass, zero where there is no contact, (2, *B) float64, and the
     :class:`WallContact` observers see."""
     wide, dtype = jnp.float64, o.x.dtype
+    y_now, vy_now = boundary.fall(g, o.y, o.vy, clock)      # at the contact (gravity)
     kick = boundary.apply_disk_event(
-        g, kind[None], o.vx, o.vy, o.spin if law.rotates else None,
+        g, kind[None], o.vx, vy_now, o.spin if law.rotates else None,
         o.radius if law.sized else None, params.inertia if law.rotates else None)
     hit = wall[None]
     dvx, dvy = jnp.where(hit, kick.dvx, 0.0), jnp.where(hit, kick.dvy, 0.0)
     mass = 1.0 if not law.sized else 1.0 / o.inv_mass[0].astype(wide)
-    vx, vy, ex, ey = o.vx[0].astype(wide), o.vy[0].astype(wide), dvx[0], dvy[0]
+    vx, vy, ex, ey = o.vx[0].astype(wide), vy_now[0].astype(wide), dvx[0], dvy[0]
     gained = mass * (vx * ex + 0.5 * ex * ex + vy * ey + 0.5 * ey * ey)
     rotational, dspin = None, None
     if law.rotates:
@@ -504,7 +520,7 @@ def _wall_kick(boundary, g, law, params, o, wall, kind, clock):
         gained = gained + rotational
     return WallKick(dvx, dvy, dspin), WallContact(
         hit=wall, kind=kind, dpx=mass * ex, dpy=mass * ey, energy_change=gained.astype(dtype),
-        rotational_change=rotational, y=o.y[0] + o.vy[0] * clock)
+        rotational_change=rotational, y=y_now[0])
 
 
 class _Rows:
@@ -770,9 +786,13 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
             vx = boundary.crossing_velocity(g_now, vx, sy)
             extra = dict(extra, offset=boundary.advance_offset(
                 g._replace(image_offset=extra["offset"]), clock))
+        elif walled and boundary.gravity:
+            y_now, vy_now = boundary.fall(g, F[1], F[3], clock[None])
+            x, y, sx, sy = boundary.wrap(g, F[0] + F[2] * clock[None], y_now)
         else:
             x, y, sx, sy = boundary.wrap(g, F[0] + F[2] * clock[None], F[1] + F[3] * clock[None])
-        moved = jnp.stack([x, y, vx, F[3], F[4] - clock[None]])
+        moved = jnp.stack([x, y, vx, vy_now if walled and boundary.gravity else F[3],
+                           F[4] - clock[None]])
         F = moved if len(fields) == 5 else jnp.concatenate([moved, F[5:]])
         shift = Shift(clock, sx, sy, old, offset_now)
         obs = tuple(o.on_rebase(ctx, c, shift) for o, c in zip(observers, obs))

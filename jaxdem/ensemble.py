@@ -175,13 +175,16 @@ def law_params(scene: Scene, sqrt_psi) -> LawParams:
 
 
 def wall_params(scene: Scene, sqrt_psi) -> np.ndarray:
-    """(R, 3) the traced wall numbers of a channel scene (``EngineState.walls``):
-    restitution e_w, roughness beta_w and the top wall's speed U/2, converted
-    from sqrt(psi_0) to each replica's own velocity unit ``sqrt_psi`` (R,)."""
+    """(R, 5) the traced wall numbers of a channel scene (``EngineState.walls``):
+    restitution e_w, roughness beta_w, the top wall's speed U/2, gravity g and
+    the restitution threshold (the scene's, which wall contacts share),
+    converted from sqrt(psi_0) and psi_0/d to each replica's own units
+    (velocity unit ``sqrt_psi`` (R,), lengths in d)."""
     sqrt_psi = np.asarray(sqrt_psi, np.float64)
     return np.stack([np.full_like(sqrt_psi, scene.wall_restitution),
                      np.full_like(sqrt_psi, scene.wall_roughness),
-                     0.5 * scene.wall_speed * sqrt_psi], axis=-1)
+                     0.5 * scene.wall_speed * sqrt_psi, scene.gravity * sqrt_psi ** 2,
+                     (scene.restitution_threshold or 0.0) * sqrt_psi], axis=-1)
 
 
 def collisions_per_replica(scene: Scene, collisions_per_particle: float) -> int:
@@ -240,9 +243,9 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     state = _predict_ensemble(jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box,
                               tol_sq, radius, shear_speed,
                               batch_size=max(1, min(replicas, 2**20 // (n * n))),
-                              boundary=boundary_for(scene) if scene.walled else None)
-    if scene.walled:
-        state = state._replace(walls=jnp.asarray(wall_params(scene, sqrt_psi), dtype))
+                              boundary=boundary_for(scene) if scene.walled else None,
+                              walls=jnp.asarray(wall_params(scene, sqrt_psi), dtype)
+                              if scene.walled else None)
     if scene.sized:
         state = state._replace(inv_mass=jnp.asarray(
             np.broadcast_to(1.0 / scene.disk_masses, (replicas, n)), dtype))
@@ -285,27 +288,27 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
 
 @functools.partial(jax.jit, static_argnames=("batch_size", "boundary"))
 def _predict_ensemble(positions, velocities, box, tol_sq, radius, shear_speed, batch_size,
-                      image_offset=None, boundary=None):
+                      image_offset=None, boundary=None, walls=None):
     """Every replica's predictions from scratch; jitted at module level so repeated
     ``simulate`` calls with the same shapes reuse one compilation.  ``shear_speed``
     (R,) gamma L of a sheared scene and ``image_offset`` (R,) its offsets (None:
     0, a new start), None at rest; ``boundary`` a channel's (None: the periodic or
-    sheared box)."""
+    sheared box) with its (R, 5) ``walls``."""
     if shear_speed is not None and image_offset is None:
         image_offset = jnp.zeros_like(shear_speed)
 
     def one(a):
-        position, velocity, box_length, tol, radius, speed, offset = a
+        position, velocity, box_length, tol, radius, speed, offset, wall = a
         if boundary is not None:
             return predict_all(position, velocity, box_length, tol, boundary=boundary,
-                               radius=radius)
+                               radius=radius, walls=wall)
         if speed is None:
             return predict_all(position, velocity, box_length, tol, radius=radius)
         return predict_all(position, velocity, box_length, tol, boundary=LEES_EDWARDS,
                            radius=radius, image_offset=offset, shear_speed=speed)
 
     return jax.lax.map(one, (positions, velocities, box, tol_sq, radius, shear_speed,
-                             image_offset), batch_size=batch_size)
+                             image_offset, walls), batch_size=batch_size)
 
 
 def _initial_thermal(scene, positions, velocities, seed, dtype):

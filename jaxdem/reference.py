@@ -52,7 +52,11 @@ c = -a n from the centre (n the wall's normal into the gas), its velocity
 relative to the wall g = v + omega z x c - (U_w, 0), and solves K P =
 -(1 + e_w) g_n n - (1 + beta_w) g_t t (t = e_x, beta_w = -1: no tangential
 term) with the compliance K = 1/m + (z x c)(z x c)^T / I, then applies P and
-the torque (c x P)_z.
+the torque (c x P)_z; e_w = 1 below ``restitution_threshold``, as for pairs.
+With ``gravity`` g every disk falls, y += v_y t - g t^2 / 2 (relative motions,
+hence pair contacts and tau_cap, are unchanged), and a wall contact is the
+first positive real root of that quadratic (numpy.roots, polished by Newton
+steps).
 
 Bound on the image search (tau_cap)
 -----------------------------------
@@ -129,6 +133,24 @@ def _collision_impulse(r, vi, vj, wi, wj, ai, aj, mi, mj, Ii, Ij, e, beta, frict
     return impulse
 
 
+def _falling_wall_times(y, vy, radius, L, g):
+    """(time, kind) of each disk's next wall contact under gravity g > 0: the first
+    positive root of y + v t - g t^2/2 = a (kind 0) or = L - a (kind 1)."""
+    times, kinds = np.full(len(y), np.inf), np.zeros(len(y), np.int64)
+    for i in range(len(y)):
+        for kind, level in ((0, radius[i]), (1, L - radius[i])):
+            roots = np.roots([-0.5 * g, vy[i], y[i] - level])
+            roots = roots[np.isreal(roots)].real
+            for _ in range(2):       # Newton polish of np.roots' eigenvalue roots
+                roots = roots - (y[i] + vy[i] * roots - 0.5 * g * roots**2 - level) / (
+                    vy[i] - g * roots)
+            moving = vy[i] - g * roots           # the velocity at the root
+            ok = roots[(roots > -1e-12) & ((moving < 0) if kind == 0 else (moving > 0))]
+            if ok.size and ok.min() < times[i]:
+                times[i], kinds[i] = max(float(ok.min()), 0.0), kind
+    return times, kinds
+
+
 def _sheared_wrap(pos, vel, L, offset, gamma):
     """Lees-Edwards wrap: through y = L re-enter at y - L, x - offset, u_x - gamma L."""
     for _ in range(4):                      # a disk a few cells out comes back in steps
@@ -161,7 +183,7 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
                   restitution_threshold=None, contact_time=None, last_collision=None,
                   diameters=None, masses=None, roughness=-1.0, friction=None, beta0=None,
                   inertia=0.5, spin=None, shear_rate=0.0, image_offset=0.0, walls=False,
-                  wall_restitution=1.0, wall_roughness=-1.0, wall_speed=0.0):
+                  wall_restitution=1.0, wall_roughness=-1.0, wall_speed=0.0, gravity=0.0):
     """Run exactly `n_collisions` collisions.
 
     ``last_collision`` (N,): for the TC model, the time before the start at which
@@ -173,8 +195,9 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
     delta_0: Lees-Edwards shear (module doc); the offset is returned as
     'image_offset' (mod L).  ``walls``: a channel (module doc) with the walls'
     restitution, roughness and relative speed; its wall contacts (they do not
-    count as collisions) come back as 'wall_times', 'wall_disks' and
-    'wall_kinds' (0 bottom, 1 top), up to the last collision.
+    count as collisions) come back as 'wall_times', 'wall_disks', 'wall_kinds'
+    (0 bottom, 1 top) and 'wall_impulses' (the momentum each disk gained), up
+    to the last collision; ``gravity`` g along -y (needs walls).
 
     Returns dict:
       'times'  (n_collisions,) absolute collision times (Python-float sum of steps)
@@ -209,7 +232,7 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         raise ValueError("n_collisions must be >= 0")
     gamma, offset = float(shear_rate), float(image_offset)
     sheared = gamma != 0.0 or offset != 0.0
-    wall_times, wall_disks, wall_kinds = [], [], []
+    wall_times, wall_disks, wall_kinds, wall_impulses = [], [], [], []
     if walls and sheared:
         raise ValueError("walls and shear do not combine")
     if sheared:
@@ -231,6 +254,21 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
 
     if n_collisions > 0 and ii.size == 0:
         raise ValueError("need at least two disks to collide")
+
+    def advance(pos, vel, dt):
+        if walls:
+            pos = pos + vel * dt
+            if gravity:
+                pos[:, 1] -= 0.5 * gravity * dt * dt
+                vel = vel.copy()
+                vel[:, 1] -= gravity * dt
+            pos[:, 0] = _wrap(pos[:, 0], L)
+            return pos, vel, offset
+        if not sheared:
+            return _wrap(pos + vel * dt, L), vel, offset
+        moved = offset + gamma * L * dt
+        pos, vel = _sheared_wrap(pos + vel * dt, vel, L, moved, gamma)
+        return pos, vel, moved - L * np.floor(moved / L)
 
     k = 0
     steps = 0
@@ -269,25 +307,31 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         t_min = float(t_img[p, m])
         if walls:
             radius = 0.5 * diam
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t_wall = np.where(vel[:, 1] < 0, (pos[:, 1] - radius) / -vel[:, 1],
-                                  np.where(vel[:, 1] > 0, (L - radius - pos[:, 1]) / vel[:, 1],
-                                           np.inf))
+            if gravity:
+                t_wall, kinds = _falling_wall_times(pos[:, 1], vel[:, 1], radius, L, gravity)
+            else:
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    t_wall = np.where(vel[:, 1] < 0, (pos[:, 1] - radius) / -vel[:, 1],
+                                      np.where(vel[:, 1] > 0,
+                                               (L - radius - pos[:, 1]) / vel[:, 1], np.inf))
+                kinds = np.where(vel[:, 1] < 0, 0, 1)
             t_wall = np.maximum(t_wall, 0.0)
             w = int(np.argmin(t_wall))
             if t_wall[w] < min(t_min, tau_cap):
                 dt = float(t_wall[w])
-                pos = pos + vel * dt
-                pos[:, 0] = _wrap(pos[:, 0], L)
+                pos, vel, _ = advance(pos, vel, dt)
                 t_abs += dt
                 age += dt
-                kind = 0 if vel[w, 1] < 0 else 1
+                kind = int(kinds[w])
                 normal = np.array([0.0, 1.0 if kind == 0 else -1.0])
                 c = -radius[w] * normal                       # centre -> contact point
                 zc = np.array([-c[1], c[0]])                  # z x c
                 wall_velocity = np.array([(-0.5 if kind == 0 else 0.5) * wall_speed, 0.0])
                 g = vel[w] + omega[w] * zc - wall_velocity
-                target = -(1.0 + wall_restitution) * (g @ normal) * normal
+                e_w = wall_restitution
+                if restitution_threshold is not None and abs(g @ normal) < restitution_threshold:
+                    e_w = 1.0
+                target = -(1.0 + e_w) * (g @ normal) * normal
                 if wall_roughness > -1.0:
                     target = target - (1.0 + wall_roughness) * g[0] * np.array([1.0, 0.0])
                 compliance = np.eye(2) / mass[w]
@@ -301,20 +345,10 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
                 wall_times.append(t_abs)
                 wall_disks.append(w)
                 wall_kinds.append(kind)
+                wall_impulses.append(impulse.copy())
                 continue
             if not (np.isfinite(t_min) or np.isfinite(tau_cap)):
                 raise RuntimeError("no disk moves towards another or a wall: no event can occur")
-
-        def advance(pos, vel, dt):
-            if walls:
-                pos = pos + vel * dt
-                pos[:, 0] = _wrap(pos[:, 0], L)
-                return pos, vel, offset
-            if not sheared:
-                return _wrap(pos + vel * dt, L), vel, offset
-            moved = offset + gamma * L * dt
-            pos, vel = _sheared_wrap(pos + vel * dt, vel, L, moved, gamma)
-            return pos, vel, moved - L * np.floor(moved / L)
 
         if t_min > tau_cap:
             pos, vel, offset = advance(pos, vel, tau_cap)
@@ -381,4 +415,5 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         "wall_times": np.asarray(wall_times),
         "wall_disks": np.asarray(wall_disks, np.int64),
         "wall_kinds": np.asarray(wall_kinds, np.int64),
+        "wall_impulses": np.asarray(wall_impulses).reshape(-1, 2),
     }

@@ -219,6 +219,12 @@ class Scene:
         [-1, 1] (the contact point's velocity relative to the wall becomes
         -beta_w times itself; -1: smooth walls); None: -1 for "flat", 0 for
         "moving" (the walls grip: smooth walls would do no work on the gas).
+      gravity: g >= 0, an acceleration along -y in psi_0/d (g d/psi_0: the
+        ratio of a disk's fall over one diameter to its thermal energy), the
+        same for every disk, so pairs move as without it and only the wall
+        contacts and the flights' shape change (exact: parabolic flights,
+        quadratic wall times without cancellation).  Needs walls (a periodic y
+        axis has no floor).  0: none, compiled out.
     """
 
     n_disks: int
@@ -258,6 +264,7 @@ class Scene:
     walls: str = "none"
     wall_restitution: float = 1.0
     wall_roughness: float | None = None
+    gravity: float = 0.0
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -495,6 +502,13 @@ class Scene:
                 raise ValueError(f"wall_roughness (tangential restitution beta_w) must be in "
                                  f"[-1, 1], got {beta}")
             set_("wall_roughness", beta)
+        g = number("gravity", self.gravity)
+        if g < 0:
+            raise ValueError(f"gravity (g along -y, in psi_0/d) must be >= 0, got {g}")
+        set_("gravity", g)
+        if g and kind == "none":
+            raise ValueError("gravity needs walls (walls='flat' or 'moving:U'): a periodic y "
+                             "axis has no floor")
         if kind == "none":
             if e_w != 1.0 or self.wall_roughness is not None:
                 raise ValueError("wall_restitution / wall_roughness need walls ('flat' or "
@@ -502,6 +516,10 @@ class Scene:
             return
         if self.wall_roughness is None:
             set_("wall_roughness", 0.0 if kind == "moving" else -1.0)
+        if self.gravity:
+            if self.stress:
+                raise ValueError("gravity: the stress observer does not follow parabolic "
+                                 "flights yet; drop stress (the walls' stresses are measured)")
         if self.shear_rate:
             raise ValueError("walls: a channel with walls is not sheared by Lees-Edwards "
                              "images (shear_rate); drive it with walls='moving:U'")
@@ -683,7 +701,7 @@ class Scene:
     def tracks_energy(self) -> bool:
         """Whether the loop follows the kinetic energy event by event (a dissipative
         law, or walls that change it)."""
-        return self.dissipative or not self.walls_conserve_energy
+        return self.dissipative or not self.walls_conserve_energy or self.gravity > 0
 
     @property
     def sampled(self) -> bool:

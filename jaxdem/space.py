@@ -26,11 +26,15 @@ Methods every boundary provides (d = 1: lengths in disk diameters)
   disk k's |v|_inf and a bound on every disk's |v|_inf (never later than any
   pair's ``tau_safe``; :func:`jaxdem.events.entry_with_row_horizon`).
 * ``disk_event_kinds``: the number of event kinds the boundary contributes to
-  a disk's own entry besides pair contacts and horizons (0 here).  A boundary
-  with walls returns their contact times from ``disk_event(g, x, y, vx, vy)
-  -> (time, kind)`` and applies them with ``apply_disk_event(g, kind, x, y,
-  vx, vy) -> (vx, vy)``; the event loop encodes the kind in the entry's stamp
-  (:mod:`jaxdem.events`) and never traces either method when the count is 0.
+  a disk's own entry besides pair contacts and horizons (0 for the periodic
+  boxes, 2 for :class:`Channel`'s walls).  A boundary with walls returns their
+  contact times from ``disk_event(g, y0, vy, clock, radius, tolerance) ->
+  (time, kind)`` and their velocity changes from ``apply_disk_event(g, kind,
+  vx, vy, spin, radius, inertia) -> WallKick``; the event loop encodes the
+  kind in the entry's stamp (:mod:`jaxdem.events`) and never traces either
+  method when the count is 0.
+* ``conserves_energy`` (static): whether the boundary's own events keep the
+  kinetic energy (decides, with the law's, whether the loop tracks it).
 * ``image(g, dx, dy, dvx, dvy) -> (rx, ry, dvx, dvy)``: the minimum image and
   the relative velocity *of that image* (in a periodic box the velocity is the
   partner's own; in a sheared box an image one cell up moves faster by gamma L).
@@ -70,7 +74,7 @@ class Geometry(NamedTuple):
     reach: object = 1.0      # the largest contact distance (the largest diameter; 1: unit disks)
     image_offset: object = 0.0   # Lees-Edwards: x offset of the images one cell up, in d
     shear_speed: object = 0.0    # Lees-Edwards: gamma L, their x velocity relative to the cell
-    walls: object = None         # Channel: (3, *B) wall restitution, roughness, half speed
+    walls: object = None         # Channel: (5, *B) restitution, roughness, U/2, g, threshold
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,6 +92,7 @@ class Periodic:
     disk_event_kinds: int = 0
     shears: bool = False
     conserves_energy: bool = True   # the boundary itself never changes the kinetic energy
+    gravity: bool = False           # no body force (a channel's may have one)
 
     @staticmethod
     def geometry(box_length, reach=1.0) -> Geometry:
@@ -268,7 +273,8 @@ class Channel(Periodic):
     * The wall law (:meth:`apply_disk_event`), with n the wall's normal into the
       gas, s = +1 at the bottom and -1 at the top, and the walls sliding along x
       at -/+ U/2 (``moving:U``; plane Couette flow; 0: at rest):
-        normal: v_y' = -e_w v_y (restitution e_w in (0, 1]);
+        normal: v_y' = -e_w v_y (restitution e_w in (0, 1]; 1 below the scene's
+        ``restitution_threshold`` impact speed, as for pairs);
         tangential (only where the scene gives the walls a roughness beta_w > -1,
         ``tangential``): the contact point's velocity relative to the wall,
         g_t = v_x - U_w + s a omega (the omega term for rough disks), becomes
@@ -281,12 +287,27 @@ class Channel(Periodic):
       e_w = 1 and beta_w = -1 when moving (``conserves_energy``, static: it
       decides whether the loop tracks the energy).
     * Positions wrap along x only (``wrap``'s sy is always 0).
+    * Gravity (``gravity`` static, g traced in ``walls[3]``): every disk falls
+      at g along -y, so relative motions stay straight (pairs, images and
+      horizons are unchanged) and only a disk's own height is parabolic,
+      y(t) = y0 + v0 t - g t^2 / 2, v_y(t) = v0 - g t with t since the last
+      clock reset (:meth:`fall`; the loop keeps (y0, v0) as its x0 form and a
+      collision's dv changes v0 as it would v).  The wall times are then the
+      roots of a quadratic, taken in the form without cancellation
+      (:meth:`disk_event`).
     """
 
     name: str = "channel"
     disk_event_kinds: int = 2
     tangential: bool = False
     conserves_energy: bool = True
+
+    def fall(self, g: Geometry, y0, vy0, t):
+        """(y, v_y) at time t after the last clock reset of a disk kept as (y0, v0)."""
+        if not self.gravity:
+            return y0 + vy0 * t, vy0
+        accel = g.walls[3]
+        return y0 + (vy0 - 0.5 * accel * t) * t, vy0 - accel * t
 
     @staticmethod
     def geometry(box_length, reach=1.0, walls=None) -> Geometry:
@@ -315,8 +336,7 @@ class Channel(Periodic):
         gx = g.box_length - g.reach - jnp.where(dvx >= 0, rx, -rx)
         return jnp.where(ax > 0, gx, 1.0), ax
 
-    @staticmethod
-    def disk_event(g: Geometry, y0, vy, clock, radius, tolerance):
+    def disk_event(self, g: Geometry, y0, vy, clock, radius, tolerance):
         """(time after ``clock``, kind) of the next wall contact of a centre moving at
         vy whose height is y0 + vy t (t the time since the last clock reset: the
         loop's x0 form; any shape; ``radius`` a = d/2, a scalar or the same shape).
@@ -328,22 +348,53 @@ class Channel(Periodic):
         overlap: the time is then s - 2 < 0 with s = ((a + gap) / a)^2 the
         squared distance to the wall in radii (the event rows' convention, whose
         overlaps read as squared distance - 2), which flags the replica."""
+        if self.gravity:
+            return self._falling_event(g, y0, vy, clock, radius, tolerance)
         down = vy < 0
         gap0 = jnp.where(down, y0 - radius, (g.box_length - radius) - y0)
         speed = jnp.abs(vy)
         hit = jnp.where(speed > 0, gap0 / jnp.where(speed > 0, speed, 1.0), jnp.inf)
         time = jnp.maximum(hit - clock, 0.0)
         y = y0 + vy * clock
+        return self._overlap(g, time, y, radius, tolerance), jnp.where(
+            down, WALL_BOTTOM, WALL_TOP).astype(jnp.int32)
+
+    @staticmethod
+    def _overlap(g, time, y, radius, tolerance):
         near = jnp.minimum(y - radius, (g.box_length - radius) - y)
-        time = jnp.where(near < -tolerance, jnp.square(1.0 + near / radius) - 2.0, time)
-        return time, jnp.where(down, WALL_BOTTOM, WALL_TOP).astype(jnp.int32)
+        return jnp.where(near < -tolerance, jnp.square(1.0 + near / radius) - 2.0, time)
+
+    def _falling_event(self, g, y0, vy0, clock, radius, tolerance):
+        """Wall times under gravity g > 0 from the height h = y - a above the floor and
+        H = L - a - y below the ceiling at ``clock`` (v = v_y then):
+        the floor at tau = (v + s) / g, s = sqrt(v^2 + 2 g h), written 2 h / (s - v)
+        where v < 0 (no cancellation either way); the ceiling, reached only if
+        v > 0 and v^2 >= 2 g H, first at its smaller root 2 H / (v + sqrt(v^2 - 2 g H))."""
+        accel = g.walls[3]
+        y, v = self.fall(g, y0, vy0, clock)
+        h = jnp.maximum(y - radius, 0.0)
+        ceiling = jnp.maximum((g.box_length - radius) - y, 0.0)
+        s = jnp.sqrt(v * v + 2.0 * accel * h)
+        floor_time = jnp.where(v >= 0, (v + s) / accel,
+                               2.0 * h / jnp.where(s - v > 0, s - v, 1.0))
+        disc = v * v - 2.0 * accel * ceiling
+        up = (v > 0) & (disc >= 0)
+        root = v + jnp.sqrt(jnp.where(up, disc, 0.0))
+        ceiling_time = jnp.where(up, 2.0 * ceiling / jnp.where(up, root, 1.0), jnp.inf)
+        top = ceiling_time < floor_time
+        time = jnp.where(top, ceiling_time, floor_time)
+        return self._overlap(g, time, y, radius, tolerance), jnp.where(
+            top, WALL_TOP, WALL_BOTTOM).astype(jnp.int32)
 
     def apply_disk_event(self, g: Geometry, kind, vx, vy, spin=None, radius=None,
                          inertia=None) -> WallKick:
         """The wall law (class docstring) for a contact of ``kind``, in float64."""
         wide = jnp.float64
-        restitution, roughness, half_speed = (w.astype(wide) for w in g.walls)
+        restitution, roughness, half_speed, _, threshold = (w.astype(wide) for w in g.walls)
         vx_w, vy_w = vx.astype(wide), vy.astype(wide)
+        # below the scene's threshold speed a contact is elastic (as for pairs): with
+        # gravity a disk would otherwise bounce ever lower, infinitely often
+        restitution = jnp.where(jnp.abs(vy_w) < threshold, 1.0, restitution)
         dvy = -(1.0 + restitution) * vy_w
         if not self.tangential:
             return WallKick(jnp.zeros_like(dvy), dvy,
@@ -366,7 +417,8 @@ def boundary_for(scene) -> Periodic:
         return LEES_EDWARDS
     if getattr(scene, "walled", False):
         return Channel(tangential=scene.wall_roughness > -1.0,
-                       conserves_energy=scene.walls_conserve_energy)
+                       conserves_energy=scene.walls_conserve_energy and not scene.gravity,
+                       gravity=scene.gravity > 0)
     return PERIODIC
 
 

@@ -207,3 +207,134 @@ def test_the_walls_observer_is_compiled_only_in_channels():
         jd.Scene(16, 0.3)).observers]
     assert isinstance(jd.EngineConfig.from_scene(jd.Scene(16, 0.3, walls="flat")).observers[-1],
                       Walls)
+
+
+# ------------------------------------------------------------------ gravity
+
+GRAVITY_CASES = [(20, 0.05, dict(walls="flat", gravity=0.3)),
+                 (30, 0.3, dict(walls="moving:1.0", wall_restitution=0.8, restitution=0.9,
+                                restitution_threshold=0.05, gravity=0.5)),
+                 (16, 0.3, dict(walls="flat", roughness=0.3, restitution=0.9,
+                                wall_roughness=0.5, gravity=1.0)),
+                 (64, 0.5, dict(walls="flat", wall_restitution=0.9, restitution=0.9,
+                                gravity=0.2))]
+
+
+def _falling_oracle(scene, before, n_collisions=1):
+    w = np.asarray(before.walls, np.float64)
+    spin = None if before.angular_velocity is None else np.asarray(before.angular_velocity)
+    return reference_run(np.asarray(before.position), np.asarray(before.velocity),
+                         scene.box_length, n_collisions, restitution=scene.restitution,
+                         restitution_threshold=float(w[4]) if scene.restitution_threshold
+                         else None, roughness=scene.roughness, inertia=scene.inertia,
+                         spin=spin, walls=True, wall_restitution=scene.wall_restitution,
+                         wall_roughness=scene.wall_roughness, wall_speed=2.0 * float(w[2]),
+                         gravity=float(w[3]))
+
+
+@pytest.mark.parametrize("n, nu, kw", GRAVITY_CASES)
+def test_every_falling_collision_and_wall_contact_matches_the_oracle(n, nu, kw):
+    """Under gravity the oracle (np.roots for the parabolic wall contacts) finds the
+    same wall contacts, pair, interval, velocities and positions at every step."""
+    scene = jd.Scene(n, nu, **kw)
+    one = _one(scene, 5)
+    chunk = jax.jit(jd.run_chunk(scene))
+    contacts = 0
+    for _ in range(120):
+        before = one
+        one, tally = chunk(one, 1, 10_000)
+        ref = _falling_oracle(scene, before)
+        nw = int(np.asarray(tally.walls)[:2].sum())
+        assert nw == len(ref["wall_times"])
+        contacts += nw
+        assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][0])
+        assert float(tally.elapsed) == pytest.approx(ref["times"][0], rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(np.asarray(one.velocity), ref["vel"], atol=1e-9)
+        np.testing.assert_allclose(np.asarray(one.position), ref["pos"], atol=1e-9)
+        if one.angular_velocity is not None:
+            np.testing.assert_allclose(np.asarray(one.angular_velocity), ref["spin"], atol=1e-9)
+        assert int(one.status) == Status.OK
+    assert contacts >= 10
+
+
+def test_batched_falling_replicas_equal_replicas_run_one_by_one():
+    scene = jd.Scene(30, 0.3, walls="moving:1.0", wall_restitution=0.8, restitution=0.9,
+                     gravity=0.5)
+    state, _ = initial_ensemble(scene, 3, seed=2)
+    batched, tb = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
+        state, 300, 100_000)
+    chunk = jax.jit(jd.run_chunk(scene))
+    for r in range(3):
+        one, t = chunk(jax.tree_util.tree_map(lambda x: x[r], state), 300, 100_000)
+        np.testing.assert_array_equal(np.asarray(one.velocity), np.asarray(batched.velocity[r]))
+        np.testing.assert_array_equal(np.asarray(t.energy_time), np.asarray(tb.energy_time[r]))
+
+
+def test_a_falling_chunk_balances_weight_mechanical_energy_and_int_e_dt():
+    """Elastic disks and walls under gravity, one chunk: the momentum changes by the
+    walls' impulses minus the weight N m g T; the mechanical energy E + g sum m y
+    is kept; and the loop's int E dt equals E_mech T - g int sum m y dt, whose
+    integrand is a parabola between wall contacts (pairs conserve sum m v_y),
+    summed in closed form from the oracle's wall contacts and impulses."""
+    scene = jd.Scene(24, 0.2, walls="flat", gravity=0.4)
+    one = _one(scene, 6)
+    chunk = jax.jit(jd.run_chunk(scene))
+    out, tally = chunk(one, 40, 100_000)     # short: the oracle's own run stays in step
+    assert int(out.status) == Status.OK
+    g = float(one.walls[3])
+    T = float(tally.elapsed)
+    y0, y1 = np.asarray(one.position)[:, 1], np.asarray(out.position)[:, 1]
+    v0, v1 = np.asarray(one.velocity), np.asarray(out.velocity)
+    walls = np.asarray(tally.walls, np.float64)
+    n = scene.n_disks
+    assert v1[:, 1].sum() - v0[:, 1].sum() == pytest.approx(walls[3] + walls[5] - n * g * T,
+                                                           abs=1e-9)
+    e0, e1 = 0.5 * np.sum(v0 ** 2), 0.5 * np.sum(v1 ** 2)
+    mechanical = e0 + g * y0.sum()
+    assert e1 + g * y1.sum() == pytest.approx(mechanical, rel=1e-11)
+    ref = _falling_oracle(scene, one, 40)
+    assert ref["times"][-1] == pytest.approx(T, rel=1e-9)
+    assert len(ref["wall_times"]) == int(walls[0] + walls[1]) > 10
+    p0 = v0[:, 1].sum()
+    height_time = (y0.sum() * T + p0 * T ** 2 / 2 - n * g * T ** 3 / 6
+                   + np.sum(ref["wall_impulses"][:, 1] * (T - ref["wall_times"]) ** 2 / 2))
+    assert float(tally.energy_time) == pytest.approx(mechanical * T - g * height_time,
+                                                     rel=1e-9)
+
+
+def test_a_dilute_column_is_barometric():
+    """Elastic disks on flat elastic walls under gravity, nu = 0.005: the density of
+    centres falls as exp(-kappa y) with kappa = g / kT, and kT is psi corrected to
+    the microcanonical ensemble of N disks whose x momentum is kept:
+    kT = 2N psi / (2N - 3) (4.9 % at N = 32; excluded volume adds ~1 %), within
+    4 sem + 2 %.  The temperature profile is flat (within 4 sem + 3 %)."""
+    scene = jd.Scene(32, 0.005, walls="flat", gravity=0.028, profiles=16)
+    result = jd.simulate(scene, replicas=16, collisions_per_particle=300, equilibrate=300,
+                         seed=3)
+    pr = result.per_replica
+    n = scene.n_disks
+    kappa = np.asarray(result.final_state.walls)[:, 3] / pr["granular_temperature"]
+    kappa = kappa * (2 * n - 3) / (2 * n)
+    L = scene.box_length
+    y = (np.arange(16) + 0.5) * L / 16
+    inner = slice(1, 15)           # the end bins hold the strips no centre reaches
+    slopes = np.array([np.polyfit(y[inner], np.log(row[inner]), 1)[0]
+                       for row in pr["profile_solid_fraction"]])
+    sem = np.std(slopes, ddof=1) / math.sqrt(slopes.size)
+    assert abs(-slopes.mean() - kappa.mean()) < 4 * sem + 0.02 * kappa.mean()
+    temperature = pr["profile_temperature"][:, inner]
+    t_sem = np.std(temperature, axis=0, ddof=1) / math.sqrt(temperature.shape[0])
+    assert np.all(np.abs(temperature.mean(axis=0) - 1.0) < 4 * t_sem + 0.03)
+    walls = result.summary()["walls"]["normal_stress"]
+    assert walls["bottom"]["mean"] > 3 * walls["top"]["mean"]      # the column's weight
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(gravity=1.0), "gravity needs walls"),
+    (dict(walls="flat", gravity=-1.0), "must be >= 0"),
+    (dict(walls="flat", gravity=float("inf")), "finite"),
+    (dict(walls="flat", gravity=1.0, stress=True), "parabolic"),
+])
+def test_bad_gravity_is_refused_before_compiling(kw, match):
+    with pytest.raises(ValueError, match=match):
+        jd.Scene(32, 0.3, **kw)

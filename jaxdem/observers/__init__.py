@@ -65,7 +65,8 @@ def observers_for(config) -> tuple:
         out.append(DiffusionObserver(config.diffusion_lags))
     if not config.conserves_energy:
         out.append(DissipationObserver(rotates=config.law.rotates,
-                                       sheared=config.boundary.shears))
+                                       sheared=config.boundary.shears,
+                                       falling=config.boundary.gravity))
     if config.tracer:
         out.append(Tracer())
     if config.stress:

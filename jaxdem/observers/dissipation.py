@@ -26,6 +26,11 @@ dissipative law, or walls that lose energy or do work, whose contacts add their
   each chunk), used only for the collapse time scale, and ``energy_time`` is
   NaN (psi comes from the stress observer's exact kinetic integral, which the
   results take instead).  ``energy_lost`` and the rotational part are exact.
+* Under gravity (``falling``, a channel) E changes along every flight too:
+  with the loop's velocities v0 at the clock reset, E(t) = E0 - g P t +
+  g^2 M t^2 / 2 (P = sum m v0_y, M = sum m; pairs conserve P, a wall
+  contact's impulse dp_y changes it and E0 by its dE + g t dp_y), integrated
+  in closed form; at a clock reset E0 and P move on to the new v0.
 """
 
 from __future__ import annotations
@@ -51,6 +56,7 @@ COLLAPSE_FRACTION = 1e-10
 class DissipationObserver(Observer):
     rotates: bool = False
     sheared: bool = False
+    falling: bool = False
     name: str = "dissipation"
     int_fields: tuple = ("rapid",)
 
@@ -65,25 +71,48 @@ class DissipationObserver(Observer):
         zero = jnp.zeros(ctx.batch_shape, dtype)
         carry = {"energy": state.kinetic_energy.astype(dtype), "energy_time": zero,
                  "last": zero}
+        if self.falling:
+            # sum m v_y and sum m of the disks: E(t) = E - g P t + g^2 M t^2 / 2
+            mass = 1.0 if state.inv_mass is None else 1.0 / state.inv_mass
+            vy = state.velocity[..., 1]
+            carry["momentum_y"] = jnp.sum(mass * vy, axis=-1).astype(dtype)
+            carry["mass"] = jnp.sum(mass * jnp.ones_like(vy), axis=-1).astype(dtype)
         if self.rotates:
             carry.update(rotational=state.rotational_energy.astype(dtype), rotational_time=zero)
         return carry
 
     @staticmethod
-    def _integrate(carry, dt):
-        out = dict(carry, energy_time=carry["energy_time"] + carry["energy"] * dt)
+    def _integrate(carry, dt, t=None, g=None):
+        """int E dt over the dt before ``t`` (since the clock reset; only under gravity,
+        where E is a quadratic in t, ``g`` its acceleration)."""
+        if g is None:
+            out = dict(carry, energy_time=carry["energy_time"] + carry["energy"] * dt)
+        else:
+            t0 = t - dt
+            integral = (carry["energy"] * dt - g * carry["momentum_y"] * (t * t - t0 * t0) / 2.0
+                        + g * g * carry["mass"] * (t * t * t - t0 * t0 * t0) / 6.0)
+            out = dict(carry, energy_time=carry["energy_time"] + integral)
         if "rotational" in carry:
             out["rotational_time"] = carry["rotational_time"] + carry["rotational"] * dt
         return out
 
     def on_rebase(self, ctx, carry, shift):
+        if self.falling:
+            g, c = ctx.geometry.walls[3], shift.clock
+            carry = self._integrate(carry, c - carry["last"], c, g)
+            # the clock reset: v0 -> v0 - g c
+            carry = dict(carry, energy=carry["energy"] - g * carry["momentum_y"] * c
+                         + 0.5 * g * g * carry["mass"] * c * c,
+                         momentum_y=carry["momentum_y"] - g * carry["mass"] * c)
+            return dict(carry, last=jnp.zeros_like(carry["last"]))
         return dict(self._integrate(carry, shift.clock - carry["last"]),
                     last=jnp.zeros_like(carry["last"]))
 
     def on_event(self, ctx, ev, acc, carry):
         dt = jnp.where(ev.active, ev.clock - carry["last"], 0.0)
-        carry = dict(self._integrate(carry, dt), last=jnp.where(ev.active, ev.clock,
-                                                                 carry["last"]))
+        g = ctx.geometry.walls[3] if self.falling else None
+        carry = dict(self._integrate(carry, dt, carry["last"] + dt, g),
+                     last=jnp.where(ev.active, ev.clock, carry["last"]))
         energy = carry["energy"]
         change = 0.0
         if ev.record.energy_change is not None:
@@ -91,6 +120,12 @@ class DissipationObserver(Observer):
         acc["energy_lost"] = acc["energy_lost"] + change
         if ev.wall is not None:      # a wall contact's loss (or a moving wall's work)
             change = change + jnp.where(ev.wall.hit, ev.wall.energy_change, 0.0)
+            if self.falling:
+                # E is kept in the reset's velocities v0 = v + g t: a wall impulse dp_y
+                # at t changes it by dE + g t dp_y (pairs conserve momentum)
+                dpy = jnp.where(ev.wall.hit, ev.wall.dpy, 0.0).astype(energy.dtype)
+                change = change + g * ev.clock * dpy
+                carry["momentum_y"] = carry["momentum_y"] + dpy
         if not self.sheared:
             carry["energy"] = energy + change
         if self.rotates:

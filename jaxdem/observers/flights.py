@@ -13,7 +13,10 @@ collision the two disks' flights close: their length is speed x duration.
 Under shear the path is that of the peculiar motion, int |c| dt, and the
 peculiar velocity changes along a flight (c_x = A + B t, B = -gamma u_y):
 :func:`peculiar_path` integrates it exactly.  (The lab speed would count the
-streaming, and grows with the box.)
+streaming, and grows with the box.)  In a channel with gravity the flight is a
+parabola, v_y = v0 - g t: the same integral with the roles of x and y swapped.
+A channel's wall contacts end flights too (a flight runs between two contacts
+of any kind).
 """
 
 from __future__ import annotations
@@ -63,6 +66,14 @@ class Flights(Observer):
             a = ev.old.vx - gamma * (ev.old.y - 0.5 * ctx.geometry.box_length)
             b = -gamma * ev.old.vy
             path = peculiar_path(a + b * start, a + b * ev.clock, jnp.abs(ev.old.vy), age)
+            lengths = jnp.where(ev.closed, path, 0.0)
+        elif ctx.boundary.gravity:
+            # a parabola: v_y = v0 - g t falls linearly along the flight, v_x stays
+            accel = ctx.geometry.walls[3]
+            age = jnp.where(ev.closed, ev.age, 0.0)
+            start = ev.clock - age
+            path = peculiar_path(ev.old.vy - accel * start, ev.old.vy - accel * ev.clock,
+                                 jnp.abs(ev.old.vx), age)
             lengths = jnp.where(ev.closed, path, 0.0)
         else:
             lengths = jnp.where(ev.closed, ev.speed * ev.age, 0.0)
