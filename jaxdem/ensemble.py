@@ -354,6 +354,9 @@ def _initial_thermal(scene, positions, velocities, seed, dtype):
                                             dtype),
                      mode_weight=jnp.asarray(np.broadcast_to(weight, (replicas, weight.size)),
                                              dtype))
+    if scene.wall_temperatures is not None:
+        modes["walls"] = jnp.asarray(np.broadcast_to(
+            (scene.wall_conductance,) + scene.wall_temperatures, (replicas, 3)), dtype)
     return ThermalState(
         heating=heating, **modes,
         deviation=jnp.asarray(deviation, dtype),

@@ -225,6 +225,15 @@ class Scene:
         contacts and the flights' shape change (exact: parabolic flights,
         quadratic wall times without cancellation).  Needs walls (a periodic y
         axis has no floor).  0: none, compiled out.
+      wall_temperatures: (T_bottom, T_top), thermal walls in units of the fluid's
+        temperature difference (Hunt's fluid is y/L, so (0, 1) matches it at
+        the walls): at each wall contact a disk's lumped temperature moves by
+        ``wall_conductance`` X_w of its difference to the wall's
+        (:func:`jaxdem.thermal.wall_exchange`).  Needs walls and thermal
+        channels; None: adiabatic walls (no exchange at contact).
+      wall_conductance: X_w in [0, 1] (1: a disk leaves a wall at the wall's
+        temperature, full accommodation; 0: adiabatic); default 1 with
+        wall_temperatures.
     """
 
     n_disks: int
@@ -265,6 +274,8 @@ class Scene:
     wall_restitution: float = 1.0
     wall_roughness: float | None = None
     gravity: float = 0.0
+    wall_temperatures: tuple | None = None
+    wall_conductance: float | None = None
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -407,10 +418,12 @@ class Scene:
                 raise ValueError("contact_conductance: the slice estimator does not count heat "
                                  "conducted between touching disks; use slices = 0 (the flux "
                                  "estimator)")
-        if self.dissipative and self.thermal and not self.shear_rate:
+        if (self.dissipative and self.thermal and not self.shear_rate
+                and not str(self.walls).startswith("moving:")):
             raise ValueError("thermal channels need a gas in a steady state: an undriven "
                              "dissipative gas (restitution < 1, rough disks) cools, and Hunt's "
-                             "estimators assume a steady psi (shear it: shear_rate)")
+                             "estimators assume a steady psi (shear it: shear_rate, or "
+                             "walls='moving:U')")
         if self.sized and (self.thermal or self.speed_bins):
             raise ValueError("disks of their own diameters do not carry thermal channels or "
                              "speed bins (Hunt's estimators assume identical disks)")
@@ -502,6 +515,7 @@ class Scene:
                 raise ValueError(f"wall_roughness (tangential restitution beta_w) must be in "
                                  f"[-1, 1], got {beta}")
             set_("wall_roughness", beta)
+        self._check_thermal_walls(kind)
         g = number("gravity", self.gravity)
         if g < 0:
             raise ValueError(f"gravity (g along -y, in psi_0/d) must be >= 0, got {g}")
@@ -523,10 +537,33 @@ class Scene:
         if self.shear_rate:
             raise ValueError("walls: a channel with walls is not sheared by Lees-Edwards "
                              "images (shear_rate); drive it with walls='moving:U'")
-        if (self.thermal or self.diffusion or self.transport or self.speed_bins
-                or self.cooling):
-            raise ValueError("walls: channels do not carry thermal channels, diffusion, "
-                             "transport, speed bins or cooling yet")
+        if self.diffusion or self.transport or self.speed_bins or self.cooling:
+            raise ValueError("walls: channels do not carry diffusion, transport, speed bins "
+                             "or cooling yet")
+        if self.thermal and (self.gravity or self.biot is not None or self.nusselt is not None
+                             or self.heat_capacity is not None):
+            raise ValueError("walls: thermal channels in a channel take Hunt's heat-transfer "
+                             "model with contact conduction only (no gravity, biot, nusselt "
+                             "or heat_capacity yet)")
+
+    def _check_thermal_walls(self, kind):
+        set_ = lambda name, value: object.__setattr__(self, name, value)
+        if self.wall_temperatures is None:
+            if self.wall_conductance is not None:
+                raise ValueError("wall_conductance needs wall_temperatures (T_bottom, T_top)")
+            return
+        temps = self.wall_temperatures
+        if not isinstance(temps, (tuple, list)) or len(temps) != 2:
+            raise ValueError(f"wall_temperatures must be (T_bottom, T_top), got {temps!r}")
+        set_("wall_temperatures", tuple(number("wall_temperatures", t) for t in temps))
+        x = 1.0 if self.wall_conductance is None else number("wall_conductance",
+                                                            self.wall_conductance)
+        if not 0.0 <= x <= 1.0:
+            raise ValueError(f"wall_conductance (X_w) must be in [0, 1], got {x}")
+        set_("wall_conductance", x)
+        if kind == "none" or not self.thermal:
+            raise ValueError("wall_temperatures (thermal walls) need walls ('flat' or "
+                             "'moving:U') and thermal channels (bifo/sigma)")
 
     def to_dict(self) -> dict:
         """The scene as JSON-ready values (inf as the string "inf"); :meth:`from_dict`

@@ -99,13 +99,17 @@ class ThermalState(NamedTuple):
     # and a channel's energy relative to the fluid is sum_i mode_weight[i] a_i
     mode_scale: jax.Array | None = None   # (2C,) b_i, None: lumped disks (Hunt)
     mode_weight: jax.Array | None = None  # (2C,) c_i
+    walls: jax.Array | None = None  # (3,) thermal walls: conductance X_w, T at y = 0 and at L
 
 
 class ThermalTally(NamedTuple):
     flux: jax.Array                 # (C,) sum over flights of int u_y phi dt
     slices: jax.Array | None        # (C,) sum over crossings of sign(u_y) phi, None w/o slices
     exchange: jax.Array | None = None  # (C,) heat passed to the fluid, sum of int phi/sigma dt
-    #                                    (theta units; scenes with dissipation heating only)
+    #                                    (theta units; dissipation heating, thermal walls)
+    walls: jax.Array | None = None     # (2, C) heat the bottom and top walls gave the disks
+    #                                    (theta units; thermal walls only)
+    theta_profile: jax.Array | None = None  # (C, B) sums of theta per bin of y at the samples
 
 
 def _expm1_ratio(z):
@@ -348,7 +352,31 @@ def close_flights(thermal: ThermalState, tally: ThermalTally, phi0, tau, u_y, y_
         # int phi/sigma dt = -(phi - phi0) - u_y gamma tau (from dphi/dt = -r phi - u_y gamma):
         # exact for every sigma in [0, inf], where r int phi dt would be inf * 0 at sigma = 0
         exchange = exchange + jnp.sum(phi0 - phi - (u_y * tau)[..., None] * gamma, axis=0)
-    return phi, ThermalTally(flux=flux, slices=slices, exchange=exchange)
+    return phi, tally._replace(flux=flux, slices=slices, exchange=exchange)
+
+
+def wall_exchange(thermal: ThermalState, tally: ThermalTally, phi, kind, y_contact, hit,
+                  gamma, box_length):
+    """A thermal wall's contact with disk k (row 0 of ``phi`` (2, *B, C), its flight
+    closed at the contact): theta -> theta + X_w (T_w - theta), T_w the wall's
+    temperature (``thermal.walls`` = (X_w, T_bottom, T_top); X_w = 1: the disk
+    leaves at the wall's temperature, 0: an adiabatic wall), theta = phi + y/L at
+    the contact height ``y_contact``.  The heat dq joins the wall's tally and
+    the flux estimator as a transfer from the wall's height to the disk's,
+    dq (y_contact - y_wall) (the slice average of a transfer, as for contact
+    conduction)."""
+    from .space import WALL_BOTTOM
+
+    conductance, t_bottom, t_top = (thermal.walls[..., i] for i in range(3))
+    bottom = kind == WALL_BOTTOM
+    wall_t = jnp.where(bottom, t_bottom, t_top)[..., None]             # (*B, 1)
+    theta = phi[0] + y_contact[..., None] * gamma
+    dq = jnp.where(hit, conductance, 0.0)[..., None] * (wall_t - theta)  # (*B, C)
+    y_wall = jnp.where(bottom, 0.0, box_length)
+    flux = tally.flux + dq * (y_contact - y_wall)[..., None]
+    walls = tally.walls + jnp.stack([jnp.where(bottom[..., None], dq, 0.0),
+                                     jnp.where(bottom[..., None], 0.0, dq)], axis=-2)
+    return jnp.stack([phi[0] + dq, phi[1]]), tally._replace(flux=flux, walls=walls)
 
 
 def dissipation_heating(thermal: ThermalState, phi, energy_change, valid):

@@ -170,8 +170,7 @@ def test_flat_elastic_walls_keep_the_energy_and_press_with_the_bulk_pressure():
     (dict(walls="flat", wall_roughness=2.0), "wall_roughness"),
     (dict(wall_restitution=0.9), "need walls"),
     (dict(walls="flat", shear_rate=1.0, restitution=0.9), "not sheared"),
-    (dict(walls="flat", bifo=(1.0,)), "do not carry thermal"),
-    (dict(walls="flat", diffusion=True), "do not carry thermal"),
+    (dict(walls="flat", diffusion=True), "do not carry diffusion"),
     (dict(walls="moving:nan"), "finite"),
 ])
 def test_bad_channels_are_refused_before_compiling(kw, match):
@@ -336,5 +335,104 @@ def test_a_dilute_column_is_barometric():
     (dict(walls="flat", gravity=1.0, stress=True), "parabolic"),
 ])
 def test_bad_gravity_is_refused_before_compiling(kw, match):
+    with pytest.raises(ValueError, match=match):
+        jd.Scene(32, 0.3, **kw)
+
+
+def test_channel_flow_study_quick_mode_writes_its_tables(tmp_path):
+    from jaxdem import channel_flow
+
+    assert channel_flow.main(["--quick", "--out", str(tmp_path)]) == 0
+    for name in ("channel_flow.csv", "channel_flow.md", "channel_flow.png",
+                 "channel_flow_couette.csv", "channel_flow_bed.csv",
+                 "channel_flow_profiles.csv"):
+        assert (tmp_path / name).exists(), name
+    couette = (tmp_path / "channel_flow_couette.csv").read_text().splitlines()
+    assert len(couette) == 2 and couette[0].startswith("n,nu,e,wall_speed")
+
+
+def test_the_hydrostatic_profile_integrates_to_n_and_is_barometric_when_dilute():
+    from jaxdem.channel_flow import hydrostatic_profile
+
+    L, kappa = 40.0, 0.05
+    y = np.linspace(0.5, L - 0.5, 4001)
+    n = hydrostatic_profile(y, 20, L, kappa)
+    assert np.trapezoid(n, y) * L == pytest.approx(20, rel=1e-4)
+    # 20 disks in 1600 d^2: nu ~ 0.01, the profile is exp(-kappa y) to ~2 %
+    slope = np.polyfit(y, np.log(n), 1)[0]
+    assert slope == pytest.approx(-kappa, rel=0.03)
+
+
+# ------------------------------------------------------------------ thermal walls
+
+def _theta_sum(state, L):
+    """(R, C) sum over disks of theta = phi + y/L at the end of a chunk."""
+    phi = np.asarray(state.thermal.deviation, np.float64)                 # (R, N, C)
+    y = np.asarray(state.position, np.float64)[..., 1]
+    return (phi + (y / L)[..., None]).sum(axis=1)
+
+
+def test_thermal_walls_balance_the_disks_heat_exactly():
+    """Per chunk and channel, to round-off: the disks' summed theta changes by what
+    the two walls gave them minus what they passed to the fluid (int phi/sigma dt);
+    with sigma = inf only the walls act, and with X_w = 0 nothing does."""
+    scene = jd.Scene(40, 0.3, walls="moving:1.0", restitution=0.95, wall_restitution=0.9,
+                     sigma=(math.inf, 2.0, 0.3), wall_temperatures=(0.0, 1.0),
+                     wall_conductance=0.7)
+    state, _ = initial_ensemble(scene, 3, seed=3)
+    out, tally = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
+        state, 2000, 1_000_000)
+    assert np.all(np.asarray(out.status) == Status.OK)
+    L = scene.box_length
+    walls = np.asarray(tally.thermal.walls, np.float64)                     # (R, 2, C)
+    exchange = np.asarray(tally.thermal.exchange, np.float64)               # (R, C)
+    change = _theta_sum(out, L) - _theta_sum(state, L)
+    np.testing.assert_allclose(change, walls.sum(axis=1) - exchange, atol=1e-9)
+    assert np.all(np.abs(exchange[:, 0]) < 1e-12)                           # sigma = inf
+    assert np.all(walls[:, 0, :] < 0) and np.all(walls[:, 1, :] > 0)        # cold floor, hot top
+
+
+def test_isothermal_disks_take_exactly_the_wall_difference_at_their_height():
+    """sigma = 0: every disk is at the fluid's y/L, so a contact at the bottom (y = a)
+    gives X_w (T_bottom - a/L), one at the top X_w (T_top - (L - a)/L): the walls'
+    heat is that times the walls observer's contact counts."""
+    scene = jd.Scene(30, 0.2, walls="flat", sigma=(0.0,), wall_temperatures=(-0.5, 2.0),
+                     wall_conductance=0.4)
+    state, _ = initial_ensemble(scene, 2, seed=1)
+    out, tally = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
+        state, 500, 1_000_000)
+    L, a, x = scene.box_length, 0.5, 0.4
+    counts = np.asarray(tally.walls, np.float64)[:, :2]
+    heat = np.asarray(tally.thermal.walls, np.float64)[:, :, 0]
+    np.testing.assert_allclose(heat[:, 0], counts[:, 0] * x * (-0.5 - a / L), rtol=1e-9)
+    np.testing.assert_allclose(heat[:, 1], counts[:, 1] * x * (2.0 - (L - a) / L), rtol=1e-9)
+
+
+def test_adiabatic_thermal_walls_change_nothing():
+    """X_w = 0 gives Hunt's channels in a channel bit for bit (no exchange at walls)."""
+    base = dict(walls="flat", sigma=(1.0,), profiles=4)
+    plain = jd.simulate(jd.Scene(24, 0.3, **base), replicas=2, collisions_per_particle=20,
+                        equilibrate=5, seed=2).summary()
+    adiabatic = jd.simulate(jd.Scene(24, 0.3, wall_temperatures=(0.0, 1.0),
+                                     wall_conductance=0.0, **base),
+                            replicas=2, collisions_per_particle=20, equilibrate=5,
+                            seed=2).summary()
+    assert plain["conductivity"][0]["k_flux"] == adiabatic["conductivity"][0]["k_flux"]
+    walls = adiabatic["conductivity"][0]["walls"]
+    assert walls["k_wall_bottom"]["mean"] == 0.0 and walls["k_wall_top"]["mean"] == 0.0
+    assert len(plain["conductivity"][0]["profile"]["theta"]["mean"]) == 4
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(walls="flat", wall_temperatures=(0.0, 1.0)), "thermal channels"),
+    (dict(sigma=(1.0,), wall_temperatures=(0.0, 1.0)), "need walls"),
+    (dict(walls="flat", sigma=(1.0,), wall_temperatures=(0.0,)), "T_bottom, T_top"),
+    (dict(walls="flat", sigma=(1.0,), wall_temperatures=(0.0, 1.0),
+          wall_conductance=1.5), r"\[0, 1\]"),
+    (dict(walls="flat", sigma=(1.0,), wall_conductance=0.5), "needs wall_temperatures"),
+    (dict(walls="flat", sigma=(1.0,), gravity=0.1), "no gravity"),
+    (dict(walls="flat", sigma=(1.0,), restitution=0.9), "steady state"),
+])
+def test_bad_thermal_walls_are_refused_before_compiling(kw, match):
     with pytest.raises(ValueError, match=match):
         jd.Scene(32, 0.3, **kw)

@@ -60,7 +60,7 @@ def observers_for(config) -> tuple:
     if config.speed_bins:
         out.append(SpeedBinsObserver(config.speed_bins))
     if config.thermal:
-        out.append(ThermalObserver(slices=config.slices))
+        out.append(ThermalObserver(slices=config.slices, profile_bins=config.profiles))
     if config.diffusion_lags:
         out.append(DiffusionObserver(config.diffusion_lags))
     if not config.conserves_energy:

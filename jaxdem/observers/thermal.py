@@ -51,6 +51,7 @@ def conductivity(energy, elapsed, psi, norm):
 @dataclasses.dataclass(frozen=True)
 class ThermalObserver(Observer):
     slices: bool = False
+    profile_bins: int = 0      # > 0: theta in bins of y at each sample (scenes with profiles)
     name: str = "thermal"
     targets: tuple = ("k_flux",)
 
@@ -67,7 +68,12 @@ class ThermalObserver(Observer):
             "start": -to_loop(th.age, nb)[None],                           # (1, N, *B)
             "tally": _thermal.ThermalTally(
                 flux=channels, slices=channels if self.slices else None,
-                exchange=channels if th.heating is not None else None),
+                exchange=channels if (th.heating is not None or th.walls is not None)
+                else None,
+                walls=None if th.walls is None else jnp.zeros(
+                    th.rate.shape[:-1] + (2,) + th.rate.shape[-1:], ctx.dtype),
+                theta_profile=None if not self.profile_bins else jnp.zeros(
+                    (th.rate.shape[-1], self.profile_bins) + ctx.batch_shape, ctx.dtype)),
         }
 
     def on_event(self, ctx, ev, acc, carry):
@@ -87,6 +93,10 @@ class ThermalObserver(Observer):
         if carry["consts"].heating is not None:
             phi = _thermal.dissipation_heating(carry["consts"], phi, ev.record.energy_change,
                                                ev.valid & ~same)
+        if carry["consts"].walls is not None:
+            phi, tally = _thermal.wall_exchange(carry["consts"], tally, phi, ev.wall.kind,
+                                                y_now[0], ev.wall.hit, carry["gamma"],
+                                                ctx.geometry.box_length)
         phi = jnp.stack([phi[0], jnp.where(same[..., None], phi[0], phi[1])])
         return acc, dict(
             carry, tally=tally,
@@ -95,6 +105,26 @@ class ThermalObserver(Observer):
 
     def on_rebase(self, ctx, carry, shift):
         return dict(carry, start=carry["start"] - shift.clock[None])
+
+    def at_sample(self, ctx, carry, F, ok):
+        if not self.profile_bins:
+            return carry
+        # every flight closed at the sample (the clock is 0 here, as at the end of a
+        # chunk; exact, so samples leave the chunk's tallies unchanged), then each
+        # disk's theta = phi + y/L added to the bin of its centre
+        phi, tally = _thermal.close_flights(
+            carry["consts"], carry["tally"], jnp.moveaxis(carry["deviation"], 0, -1),
+            -carry["start"][0], F.vy, F.y, carry["gamma"],
+            None if carry["consts"].nusselt is None else jnp.sqrt(F.vx**2 + F.vy**2))
+        L = ctx.geometry.box_length
+        index = jnp.clip(jnp.floor(F.y * (self.profile_bins / L)), 0,
+                         self.profile_bins - 1).astype(jnp.int32)
+        theta = jnp.moveaxis(phi + (F.y * ctx.geometry.inv_box)[..., None], -1, 0)
+        profile = ctx.layout.scatter_add(tally.theta_profile, index,
+                                         theta * ok.astype(theta.dtype))
+        return dict(carry, deviation=jnp.moveaxis(phi, -1, 0),
+                    start=jnp.zeros_like(carry["start"]),
+                    tally=tally._replace(theta_profile=profile))
 
     def finish(self, ctx, carry, acc, F):
         # the clock is 0 here (after the last rebase): every flight closes now
@@ -105,6 +135,9 @@ class ThermalObserver(Observer):
         deviation = from_loop(jnp.moveaxis(phi, -1, 0), ctx.layout.batch_dims, (1, 0))
         state = carry["consts"]._replace(deviation=deviation,
                                          age=jnp.zeros(deviation.shape[:-1], deviation.dtype))
+        if tally.theta_profile is not None:     # (C, B, *B) -> (*B, C, B)
+            tally = tally._replace(theta_profile=from_loop(tally.theta_profile,
+                                                           ctx.layout.batch_dims))
         return {"thermal": state}, {"thermal": tally}
 
     def measure(self, run, per_replica, per_chunk, curves):
@@ -125,6 +158,21 @@ class ThermalObserver(Observer):
             per_replica[name] = conductivity(series.sum(axis=0), run.totals["elapsed"][:, None],
                                              run.psi[:, None], norm)
         thermal = run.final_state.thermal
+        if scene.profiles:
+            # theta per bin of y: the samples' sums over the profile observer's counts
+            sums = sum(np.asarray(t.thermal.theta_profile, np.float64) for t in run.tallies)
+            count = sum(np.asarray(t.profiles, np.float64) for t in run.tallies)[:, 0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                per_replica["profile_theta"] = sums / count[:, None, :]           # (R, C, B)
+        if thermal.walls is not None:
+            walls = sum(np.asarray(t.thermal.walls, np.float64) for t in run.tallies)
+            # the heat each wall gave the disks as a conductivity: (pi/4) Q /
+            # (T psi^(1/2) (T_top - T_bottom)) in rho c d psi^(1/2) (q = k dT/L)
+            span = scene.wall_temperatures[1] - scene.wall_temperatures[0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                scale = (math.pi / 4.0) / (run.totals["elapsed"] * np.sqrt(run.psi) * span)
+                per_replica["k_wall_bottom"] = -walls[:, 0] * scale[:, None]
+                per_replica["k_wall_top"] = walls[:, 1] * scale[:, None]
         if thermal.heating is not None:
             # theta units: what the collisions put into the disks (both of a pair), what
             # left them for the fluid, and the disks' mean excess over the fluid
@@ -190,6 +238,7 @@ class ThermalObserver(Observer):
                     "excess_temperature": channel("excess_temperature"),
                     "excess_temperature_balance": channel("excess_temperature_balance"),
                     "units": "theta in Delta T (the box's fluid temperature difference)"}
+            extra.update(self._channel_profile(result, c))
             entries.append({
                 "axis": "y",
                 **extra,
@@ -209,3 +258,43 @@ class ThermalObserver(Observer):
                 },
             })
         return {"conductivity": entries}
+
+    @staticmethod
+    def _channel_profile(result, c) -> dict:
+        """Channel c's theta profile (scenes with profiles) and, with thermal walls, the
+        walls' heat, the temperature slip at each wall and the bulk conductivity."""
+        scene, healthy, pr = result.scene, result.healthy, result.per_replica
+        out = {}
+        if "profile_theta" not in pr:
+            return out
+        theta = pr["profile_theta"][:, c]                                     # (R, B)
+        bins = theta.shape[1]
+        cells = [mean_sem(theta[:, b], healthy) for b in range(bins)]
+        out["profile"] = {"theta": {"mean": [x["mean"] for x in cells],
+                                    "sem": [x["sem"] for x in cells], "n": cells[0]["n"]},
+                          "units": "theta in Delta T at the profiles' y"}
+        if scene.wall_temperatures is None:
+            return out
+        L = scene.box_length
+        y = (np.arange(bins) + 0.5) * L / bins
+        middle = slice(bins // 4, bins - bins // 4)
+        fits = np.array([np.polyfit(y[middle], row[middle], 1) if np.all(np.isfinite(
+            row[middle])) else (np.nan, np.nan) for row in theta])
+        slope, intercept = fits[:, 0], fits[:, 1]
+        t_bottom, t_top = scene.wall_temperatures
+        k_flux = pr["k_flux"][:, c]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            # the disks' flux is k_flux x the fluid's gradient 1/L; over the bulk's
+            # own gradient (the slope of theta in the middle half) it is k_bulk
+            k_bulk = k_flux / (slope * L)
+        out["walls"] = {
+            "temperatures": [t_bottom, t_top], "conductance": scene.wall_conductance,
+            "k_wall_bottom": mean_sem(pr["k_wall_bottom"][:, c], healthy),
+            "k_wall_top": mean_sem(pr["k_wall_top"][:, c], healthy),
+            "bulk_gradient": mean_sem(slope * L, healthy),
+            "slip_bottom": mean_sem(t_bottom - intercept, healthy),
+            "slip_top": mean_sem(t_top - (intercept + slope * L), healthy),
+            "k_bulk": mean_sem(k_bulk, healthy),
+            "units": "k in rho c d psi^(1/2); bulk_gradient in Delta T/L; slips (the wall's "
+                     "temperature minus the bulk line extrapolated to it) in Delta T"}
+        return out

@@ -54,8 +54,9 @@ class Walls(Observer):
         for kind, side in ((WALL_BOTTOM, "bottom"), (WALL_TOP, "top")):
             here = hit & (w.kind == kind)
             acc[f"wall_contacts_{side}"] = acc[f"wall_contacts_{side}"] + here.astype(dtype)
-            acc[f"wall_px_{side}"] = acc[f"wall_px_{side}"] + jnp.where(here, w.dpx, 0.0).astype(dtype)
-            acc[f"wall_py_{side}"] = acc[f"wall_py_{side}"] + jnp.where(here, w.dpy, 0.0).astype(dtype)
+            for axis, impulse in (("px", w.dpx), ("py", w.dpy)):
+                name = f"wall_{axis}_{side}"
+                acc[name] = acc[name] + jnp.where(here, impulse, 0.0).astype(dtype)
         acc["wall_work"] = acc["wall_work"] + jnp.where(hit, w.energy_change, 0.0)
         acc["wall_virial_y"] = acc["wall_virial_y"] + jnp.where(hit, w.y * w.dpy, 0.0)
         return acc, carry
