@@ -379,7 +379,7 @@ def main(argv=None):
                      f"{r['temperature_ratio_sem']:.2g} | {r['temperature_ratio_closure']:.3g} |")
     lines += ["", "## A bed under gravity (elastic, flat walls)", "",
               "| N | nu | g d/psi_0 | kappa d | (P_bottom - P_top)/psi | N g/(L psi) | "
-              "max |n - hydrostatic|/sem (inner bins) |", "|---|---|---|---|---|---|---|"]
+              "largest (n - hydrostatic)/sem, inner bins |", "|---|---|---|---|---|---|---|"]
     for r in beds:
         lines.append(f"| {r['n']} | {r['nu']} | {r['gravity']} | {r['kappa']:.4f} | "
                      f"{r['bottom_pressure']:.4f} ± {r['bottom_pressure_sem']:.2g} | "

@@ -97,7 +97,8 @@ RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dt
                  "tc_model", "cooling", "roughness", "friction", "beta0", "inertia",
                  "spin_ratio", "diameters", "masses", "stress", "transport", "nusselt",
                  "contact_conductance", "shear_rate", "thermostat", "heat_capacity", "biot", "profiles",
-                 "walls", "wall_restitution", "wall_roughness", "gravity")
+                 "walls", "wall_restitution", "wall_roughness", "gravity",
+                 "wall_temperatures", "wall_conductance")
 
 #: Exit status of a run that ended with no healthy replica, and of interrupted runs.
 EXIT_NO_HEALTHY = 3
@@ -152,7 +153,8 @@ def _scene_from(args, file_diameters=None):
                  thermostat=args.thermostat, heat_capacity=args.heat_capacity,
                  biot=args.biot, profiles=args.profiles, walls=args.walls,
                  wall_restitution=args.wall_restitution, wall_roughness=args.wall_roughness,
-                 gravity=args.gravity)
+                 gravity=args.gravity, wall_temperatures=args.wall_temperatures,
+                 wall_conductance=args.wall_conductance)
 
 
 def _trajectory_from(args, append=False):
@@ -289,8 +291,11 @@ def _replicas_csv(result) -> str:
     for name, values in result.per_replica.items():
         if values.ndim == 1:
             columns.append((name, values))
-        else:
+        elif values.ndim == 2:
             columns.extend((f"{name}_c{c}", values[:, c]) for c in range(values.shape[1]))
+        else:          # per channel and bin (theta profiles): _c<i>_b<j>
+            columns.extend((f"{name}_c{c}_b{b}", values[:, c, b])
+                           for c in range(values.shape[1]) for b in range(values.shape[2]))
     fh = io.StringIO()
     writer = csv.writer(fh)
     writer.writerow(["replica", "status"] + [h for h, _ in columns])
@@ -510,6 +515,13 @@ def _parser():
     sim.add_argument("--gravity", type=float, default=0.0, metavar="G",
                      help="gravity along -y, G = g d/psi_0 >= 0 (needs --walls: a bed on the "
                           "bottom wall; exact parabolic flights)")
+    sim.add_argument("--wall-temperatures", type=_number_list("wall_temperatures"),
+                     default=None, metavar="T0,T1",
+                     help="thermal walls at T0 (y = 0) and T1 (y = L), in the fluid's Delta T "
+                          "(0,1 matches Hunt's y/L fluid); needs --walls and channels")
+    sim.add_argument("--wall-conductance", type=float, default=None, metavar="X",
+                     help="fraction of a disk's temperature difference to the wall exchanged "
+                          "per contact, in [0, 1] (default 1 with --wall-temperatures)")
     sim.add_argument("--biot", type=_number_list("biot"), default=None, metavar="BI,FS",
                      help="disks with internal conduction (two-node model): Bi = h A/K in "
                           "[0, inf], surface heat-capacity share FS in (0, 1); needs channels")

@@ -356,15 +356,15 @@ def close_flights(thermal: ThermalState, tally: ThermalTally, phi0, tau, u_y, y_
 
 
 def wall_exchange(thermal: ThermalState, tally: ThermalTally, phi, kind, y_contact, hit,
-                  gamma, box_length):
+                  gamma):
     """A thermal wall's contact with disk k (row 0 of ``phi`` (2, *B, C), its flight
     closed at the contact): theta -> theta + X_w (T_w - theta), T_w the wall's
     temperature (``thermal.walls`` = (X_w, T_bottom, T_top); X_w = 1: the disk
     leaves at the wall's temperature, 0: an adiabatic wall), theta = phi + y/L at
-    the contact height ``y_contact``.  The heat dq joins the wall's tally and
-    the flux estimator as a transfer from the wall's height to the disk's,
-    dq (y_contact - y_wall) (the slice average of a transfer, as for contact
-    conduction)."""
+    the contact height ``y_contact``.  The heat dq joins the wall's tally only:
+    it crosses the gap between the wall and the centres' range, which no disk
+    crosses, so the flux estimator (the disks' flux, averaged over the lines
+    they cross, ``ThermalObserver``) leaves it out; it is the wall's flux."""
     from .space import WALL_BOTTOM
 
     conductance, t_bottom, t_top = (thermal.walls[..., i] for i in range(3))
@@ -372,11 +372,9 @@ def wall_exchange(thermal: ThermalState, tally: ThermalTally, phi, kind, y_conta
     wall_t = jnp.where(bottom, t_bottom, t_top)[..., None]             # (*B, 1)
     theta = phi[0] + y_contact[..., None] * gamma
     dq = jnp.where(hit, conductance, 0.0)[..., None] * (wall_t - theta)  # (*B, C)
-    y_wall = jnp.where(bottom, 0.0, box_length)
-    flux = tally.flux + dq * (y_contact - y_wall)[..., None]
     walls = tally.walls + jnp.stack([jnp.where(bottom[..., None], dq, 0.0),
                                      jnp.where(bottom[..., None], 0.0, dq)], axis=-2)
-    return jnp.stack([phi[0] + dq, phi[1]]), tally._replace(flux=flux, walls=walls)
+    return jnp.stack([phi[0] + dq, phi[1]]), tally._replace(walls=walls)
 
 
 def dissipation_heating(thermal: ThermalState, phi, energy_change, valid):

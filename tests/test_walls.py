@@ -197,6 +197,8 @@ def test_cli_runs_a_couette_channel_and_writes_the_walls_key(tmp_path):
     for key in ("normal_stress", "shear_stress"):
         assert set(walls[key]) == {"bottom", "top"}
     assert walls["apparent_viscosity"]["n"] == 2
+    low, high = summary["profiles"]["wall_velocity_x"]
+    assert low == -high and high > 0
     assert cli_main(["simulate", "--n", "24", "--nu", "0.3", "--walls", "bumpy", "--out",
                      str(tmp_path / "bad")]) == 2
 
@@ -436,3 +438,25 @@ def test_adiabatic_thermal_walls_change_nothing():
 def test_bad_thermal_walls_are_refused_before_compiling(kw, match):
     with pytest.raises(ValueError, match=match):
         jd.Scene(32, 0.3, **kw)
+
+
+def test_cli_runs_thermal_walls_and_a_bed(tmp_path):
+    out = tmp_path / "thermal"
+    assert cli_main(["simulate", "--n", "24", "--nu", "0.3", "--replicas", "2",
+                     "--collisions", "30", "--walls", "flat", "--sigma", "1",
+                     "--wall-temperatures", "0,1", "--wall-conductance", "0.5",
+                     "--profiles", "4", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    walls = summary["conductivity"][0]["walls"]
+    assert walls["temperatures"] == [0.0, 1.0] and walls["conductance"] == 0.5
+    assert {"k_wall_bottom", "k_wall_top", "slip_bottom", "slip_top", "k_bulk"} <= set(walls)
+    bed = tmp_path / "bed"
+    assert cli_main(["simulate", "--n", "24", "--nu", "0.2", "--replicas", "2",
+                     "--collisions", "30", "--walls", "flat", "--gravity", "0.1",
+                     "--out", str(bed)]) == 0
+    summary = json.loads((bed / "summary.json").read_text())
+    assert summary["provenance"]["scene"]["gravity"] == 0.1
+    normal = summary["walls"]["normal_stress"]
+    assert normal["bottom"]["mean"] > normal["top"]["mean"]
+    assert cli_main(["simulate", "--n", "24", "--nu", "0.2", "--gravity", "0.1",
+                     "--out", str(tmp_path / "bad")]) == 2

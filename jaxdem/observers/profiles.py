@@ -16,7 +16,9 @@ contact).
   ((<v_x^2> - u_x^2) + (<v_y^2> - u_y^2))/2 in psi; the summary key
   ``profiles``: ``y`` (bin centres, d), ``bins``, each profile as ``{"mean":
   [...], "sem": [...], "n"}`` over healthy replicas, and under shear the
-  streaming profile gamma (y - L/2) in sqrt(psi) as ``theory.velocity_x``.
+  streaming profile gamma (y - L/2) in sqrt(psi) as ``theory.velocity_x``;
+  between moving walls their velocities -U/2, +U/2 in sqrt(psi) as
+  ``wall_velocity_x``.
 """
 
 from __future__ import annotations
@@ -98,4 +100,10 @@ class Profiles(Observer):
             gamma = float(np.mean(result.per_replica["shear_rate"][healthy])) if np.any(
                 healthy) else float("nan")
             out["theory"] = {"velocity_x": (gamma * (centres - 0.5 * L)).tolist()}
+        if getattr(scene, "wall_speed", 0.0):
+            # the walls' own velocities in each replica's sqrt(psi): -U/2 and +U/2
+            half = (np.asarray(result.final_state.walls, np.float64)[:, 2]
+                    / np.sqrt(result.per_replica["granular_temperature"]))
+            top = float(np.mean(half[healthy])) if np.any(healthy) else float("nan")
+            out["wall_velocity_x"] = [-top, top]
         return {"profiles": out}

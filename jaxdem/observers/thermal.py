@@ -18,6 +18,10 @@ the particle array made XLA copy it twice per event: +40 us at N = 64, R = 256).
   slices, ``slices`` (C,).
 * Host: ``k_flux`` and ``k_slices`` (R, C) in rho c d psi^(1/2) (eq. 20, see
   :func:`conductivity`), per replica and per chunk; the summary key ``conductivity``.
+* In a channel (walls) the flux is averaged over the lines the disks cross, the
+  centres' range [a, L - a]; with thermal walls (:func:`jaxdem.thermal.wall_exchange`)
+  each wall's heat is tallied apart (``k_wall_bottom``, ``k_wall_top``), and with
+  profiles the theta profile gives the bulk gradient, the slips and k_bulk.
 """
 
 from __future__ import annotations
@@ -95,8 +99,7 @@ class ThermalObserver(Observer):
                                                ev.valid & ~same)
         if carry["consts"].walls is not None:
             phi, tally = _thermal.wall_exchange(carry["consts"], tally, phi, ev.wall.kind,
-                                                y_now[0], ev.wall.hit, carry["gamma"],
-                                                ctx.geometry.box_length)
+                                                y_now[0], ev.wall.hit, carry["gamma"])
         phi = jnp.stack([phi[0], jnp.where(same[..., None], phi[0], phi[1])])
         return acc, dict(
             carry, tally=tally,
@@ -153,6 +156,11 @@ class ThermalObserver(Observer):
                 weighted = series * np.asarray(weight, np.float64)[None]
                 series = weighted.reshape(weighted.shape[:-1] + (-1, 2)).sum(axis=-1)
             norm = scene.box_length if field == "flux" else scene.slices
+            if field == "flux" and scene.walled:
+                # a channel's disks cross only the lines in the centres' range [a, L - a]:
+                # the slice average over those (the lines in the walls' gaps carry the
+                # walls' own contact transfers, k_wall)
+                norm = scene.box_length - scene.reach
             per_chunk[name] = conductivity(series, run.series["elapsed"][..., None],
                                            run.psi_chunks[..., None], norm)
             per_replica[name] = conductivity(series.sum(axis=0), run.totals["elapsed"][:, None],
