@@ -151,7 +151,8 @@ from .layout import (BATCHED, SINGLE, DiskRows, Layout, disk_fields, from_loop, 
 from .observers import observers_for
 from .observers.speed_bins import SpeedBins
 from .scene import Scene
-from .space import PERIODIC, Geometry, Periodic, WallKick, boundary_for, streaming_velocity
+from .space import (BUMP_HORIZON, PERIODIC, Geometry, Periodic, WallKick, boundary_for,
+                    streaming_velocity)
 from .status import Status, merge_status
 from .thermal import ThermalState, ThermalTally
 
@@ -219,8 +220,9 @@ class EngineState(NamedTuple):
     image_offset: jax.Array | None = None  # () Lees-Edwards offset delta in [0, L), sheared only
     shear_speed: jax.Array | None = None   # () gamma L in the replica's velocity unit, sheared only
     profiles: object | None = None  # observers.profiles.ProfilesState, profile scenes only
-    walls: jax.Array | None = None  # (5,) wall restitution, roughness, half speed U/2, gravity
-    #                                 g, threshold speed (the replica's units), channels only
+    walls: jax.Array | None = None  # (7,) wall restitution, roughness, half speed U/2, gravity
+    #                                 g, threshold speed, bump spacing and radius (the
+    #                                 replica's units), channel scenes only
 
 
 class ChunkTally(NamedTuple):
@@ -382,7 +384,8 @@ def _first_entry(boundary, position, velocity, g, k, radius=None):
     stamp = events.stamp_for(events.row_entry_is_contact(t), 0)
     if boundary.disk_event_kinds:
         # overlaps are left to the first event to flag (tolerance inf here)
-        tw, kind = boundary.disk_event(g, position[k, 1], velocity[k, 1], 0.0,
+        tw, kind = boundary.disk_event(g, position[k, 0], position[k, 1], velocity[k, 0],
+                                       velocity[k, 1], 0.0,
                                        0.5 if radius is None else radius[k], jnp.inf)
         first = tw < t
         t, m = jnp.where(first, tw, t), jnp.where(first, k, m)
@@ -502,8 +505,9 @@ def _wall_kick(boundary, g, law, params, o, wall, kind, clock):
     :class:`WallContact` observers see."""
     wide, dtype = jnp.float64, o.x.dtype
     y_now, vy_now = boundary.fall(g, o.y, o.vy, clock)      # at the contact (gravity)
+    x_now = o.x + o.vx * clock
     kick = boundary.apply_disk_event(
-        g, kind[None], o.vx, vy_now, o.spin if law.rotates else None,
+        g, kind[None], x_now, y_now, o.vx, vy_now, o.spin if law.rotates else None,
         o.radius if law.sized else None, params.inertia if law.rotates else None)
     hit = wall[None]
     dvx, dvy = jnp.where(hit, kick.dvx, 0.0), jnp.where(hit, kick.dvy, 0.0)
@@ -624,9 +628,12 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         cnt_old = old_i[_COUNT]
         valid = active & events.is_contact(stamp, cnt_old[1])
         if walled:
-            # a wall contact of k: its partner is k itself, both rows are k's
-            wall = active & events.is_boundary_event(stamp)
+            # a wall contact of k: its partner is k itself, both rows are k's (a bump
+            # horizon is a disk event too, but changes nothing: not a contact)
             wall_kind = events.BOUNDARY - stamp
+            wall = active & events.is_boundary_event(stamp)
+            if boundary.bumps:
+                wall = wall & (wall_kind != BUMP_HORIZON)
         clock_old = acc["clock"]
         clock = jnp.where(active, t, clock_old)
         g_reset = g._replace(image_offset=extra["offset"]) if boundary.shears else g
@@ -733,7 +740,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         stamp_new = events.stamp_for(collision, cnt_at)
         if walled:
             # each disk's entry: the earlier of its row and its own wall contact
-            tw, kind_new = boundary.disk_event(g, nr.y, nr.vy, clock[None],
+            tw, kind_new = boundary.disk_event(g, nr.x, nr.y, nr.vx, nr.vy, clock[None],
                                                nr.radius if law.sized else 0.5, tol_length)
             first = tw < smin
             smin = jnp.where(first, tw, smin)

@@ -175,16 +175,19 @@ def law_params(scene: Scene, sqrt_psi) -> LawParams:
 
 
 def wall_params(scene: Scene, sqrt_psi) -> np.ndarray:
-    """(R, 5) the traced wall numbers of a channel scene (``EngineState.walls``):
-    restitution e_w, roughness beta_w, the top wall's speed U/2, gravity g and
-    the restitution threshold (the scene's, which wall contacts share),
+    """(R, 7) the traced wall numbers of a channel scene (``EngineState.walls``):
+    restitution e_w, roughness beta_w, the top wall's speed U/2, gravity g,
+    the restitution threshold (the scene's, which wall contacts share), and
+    the bumps' spacing and radius (bumpy walls; 0 else),
     converted from sqrt(psi_0) and psi_0/d to each replica's own units
     (velocity unit ``sqrt_psi`` (R,), lengths in d)."""
     sqrt_psi = np.asarray(sqrt_psi, np.float64)
     return np.stack([np.full_like(sqrt_psi, scene.wall_restitution),
                      np.full_like(sqrt_psi, scene.wall_roughness),
                      0.5 * scene.wall_speed * sqrt_psi, scene.gravity * sqrt_psi ** 2,
-                     (scene.restitution_threshold or 0.0) * sqrt_psi], axis=-1)
+                     (scene.restitution_threshold or 0.0) * sqrt_psi,
+                     np.full_like(sqrt_psi, scene.bump_spacing),
+                     np.full_like(sqrt_psi, 0.5 * scene.bump_diameter)], axis=-1)
 
 
 def collisions_per_replica(scene: Scene, collisions_per_particle: float) -> int:
@@ -204,6 +207,8 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     n, L = scene.n_disks, scene.box_length
+    bumps = ((scene.bump_spacing, 0.5 * scene.bump_diameter) if scene.walls == "bumpy"
+             else None)
     if positions is not None:
         positions = np.asarray(positions, dtype=np.float64)
         if positions.ndim == 2:
@@ -212,7 +217,8 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
             raise ValueError(
                 f"positions must have shape ({n}, 2) or ({replicas}, {n}, 2), got {positions.shape}")
         positions = np.stack([validate_positions(p, L, scene.tolerance, scene.disk_diameters,
-                                                 walls=scene.walled) for p in positions])
+                                                 walls=scene.walled, bumps=bumps)
+                              for p in positions])
     streams = np.random.SeedSequence(int(seed)).spawn(replicas)
     pos_all = np.empty((replicas, n, 2))
     vel_all = np.empty((replicas, n, 2))
@@ -220,7 +226,8 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         rng = np.random.default_rng(stream)
         vel_all[r] = disk_velocities(scene, rng)
         pos_all[r] = positions[r] if positions is not None else initial_positions(
-            n, L, rng, scene.disk_diameters if scene.sized else None, walls=scene.walled)
+            n, L, rng, scene.disk_diameters if scene.sized else None, walls=scene.walled,
+            clearance=0.5 * scene.bump_diameter if bumps else 0.0)
     dtype = jnp.dtype(scene.dtype)
     mass = scene.disk_masses[None, :, None]
     sqrt_psi = np.sqrt(np.sum(mass * vel_all**2, axis=(1, 2)) / (2.0 * n))

@@ -77,7 +77,8 @@ def closest_pair(positions, box_length, diameters=None):
     return float(dist[k]), int(i[k]), int(j[k])
 
 
-def validate_positions(positions, box_length, tolerance=0.0, diameters=None, walls=False):
+def validate_positions(positions, box_length, tolerance=0.0, diameters=None, walls=False,
+                       bumps=None):
     """Check a user's positions: shape (N, 2), finite, inside [0, L), no overlap.
 
     ``tolerance``: the overlap (in d) accepted, as the engine does (pass the
@@ -85,7 +86,8 @@ def validate_positions(positions, box_length, tolerance=0.0, diameters=None, wal
     ``diameters``: (N,) for disks of their own sizes; ``walls``: a channel,
     whose centres must also keep their radius from y = 0 and y = L (the
     periodic check of the pairs is then conservative: it also tests pairs
-    across the walls, which are at least a diameter apart there).
+    across the walls, which are at least a diameter apart there); ``bumps``
+    (spacing, radius): a bumpy wall's fixed disks, which no disk may overlap.
     Returns the positions as float64.  Raises ValueError naming ``positions``.
     """
     positions = np.asarray(positions, dtype=np.float64)
@@ -102,6 +104,16 @@ def validate_positions(positions, box_length, tolerance=0.0, diameters=None, wal
             k = int(np.argmin(gap))
             raise ValueError(f"positions: disk {k} overlaps a wall (its centre is "
                              f"{-gap[k]:.6g} d past its contact height)")
+        if bumps is not None:
+            spacing, bump_radius = bumps
+            dx = positions[:, 0] - spacing * np.round(positions[:, 0] / spacing)
+            dx = np.minimum(np.abs(dx), spacing - np.abs(dx))
+            dy = np.minimum(positions[:, 1], box_length - positions[:, 1])
+            gap = np.hypot(dx, dy) - (radius + bump_radius)
+            if np.min(gap) < -tolerance:
+                k = int(np.argmin(gap))
+                raise ValueError(f"positions: disk {k} overlaps a bump of the bumpy wall "
+                                 f"({-gap[k]:.6g} d)")
     closest, i, j = closest_pair(positions, box_length, diameters)
     if closest < 1.0 - tolerance:
         unit = "d" if diameters is None else "contact distances"
@@ -219,17 +231,18 @@ def lattice_positions(n_disks, box_length, rng, diameters=None):
     return np.mod(positions, box_length)
 
 
-def channel_positions(n_disks, box_length, rng, diameters=None):
+def channel_positions(n_disks, box_length, rng, diameters=None, clearance=0.0):
     """Disks between walls at y = 0 and y = L (periodic along x), every centre at
-    least the largest radius a from both walls: random sequential addition for
-    nu <= 0.3 and N <= RSA_MAX_DISKS, else a staggered lattice whose first and
-    last rows sit at a and L - a, jittered within half its slack (and clipped
-    into [a, L - a], which keeps each disk inside its own jitter disk)."""
+    least a = the largest radius + ``clearance`` (a bumpy wall's bump radius: then
+    no disk starts on a bump) from both walls' lines: random sequential addition
+    for nu <= 0.3 and N <= RSA_MAX_DISKS, else a staggered lattice whose first
+    and last rows sit at a and L - a, jittered within half its slack (and
+    clipped into [a, L - a], which keeps each disk inside its own jitter disk)."""
     reach = 1.0 if diameters is None else float(np.max(diameters))
-    a = 0.5 * reach
+    a = 0.5 * reach + clearance
     area = n_disks if diameters is None else float(np.sum(np.square(diameters)))
     nu = area * math.pi / (4.0 * box_length**2)
-    height = box_length - reach                       # the centres' range in y
+    height = box_length - 2.0 * a                     # the centres' range in y
     if nu <= RSA_MAX_SOLID_FRACTION and n_disks <= RSA_MAX_DISKS:
         # RSA on the centres' strip, checked through the periodic box (conservative)
         return random_positions(n_disks, box_length, rng, diameters=diameters,
@@ -259,12 +272,12 @@ def channel_positions(n_disks, box_length, rng, diameters=None):
     return positions
 
 
-def initial_positions(n_disks, box_length, rng, diameters=None, walls=False):
+def initial_positions(n_disks, box_length, rng, diameters=None, walls=False, clearance=0.0):
     """RSA for nu <= 0.3 and N <= RSA_MAX_DISKS (uniform, no lattice memory), the
     jittered lattice otherwise (``diameters``: (N,) for disks of their own sizes;
-    ``walls``: a channel, :func:`channel_positions`)."""
+    ``walls``: a channel, :func:`channel_positions`, with ``clearance``)."""
     if walls:
-        return channel_positions(n_disks, box_length, rng, diameters)
+        return channel_positions(n_disks, box_length, rng, diameters, clearance)
     area = n_disks if diameters is None else float(np.sum(np.square(diameters)))
     nu = area * math.pi / (4.0 * box_length**2)
     if nu <= RSA_MAX_SOLID_FRACTION and n_disks <= RSA_MAX_DISKS:

@@ -133,6 +133,30 @@ def _collision_impulse(r, vi, vj, wi, wj, ai, aj, mi, mj, Ii, Ij, e, beta, frict
     return impulse
 
 
+def _bump_times(pos, vel, radius, L, spacing, bump_radius):
+    """Each disk's earliest contact with a bump (the fixed disks at (j spacing, 0)
+    and (j spacing, L); the x images -1, 0, 1 around the nearest) and that bump's
+    centre (in the cell)."""
+    count = int(round(L / spacing))
+    xs = np.arange(count) * spacing
+    centres = np.concatenate([np.stack([xs, np.zeros(count)], -1),
+                              np.stack([xs, np.full(count, L)], -1)])        # (2M, 2)
+    r = centres[None, :, :] - pos[:, None, :]                                # (N, 2M, 2)
+    r[..., 0] = _min_image(r[..., 0], L)
+    best = np.full(len(pos), np.inf)
+    where = np.zeros((len(pos), 2))
+    for a in (-1.0, 0.0, 1.0):
+        shifted = r + np.array([a * L, 0.0])
+        t = pair_collision_time(shifted, np.broadcast_to(-vel[:, None, :], r.shape),
+                                radius[:, None] + bump_radius)
+        k = np.argmin(t, axis=1)
+        tk = t[np.arange(len(pos)), k]
+        better = tk < best
+        best = np.where(better, tk, best)
+        where[better] = centres[k[better]]
+    return best, where
+
+
 def _falling_wall_times(y, vy, radius, L, g):
     """(time, kind) of each disk's next wall contact under gravity g > 0: the first
     positive root of y + v t - g t^2/2 = a (kind 0) or = L - a (kind 1)."""
@@ -183,7 +207,8 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
                   restitution_threshold=None, contact_time=None, last_collision=None,
                   diameters=None, masses=None, roughness=-1.0, friction=None, beta0=None,
                   inertia=0.5, spin=None, shear_rate=0.0, image_offset=0.0, walls=False,
-                  wall_restitution=1.0, wall_roughness=-1.0, wall_speed=0.0, gravity=0.0):
+                  wall_restitution=1.0, wall_roughness=-1.0, wall_speed=0.0, gravity=0.0,
+                  bumps=None):
     """Run exactly `n_collisions` collisions.
 
     ``last_collision`` (N,): for the TC model, the time before the start at which
@@ -197,7 +222,9 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
     restitution, roughness and relative speed; its wall contacts (they do not
     count as collisions) come back as 'wall_times', 'wall_disks', 'wall_kinds'
     (0 bottom, 1 top) and 'wall_impulses' (the momentum each disk gained), up
-    to the last collision; ``gravity`` g along -y (needs walls).
+    to the last collision; ``gravity`` g along -y (needs walls); ``bumps``
+    (spacing, radius): bumpy walls, fixed disks centred at (j spacing, 0) and
+    (j spacing, L) (kinds 2 and 3), with the flat walls behind them.
 
     Returns dict:
       'times'  (n_collisions,) absolute collision times (Python-float sum of steps)
@@ -316,6 +343,16 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
                                                (L - radius - pos[:, 1]) / vel[:, 1], np.inf))
                 kinds = np.where(vel[:, 1] < 0, 0, 1)
             t_wall = np.maximum(t_wall, 0.0)
+            bump_at = None
+            if bumps is not None:
+                t_bump, bump_at = _bump_times(pos, vel, radius, L, *bumps)
+                vx_top = float(np.max(np.abs(vel[:, 0])))
+                with np.errstate(divide="ignore"):
+                    tau_cap = min(tau_cap, _SAFETY * (1.5 * L - np.max(radius) - bumps[1])
+                                  / vx_top)
+                closer = t_bump < t_wall
+                t_wall = np.where(closer, t_bump, t_wall)
+                kinds = np.where(closer, np.where(bump_at[:, 1] > 0.5 * L, 3, 2), kinds)
             w = int(np.argmin(t_wall))
             if t_wall[w] < min(t_min, tau_cap):
                 dt = float(t_wall[w])
@@ -323,17 +360,24 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
                 t_abs += dt
                 age += dt
                 kind = int(kinds[w])
-                normal = np.array([0.0, 1.0 if kind == 0 else -1.0])
+                if kind >= 2:             # a bump: the normal from its centre (x image)
+                    d = pos[w] - bump_at[w]
+                    d[0] = _min_image(d[0], L)
+                    normal = d / np.linalg.norm(d)
+                else:
+                    normal = np.array([0.0, 1.0 if kind == 0 else -1.0])
                 c = -radius[w] * normal                       # centre -> contact point
                 zc = np.array([-c[1], c[0]])                  # z x c
-                wall_velocity = np.array([(-0.5 if kind == 0 else 0.5) * wall_speed, 0.0])
+                wall_velocity = np.array([(-0.5 if kind == 0 else 0.5) * wall_speed
+                                          if kind < 2 else 0.0, 0.0])
                 g = vel[w] + omega[w] * zc - wall_velocity
                 e_w = wall_restitution
                 if restitution_threshold is not None and abs(g @ normal) < restitution_threshold:
                     e_w = 1.0
                 target = -(1.0 + e_w) * (g @ normal) * normal
                 if wall_roughness > -1.0:
-                    target = target - (1.0 + wall_roughness) * g[0] * np.array([1.0, 0.0])
+                    tangent = np.array([-normal[1], normal[0]])
+                    target = target - (1.0 + wall_roughness) * (g @ tangent) * tangent
                 compliance = np.eye(2) / mass[w]
                 if rough:
                     compliance = compliance + np.outer(zc, zc) / moment[w]

@@ -206,14 +206,16 @@ class Scene:
         through K = h A / Bi, Bi in [0, inf] (0: Hunt's isothermal disks)
         (:func:`jaxdem.thermal.two_node_modes`: each channel becomes two exact
         modes).  None: lumped disks.
-      walls: "none" (Hunt's periodic box), "flat" or "moving:U": a channel
-        periodic along x between flat walls at y = 0 and y = L
+      walls: "none" (Hunt's periodic box), "flat", "bumpy" or "moving:U": a
+        channel periodic along x between flat walls at y = 0 and y = L
         (:class:`jaxdem.space.Channel`; the gap is the box side, so nu is the
         channel's solid fraction); "moving:U" slides the walls along x at
         -U/2 (bottom) and +U/2 (top), plane Couette flow, U in sqrt(psi_0)
-        (nonzero; either sign).  Wall contacts are events of their own.  Not
-        yet with shear_rate, thermal channels, diffusion, transport, speed
-        bins, cooling or the thermostat; "bumpy" walls (fixed disks) not yet.
+        (nonzero; either sign); "bumpy" adds fixed disks of diameter 1 centred
+        on both walls' lines, spaced L / floor(L) apart (at rest; sliding bumpy
+        walls and bumps under gravity not yet).  Wall contacts are events of
+        their own.  Not yet with shear_rate, diffusion, transport, speed bins,
+        cooling or the thermostat.
       wall_restitution: normal restitution e_w of wall contacts, in (0, 1].
       wall_roughness: tangential restitution beta_w of wall contacts in
         [-1, 1] (the contact point's velocity relative to the wall becomes
@@ -489,12 +491,9 @@ class Scene:
         if not isinstance(walls, str):
             raise ValueError(f"walls must be 'none', 'flat' or 'moving:U', got {walls!r}")
         kind, _, speed = walls.partition(":")
-        if kind == "bumpy":
-            raise ValueError("walls='bumpy' (fixed disks along the walls) is not implemented "
-                             "yet: use 'flat' or 'moving:U'")
-        if kind not in ("none", "flat", "moving") or (kind == "moving") != bool(_):
-            raise ValueError(f"walls must be 'none', 'flat' or 'moving:U' (U the walls' "
-                             f"relative speed in sqrt(psi_0)), got {walls!r}")
+        if kind not in ("none", "flat", "bumpy", "moving") or (kind == "moving") != bool(_):
+            raise ValueError(f"walls must be 'none', 'flat', 'bumpy' or 'moving:U' (U the "
+                             f"walls' relative speed in sqrt(psi_0)), got {walls!r}")
         if kind == "moving":
             try:
                 u = float(speed)
@@ -530,6 +529,9 @@ class Scene:
             return
         if self.wall_roughness is None:
             set_("wall_roughness", 0.0 if kind == "moving" else -1.0)
+        if self.gravity and kind == "bumpy":
+            raise ValueError("gravity with bumpy walls is not implemented yet (a falling disk "
+                             "meets a bump at a root of a quartic): use walls='flat'")
         if self.gravity:
             if self.stress:
                 raise ValueError("gravity: the stress observer does not follow parabolic "
@@ -717,6 +719,19 @@ class Scene:
     def walled(self) -> bool:
         """Whether the scene is a channel between walls (:class:`jaxdem.space.Channel`)."""
         return self.walls != "none"
+
+    @property
+    def bump_diameter(self) -> float:
+        """Diameter of a bumpy wall's fixed disks (bumps), in d: the unit disk's."""
+        return 1.0
+
+    @property
+    def bump_spacing(self) -> float:
+        """Distance between neighbouring bumps, L / floor(L / bump diameter) >= d_b
+        (the bumps of a wall are spaced evenly and tile its period); 0 without bumps."""
+        if self.walls != "bumpy":
+            return 0.0
+        return self.box_length / math.floor(self.box_length / self.bump_diameter)
 
     @property
     def wall_speed(self) -> float:

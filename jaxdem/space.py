@@ -55,6 +55,7 @@ contacts are disk events).
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import NamedTuple
 
 import jax
@@ -62,7 +63,8 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["Geometry", "Periodic", "PERIODIC", "LeesEdwards", "LEES_EDWARDS", "Channel",
-           "WallKick", "WALL_BOTTOM", "WALL_TOP", "boundary_for", "minimum_image_np",
+           "WallKick", "WALL_BOTTOM", "WALL_TOP", "BUMP_BOTTOM", "BUMP_TOP", "BUMP_HORIZON",
+           "wall_side", "boundary_for", "minimum_image_np",
            "neighbour_pairs_np", "streaming_velocity"]
 
 
@@ -74,7 +76,8 @@ class Geometry(NamedTuple):
     reach: object = 1.0      # the largest contact distance (the largest diameter; 1: unit disks)
     image_offset: object = 0.0   # Lees-Edwards: x offset of the images one cell up, in d
     shear_speed: object = 0.0    # Lees-Edwards: gamma L, their x velocity relative to the cell
-    walls: object = None         # Channel: (5, *B) restitution, roughness, U/2, g, threshold
+    walls: object = None         # Channel: (7, *B) restitution, roughness, U/2, g, threshold,
+    #                              bump spacing, bump radius
 
 
 @dataclasses.dataclass(frozen=True)
@@ -236,8 +239,15 @@ class LeesEdwards(Periodic):
 LEES_EDWARDS = LeesEdwards()
 
 
-#: Kinds of a wall contact (the event's ``kind``): the wall at y = 0 and the one at y = L.
-WALL_BOTTOM, WALL_TOP = 0, 1
+#: Kinds of a channel's disk events (the event's ``kind``): the flat wall at y = 0 and
+#: the one at y = L, a bump of the bottom and of the top wall, and a bump horizon (a
+#: re-prediction only, no contact).
+WALL_BOTTOM, WALL_TOP, BUMP_BOTTOM, BUMP_TOP, BUMP_HORIZON = 0, 1, 2, 3, 4
+
+
+def wall_side(kind):
+    """WALL_BOTTOM or WALL_TOP: the wall a contact of ``kind`` belongs to."""
+    return jnp.where((kind == WALL_TOP) | (kind == BUMP_TOP), WALL_TOP, WALL_BOTTOM)
 
 
 class WallKick(NamedTuple):
@@ -301,6 +311,8 @@ class Channel(Periodic):
     disk_event_kinds: int = 2
     tangential: bool = False
     conserves_energy: bool = True
+    bumps: bool = False
+    bump_window: int = 2
 
     def fall(self, g: Geometry, y0, vy0, t):
         """(y, v_y) at time t after the last clock reset of a disk kept as (y0, v0)."""
@@ -336,12 +348,13 @@ class Channel(Periodic):
         gx = g.box_length - g.reach - jnp.where(dvx >= 0, rx, -rx)
         return jnp.where(ax > 0, gx, 1.0), ax
 
-    def disk_event(self, g: Geometry, y0, vy, clock, radius, tolerance):
-        """(time after ``clock``, kind) of the next wall contact of a centre moving at
-        vy whose height is y0 + vy t (t the time since the last clock reset: the
-        loop's x0 form; any shape; ``radius`` a = d/2, a scalar or the same shape).
+    def disk_event(self, g: Geometry, x0, y0, vx, vy, clock, radius, tolerance):
+        """(time after ``clock``, kind) of the disk's next own event: a flat wall's
+        contact, and with bumps a bump's contact or a bump horizon.  The disk moves at
+        (vx, vy) from (x0, y0) at the last clock reset (the loop's x0 form; any
+        shape; ``radius`` a = d/2, a scalar or the same shape).
 
-        The contact is at t = (y0 - a) / (-vy) (bottom) or (L - a - y0) / vy
+        The flat contact is at t = (y0 - a) / (-vy) (bottom) or (L - a - y0) / vy
         (top), minus the clock: a quotient and a difference, no product to fuse
         into a multiply-add, so both layouts round it alike.  A centre found more
         than ``tolerance`` (d) beyond its contact height at ``clock`` is an
@@ -349,15 +362,88 @@ class Channel(Periodic):
         squared distance to the wall in radii (the event rows' convention, whose
         overlaps read as squared distance - 2), which flags the replica."""
         if self.gravity:
-            return self._falling_event(g, y0, vy, clock, radius, tolerance)
-        down = vy < 0
-        gap0 = jnp.where(down, y0 - radius, (g.box_length - radius) - y0)
-        speed = jnp.abs(vy)
-        hit = jnp.where(speed > 0, gap0 / jnp.where(speed > 0, speed, 1.0), jnp.inf)
-        time = jnp.maximum(hit - clock, 0.0)
-        y = y0 + vy * clock
-        return self._overlap(g, time, y, radius, tolerance), jnp.where(
-            down, WALL_BOTTOM, WALL_TOP).astype(jnp.int32)
+            time, kind = self._falling_event(g, y0, vy, clock, radius, tolerance)
+        else:
+            down = vy < 0
+            gap0 = jnp.where(down, y0 - radius, (g.box_length - radius) - y0)
+            speed = jnp.abs(vy)
+            hit = jnp.where(speed > 0, gap0 / jnp.where(speed > 0, speed, 1.0), jnp.inf)
+            time = jnp.maximum(hit - clock, 0.0)
+            y = y0 + vy * clock
+            time = self._overlap(g, time, y, radius, tolerance)
+            kind = jnp.where(down, WALL_BOTTOM, WALL_TOP).astype(jnp.int32)
+        if not self.bumps:
+            return time, kind
+        bump_time, bump_kind = self._bump_event(g, x0 + vx * clock, y0 + vy * clock, vx, vy,
+                                                radius, tolerance)
+        first = bump_time < time
+        return jnp.where(first, bump_time, time), jnp.where(first, bump_kind, kind)
+
+    def _bump_event(self, g, x, y, vx, vy, radius, tolerance):
+        """The earliest bump contact or bump horizon of a disk at (x, y) now.
+
+        The bumps of a wall are fixed disks of radius r_b centred on the wall's
+        line at x_j = j s (s = L / M, ``walls[5]``, r_b ``walls[6]``).  A disk
+        can touch one only within R = a + r_b of the line (the wall's *zone*).
+        Outside the zone, the next bump event is the zone's entry (a horizon, no
+        kick), reached only moving towards the wall (the zone reaches R + m
+        beyond the line, m = ``tolerance``, so that its edges cannot trap a
+        disk in zero-time horizons).  Inside, it is the
+        earliest of the contacts with the bumps j0 - K .. j0 + K around the
+        nearest one j0 and a horizon at min((s/2) / |v_x|, the zone's exit).
+        Until the horizon the disk's x stays within s/2 of its x now, so every
+        bump it can touch lies within s/2 + R of it, hence within K = floor(1 +
+        R/s) of j0 (``bump_window``, static): the candidates are complete, and
+        the entry bounds every bump contact (the engine's invariant).  Contact
+        times are the pairs' cancellation-free root with sigma = R."""
+        spacing, bump_radius = g.walls[5], g.walls[6]
+        reach = radius + bump_radius
+        best_t, best_k = None, None
+        for side, line, kind in ((1.0, 0.0, BUMP_BOTTOM), (-1.0, g.box_length, BUMP_TOP)):
+            height = side * (y - line)                   # distance from the wall's line
+            toward = side * vy < 0
+            speed = jnp.abs(vy)
+            safe = jnp.where(speed > 0, speed, 1.0)
+            # the zone is height < R + m with a margin m (the overlap tolerance, ~1e4
+            # round-offs): entered at R + m/2, left at R + 2m, so that neither
+            # horizon can fall back to zero time at the zone's edge
+            margin = tolerance
+            inside = height < reach + margin
+            entry = jnp.where(toward & ~inside & (speed > 0),
+                              (height - (reach + 0.5 * margin)) / safe, jnp.inf)
+            exit_ = jnp.where(~toward & inside & (speed > 0),
+                              ((reach + 2.0 * margin) - height) / safe, jnp.inf)
+            ax = jnp.abs(vx)
+            window = jnp.where(ax > 0, 0.5 * spacing / jnp.where(ax > 0, ax, 1.0), jnp.inf)
+            horizon = jnp.where(inside, jnp.minimum(window, exit_), entry)
+            j0 = jnp.round(x / spacing)
+            contact = jnp.full_like(horizon, jnp.inf)
+            for k in range(-self.bump_window, self.bump_window + 1):
+                rx = (j0 + k) * spacing - x
+                rx = rx - g.box_length * jnp.round(rx * g.inv_box)
+                ry = line - y
+                # the bump is at rest: the relative velocity is -v
+                b = -(rx * vx + ry * vy)
+                excess = rx * rx + ry * ry - reach * reach
+                cross = -(rx * vy - ry * vx)
+                disc = (vx * vx + vy * vy) * reach * reach - cross * cross
+                hit = (b < 0) & (disc >= 0)
+                q = jnp.sqrt(jnp.where(hit, disc, 1.0)) - b
+                t = jnp.where(hit, jnp.maximum(excess, 0.0) / q, jnp.inf)
+                dist = jnp.sqrt(jnp.maximum(rx * rx + ry * ry, 0.0))
+                # an overlap beyond the tolerance: the squared distance in R minus 2 (< 0)
+                t = jnp.where(dist < reach - tolerance, jnp.square(dist / reach) - 2.0, t)
+                contact = jnp.minimum(contact, t)
+            is_contact = contact < horizon
+            t_side = jnp.where(is_contact, contact, horizon)
+            k_side = jnp.where(is_contact, kind, BUMP_HORIZON).astype(jnp.int32)
+            if best_t is None:
+                best_t, best_k = t_side, k_side
+            else:
+                first = t_side < best_t
+                best_t, best_k = jnp.where(first, t_side, best_t), jnp.where(first, k_side,
+                                                                             best_k)
+        return best_t, best_k
 
     @staticmethod
     def _overlap(g, time, y, radius, tolerance):
@@ -386,28 +472,79 @@ class Channel(Periodic):
         return self._overlap(g, time, y, radius, tolerance), jnp.where(
             top, WALL_TOP, WALL_BOTTOM).astype(jnp.int32)
 
-    def apply_disk_event(self, g: Geometry, kind, vx, vy, spin=None, radius=None,
+    def contact_normal(self, g: Geometry, kind, x, y):
+        """(n_x, n_y) of a contact of ``kind`` at the centre (x, y): the flat walls'
+        normals into the gas, or the unit vector from the touched bump's centre
+        (the nearest of j0 - 1 .. j0 + 1: every other bump is at least R away)."""
+        flat_ny = jnp.where(wall_side(kind) == WALL_BOTTOM, 1.0, -1.0)
+        if not self.bumps:
+            return jnp.zeros_like(flat_ny), flat_ny
+        spacing = g.walls[5]
+        line = jnp.where(wall_side(kind) == WALL_BOTTOM, 0.0, g.box_length)
+        j0 = jnp.round(x / spacing)
+        best, bx, by = None, None, None
+        for k in (-1, 0, 1):
+            rx = x - (j0 + k) * spacing
+            rx = rx - g.box_length * jnp.round(rx * g.inv_box)
+            ry = y - line
+            d2 = rx * rx + ry * ry
+            if best is None:
+                best, bx, by = d2, rx, ry
+            else:
+                closer = d2 < best
+                best, bx, by = (jnp.where(closer, d2, best), jnp.where(closer, rx, bx),
+                                jnp.where(closer, ry, by))
+        norm = jnp.sqrt(best)
+        bump = (kind == BUMP_BOTTOM) | (kind == BUMP_TOP)
+        return (jnp.where(bump, bx / jnp.where(bump, norm, 1.0), 0.0),
+                jnp.where(bump, by / jnp.where(bump, norm, 1.0), flat_ny))
+
+    def apply_disk_event(self, g: Geometry, kind, x, y, vx, vy, spin=None, radius=None,
                          inertia=None) -> WallKick:
-        """The wall law (class docstring) for a contact of ``kind``, in float64."""
+        """The wall law (class docstring) for a contact of ``kind`` by a disk at (x, y),
+        in float64: with n the contact's normal into the gas (flat: (0, +-1); a
+        bump's: from its centre), t = z x n, the contact point's velocity relative
+        to the wall g = v - U_w e_x + omega a (n_y, -n_x) (U_w = -/+ U/2 on the
+        bottom/top wall, bumps at rest), dv = -(1 + e_w) g_n n - (1 + beta_w) K g_t t
+        (K = 1, or q/(1 + q) for rough disks, which turn by d omega = -dv.t/(q a));
+        e_w = 1 below the threshold speed.  A bump horizon changes nothing."""
         wide = jnp.float64
-        restitution, roughness, half_speed, _, threshold = (w.astype(wide) for w in g.walls)
+        w = [g.walls[i].astype(wide) for i in range(5)]
+        restitution, roughness, half_speed, threshold = w[0], w[1], w[2], w[4]
         vx_w, vy_w = vx.astype(wide), vy.astype(wide)
+        nx, ny = self.contact_normal(g, kind, x, y)
+        nx, ny = nx.astype(wide), ny.astype(wide)
+        bottom = wall_side(kind) == WALL_BOTTOM
+        wall_vx = jnp.zeros_like(vx_w)
+        if self.tangential:
+            flat = (kind == WALL_BOTTOM) | (kind == WALL_TOP)
+            wall_vx = jnp.where(flat, jnp.where(bottom, -half_speed, half_speed), 0.0)
+        gx, gy = vx_w - wall_vx, vy_w
+        a = None
+        if spin is not None:
+            a = radius.astype(wide) if radius is not None else 0.5
+            gx = gx + spin.astype(wide) * a * ny
+            gy = gy - spin.astype(wide) * a * nx
+        g_n = gx * nx + gy * ny
         # below the scene's threshold speed a contact is elastic (as for pairs): with
         # gravity a disk would otherwise bounce ever lower, infinitely often
-        restitution = jnp.where(jnp.abs(vy_w) < threshold, 1.0, restitution)
-        dvy = -(1.0 + restitution) * vy_w
+        restitution = jnp.where(jnp.abs(g_n) < threshold, 1.0, restitution)
+        active = kind != BUMP_HORIZON
+        normal = jnp.where(active, -(1.0 + restitution) * g_n, 0.0)
+        dvx, dvy = normal * nx, normal * ny
         if not self.tangential:
-            return WallKick(jnp.zeros_like(dvy), dvy,
-                            None if spin is None else jnp.zeros_like(dvy))
-        s = jnp.where(kind == WALL_BOTTOM, 1.0, -1.0)
-        slip = vx_w + s * half_speed        # v_x - U_w, U_w = -/+ U/2
+            return WallKick(dvx, dvy, None if spin is None else jnp.zeros_like(dvx))
+        tx, ty = -ny, nx
+        g_t = gx * tx + gy * ty
+        factor = 1.0
+        if spin is not None:
+            q = inertia.astype(wide)
+            factor = q / (1.0 + q)
+        tangent = jnp.where(active, -(1.0 + roughness) * factor * g_t, 0.0)
+        dvx, dvy = dvx + tangent * tx, dvy + tangent * ty
         if spin is None:
-            return WallKick(-(1.0 + roughness) * slip, dvy)
-        a = radius.astype(wide) if radius is not None else 0.5
-        q = inertia.astype(wide)
-        slip = slip + s * a * spin.astype(wide)
-        dvx = -(1.0 + roughness) * slip * (q / (1.0 + q))
-        return WallKick(dvx, dvy, s * dvx / (q * a))
+            return WallKick(dvx, dvy)
+        return WallKick(dvx, dvy, -tangent / (q * a))
 
 
 def boundary_for(scene) -> Periodic:
@@ -416,9 +553,16 @@ def boundary_for(scene) -> Periodic:
     if getattr(scene, "shear_rate", 0.0):
         return LEES_EDWARDS
     if getattr(scene, "walled", False):
+        bumps = scene.walls == "bumpy"
+        window = 2
+        if bumps:
+            # K = floor(1 + R / s) with R the largest contact distance to a bump
+            reach = 0.5 * scene.reach + 0.5 * scene.bump_diameter
+            window = int(math.floor(1.0 + reach / scene.bump_spacing))
         return Channel(tangential=scene.wall_roughness > -1.0,
                        conserves_energy=scene.walls_conserve_energy and not scene.gravity,
-                       gravity=scene.gravity > 0)
+                       gravity=scene.gravity > 0, bumps=bumps,
+                       disk_event_kinds=5 if bumps else 2, bump_window=window)
     return PERIODIC
 
 

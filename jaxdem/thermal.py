@@ -365,10 +365,10 @@ def wall_exchange(thermal: ThermalState, tally: ThermalTally, phi, kind, y_conta
     it crosses the gap between the wall and the centres' range, which no disk
     crosses, so the flux estimator (the disks' flux, averaged over the lines
     they cross, ``ThermalObserver``) leaves it out; it is the wall's flux."""
-    from .space import WALL_BOTTOM
+    from .space import WALL_BOTTOM, wall_side
 
     conductance, t_bottom, t_top = (thermal.walls[..., i] for i in range(3))
-    bottom = kind == WALL_BOTTOM
+    bottom = wall_side(kind) == WALL_BOTTOM
     wall_t = jnp.where(bottom, t_bottom, t_top)[..., None]             # (*B, 1)
     theta = phi[0] + y_contact[..., None] * gamma
     dq = jnp.where(hit, conductance, 0.0)[..., None] * (wall_t - theta)  # (*B, C)

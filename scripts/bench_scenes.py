@@ -8,6 +8,7 @@ table with the machine; ``--json`` prints one JSON object per variant.
 
     python scripts/bench_scenes.py                  # N = 64, nu = 0.3, 64 replicas
     python scripts/bench_scenes.py --n 256 --replicas 16
+    python scripts/bench_scenes.py --channels       # the periodic box against channels
 """
 
 from __future__ import annotations
@@ -37,6 +38,21 @@ def variants():
     ]
 
 
+def channel_variants():
+    """The periodic box against channels between walls (the disk events' cost)."""
+    return [
+        ("periodic box", {}),
+        ("flat elastic walls", dict(walls="flat")),
+        ("inelastic disks, sliding walls (Couette)",
+         dict(walls="moving:2", restitution=0.9, wall_restitution=0.9)),
+        ("inelastic disks, periodic (same law)", dict(restitution=0.9)),
+        ("flat walls + gravity 0.05", dict(walls="flat", gravity=0.05)),
+        ("flat walls + thermal walls, 4 channels",
+         dict(walls="flat", bifo=(0.01, 0.1, 1.0, 10.0), wall_temperatures=(0.0, 1.0))),
+        ("periodic + 4 channels", dict(bifo=(0.01, 0.1, 1.0, 10.0))),
+    ]
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=64)
@@ -46,6 +62,8 @@ def main(argv=None):
     parser.add_argument("--dtype", default="float64")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--channels", action="store_true",
+                        help="the periodic box against channels between walls")
     args = parser.parse_args(argv)
     machine = machine_description()
     if not args.json:
@@ -54,7 +72,7 @@ def main(argv=None):
         print("| scene | collisions/s | relative to dynamics only | compile s |")
         print("|---|---|---|---|")
     base = None
-    for name, extra in variants():
+    for name, extra in (channel_variants() if args.channels else variants()):
         scene = jd.Scene(args.n, args.nu, dtype=args.dtype, **extra)
         best = compile_seconds = None
         for _ in range(args.repeats):

@@ -31,7 +31,9 @@ def _oracle(scene, before, n_collisions=1):
                          roughness=scene.roughness, inertia=scene.inertia, spin=spin,
                          walls=True, wall_restitution=scene.wall_restitution,
                          wall_roughness=scene.wall_roughness,
-                         wall_speed=2.0 * float(before.walls[2]))
+                         wall_speed=2.0 * float(before.walls[2]),
+                         bumps=(scene.bump_spacing, 0.5 * scene.bump_diameter)
+                         if scene.walls == "bumpy" else None)
 
 
 # elastic flat walls (a dilute box: many wall contacts between collisions); inelastic
@@ -43,7 +45,13 @@ CASES = [(20, 0.05, dict(walls="flat")),
          (16, 0.3, dict(walls="moving:-1.5", wall_roughness=0.4, roughness=0.3,
                         restitution=0.95)),
          (20, 0.3, dict(walls="moving:1.0", wall_restitution=0.95, restitution=0.9,
-                        diameters="binary:1,1.4,0.5"))]
+                        diameters="binary:1,1.4,0.5")),
+         # bumpy walls: fixed disks along both walls (contacts at any angle, bump
+         # horizons); elastic, inelastic rough, and a mixture (a window of K = 3)
+         (20, 0.1, dict(walls="bumpy")),
+         (30, 0.4, dict(walls="bumpy", wall_restitution=0.9, wall_roughness=0.3,
+                        roughness=0.2, restitution=0.9)),
+         (20, 0.3, dict(walls="bumpy", restitution=0.95, diameters="binary:1,1.4,0.5"))]
 
 
 @pytest.mark.parametrize("n, nu, kw", CASES)
@@ -160,7 +168,7 @@ def test_flat_elastic_walls_keep_the_energy_and_press_with_the_bulk_pressure():
 
 
 @pytest.mark.parametrize("kw, match", [
-    (dict(walls="bumpy"), "bumpy"),
+    (dict(walls="bumpy", gravity=0.1), "bumpy walls is not implemented"),
     (dict(walls="moving:0"), "nonzero"),
     (dict(walls="moving:fast"), "must be a number"),
     (dict(walls="flat:2"), "walls must be"),
@@ -199,7 +207,7 @@ def test_cli_runs_a_couette_channel_and_writes_the_walls_key(tmp_path):
     assert walls["apparent_viscosity"]["n"] == 2
     low, high = summary["profiles"]["wall_velocity_x"]
     assert low == -high and high > 0
-    assert cli_main(["simulate", "--n", "24", "--nu", "0.3", "--walls", "bumpy", "--out",
+    assert cli_main(["simulate", "--n", "24", "--nu", "0.3", "--walls", "wavy", "--out",
                      str(tmp_path / "bad")]) == 2
 
 
@@ -354,15 +362,20 @@ def test_channel_flow_study_quick_mode_writes_its_tables(tmp_path):
 
 
 def test_the_hydrostatic_profile_integrates_to_n_and_is_barometric_when_dilute():
+    """The local-density bed: L int n dy = N; the pressure difference between floor
+    and ceiling is the weight, n Z|_a - n Z|_(L-a) = kappa N / L (its own
+    momentum balance); and very dilute it is exp(-kappa y)."""
     from jaxdem.channel_flow import hydrostatic_profile
 
-    L, kappa = 40.0, 0.05
-    y = np.linspace(0.5, L - 0.5, 4001)
-    n = hydrostatic_profile(y, 20, L, kappa)
-    assert np.trapezoid(n, y) * L == pytest.approx(20, rel=1e-4)
-    # 20 disks in 1600 d^2: nu ~ 0.01, the profile is exp(-kappa y) to ~2 %
-    slope = np.polyfit(y, np.log(n), 1)[0]
-    assert slope == pytest.approx(-kappa, rel=0.03)
+    for L, kappa, n_disks, tol in ((40.0, 0.05, 300, None), (400.0, 0.005, 20, 1e-3)):
+        y = np.linspace(0.5, L - 0.5, 8001)
+        n = hydrostatic_profile(y, n_disks, L, kappa)
+        assert np.trapezoid(n, y) * L == pytest.approx(n_disks, rel=1e-4)
+        pressure = n * np.asarray(jd.theory.compressibility_factor(np.pi / 4 * n))
+        assert pressure[0] - pressure[-1] == pytest.approx(kappa * n_disks / L, rel=2e-3)
+        if tol is not None:        # nu ~ 1e-4: the excluded volume is ~4e-4 of the slope
+            slope = np.polyfit(y, np.log(n), 1)[0]
+            assert slope == pytest.approx(-kappa, rel=tol)
 
 
 # ------------------------------------------------------------------ thermal walls
@@ -460,3 +473,27 @@ def test_cli_runs_thermal_walls_and_a_bed(tmp_path):
     assert normal["bottom"]["mean"] > normal["top"]["mean"]
     assert cli_main(["simulate", "--n", "24", "--nu", "0.2", "--gravity", "0.1",
                      "--out", str(tmp_path / "bad")]) == 2
+
+
+def test_batched_bumpy_channels_equal_replicas_run_one_by_one():
+    """Bumpy walls, elastic smooth (bit for bit) and rough inelastic with a wall
+    roughness (to round-off: the bump law's tangential products, along a normal
+    at any angle, are fused into multiply-adds differently by the two layouts)."""
+    for kw, exact in ((dict(walls="bumpy"), True),
+                      (dict(walls="bumpy", wall_restitution=0.9, wall_roughness=0.3,
+                            roughness=0.2, restitution=0.9), False)):
+        scene = jd.Scene(30, 0.3, **kw)
+        state, _ = initial_ensemble(scene, 3, seed=2)
+        collisions = 300 if exact else 40       # round-off grows chaotically
+        batched, tb = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
+            state, collisions, 100_000)
+        chunk = jax.jit(jd.run_chunk(scene))
+        for r in range(3):
+            one, t = chunk(jax.tree_util.tree_map(lambda x: x[r], state), collisions, 100_000)
+            if exact:
+                np.testing.assert_array_equal(np.asarray(one.velocity),
+                                              np.asarray(batched.velocity[r]))
+            else:
+                np.testing.assert_allclose(np.asarray(one.velocity),
+                                           np.asarray(batched.velocity[r]), atol=1e-10)
+            np.testing.assert_array_equal(np.asarray(t.walls)[:2], np.asarray(tb.walls[r])[:2])

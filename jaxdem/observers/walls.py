@@ -31,7 +31,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from ..space import WALL_BOTTOM, WALL_TOP
+from ..space import WALL_BOTTOM, WALL_TOP, wall_side
 from ..stats import mean_sem
 from .base import Observer
 
@@ -51,8 +51,9 @@ class Walls(Observer):
         w = ev.wall
         hit = w.hit
         dtype = acc["wall_work"].dtype
+        which = wall_side(w.kind)             # a bump belongs to its wall
         for kind, side in ((WALL_BOTTOM, "bottom"), (WALL_TOP, "top")):
-            here = hit & (w.kind == kind)
+            here = hit & (which == kind)
             acc[f"wall_contacts_{side}"] = acc[f"wall_contacts_{side}"] + here.astype(dtype)
             for axis, impulse in (("px", w.dpx), ("py", w.dpy)):
                 name = f"wall_{axis}_{side}"
