@@ -6,7 +6,7 @@ Public: :func:`wall_pressure_cell`, :func:`couette_cell`, :func:`bed_cell`,
 
 What is measured and against what:
 
-* **Wall pressure at rest** (elastic disks, flat elastic walls): the force per
+* **Wall pressure at rest** (elastic disks, elastic walls, flat or bumpy): the force per
   length on a wall, from the wall impulses, against the bulk pressure
   n psi Z(nu) of Henderson's equation of state (eq. 11 with Z = 1 + 2 nu g0)
   at the solid fraction of the channel's middle half.  In equilibrium the
@@ -58,7 +58,7 @@ __all__ = ["wall_pressure_cell", "couette_cell", "bed_cell", "thermal_walls_cell
            "hydrostatic_profile", "main", "PRESSURE_COLUMNS", "COUETTE_COLUMNS",
            "PROFILE_COLUMNS", "BED_COLUMNS", "THERMAL_COLUMNS"]
 
-PRESSURE_COLUMNS = ["n", "nu", "replicas", "collisions", "nu_middle", "nu_middle_sem",
+PRESSURE_COLUMNS = ["n", "nu", "walls", "replicas", "collisions", "nu_middle", "nu_middle_sem",
                     "wall_pressure", "wall_pressure_sem", "henderson_pressure",
                     "henderson_pressure_sem", "deviation_sem", "status"]
 COUETTE_COLUMNS = ["n", "nu", "e", "wall_speed", "replicas", "collisions", "shear_rate",
@@ -93,17 +93,18 @@ def _middle(values, bins):
     return np.asarray(values)[:, bins // 4: bins - bins // 4].mean(axis=1)
 
 
-def wall_pressure_cell(n, nu, replicas=8, collisions=300, equilibrate=50.0, bins=32, seed=0):
-    """Elastic disks between flat elastic walls: the walls' force per length against
-    Henderson's bulk pressure at the middle's density (both over psi, in 1/d)."""
-    scene = Scene(n, nu, walls="flat", profiles=bins)
+def wall_pressure_cell(n, nu, replicas=8, collisions=300, equilibrate=50.0, bins=32, seed=0,
+                       walls="flat"):
+    """Elastic disks between elastic walls (flat or bumpy): the walls' force per length
+    against Henderson's bulk pressure at the middle's density (both over psi, in 1/d)."""
+    scene = Scene(n, nu, walls=walls, profiles=bins)
     result = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
                       equilibrate=equilibrate, seed=seed, progress=False)
     pr, healthy = result.per_replica, result.healthy
     wall = 0.5 * (pr["wall_normal_stress_bottom"] + pr["wall_normal_stress_top"])[healthy]
     middle = _middle(pr["profile_solid_fraction"], bins)[healthy]
     bulk = middle / (math.pi / 4.0) * np.asarray(theory.compressibility_factor(middle))
-    row = {"n": n, "nu": nu, "replicas": replicas, "collisions": collisions,
+    row = {"n": n, "nu": nu, "walls": walls, "replicas": replicas, "collisions": collisions,
            "status": _status(result.summary())}
     for key, values in (("nu_middle", middle), ("wall_pressure", wall),
                         ("henderson_pressure", bulk)):
@@ -333,8 +334,10 @@ def main(argv=None):
         thermal_plan = [dict(n=64, nu=0.3, bifo=(0.0, 1.0), replicas=4, collisions=40,
                              equilibrate=20.0, bins=8)]
     else:
-        pressure_plan = [dict(n=256, nu=nu, replicas=16, collisions=500)
-                         for nu in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)]
+        pressure_plan = ([dict(n=256, nu=nu, replicas=16, collisions=500)
+                          for nu in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)]
+                         + [dict(n=256, nu=nu, replicas=16, collisions=500, walls="bumpy")
+                            for nu in (0.3, 0.5)])
         couette_plan = [dict(n=512, nu=nu, e=0.9, wall_speed=u, replicas=16, collisions=500)
                         for nu, u in ((0.3, 4.0), (0.5, 4.0))]
         bed_plan = [dict(n=512, nu=0.2, gravity=0.05, replicas=16, collisions=500)]
@@ -358,11 +361,11 @@ def main(argv=None):
         rows, profiles = thermal_walls_cell(**p)
         thermal += rows
         theta_profiles += profiles
-    lines = ["## Wall pressure at rest (flat elastic walls)", "",
-             "| N | nu | nu (middle) | P_wall/psi | Henderson n Z | (wall - H)/sem |",
-             "|---|---|---|---|---|---|"]
+    lines = ["## Wall pressure at rest (elastic walls)", "",
+             "| walls | N | nu | nu (middle) | P_wall/psi | Henderson n Z | (wall - H)/sem |",
+             "|---|---|---|---|---|---|---|"]
     for r in pressure:
-        lines.append(f"| {r['n']} | {r['nu']} | {r['nu_middle']:.4f} | "
+        lines.append(f"| {r['walls']} | {r['n']} | {r['nu']} | {r['nu_middle']:.4f} | "
                      f"{r['wall_pressure']:.4f} ± {r['wall_pressure_sem']:.2g} | "
                      f"{r['henderson_pressure']:.4f} | {r['deviation_sem']:+.1f} |")
     lines += ["", "## Plane Couette flow (walls at -/+ U/2, beta_w = 0)", "",
