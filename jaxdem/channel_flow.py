@@ -61,7 +61,7 @@ __all__ = ["wall_pressure_cell", "couette_cell", "bed_cell", "thermal_walls_cell
 PRESSURE_COLUMNS = ["n", "nu", "walls", "replicas", "collisions", "nu_middle", "nu_middle_sem",
                     "wall_pressure", "wall_pressure_sem", "henderson_pressure",
                     "henderson_pressure_sem", "deviation_sem", "status"]
-COUETTE_COLUMNS = ["n", "nu", "e", "wall_speed", "replicas", "collisions", "shear_rate",
+COUETTE_COLUMNS = ["n", "nu", "e", "wall_speed", "walls", "replicas", "collisions", "shear_rate",
                    "shear_rate_sem", "slip", "slip_sem", "wall_shear_stress",
                    "wall_shear_stress_sem", "viscosity", "viscosity_sem", "viscosity_enskog",
                    "nu_middle", "temperature_middle", "temperature_ratio",
@@ -121,10 +121,12 @@ def _line_fits(y, values):
 
 
 def couette_cell(n, nu, e, wall_speed, replicas=8, collisions=300, equilibrate=100.0,
-                 bins=16, wall_restitution=1.0, seed=0):
+                 bins=16, wall_restitution=1.0, seed=0, bumpy=False):
     """Plane Couette flow: walls at -/+ U/2 (U = ``wall_speed`` in sqrt(psi_0)) that
-    grip, inelastic disks of restitution ``e``; the row and its profiles."""
-    scene = Scene(n, nu, restitution=e, walls=f"moving:{wall_speed}", profiles=bins,
+    grip (flat, beta_w = 0; or ``bumpy``: smooth bump rows sliding with them),
+    inelastic disks of restitution ``e``; the row and its profiles."""
+    walls = f"{'bumpy' if bumpy else 'moving'}:{wall_speed}"
+    scene = Scene(n, nu, restitution=e, walls=walls, profiles=bins,
                   wall_restitution=wall_restitution)
     result = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
                       equilibrate=equilibrate, seed=seed, progress=False)
@@ -151,8 +153,8 @@ def couette_cell(n, nu, e, wall_speed, replicas=8, collisions=300, equilibrate=1
     viscosity = tau / gamma
     enskog = np.asarray(theory.enskog_viscosity(nu_mid, t_mid))
     ratio = t_mid / gamma ** 2
-    row = {"n": n, "nu": nu, "e": e, "wall_speed": wall_speed, "replicas": replicas,
-           "collisions": collisions, "status": _status(summary),
+    row = {"n": n, "nu": nu, "e": e, "wall_speed": wall_speed, "walls": walls,
+           "replicas": replicas, "collisions": collisions, "status": _status(summary),
            "viscosity_enskog": float(np.mean(enskog)), "nu_middle": float(np.mean(nu_mid)),
            "temperature_middle": float(np.mean(t_mid)),
            "temperature_ratio_closure": float(theory.steady_shear_temperature(
@@ -164,7 +166,7 @@ def couette_cell(n, nu, e, wall_speed, replicas=8, collisions=300, equilibrate=1
     rows = []
     for b in range(bins):
         line = row["shear_rate"] * y[b] + float(np.mean(intercept))   # the centre's tangent
-        rows.append({"case": f"couette nu={nu} e={e} U={wall_speed}", "y": float(y[b]),
+        rows.append({"case": f"couette {walls} nu={nu} e={e}", "y": float(y[b]),
                      "theory": line, **{f"{k}{s}": profiles[k][m][b] for k in
                                         ("solid_fraction", "velocity_x", "temperature")
                                         for s, m in (("", "mean"), ("_sem", "sem"))}})
@@ -338,8 +340,10 @@ def main(argv=None):
                           for nu in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)]
                          + [dict(n=256, nu=nu, replicas=16, collisions=500, walls="bumpy")
                             for nu in (0.3, 0.5)])
-        couette_plan = [dict(n=512, nu=nu, e=0.9, wall_speed=u, replicas=16, collisions=500)
-                        for nu, u in ((0.3, 4.0), (0.5, 4.0))]
+        couette_plan = ([dict(n=512, nu=nu, e=0.9, wall_speed=u, replicas=16, collisions=500)
+                         for nu, u in ((0.3, 4.0), (0.5, 4.0))]
+                        + [dict(n=512, nu=0.3, e=0.9, wall_speed=4.0, replicas=16,
+                                collisions=500, bumpy=True)])
         bed_plan = [dict(n=512, nu=0.2, gravity=0.05, replicas=16, collisions=500)]
         thermal_plan = [dict(n=256, nu=0.3, bifo=(0.0, 0.1, 1.0, 10.0), replicas=16,
                              collisions=1000, equilibrate=1000.0),
@@ -368,12 +372,12 @@ def main(argv=None):
         lines.append(f"| {r['walls']} | {r['n']} | {r['nu']} | {r['nu_middle']:.4f} | "
                      f"{r['wall_pressure']:.4f} ± {r['wall_pressure_sem']:.2g} | "
                      f"{r['henderson_pressure']:.4f} | {r['deviation_sem']:+.1f} |")
-    lines += ["", "## Plane Couette flow (walls at -/+ U/2, beta_w = 0)", "",
-              "| N | nu | e | U | nu (centre) | gamma d/sqrt(psi) | slip | tau/psi | eta | "
+    lines += ["", "## Plane Couette flow (walls at -/+ U/2: flat with beta_w = 0, or bumpy)", "",
+              "| walls | N | nu | e | U | nu (centre) | gamma d/sqrt(psi) | slip | tau/psi | eta | "
               "eta_Enskog (centre) | psi_c/(gamma d)^2 | closure |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in couette:
-        lines.append(f"| {r['n']} | {r['nu']} | {r['e']} | {r['wall_speed']} | "
+        lines.append(f"| {r['walls']} | {r['n']} | {r['nu']} | {r['e']} | {r['wall_speed']} | "
                      f"{r['nu_middle']:.3f} | {r['shear_rate']:.4f} ± {r['shear_rate_sem']:.2g} | "
                      f"{r['slip']:.3f} ± {r['slip_sem']:.2g} | "
                      f"{r['wall_shear_stress']:.4f} ± {r['wall_shear_stress_sem']:.2g} | "
@@ -396,8 +400,8 @@ def main(argv=None):
                      f"{r['k_flux_sem']:.2g} | {r['bulk_gradient']:.3f} ± "
                      f"{r['bulk_gradient_sem']:.2g} | {r['k_bulk']:.4f} ± {r['k_bulk_sem']:.2g} | "
                      f"{r['k_eq15']:.4f} | {r['k_eq16']:.4f} | {r['slip_bottom']:+.3f} ± "
-                     f"{r['slip_bottom_sem']:.2g} | {r['slip_top']:+.3f} ± {r['slip_top_sem']:.2g} "
-                     f"| {r['k_wall_top']:.4f} |")
+                     f"{r['slip_bottom_sem']:.2g} | {r['slip_top']:+.3f} ± "
+                     f"{r['slip_top_sem']:.2g} | {r['k_wall_top']:.4f} |")
     text = write_study_table(args.out, "channel_flow", pressure, PRESSURE_COLUMNS, lines)
     for stem, rows, columns in (("channel_flow_couette", couette, COUETTE_COLUMNS),
                                 ("channel_flow_bed", beds, BED_COLUMNS),

@@ -223,6 +223,8 @@ class EngineState(NamedTuple):
     walls: jax.Array | None = None  # (7,) wall restitution, roughness, half speed U/2, gravity
     #                                 g, threshold speed, bump spacing and radius (the
     #                                 replica's units), channel scenes only
+    bump_offset: jax.Array | None = None  # (2,) sliding bump rows' x shifts, bottom and top,
+    #                                       in [0, spacing) (walls="bumpy:U" only)
 
 
 class ChunkTally(NamedTuple):
@@ -412,6 +414,8 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
     if boundary.disk_event_kinds:
         walls = jnp.asarray(walls, position.dtype)
         g = g._replace(walls=walls)
+        if boundary.slides:            # a new start: the rows are at their origins
+            g = g._replace(bump_offset=jnp.zeros(2, position.dtype))
     time, partner, stamp = jax.lax.map(
         lambda k: _first_entry(boundary, position, velocity, g, k, radius), jnp.arange(n),
         batch_size=max(1, min(n, 2**20 // n)))
@@ -431,6 +435,8 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
         image_offset=None if not boundary.shears else jnp.asarray(image_offset, position.dtype),
         shear_speed=None if not boundary.shears else jnp.asarray(shear_speed, position.dtype),
         walls=walls if boundary.disk_event_kinds else None,
+        bump_offset=jnp.zeros(2, position.dtype) if boundary.disk_event_kinds and
+        boundary.slides else None,
     )
 
 
@@ -564,6 +570,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         # the offset at the last clock reset rides in the carry (extra["offset"])
         g = g._replace(shear_speed=to_loop(state.shear_speed, nb).astype(dtype))
     walled = boundary.disk_event_kinds > 0
+    sliding = walled and boundary.slides       # bump rows that move: their shifts ride along
     if walled:
         g = g._replace(walls=to_loop(state.walls, nb).astype(dtype))
         # k's row and "p's" (k again) at a wall contact: only row 0 changes
@@ -599,6 +606,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     extra = {"limit": max_events}
     if boundary.shears:
         extra["offset"] = to_loop(state.image_offset, nb).astype(dtype)
+    if sliding:
+        extra["bumps"] = to_loop(state.bump_offset, nb).astype(dtype)
     if sampled:
         extra["deadline"] = zero
         source = next(s for s in (state.diffusion, state.transport, state.profiles)
@@ -637,6 +646,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         clock_old = acc["clock"]
         clock = jnp.where(active, t, clock_old)
         g_reset = g._replace(image_offset=extra["offset"]) if boundary.shears else g
+        if sliding:
+            g_reset = g._replace(bump_offset=extra["bumps"])
 
         # The collision law on the image in contact (velocities in float64, rounded once).
         o = rows(old, fields)
@@ -661,8 +672,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         if walled:
             # A wall contact rides on the pair update (one code path, so both layouts
             # round it alike): both rows are k's, each gains the wall's impulse.
-            wall_kick, wall_contact = _wall_kick(boundary, g, law, state.law, o, wall,
-                                                 wall_kind, clock)
+            wall_kick, wall_contact = _wall_kick(boundary, boundary.at_clock(g_reset, clock),
+                                                 law, state.law, o, wall, wall_kind, clock)
             mass_k = 1.0 if kick.inv_mass is None else 1.0 / o.inv_mass[0].astype(wide)
             jx_w = jnp.where(wall, wall_kick.dvx[0] * mass_k, jx_w)
             jy_w = jnp.where(wall, wall_kick.dvy[0] * mass_k, jy_w)
@@ -740,7 +751,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         stamp_new = events.stamp_for(collision, cnt_at)
         if walled:
             # each disk's entry: the earlier of its row and its own wall contact
-            tw, kind_new = boundary.disk_event(g, nr.x, nr.y, nr.vx, nr.vy, clock[None],
+            tw, kind_new = boundary.disk_event(boundary.at_clock(g_reset, clock),
+                                               nr.x, nr.y, nr.vx, nr.vy, clock[None],
                                                nr.radius if law.sized else 0.5, tol_length)
             first = tw < smin
             smin = jnp.where(first, tw, smin)
@@ -800,6 +812,9 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
             x, y, sx, sy = boundary.wrap(g, F[0] + F[2] * clock[None], F[1] + F[3] * clock[None])
         moved = jnp.stack([x, y, vx, vy_now if walled and boundary.gravity else F[3],
                            F[4] - clock[None]])
+        if sliding:
+            extra = dict(extra, bumps=boundary.advance_bumps(
+                g._replace(bump_offset=extra["bumps"]), clock))
         F = moved if len(fields) == 5 else jnp.concatenate([moved, F[5:]])
         shift = Shift(clock, sx, sy, old, offset_now)
         obs = tuple(o.on_rebase(ctx, c, shift) for o, c in zip(observers, obs))
@@ -887,6 +902,9 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     if boundary.shears:
         out = out._replace(image_offset=from_loop(extra["offset"], nb).astype(
             state.image_offset.dtype))
+    if sliding:
+        out = out._replace(bump_offset=from_loop(extra["bumps"], nb).astype(
+            state.bump_offset.dtype))
     tally = ChunkTally(
         elapsed=acc["elapsed"], collisions=acc["collisions"], events=acc["events"],
         min_separation_sq=acc["min_sq"],

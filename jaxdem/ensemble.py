@@ -207,7 +207,7 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     n, L = scene.n_disks, scene.box_length
-    bumps = ((scene.bump_spacing, 0.5 * scene.bump_diameter) if scene.walls == "bumpy"
+    bumps = ((scene.bump_spacing, 0.5 * scene.bump_diameter) if scene.bumpy
              else None)
     if positions is not None:
         positions = np.asarray(positions, dtype=np.float64)

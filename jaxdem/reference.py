@@ -133,22 +133,25 @@ def _collision_impulse(r, vi, vj, wi, wj, ai, aj, mi, mj, Ii, Ij, e, beta, frict
     return impulse
 
 
-def _bump_times(pos, vel, radius, L, spacing, bump_radius):
-    """Each disk's earliest contact with a bump (the fixed disks at (j spacing, 0)
-    and (j spacing, L); the x images -1, 0, 1 around the nearest) and that bump's
-    centre (in the cell)."""
+def _bump_times(pos, vel, radius, L, spacing, bump_radius, shifts=(0.0, 0.0),
+                speeds=(0.0, 0.0)):
+    """Each disk's earliest contact with a bump (the disks at (j spacing + shift, 0)
+    and (j spacing + shift, L), moving at the rows' ``speeds`` along x; the x
+    images -1, 0, 1 around the nearest) and that bump's centre (in the cell)."""
     count = int(round(L / spacing))
     xs = np.arange(count) * spacing
-    centres = np.concatenate([np.stack([xs, np.zeros(count)], -1),
-                              np.stack([xs, np.full(count, L)], -1)])        # (2M, 2)
+    centres = np.concatenate([np.stack([xs + shifts[0], np.zeros(count)], -1),
+                              np.stack([xs + shifts[1], np.full(count, L)], -1)])  # (2M, 2)
+    velocity = np.concatenate([np.tile([speeds[0], 0.0], (count, 1)),
+                               np.tile([speeds[1], 0.0], (count, 1))])           # (2M, 2)
     r = centres[None, :, :] - pos[:, None, :]                                # (N, 2M, 2)
     r[..., 0] = _min_image(r[..., 0], L)
+    relative = velocity[None, :, :] - vel[:, None, :]
     best = np.full(len(pos), np.inf)
     where = np.zeros((len(pos), 2))
     for a in (-1.0, 0.0, 1.0):
         shifted = r + np.array([a * L, 0.0])
-        t = pair_collision_time(shifted, np.broadcast_to(-vel[:, None, :], r.shape),
-                                radius[:, None] + bump_radius)
+        t = pair_collision_time(shifted, relative, radius[:, None] + bump_radius)
         k = np.argmin(t, axis=1)
         tk = t[np.arange(len(pos)), k]
         better = tk < best
@@ -208,7 +211,7 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
                   diameters=None, masses=None, roughness=-1.0, friction=None, beta0=None,
                   inertia=0.5, spin=None, shear_rate=0.0, image_offset=0.0, walls=False,
                   wall_restitution=1.0, wall_roughness=-1.0, wall_speed=0.0, gravity=0.0,
-                  bumps=None):
+                  bumps=None, bump_shift=(0.0, 0.0)):
     """Run exactly `n_collisions` collisions.
 
     ``last_collision`` (N,): for the TC model, the time before the start at which
@@ -223,8 +226,11 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
     count as collisions) come back as 'wall_times', 'wall_disks', 'wall_kinds'
     (0 bottom, 1 top) and 'wall_impulses' (the momentum each disk gained), up
     to the last collision; ``gravity`` g along -y (needs walls); ``bumps``
-    (spacing, radius): bumpy walls, fixed disks centred at (j spacing, 0) and
-    (j spacing, L) (kinds 2 and 3), with the flat walls behind them.
+    (spacing, radius): bumpy walls, disks centred at (j spacing, 0) and
+    (j spacing, L) (kinds 2 and 3), with the flat walls behind them, fixed, or
+    sliding with their walls at -/+ U/2 when ``wall_speed`` U is given, the rows
+    shifted by ``bump_shift`` (bottom, top) at the start (returned as
+    'bump_shift', mod the spacing).
 
     Returns dict:
       'times'  (n_collisions,) absolute collision times (Python-float sum of steps)
@@ -282,8 +288,16 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
     if n_collisions > 0 and ii.size == 0:
         raise ValueError("need at least two disks to collide")
 
+    bump_speeds = (0.0, 0.0)
+    if bumps is not None and wall_speed:
+        bump_speeds = (-0.5 * wall_speed, 0.5 * wall_speed)
+    bump_shift = [float(bump_shift[0]), float(bump_shift[1])]
+
     def advance(pos, vel, dt):
         if walls:
+            if bumps is not None:
+                for side in (0, 1):
+                    bump_shift[side] += bump_speeds[side] * dt
             pos = pos + vel * dt
             if gravity:
                 pos[:, 1] -= 0.5 * gravity * dt * dt
@@ -345,7 +359,8 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
             t_wall = np.maximum(t_wall, 0.0)
             bump_at = None
             if bumps is not None:
-                t_bump, bump_at = _bump_times(pos, vel, radius, L, *bumps)
+                t_bump, bump_at = _bump_times(pos, vel, radius, L, *bumps, shifts=bump_shift,
+                                              speeds=bump_speeds)
                 vx_top = float(np.max(np.abs(vel[:, 0])))
                 with np.errstate(divide="ignore"):
                     tau_cap = min(tau_cap, _SAFETY * (1.5 * L - np.max(radius) - bumps[1])
@@ -361,15 +376,19 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
                 age += dt
                 kind = int(kinds[w])
                 if kind >= 2:             # a bump: the normal from its centre (x image)
-                    d = pos[w] - bump_at[w]
+                    centre = bump_at[w] + np.array([bump_speeds[kind % 2] * dt, 0.0])
+                    d = pos[w] - centre
                     d[0] = _min_image(d[0], L)
                     normal = d / np.linalg.norm(d)
                 else:
                     normal = np.array([0.0, 1.0 if kind == 0 else -1.0])
                 c = -radius[w] * normal                       # centre -> contact point
                 zc = np.array([-c[1], c[0]])                  # z x c
-                wall_velocity = np.array([(-0.5 if kind == 0 else 0.5) * wall_speed
-                                          if kind < 2 else 0.0, 0.0])
+                # the surface's velocity: the wall's, or a bump row's (at rest unless the
+                # bumps slide: then they move with their wall)
+                side = kind % 2
+                wall_velocity = np.array([(-0.5 if side == 0 else 0.5) * wall_speed
+                                          if kind < 2 or bump_speeds[side] else 0.0, 0.0])
                 g = vel[w] + omega[w] * zc - wall_velocity
                 e_w = wall_restitution
                 if restitution_threshold is not None and abs(g @ normal) < restitution_threshold:
@@ -460,4 +479,6 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         "wall_disks": np.asarray(wall_disks, np.int64),
         "wall_kinds": np.asarray(wall_kinds, np.int64),
         "wall_impulses": np.asarray(wall_impulses).reshape(-1, 2),
+        "bump_shift": (np.mod(bump_shift, bumps[0]) if bumps is not None
+                       else np.zeros(2)),
     }

@@ -212,8 +212,9 @@ class Scene:
         channel's solid fraction); "moving:U" slides the walls along x at
         -U/2 (bottom) and +U/2 (top), plane Couette flow, U in sqrt(psi_0)
         (nonzero; either sign); "bumpy" adds fixed disks of diameter 1 centred
-        on both walls' lines, spaced L / floor(L) apart (at rest; sliding bumpy
-        walls and bumps under gravity not yet).  Wall contacts are events of
+        on both walls' lines, spaced L / floor(L) apart, at rest, and
+        "bumpy:U" slides those rows at -U/2 and +U/2 (bumps under gravity not
+        yet).  Wall contacts are events of
         their own.  Not yet with shear_rate, diffusion, transport, speed bins,
         cooling or the thermostat.
       wall_restitution: normal restitution e_w of wall contacts, in (0, 1].
@@ -491,10 +492,11 @@ class Scene:
         if not isinstance(walls, str):
             raise ValueError(f"walls must be 'none', 'flat' or 'moving:U', got {walls!r}")
         kind, _, speed = walls.partition(":")
-        if kind not in ("none", "flat", "bumpy", "moving") or (kind == "moving") != bool(_):
-            raise ValueError(f"walls must be 'none', 'flat', 'bumpy' or 'moving:U' (U the "
-                             f"walls' relative speed in sqrt(psi_0)), got {walls!r}")
-        if kind == "moving":
+        if (kind not in ("none", "flat", "bumpy", "moving")
+                or (kind == "moving" and not _) or (kind in ("none", "flat") and _)):
+            raise ValueError(f"walls must be 'none', 'flat', 'bumpy', 'bumpy:U' or 'moving:U' "
+                             f"(U the walls' relative speed in sqrt(psi_0)), got {walls!r}")
+        if _:
             try:
                 u = float(speed)
             except ValueError:
@@ -503,7 +505,7 @@ class Scene:
             if not math.isfinite(u) or u == 0.0:
                 raise ValueError(f"walls: the speed U of 'moving:U' must be finite and nonzero "
                                  f"(sqrt(psi_0)), got {speed!r}")
-            set_("walls", f"moving:{u!r}")
+            set_("walls", f"{kind}:{u!r}")
         e_w = number("wall_restitution", self.wall_restitution)
         if not 0.0 < e_w <= 1.0:
             raise ValueError(f"wall_restitution must be in (0, 1], got {e_w}")
@@ -721,6 +723,11 @@ class Scene:
         return self.walls != "none"
 
     @property
+    def bumpy(self) -> bool:
+        """Whether the walls carry bumps (walls="bumpy" or "bumpy:U")."""
+        return self.walls.partition(":")[0] == "bumpy"
+
+    @property
     def bump_diameter(self) -> float:
         """Diameter of a bumpy wall's fixed disks (bumps), in d: the unit disk's."""
         return 1.0
@@ -729,7 +736,7 @@ class Scene:
     def bump_spacing(self) -> float:
         """Distance between neighbouring bumps, L / floor(L / bump diameter) >= d_b
         (the bumps of a wall are spaced evenly and tile its period); 0 without bumps."""
-        if self.walls != "bumpy":
+        if not self.bumpy:
             return 0.0
         return self.box_length / math.floor(self.box_length / self.bump_diameter)
 
@@ -737,7 +744,7 @@ class Scene:
     def wall_speed(self) -> float:
         """U of ``walls="moving:U"`` in sqrt(psi_0) (the top wall moves at +U/2); 0 else."""
         kind, _, speed = self.walls.partition(":")
-        return float(speed) if kind == "moving" else 0.0
+        return float(speed) if kind in ("moving", "bumpy") and speed else 0.0
 
     @property
     def walls_conserve_energy(self) -> bool:
@@ -746,8 +753,12 @@ class Scene:
         if not self.walled:
             return True
         beta = self.wall_roughness
-        return self.wall_restitution == 1.0 and (
-            beta == -1.0 or (beta == 1.0 and self.wall_speed == 0.0))
+        if self.wall_restitution != 1.0:
+            return False
+        if self.wall_speed == 0.0:
+            return beta in (-1.0, 1.0)
+        # sliding: smooth flat walls exert no tangential force; sliding bumps always work
+        return beta == -1.0 and self.walls.partition(":")[0] == "moving"
 
     @property
     def tracks_energy(self) -> bool:

@@ -78,6 +78,8 @@ class Geometry(NamedTuple):
     shear_speed: object = 0.0    # Lees-Edwards: gamma L, their x velocity relative to the cell
     walls: object = None         # Channel: (7, *B) restitution, roughness, U/2, g, threshold,
     #                              bump spacing, bump radius
+    bump_offset: object = None   # Channel with sliding bumps: (2, *B) the bottom and top
+    #                              rows' x shift at the last clock reset
 
 
 @dataclasses.dataclass(frozen=True)
@@ -312,7 +314,35 @@ class Channel(Periodic):
     tangential: bool = False
     conserves_energy: bool = True
     bumps: bool = False
+    slides: bool = False        # bumps that slide with the walls (walls="bumpy:U")
     bump_window: int = 2
+
+    def _bump_speeds(self, g):
+        """(bottom, top) x velocities of the bump rows: -U/2 and +U/2."""
+        return -g.walls[2], g.walls[2]
+
+    def at_clock(self, g: Geometry, clock) -> Geometry:
+        """With sliding bumps, the rows' shifts at ``clock`` after the reset."""
+        if not self.slides:
+            return g
+        bottom, top = self._bump_speeds(g)
+        return g._replace(bump_offset=jnp.stack([g.bump_offset[0] + bottom * clock,
+                                                 g.bump_offset[1] + top * clock]))
+
+    def advance_bumps(self, g: Geometry, clock):
+        """The rows' shifts at ``clock`` after the reset, mod the spacing (``g`` holds
+        the reset's)."""
+        shifted = self.at_clock(g, clock).bump_offset
+        spacing = g.walls[5]
+        return shifted - spacing * jnp.floor(shifted / spacing)
+
+    def _bump_frame(self, g, side, x, vx):
+        """x and v_x of a disk relative to a bump row (``side`` 0 bottom, 1 top), and
+        the row's velocity."""
+        if not self.slides:
+            return x, vx, 0.0
+        speed = self._bump_speeds(g)[side]
+        return x - g.bump_offset[side], vx - speed, speed
 
     def fall(self, g: Geometry, y0, vy0, t):
         """(y, v_y) at time t after the last clock reset of a disk kept as (y0, v0)."""
@@ -399,7 +429,9 @@ class Channel(Periodic):
         spacing, bump_radius = g.walls[5], g.walls[6]
         reach = radius + bump_radius
         best_t, best_k = None, None
-        for side, line, kind in ((1.0, 0.0, BUMP_BOTTOM), (-1.0, g.box_length, BUMP_TOP)):
+        for row, (side, line, kind) in enumerate(((1.0, 0.0, BUMP_BOTTOM),
+                                                  (-1.0, g.box_length, BUMP_TOP))):
+            x_row, vx_row, _ = self._bump_frame(g, row, x, vx)
             height = side * (y - line)                   # distance from the wall's line
             toward = side * vy < 0
             speed = jnp.abs(vy)
@@ -413,20 +445,20 @@ class Channel(Periodic):
                               (height - (reach + 0.5 * margin)) / safe, jnp.inf)
             exit_ = jnp.where(~toward & inside & (speed > 0),
                               ((reach + 2.0 * margin) - height) / safe, jnp.inf)
-            ax = jnp.abs(vx)
+            ax = jnp.abs(vx_row)
             window = jnp.where(ax > 0, 0.5 * spacing / jnp.where(ax > 0, ax, 1.0), jnp.inf)
             horizon = jnp.where(inside, jnp.minimum(window, exit_), entry)
-            j0 = jnp.round(x / spacing)
+            j0 = jnp.round(x_row / spacing)
             contact = jnp.full_like(horizon, jnp.inf)
             for k in range(-self.bump_window, self.bump_window + 1):
-                rx = (j0 + k) * spacing - x
+                rx = (j0 + k) * spacing - x_row
                 rx = rx - g.box_length * jnp.round(rx * g.inv_box)
                 ry = line - y
-                # the bump is at rest: the relative velocity is -v
-                b = -(rx * vx + ry * vy)
+                # in the row's frame the bump is at rest: the relative velocity is -v
+                b = -(rx * vx_row + ry * vy)
                 excess = rx * rx + ry * ry - reach * reach
-                cross = -(rx * vy - ry * vx)
-                disc = (vx * vx + vy * vy) * reach * reach - cross * cross
+                cross = -(rx * vy - ry * vx_row)
+                disc = (vx_row * vx_row + vy * vy) * reach * reach - cross * cross
                 hit = (b < 0) & (disc >= 0)
                 q = jnp.sqrt(jnp.where(hit, disc, 1.0)) - b
                 t = jnp.where(hit, jnp.maximum(excess, 0.0) / q, jnp.inf)
@@ -481,6 +513,9 @@ class Channel(Periodic):
             return jnp.zeros_like(flat_ny), flat_ny
         spacing = g.walls[5]
         line = jnp.where(wall_side(kind) == WALL_BOTTOM, 0.0, g.box_length)
+        if self.slides:
+            x = jnp.where(wall_side(kind) == WALL_BOTTOM, self._bump_frame(g, 0, x, 0.0)[0],
+                          self._bump_frame(g, 1, x, 0.0)[0])
         j0 = jnp.round(x / spacing)
         best, bx, by = None, None, None
         for k in (-1, 0, 1):
@@ -516,9 +551,13 @@ class Channel(Periodic):
         nx, ny = nx.astype(wide), ny.astype(wide)
         bottom = wall_side(kind) == WALL_BOTTOM
         wall_vx = jnp.zeros_like(vx_w)
-        if self.tangential:
-            flat = (kind == WALL_BOTTOM) | (kind == WALL_TOP)
-            wall_vx = jnp.where(flat, jnp.where(bottom, -half_speed, half_speed), 0.0)
+        if self.tangential or self.slides:
+            # the surface's velocity: a flat wall's (it only acts tangentially) or a
+            # sliding bump row's
+            moving = (kind == WALL_BOTTOM) | (kind == WALL_TOP)
+            if self.slides:
+                moving = moving | (kind == BUMP_BOTTOM) | (kind == BUMP_TOP)
+            wall_vx = jnp.where(moving, jnp.where(bottom, -half_speed, half_speed), 0.0)
         gx, gy = vx_w - wall_vx, vy_w
         a = None
         if spin is not None:
@@ -553,7 +592,7 @@ def boundary_for(scene) -> Periodic:
     if getattr(scene, "shear_rate", 0.0):
         return LEES_EDWARDS
     if getattr(scene, "walled", False):
-        bumps = scene.walls == "bumpy"
+        bumps = scene.bumpy
         window = 2
         if bumps:
             # K = floor(1 + R / s) with R the largest contact distance to a bump
@@ -562,6 +601,7 @@ def boundary_for(scene) -> Periodic:
         return Channel(tangential=scene.wall_roughness > -1.0,
                        conserves_energy=scene.walls_conserve_energy and not scene.gravity,
                        gravity=scene.gravity > 0, bumps=bumps,
+                       slides=bumps and scene.wall_speed != 0.0,
                        disk_event_kinds=5 if bumps else 2, bump_window=window)
     return PERIODIC
 

@@ -33,7 +33,9 @@ def _oracle(scene, before, n_collisions=1):
                          wall_roughness=scene.wall_roughness,
                          wall_speed=2.0 * float(before.walls[2]),
                          bumps=(scene.bump_spacing, 0.5 * scene.bump_diameter)
-                         if scene.walls == "bumpy" else None)
+                         if scene.bumpy else None,
+                         bump_shift=(0.0, 0.0) if before.bump_offset is None
+                         else tuple(np.asarray(before.bump_offset, np.float64)))
 
 
 # elastic flat walls (a dilute box: many wall contacts between collisions); inelastic
@@ -51,7 +53,11 @@ CASES = [(20, 0.05, dict(walls="flat")),
          (20, 0.1, dict(walls="bumpy")),
          (30, 0.4, dict(walls="bumpy", wall_restitution=0.9, wall_roughness=0.3,
                         roughness=0.2, restitution=0.9)),
-         (20, 0.3, dict(walls="bumpy", restitution=0.95, diameters="binary:1,1.4,0.5"))]
+         (20, 0.3, dict(walls="bumpy", restitution=0.95, diameters="binary:1,1.4,0.5")),
+         # bump rows sliding with their walls (their shifts carried across chunks)
+         (20, 0.2, dict(walls="bumpy:2.0", restitution=0.9)),
+         (20, 0.2, dict(walls="bumpy:-1.5", restitution=0.9, wall_roughness=0.3,
+                        roughness=0.2, wall_restitution=0.9))]
 
 
 @pytest.mark.parametrize("n, nu, kw", CASES)
@@ -113,13 +119,14 @@ def test_batched_channel_replicas_equal_replicas_run_one_by_one():
         assert int(t.events) == int(tb.events[r])
 
 
-def test_a_chunk_balances_momentum_energy_and_the_wall_virial_exactly():
+@pytest.mark.parametrize("walls", ["moving:2.0", "bumpy:2.0"])
+def test_a_chunk_balances_momentum_energy_and_the_wall_virial_exactly(walls):
     """Over one chunk, to round-off: the gas's momentum changes by the walls'
     impulses (pairs conserve it); its kinetic energy by the pairs' loss plus the
     walls' work; and d(sum m y v_y) = int sum m v_y^2 dt + sum_pairs r_y dp_y +
     sum_walls y dp_y (the stress observer's kinetic and collisional P_yy, the
-    walls observer's virial)."""
-    scene = jd.Scene(40, 0.4, walls="moving:2.0", wall_restitution=0.85, wall_roughness=0.2,
+    walls observer's virial); flat sliding walls and sliding bump rows."""
+    scene = jd.Scene(40, 0.4, walls=walls, wall_restitution=0.85, wall_roughness=0.2,
                      restitution=0.9, stress=True)
     state, _ = initial_ensemble(scene, 3, seed=4)
     out, tally = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
