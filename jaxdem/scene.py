@@ -422,11 +422,11 @@ class Scene:
                                  "conducted between touching disks; use slices = 0 (the flux "
                                  "estimator)")
         if (self.dissipative and self.thermal and not self.shear_rate
-                and not str(self.walls).startswith("moving:")):
+                and not str(self.walls).startswith(("moving:", "bumpy:"))):
             raise ValueError("thermal channels need a gas in a steady state: an undriven "
                              "dissipative gas (restitution < 1, rough disks) cools, and Hunt's "
                              "estimators assume a steady psi (shear it: shear_rate, or "
-                             "walls='moving:U')")
+                             "walls='moving:U' / 'bumpy:U')")
         if self.sized and (self.thermal or self.speed_bins):
             raise ValueError("disks of their own diameters do not carry thermal channels or "
                              "speed bins (Hunt's estimators assume identical disks)")

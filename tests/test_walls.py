@@ -504,3 +504,20 @@ def test_batched_bumpy_channels_equal_replicas_run_one_by_one():
                 np.testing.assert_allclose(np.asarray(one.velocity),
                                            np.asarray(batched.velocity[r]), atol=1e-10)
             np.testing.assert_array_equal(np.asarray(t.walls)[:2], np.asarray(tb.walls[r])[:2])
+
+
+def test_a_channel_run_stopped_and_resumed_repeats_bit_for_bit(tmp_path):
+    """Sliding bump rows (their shifts in the state), thermal walls and profiles:
+    a run split at a chunk and resumed from its checkpoint is the run done in one go."""
+    scene = jd.Scene(32, 0.3, walls="bumpy:2.0", restitution=0.9, profiles=4, sigma=(1.0,),
+                     wall_temperatures=(0.0, 1.0))
+    kw = dict(replicas=2, collisions_per_particle=200, equilibrate=20, seed=3,
+              chunk_seconds=0.001)
+    whole = jd.simulate(scene, **kw).summary()
+    path = tmp_path / "run.npz"
+    part = jd.simulate(scene, **kw, checkpoint=str(path), stop_after_chunks=2)
+    assert part.summary()["partial"]
+    resumed = jd.simulate(resume=str(path)).summary()
+    assert resumed["walls"] == whole["walls"]
+    assert resumed["conductivity"] == whole["conductivity"]
+    assert resumed["profiles"] == whole["profiles"]
