@@ -68,7 +68,7 @@ COUETTE_COLUMNS = ["n", "nu", "e", "wall_speed", "walls", "replicas", "collision
                    "temperature_ratio_sem", "temperature_ratio_closure", "status"]
 PROFILE_COLUMNS = ["case", "y", "solid_fraction", "solid_fraction_sem", "velocity_x",
                    "velocity_x_sem", "temperature", "temperature_sem", "theory"]
-THERMAL_COLUMNS = ["n", "nu", "walls", "e", "bifo", "replicas", "collisions", "k_flux",
+THERMAL_COLUMNS = ["n", "nu", "walls", "e", "bifo", "conductance", "replicas", "collisions", "k_flux",
                    "k_flux_sem", "bulk_gradient", "bulk_gradient_sem", "k_bulk", "k_bulk_sem",
                    "slip_bottom", "slip_bottom_sem", "slip_top", "slip_top_sem", "k_wall_top",
                    "k_wall_top_sem", "k_eq15", "k_eq16", "status"]
@@ -242,11 +242,11 @@ def bed_cell(n, nu, gravity, replicas=8, collisions=300, equilibrate=200.0, bins
 
 
 def thermal_walls_cell(n, nu, bifo, walls="flat", e=1.0, replicas=8, collisions=500,
-                       equilibrate=500.0, bins=16, seed=0):
-    """Thermal walls (0 at the floor, 1 at the top, X_w = 1) with Hunt's channels of
-    the given BiFo values: one row per channel and the theta profiles."""
+                       equilibrate=500.0, bins=16, seed=0, conductance=1.0):
+    """Thermal walls (0 at the floor, 1 at the top, X_w = ``conductance``) with Hunt's
+    channels of the given BiFo values: one row per channel and the theta profiles."""
     scene = Scene(n, nu, walls=walls, restitution=e, bifo=tuple(bifo), profiles=bins,
-                  wall_temperatures=(0.0, 1.0))
+                  wall_temperatures=(0.0, 1.0), wall_conductance=conductance)
     result = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
                       equilibrate=equilibrate, seed=seed, progress=False)
     summary = result.summary()
@@ -256,6 +256,7 @@ def thermal_walls_cell(n, nu, bifo, walls="flat", e=1.0, replicas=8, collisions=
     for entry in summary["conductivity"]:
         w = entry["walls"]
         row = {"n": n, "nu": nu, "walls": walls, "e": e, "bifo": entry["bifo"],
+               "conductance": conductance,
                "replicas": replicas, "collisions": collisions, "status": _status(summary),
                "k_eq15": entry["theory"]["k_eq15"], "k_eq16": entry["theory"]["k_small_bifo_eq16"]}
         row["k_flux"], row["k_flux_sem"] = entry["k_flux"]["mean"], entry["k_flux"]["sem"]
@@ -365,43 +366,44 @@ def main(argv=None):
         rows, profiles = thermal_walls_cell(**p)
         thermal += rows
         theta_profiles += profiles
-    lines = ["## Wall pressure at rest (elastic walls)", "",
-             "| walls | N | nu | nu (middle) | P_wall/psi | Henderson n Z | (wall - H)/sem |",
-             "|---|---|---|---|---|---|---|"]
-    for r in pressure:
-        lines.append(f"| {r['walls']} | {r['n']} | {r['nu']} | {r['nu_middle']:.4f} | "
-                     f"{r['wall_pressure']:.4f} ± {r['wall_pressure_sem']:.2g} | "
-                     f"{r['henderson_pressure']:.4f} | {r['deviation_sem']:+.1f} |")
-    lines += ["", "## Plane Couette flow (walls at -/+ U/2: flat with beta_w = 0, or bumpy)", "",
-              "| walls | N | nu | e | U | nu (centre) | gamma d/sqrt(psi) | slip | tau/psi | eta | "
-              "eta_Enskog (centre) | psi_c/(gamma d)^2 | closure |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in couette:
-        lines.append(f"| {r['walls']} | {r['n']} | {r['nu']} | {r['e']} | {r['wall_speed']} | "
-                     f"{r['nu_middle']:.3f} | {r['shear_rate']:.4f} ± {r['shear_rate_sem']:.2g} | "
-                     f"{r['slip']:.3f} ± {r['slip_sem']:.2g} | "
-                     f"{r['wall_shear_stress']:.4f} ± {r['wall_shear_stress_sem']:.2g} | "
-                     f"{r['viscosity']:.3f} ± {r['viscosity_sem']:.2g} | "
-                     f"{r['viscosity_enskog']:.3f} | {r['temperature_ratio']:.3g} ± "
-                     f"{r['temperature_ratio_sem']:.2g} | {r['temperature_ratio_closure']:.3g} |")
-    lines += ["", "## A bed under gravity (elastic, flat walls)", "",
-              "| N | nu | g d/psi_0 | kappa d | (P_bottom - P_top)/psi | N g/(L psi) | "
-              "largest (n - hydrostatic)/sem, inner bins |", "|---|---|---|---|---|---|---|"]
-    for r in beds:
-        lines.append(f"| {r['n']} | {r['nu']} | {r['gravity']} | {r['kappa']:.4f} | "
-                     f"{r['bottom_pressure']:.4f} ± {r['bottom_pressure_sem']:.2g} | "
-                     f"{r['weight']:.4f} | {r['max_deviation_sem']:.1f} |")
-    lines += ["", "## Thermal walls (T = 0 at the floor, 1 at the top, X_w = 1)", "",
-              "| walls | e | BiFo | k_flux | bulk gradient (Delta T/L) | k_bulk | eq. 15 | "
-              "eq. 16 (nu D) | slip at the floor | slip at the top | k_wall (top) |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in thermal:
-        lines.append(f"| {r['walls']} | {r['e']} | {r['bifo']:g} | {r['k_flux']:.4f} ± "
-                     f"{r['k_flux_sem']:.2g} | {r['bulk_gradient']:.3f} ± "
-                     f"{r['bulk_gradient_sem']:.2g} | {r['k_bulk']:.4f} ± {r['k_bulk_sem']:.2g} | "
-                     f"{r['k_eq15']:.4f} | {r['k_eq16']:.4f} | {r['slip_bottom']:+.3f} ± "
-                     f"{r['slip_bottom_sem']:.2g} | {r['slip_top']:+.3f} ± "
-                     f"{r['slip_top_sem']:.2g} | {r['k_wall_top']:.4f} |")
+    pm = lambda key, f=".4f", e=".2g": lambda r: f"{r[key]:{f}} ± {r[key + '_sem']:{e}}"
+    value = lambda key, f="": lambda r: f"{r[key]:{f}}"
+    tables = [
+        ("Wall pressure at rest (elastic walls)", pressure, [
+            ("walls", value("walls")), ("N", value("n")), ("nu", value("nu")),
+            ("nu (middle)", value("nu_middle", ".4f")), ("P_wall/psi", pm("wall_pressure")),
+            ("Henderson n Z", value("henderson_pressure", ".4f")),
+            ("(wall - H)/sem", value("deviation_sem", "+.1f"))]),
+        ("Plane Couette flow (walls at -/+ U/2: flat with beta_w = 0, or bumpy)", couette, [
+            ("walls", value("walls")), ("N", value("n")), ("nu", value("nu")),
+            ("e", value("e")), ("U", value("wall_speed")),
+            ("nu (centre)", value("nu_middle", ".3f")),
+            ("gamma d/sqrt(psi)", pm("shear_rate")), ("slip", pm("slip", ".3f")),
+            ("tau/psi", pm("wall_shear_stress")), ("eta", pm("viscosity", ".3f")),
+            ("eta_Enskog (centre)", value("viscosity_enskog", ".3f")),
+            ("psi_c/(gamma d)^2", pm("temperature_ratio", ".3g")),
+            ("closure", value("temperature_ratio_closure", ".3g"))]),
+        ("A bed under gravity (elastic, flat walls)", beds, [
+            ("N", value("n")), ("nu", value("nu")), ("g d/psi_0", value("gravity")),
+            ("kappa d", value("kappa", ".4f")),
+            ("(P_bottom - P_top)/psi", pm("bottom_pressure")),
+            ("N g/(L psi)", value("weight", ".4f")),
+            ("largest (n - hydrostatic)/sem, inner bins", value("max_deviation_sem", ".1f"))]),
+        ("Thermal walls (T = 0 at the floor, 1 at the top, X_w = 1)", thermal, [
+            ("walls", value("walls")), ("e", value("e")), ("BiFo", value("bifo", "g")),
+            ("k_flux", pm("k_flux")), ("bulk gradient (Delta T/L)", pm("bulk_gradient", ".3f")),
+            ("k_bulk", pm("k_bulk")), ("eq. 15", value("k_eq15", ".4f")),
+            ("eq. 16 (nu D)", value("k_eq16", ".4f")),
+            ("slip at the floor", pm("slip_bottom", "+.3f")),
+            ("slip at the top", pm("slip_top", "+.3f")),
+            ("k_wall (top)", value("k_wall_top", ".4f"))]),
+    ]
+    lines = []
+    for title, rows, columns in tables:
+        lines += ([f"## {title}", "", "| " + " | ".join(h for h, _ in columns) + " |",
+                   "|" + "---|" * len(columns)]
+                  + ["| " + " | ".join(f(r) for _, f in columns) + " |" for r in rows] + [""])
+    lines = lines[:-1]
     text = write_study_table(args.out, "channel_flow", pressure, PRESSURE_COLUMNS, lines)
     for stem, rows, columns in (("channel_flow_couette", couette, COUETTE_COLUMNS),
                                 ("channel_flow_bed", beds, BED_COLUMNS),

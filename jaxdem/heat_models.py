@@ -50,8 +50,8 @@ from .outputs import pyplot, save_figure, study_arguments, write_study_table
 from .scene import Scene
 from .stats import against_theory
 
-__all__ = ["speed_h_cell", "heating_cell", "biot_cell", "main", "COLUMNS", "FORMS",
-           "HEATING_COLUMNS", "BIOT_COLUMNS"]
+__all__ = ["speed_h_cell", "heating_cell", "biot_cell", "thermal_walls_study", "main",
+           "COLUMNS", "FORMS", "HEATING_COLUMNS", "BIOT_COLUMNS"]
 
 BIOT_COLUMNS = ["biot", "surface_fraction", "bifo", "replicas", "k_ratio", "k_ratio_sem",
                 "k_ratio_theory", "k_ratio_lumped_theory"]
@@ -179,6 +179,31 @@ def _plot(rows, out):
     save_figure(fig, out, "heat_transfer_models.png")
 
 
+def thermal_walls_study(out, quick=False) -> str:
+    """Thermal walls (:func:`jaxdem.channel_flow.thermal_walls_cell`): a cold floor at
+    0 and a hot top at 1 with X_w = 1 and 0.3, BiFo 0 and 1; writes
+    thermal_walls.{csv,md} to ``out`` and returns the table."""
+    from .channel_flow import THERMAL_COLUMNS, thermal_walls_cell
+
+    if quick:
+        plan = [dict(n=64, nu=0.3, bifo=(0.0, 1.0), replicas=4, collisions=40,
+                     equilibrate=20.0, bins=8)]
+    else:
+        plan = [dict(n=256, nu=0.3, bifo=(0.0, 1.0), replicas=16, collisions=1000,
+                     equilibrate=1000.0, conductance=x) for x in (1.0, 0.3)]
+    rows = [r for p in plan for r in thermal_walls_cell(**p)[0]]
+    lines = ["| walls | X_w | BiFo | k_bulk | bulk gradient (Delta T/L) | slip at the floor | "
+             "slip at the top | k_wall (top) | eq. 16 (nu D, Enskog) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['walls']} | {r['conductance']:g} | {r['bifo']:g} | "
+                     f"{r['k_bulk']:.4f} ± {r['k_bulk_sem']:.2g} | {r['bulk_gradient']:.3f} ± "
+                     f"{r['bulk_gradient_sem']:.2g} | {r['slip_bottom']:+.3f} ± "
+                     f"{r['slip_bottom_sem']:.2g} | {r['slip_top']:+.3f} ± "
+                     f"{r['slip_top_sem']:.2g} | {r['k_wall_top']:.4f} | {r['k_eq16']:.4f} |")
+    return write_study_table(out, "thermal_walls", rows, THERMAL_COLUMNS, lines)
+
+
 def main(argv=None):
     args = study_arguments("heat transfer beyond Hunt: a speed-dependent h", argv)
     forms = FORMS[:2] if args.quick else FORMS
@@ -234,8 +259,10 @@ def main(argv=None):
         blines.append(f"| {r['biot']:g} | {r['surface_fraction']:g} | {r['bifo']:g} | "
                       f"{against_theory(r, 'k_ratio')} | {r['k_ratio_lumped_theory']:.4f} |")
     btext = write_study_table(args.out, "finite_biot", brows, BIOT_COLUMNS, blines)
+    wtext = thermal_walls_study(args.out, args.quick)
     print(text)
     print(ctext)
     print(htext)
     print(btext)
+    print(wtext)
     return 0

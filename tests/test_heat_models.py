@@ -145,3 +145,16 @@ def test_contact_bad_values(kw, message):
     with pytest.raises(ValueError, match=message) as info:
         jd.Scene(16, 0.3, **kw)
     assert "\n" not in str(info.value)
+
+
+def test_heat_transfer_models_study_quick_mode_writes_its_tables(tmp_path):
+    """The issue's script for the heat-transfer models (speed-dependent h, contact
+    conduction, dissipation heating, finite Biot, thermal walls), at quick size."""
+    from jaxdem import heat_models
+
+    assert heat_models.main(["--quick", "--out", str(tmp_path)]) == 0
+    for stem in ("heat_transfer_models", "contact_conduction", "dissipation_heating",
+                 "finite_biot", "thermal_walls"):
+        assert (tmp_path / f"{stem}.csv").exists() and (tmp_path / f"{stem}.md").exists()
+    rows = (tmp_path / "thermal_walls.csv").read_text().splitlines()
+    assert len(rows) == 3 and "conductance" in rows[0]

@@ -24,18 +24,48 @@ def _one(scene, seed):
 
 
 def _oracle(scene, before, n_collisions=1):
+    """The NumPy oracle from the engine's state ``before`` (its wall numbers, gravity,
+    threshold and bump shifts in the replica's own units)."""
+    w = np.asarray(before.walls, np.float64)
     spin = None if before.angular_velocity is None else np.asarray(before.angular_velocity)
     return reference_run(np.asarray(before.position), np.asarray(before.velocity),
                          scene.box_length, n_collisions, restitution=scene.restitution,
-                         diameters=scene.disk_diameters, masses=scene.disk_masses,
+                         restitution_threshold=float(w[4]) if scene.restitution_threshold
+                         else None, diameters=scene.disk_diameters, masses=scene.disk_masses,
                          roughness=scene.roughness, inertia=scene.inertia, spin=spin,
                          walls=True, wall_restitution=scene.wall_restitution,
-                         wall_roughness=scene.wall_roughness,
-                         wall_speed=2.0 * float(before.walls[2]),
+                         wall_roughness=scene.wall_roughness, wall_speed=2.0 * float(w[2]),
+                         gravity=float(w[3]),
                          bumps=(scene.bump_spacing, 0.5 * scene.bump_diameter)
                          if scene.bumpy else None,
                          bump_shift=(0.0, 0.0) if before.bump_offset is None
                          else tuple(np.asarray(before.bump_offset, np.float64)))
+
+
+def _step_against_the_oracle(scene, steps=120):
+    """One chunk per collision from a fresh state, each checked against the oracle
+    run from the state before it; returns the wall contacts seen."""
+    one = _one(scene, 5)
+    chunk = jax.jit(jd.run_chunk(scene))
+    contacts = 0
+    for _ in range(steps):
+        before = one
+        one, tally = chunk(one, 1, 10_000)
+        ref = _oracle(scene, before)
+        walls = np.asarray(tally.walls)
+        assert int(walls[0] + walls[1]) == len(ref["wall_times"])
+        contacts += len(ref["wall_times"])
+        assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][0])
+        assert float(tally.elapsed) == pytest.approx(ref["times"][0], rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(np.asarray(one.velocity), ref["vel"], atol=1e-9)
+        np.testing.assert_allclose(np.asarray(one.position), ref["pos"], atol=1e-9)
+        if one.angular_velocity is not None:
+            np.testing.assert_allclose(np.asarray(one.angular_velocity), ref["spin"], atol=1e-9)
+        assert int(one.status) == Status.OK
+    radius = 0.5 * scene.disk_diameters
+    y = np.asarray(one.position)[:, 1]
+    assert np.all(y >= radius - 1e-9) and np.all(y <= scene.box_length - radius + 1e-9)
+    return contacts
 
 
 # elastic flat walls (a dilute box: many wall contacts between collisions); inelastic
@@ -65,28 +95,7 @@ def test_every_collision_and_wall_contact_matches_the_oracle(n, nu, kw):
     """From the engine's state before each collision the oracle finds the same
     wall contacts on the way, the same pair and interval, and the same
     velocities, spins and positions after it."""
-    scene = jd.Scene(n, nu, **kw)
-    one = _one(scene, 5)
-    chunk = jax.jit(jd.run_chunk(scene))
-    contacts = 0
-    for _ in range(120):
-        before = one
-        one, tally = chunk(one, 1, 10_000)
-        ref = _oracle(scene, before)
-        walls = np.asarray(tally.walls)
-        assert int(walls[0] + walls[1]) == len(ref["wall_times"])
-        contacts += len(ref["wall_times"])
-        assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][0])
-        assert float(tally.elapsed) == pytest.approx(ref["times"][0], rel=1e-9, abs=1e-12)
-        np.testing.assert_allclose(np.asarray(one.velocity), ref["vel"], atol=1e-9)
-        np.testing.assert_allclose(np.asarray(one.position), ref["pos"], atol=1e-9)
-        if one.angular_velocity is not None:
-            np.testing.assert_allclose(np.asarray(one.angular_velocity), ref["spin"], atol=1e-9)
-        assert int(one.status) == Status.OK
-    assert contacts >= 5                      # the walls were hit
-    radius = 0.5 * scene.disk_diameters
-    y = np.asarray(one.position)[:, 1]
-    assert np.all(y >= radius - 1e-9) and np.all(y <= scene.box_length - radius + 1e-9)
+    assert _step_against_the_oracle(jd.Scene(n, nu, **kw)) >= 5    # the walls were hit
 
 
 def test_a_channel_sequence_matches_the_oracle_in_one_run():
@@ -236,41 +245,11 @@ GRAVITY_CASES = [(20, 0.05, dict(walls="flat", gravity=0.3)),
                                 gravity=0.2))]
 
 
-def _falling_oracle(scene, before, n_collisions=1):
-    w = np.asarray(before.walls, np.float64)
-    spin = None if before.angular_velocity is None else np.asarray(before.angular_velocity)
-    return reference_run(np.asarray(before.position), np.asarray(before.velocity),
-                         scene.box_length, n_collisions, restitution=scene.restitution,
-                         restitution_threshold=float(w[4]) if scene.restitution_threshold
-                         else None, roughness=scene.roughness, inertia=scene.inertia,
-                         spin=spin, walls=True, wall_restitution=scene.wall_restitution,
-                         wall_roughness=scene.wall_roughness, wall_speed=2.0 * float(w[2]),
-                         gravity=float(w[3]))
-
-
 @pytest.mark.parametrize("n, nu, kw", GRAVITY_CASES)
 def test_every_falling_collision_and_wall_contact_matches_the_oracle(n, nu, kw):
     """Under gravity the oracle (np.roots for the parabolic wall contacts) finds the
     same wall contacts, pair, interval, velocities and positions at every step."""
-    scene = jd.Scene(n, nu, **kw)
-    one = _one(scene, 5)
-    chunk = jax.jit(jd.run_chunk(scene))
-    contacts = 0
-    for _ in range(120):
-        before = one
-        one, tally = chunk(one, 1, 10_000)
-        ref = _falling_oracle(scene, before)
-        nw = int(np.asarray(tally.walls)[:2].sum())
-        assert nw == len(ref["wall_times"])
-        contacts += nw
-        assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][0])
-        assert float(tally.elapsed) == pytest.approx(ref["times"][0], rel=1e-9, abs=1e-12)
-        np.testing.assert_allclose(np.asarray(one.velocity), ref["vel"], atol=1e-9)
-        np.testing.assert_allclose(np.asarray(one.position), ref["pos"], atol=1e-9)
-        if one.angular_velocity is not None:
-            np.testing.assert_allclose(np.asarray(one.angular_velocity), ref["spin"], atol=1e-9)
-        assert int(one.status) == Status.OK
-    assert contacts >= 10
+    assert _step_against_the_oracle(jd.Scene(n, nu, **kw)) >= 10
 
 
 def test_batched_falling_replicas_equal_replicas_run_one_by_one():
@@ -308,7 +287,7 @@ def test_a_falling_chunk_balances_weight_mechanical_energy_and_int_e_dt():
     e0, e1 = 0.5 * np.sum(v0 ** 2), 0.5 * np.sum(v1 ** 2)
     mechanical = e0 + g * y0.sum()
     assert e1 + g * y1.sum() == pytest.approx(mechanical, rel=1e-11)
-    ref = _falling_oracle(scene, one, 40)
+    ref = _oracle(scene, one, 40)
     assert ref["times"][-1] == pytest.approx(T, rel=1e-9)
     assert len(ref["wall_times"]) == int(walls[0] + walls[1]) > 10
     p0 = v0[:, 1].sum()
@@ -521,3 +500,4 @@ def test_a_channel_run_stopped_and_resumed_repeats_bit_for_bit(tmp_path):
     assert resumed["walls"] == whole["walls"]
     assert resumed["conductivity"] == whole["conductivity"]
     assert resumed["profiles"] == whole["profiles"]
+
