@@ -534,10 +534,6 @@ class Scene:
         if self.gravity and kind == "bumpy":
             raise ValueError("gravity with bumpy walls is not implemented yet (a falling disk "
                              "meets a bump at a root of a quartic): use walls='flat'")
-        if self.gravity:
-            if self.stress:
-                raise ValueError("gravity: the stress observer does not follow parabolic "
-                                 "flights yet; drop stress (the walls' stresses are measured)")
         if self.shear_rate:
             raise ValueError("walls: a channel with walls is not sheared by Lees-Edwards "
                              "images (shear_rate); drive it with walls='moving:U'")

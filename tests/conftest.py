@@ -1,17 +1,38 @@
-"""Test configuration: float64 everywhere (jaxdem enables x64 on import too), and a
-compilation cache of the session's own for the command-line tests.
+"""Test configuration: float64 everywhere (jaxdem enables x64 on import too); a
+compilation cache of the session's own for the command-line tests; compiled
+programs released after each test module.
 
-The command line turns JAX's persistent compilation cache on for its process
-(``jaxdem.config.compile_cache``), so once a CLI test has run, every later jit of the
-session reads and writes it.  The user's cache (``~/.cache/jaxdem/xla``) can hold
-entries a killed or concurrent process left half written (reading one segfaulted a
-run, measured), so the tests point ``JAXDEM_COMPILE_CACHE`` at a fresh folder
-unless the caller chose one."""
+* The command line turns JAX's persistent compilation cache on for its process
+  (``jaxdem.config.compile_cache``), so once a CLI test has run, every later jit of
+  the session reads and writes it.  The user's cache (``~/.cache/jaxdem/xla``) can
+  hold entries a killed or concurrent process left half written (reading one
+  segfaulted a run, measured), so the tests point ``JAXDEM_COMPILE_CACHE`` at a fresh
+  folder unless the caller chose one.
+* Every compiled program keeps ~85 memory maps of JIT code alive while anything
+  holds it (jax's caches, ``driver.batched``, ``engine._functions_for``,
+  ``sharding.sharded``).  A whole session compiles hundreds of programs and ran into
+  the kernel's 65 530 maps per process (a segfault inside XLA's compile, measured),
+  so each module's programs are let go when it ends.
+"""
+import gc
 import os
 import tempfile
 
 import jax
+import pytest
 
 os.environ.setdefault("JAXDEM_COMPILE_CACHE", tempfile.mkdtemp(prefix="jaxdem-test-cache-"))
 
 jax.config.update("jax_enable_x64", True)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    yield
+    from jaxdem import driver, engine, sharding
+
+    driver.batched.cache_clear()
+    engine._functions_for.cache_clear()
+    sharding.sharded.cache_clear()
+    jax.clear_caches()
+    gc.collect()

@@ -271,7 +271,7 @@ def test_a_falling_chunk_balances_weight_mechanical_energy_and_int_e_dt():
     is kept; and the loop's int E dt equals E_mech T - g int sum m y dt, whose
     integrand is a parabola between wall contacts (pairs conserve sum m v_y),
     summed in closed form from the oracle's wall contacts and impulses."""
-    scene = jd.Scene(24, 0.2, walls="flat", gravity=0.4)
+    scene = jd.Scene(24, 0.2, walls="flat", gravity=0.4, stress=True)
     one = _one(scene, 6)
     chunk = jax.jit(jd.run_chunk(scene))
     out, tally = chunk(one, 40, 100_000)     # short: the oracle's own run stays in step
@@ -295,6 +295,15 @@ def test_a_falling_chunk_balances_weight_mechanical_energy_and_int_e_dt():
                    + np.sum(ref["wall_impulses"][:, 1] * (T - ref["wall_times"]) ** 2 / 2))
     assert float(tally.energy_time) == pytest.approx(mechanical * T - g * height_time,
                                                      rel=1e-9)
+    # the yy virial with the weight: d(sum m y v_y) = int sum m v_y^2 dt
+    # + sum_pairs r_y dp_y + sum_walls y dp_y - g int sum m y dt (the stress observer's
+    # kinetic integral along the parabolas)
+    virial = (float(tally.stress_kinetic[1]) + float(tally.stress_collisional[1])
+              + float(walls[7]) - g * height_time)
+    assert np.sum(y1 * v1[:, 1]) - np.sum(y0 * v0[:, 1]) == pytest.approx(virial, abs=1e-8)
+    # and int (K_xx + K_yy) dt / 2 is the loop's int E dt (smooth disks: E is kinetic)
+    kinetic = np.asarray(tally.stress_kinetic, np.float64)
+    assert 0.5 * (kinetic[0] + kinetic[1]) == pytest.approx(float(tally.energy_time), rel=1e-10)
 
 
 def test_a_dilute_column_is_barometric():
@@ -328,7 +337,6 @@ def test_a_dilute_column_is_barometric():
     (dict(gravity=1.0), "gravity needs walls"),
     (dict(walls="flat", gravity=-1.0), "must be >= 0"),
     (dict(walls="flat", gravity=float("inf")), "finite"),
-    (dict(walls="flat", gravity=1.0, stress=True), "parabolic"),
 ])
 def test_bad_gravity_is_refused_before_compiling(kw, match):
     with pytest.raises(ValueError, match=match):

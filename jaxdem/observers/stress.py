@@ -39,6 +39,11 @@ the summary adds ``viscosity`` (NEMD, eta = -P_xy / gamma, in m sqrt(psi)/d)
 and ``shear`` (gamma d/sqrt(psi) and psi/(gamma d)^2 measured; the kinetic
 theory of :func:`jaxdem.theory.steady_shear_temperature` where the disks
 dissipate).
+
+Under gravity (a channel, :class:`jaxdem.space.Channel` with ``gravity``) v_y
+changes along a flight in the same way, v_y = a + b t with a = v0_y and b = -g,
+so the same six moments carry K_yy where shear had K_xx (a channel's wall
+contact changes them for its disk alone).
 """
 
 from __future__ import annotations
@@ -75,6 +80,23 @@ def _moments(vx, y, vy, mass, gamma, half_box, axis):
                       total(a * vy), total(b * vy)])
 
 
+def _falling_moments(vx, vy, mass, accel, mask=None):
+    """(6, ...) the same moments under gravity, summed over the pair's rows (axis 0):
+    v_y = a + b t with a = v0_y and b = -g along a flight, v_x constant, so K_yy
+    takes the role K_xx has under shear (its integral comes out in slot 0).
+    ``mask``: (2, ...) weights of the rows (a wall contact changes row 0 only)."""
+    b = -accel
+    w = mass if mask is None else mass * mask
+    total = lambda v: jnp.sum(w * v, axis=0)
+    return jnp.stack([total(vy * vy), total(2.0 * vy * b), total(b * b * jnp.ones_like(vy)),
+                      total(vx * vx), total(vy * vx), total(b * vx)])
+
+
+def _swap_falling(k):
+    """Integrated moments of :func:`_falling_moments` in the order xx, yy, xy, yx."""
+    return jnp.stack([k[1], k[0], k[2], k[3]])
+
+
 def _integrate_moments(m, t1, t2):
     """(4, ...) int_t1^t2 of K_xx, K_yy, K_xy, K_yx from the moments (6, ...)."""
     d1, d2, d3 = t2 - t1, (t2 * t2 - t1 * t1) / 2.0, (t2 ** 3 - t1 ** 3) / 3.0
@@ -95,14 +117,24 @@ class Stress(Observer):
     def init(self, ctx, state):
         if ctx.boundary.shears:
             return self._init_sheared(ctx, state)
+        if ctx.boundary.gravity:
+            return self._init_falling(ctx, state)
         return self._init(ctx, state)
 
     def on_event(self, ctx, ev, acc, carry):
         if ctx.boundary.shears:
             return self._on_event_sheared(ctx, ev, acc, carry)
+        if ctx.boundary.gravity:
+            return self._on_event_falling(ctx, ev, acc, carry)
         return self._on_event(ctx, ev, acc, carry)
 
     def on_rebase(self, ctx, carry, shift):
+        if ctx.boundary.gravity:
+            kinetic_time = carry["kinetic_time"] + _swap_falling(_integrate_moments(
+                carry["moments"], carry["last"], shift.clock))
+            return dict(carry, kinetic_time=kinetic_time,
+                        moments=_rebase_moments(carry["moments"], shift.clock),
+                        last=jnp.zeros_like(carry["last"]))
         if ctx.boundary.shears:
             kinetic_time = carry["kinetic_time"] + _integrate_moments(
                 carry["moments"], carry["last"], shift.clock)
@@ -138,6 +170,35 @@ class Stress(Observer):
         return acc, {"moments": carry["moments"] + jnp.where(valid, change, 0.0),
                      "kinetic_time": kinetic_time, "last": t2,
                      "collisional": carry["collisional"] + jnp.where(valid, collisional, 0.0)}
+
+    def _init_falling(self, ctx, state):
+        nb = ctx.layout.batch_dims
+        vx, vy = to_loop(state.velocity[..., 0], nb), to_loop(state.velocity[..., 1], nb)
+        mass = 1.0 if state.inv_mass is None else 1.0 / to_loop(state.inv_mass, nb)
+        zero = jnp.zeros((4,) + ctx.batch_shape, ctx.dtype)
+        mass = mass * jnp.ones_like(vx)
+        return {"moments": _falling_moments(vx, vy, mass, ctx.geometry.walls[3]),
+                "kinetic_time": zero, "collisional": zero,
+                "last": jnp.zeros(ctx.batch_shape, ctx.dtype)}
+
+    def _on_event_falling(self, ctx, ev, acc, carry):
+        """Under gravity (a channel): the moments of the rows' v0 change where a row's
+        trajectory changed (both disks at a collision, the disk alone at a wall)."""
+        t1 = carry["last"]
+        t2 = jnp.where(ev.active, ev.clock, t1)
+        kinetic_time = carry["kinetic_time"] + _swap_falling(
+            _integrate_moments(carry["moments"], t1, t2))
+        mass = 1.0 if ev.old.inv_mass is None else 1.0 / ev.old.inv_mass
+        collisional = self._collisional(ev, mass)
+        weight = ev.changed.astype(ctx.dtype)
+        mass = mass * jnp.ones_like(ev.old.vx)
+        accel = ctx.geometry.walls[3]
+        change = (_falling_moments(ev.new.vx, ev.new.vy, mass, accel, weight)
+                  - _falling_moments(ev.old.vx, ev.old.vy, mass, accel, weight))
+        return acc, {"moments": carry["moments"] + change,
+                     "kinetic_time": kinetic_time, "last": t2,
+                     "collisional": carry["collisional"] + jnp.where(ev.valid[None],
+                                                                     collisional, 0.0)}
 
     @staticmethod
     def _collisional(ev, mass):
