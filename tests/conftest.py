@@ -12,7 +12,9 @@ programs released after each test module.
   holds it (jax's caches, ``driver.batched``, ``engine._functions_for``,
   ``sharding.sharded``).  A whole session compiles hundreds of programs and ran into
   the kernel's 65 530 maps per process (a segfault inside XLA's compile, measured),
-  so each module's programs are let go when it ends.
+  so after a module the programs are let go once the process holds more than
+  ``MAPS_TO_RELEASE`` maps (not always: the next modules would compile again what
+  they share, minutes over a session).
 """
 import gc
 import os
@@ -26,9 +28,23 @@ os.environ.setdefault("JAXDEM_COMPILE_CACHE", tempfile.mkdtemp(prefix="jaxdem-te
 jax.config.update("jax_enable_x64", True)
 
 
+#: Memory maps of this process above which a finished module's programs are released.
+MAPS_TO_RELEASE = 30_000
+
+
+def _maps() -> int:
+    try:
+        with open(f"/proc/{os.getpid()}/maps") as fh:
+            return sum(1 for _ in fh)
+    except OSError:        # not Linux: no such limit to watch
+        return 0
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
     yield
+    if _maps() < MAPS_TO_RELEASE:
+        return
     from jaxdem import driver, engine, sharding
 
     driver.batched.cache_clear()
