@@ -328,14 +328,11 @@ def _plot(pressure, couette_profiles, bed_profiles, out, theta_profiles=()):
 def main(argv=None):
     args = study_arguments("channels between walls: pressure, Couette flow, a bed", argv)
     if args.quick:
-        pressure_plan = [dict(n=64, nu=0.3, replicas=4, collisions=40, equilibrate=20.0,
-                              bins=16)]
-        couette_plan = [dict(n=64, nu=0.3, e=0.9, wall_speed=3.0, replicas=4, collisions=40,
-                             equilibrate=20.0, bins=8)]
-        bed_plan = [dict(n=64, nu=0.1, gravity=0.05, replicas=4, collisions=40,
-                         equilibrate=20.0, bins=8)]
-        thermal_plan = [dict(n=64, nu=0.3, bifo=(0.0, 1.0), replicas=4, collisions=40,
-                             equilibrate=20.0, bins=8)]
+        size = dict(replicas=2, collisions=20, equilibrate=10.0)
+        pressure_plan = [dict(n=32, nu=0.3, bins=8, **size)]
+        couette_plan = [dict(n=32, nu=0.3, e=0.9, wall_speed=3.0, bins=8, **size)]
+        bed_plan = [dict(n=32, nu=0.1, gravity=0.05, bins=8, **size)]
+        thermal_plan = [dict(n=32, nu=0.3, bifo=(0.0, 1.0), bins=8, **size)]
     else:
         pressure_plan = ([dict(n=256, nu=nu, replicas=16, collisions=500)
                           for nu in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6)]

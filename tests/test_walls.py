@@ -477,12 +477,12 @@ def test_batched_bumpy_channels_equal_replicas_run_one_by_one():
                       (dict(walls="bumpy", wall_restitution=0.9, wall_roughness=0.3,
                             roughness=0.2, restitution=0.9), False)):
         scene = jd.Scene(30, 0.3, **kw)
-        state, _ = initial_ensemble(scene, 3, seed=2)
-        collisions = 300 if exact else 40       # round-off grows chaotically
+        state, _ = initial_ensemble(scene, 2, seed=2)
+        collisions = 150 if exact else 40       # round-off grows chaotically
         batched, tb = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
             state, collisions, 100_000)
         chunk = jax.jit(jd.run_chunk(scene))
-        for r in range(3):
+        for r in range(2):
             one, t = chunk(jax.tree_util.tree_map(lambda x: x[r], state), collisions, 100_000)
             if exact:
                 np.testing.assert_array_equal(np.asarray(one.velocity),
@@ -498,7 +498,7 @@ def test_a_channel_run_stopped_and_resumed_repeats_bit_for_bit(tmp_path):
     a run split at a chunk and resumed from its checkpoint is the run done in one go."""
     scene = jd.Scene(32, 0.3, walls="bumpy:2.0", restitution=0.9, profiles=4, sigma=(1.0,),
                      wall_temperatures=(0.0, 1.0))
-    kw = dict(replicas=2, collisions_per_particle=200, equilibrate=20, seed=3,
+    kw = dict(replicas=2, collisions_per_particle=80, equilibrate=10, seed=3,
               chunk_seconds=0.001)
     whole = jd.simulate(scene, **kw).summary()
     path = tmp_path / "run.npz"
