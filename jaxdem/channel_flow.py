@@ -88,6 +88,15 @@ def _mean_sem(values):
     return float(values.mean()), float(values.std(ddof=1) / math.sqrt(values.size))
 
 
+def _run(scene, bins, replicas, collisions, equilibrate, seed):
+    """A cell's run: (result, summary, per_replica, healthy, L, bin centres)."""
+    result = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
+                      equilibrate=equilibrate, seed=seed, progress=False)
+    L = scene.box_length
+    return (result, result.summary(), result.per_replica, result.healthy, L,
+            (np.arange(bins) + 0.5) * L / bins)
+
+
 def _middle(values, bins):
     """Per replica, the mean over the middle half of the bins."""
     return np.asarray(values)[:, bins // 4: bins - bins // 4].mean(axis=1)
@@ -128,12 +137,8 @@ def couette_cell(n, nu, e, wall_speed, replicas=8, collisions=300, equilibrate=1
     walls = f"{'bumpy' if bumpy else 'moving'}:{wall_speed}"
     scene = Scene(n, nu, restitution=e, walls=walls, profiles=bins,
                   wall_restitution=wall_restitution)
-    result = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
-                      equilibrate=equilibrate, seed=seed, progress=False)
-    summary = result.summary()
-    pr, healthy = result.per_replica, result.healthy
-    L = scene.box_length
-    y = (np.arange(bins) + 0.5) * L / bins
+    result, summary, pr, healthy, L, y = _run(scene, bins, replicas, collisions,
+                                              equilibrate, seed)
     h = L / bins
     ux = pr["profile_velocity_x"][healthy]                     # in each replica's sqrt(psi)
     centre = [bins // 2 - 1, bins // 2]          # the two bins about y = L/2 (dT/dy = 0)
@@ -207,12 +212,8 @@ def bed_cell(n, nu, gravity, replicas=8, collisions=300, equilibrate=200.0, bins
     :func:`hydrostatic_profile`, and the bottom wall's force per length against
     the column's weight (the exact momentum balance, averaged)."""
     scene = Scene(n, nu, walls="flat", gravity=gravity, profiles=bins)
-    result = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
-                      equilibrate=equilibrate, seed=seed, progress=False)
-    summary = result.summary()
-    pr, healthy = result.per_replica, result.healthy
-    L = scene.box_length
-    y = (np.arange(bins) + 0.5) * L / bins
+    result, summary, pr, healthy, L, y = _run(scene, bins, replicas, collisions,
+                                              equilibrate, seed)
     psi = pr["granular_temperature"][healthy]
     g = np.asarray(result.final_state.walls, np.float64)[healthy, 3]
     kt = psi * 2 * n / (2 * n - 3)

@@ -115,14 +115,22 @@ def test_a_channel_sequence_matches_the_oracle_in_one_run():
     assert contacts == len(ref["wall_times"])
 
 
+def _batched_and_one_by_one(scene, replicas, collisions):
+    """One chunk of ``replicas`` replicas batched, and each replica's chunk alone:
+    (batched state, batched tally, [(state, tally) of each replica])."""
+    state, _ = initial_ensemble(scene, replicas, seed=2)
+    batched, tb = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
+        state, collisions, 100_000)
+    chunk = jax.jit(jd.run_chunk(scene))
+    ones = [chunk(jax.tree_util.tree_map(lambda x: x[r], state), collisions, 100_000)
+            for r in range(replicas)]
+    return batched, tb, ones
+
+
 def test_batched_channel_replicas_equal_replicas_run_one_by_one():
     scene = jd.Scene(30, 0.2, walls="moving:1.0", wall_restitution=0.9, restitution=0.9)
-    state, _ = initial_ensemble(scene, 4, seed=2)
-    batched, tb = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
-        state, 300, 100_000)
-    chunk = jax.jit(jd.run_chunk(scene))
-    for r in range(4):
-        one, t = chunk(jax.tree_util.tree_map(lambda x: x[r], state), 300, 100_000)
+    batched, tb, ones = _batched_and_one_by_one(scene, 4, 300)
+    for r, (one, t) in enumerate(ones):
         np.testing.assert_array_equal(np.asarray(one.velocity), np.asarray(batched.velocity[r]))
         np.testing.assert_array_equal(np.asarray(t.walls), np.asarray(tb.walls[r]))
         assert int(t.events) == int(tb.events[r])
@@ -255,12 +263,8 @@ def test_every_falling_collision_and_wall_contact_matches_the_oracle(n, nu, kw):
 def test_batched_falling_replicas_equal_replicas_run_one_by_one():
     scene = jd.Scene(30, 0.3, walls="moving:1.0", wall_restitution=0.8, restitution=0.9,
                      gravity=0.5)
-    state, _ = initial_ensemble(scene, 3, seed=2)
-    batched, tb = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
-        state, 300, 100_000)
-    chunk = jax.jit(jd.run_chunk(scene))
-    for r in range(3):
-        one, t = chunk(jax.tree_util.tree_map(lambda x: x[r], state), 300, 100_000)
+    batched, tb, ones = _batched_and_one_by_one(scene, 3, 300)
+    for r, (one, t) in enumerate(ones):
         np.testing.assert_array_equal(np.asarray(one.velocity), np.asarray(batched.velocity[r]))
         np.testing.assert_array_equal(np.asarray(t.energy_time), np.asarray(tb.energy_time[r]))
 
@@ -477,13 +481,9 @@ def test_batched_bumpy_channels_equal_replicas_run_one_by_one():
                       (dict(walls="bumpy", wall_restitution=0.9, wall_roughness=0.3,
                             roughness=0.2, restitution=0.9), False)):
         scene = jd.Scene(30, 0.3, **kw)
-        state, _ = initial_ensemble(scene, 2, seed=2)
         collisions = 150 if exact else 40       # round-off grows chaotically
-        batched, tb = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
-            state, collisions, 100_000)
-        chunk = jax.jit(jd.run_chunk(scene))
-        for r in range(2):
-            one, t = chunk(jax.tree_util.tree_map(lambda x: x[r], state), collisions, 100_000)
+        batched, tb, ones = _batched_and_one_by_one(scene, 2, collisions)
+        for r, (one, t) in enumerate(ones):
             if exact:
                 np.testing.assert_array_equal(np.asarray(one.velocity),
                                               np.asarray(batched.velocity[r]))
