@@ -143,6 +143,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import cells as _cells
 from . import events
 from .diffusion import DiffusionState, DiffusionTally
 from .law import ELASTIC, CollisionRecord, LawParams, law_for
@@ -225,6 +226,9 @@ class EngineState(NamedTuple):
     #                                 replica's units), channel scenes only
     bump_offset: jax.Array | None = None  # (2,) sliding bump rows' x shifts, bottom and top,
     #                                       in [0, spacing) (walls="bumpy:U" only)
+    cell_members: jax.Array | None = None  # (cells * capacity,) int32 disks binned in each
+    #                                        cell's slots, N in empty ones (cells scenes only)
+    cell_slot: jax.Array | None = None     # (N,) int32 each disk's slot in cell_members
 
 
 class ChunkTally(NamedTuple):
@@ -269,16 +273,18 @@ class EngineConfig:
     stress: bool = False
     transport_lags: int = 0
     profiles: int = 0
+    cells: _cells.CellGrid | None = None
 
     @classmethod
     def from_scene(cls, scene: Scene) -> "EngineConfig":
         return cls(thermal=scene.thermal, slices=scene.slices > 0, speed_bins=scene.speed_bins,
                    diffusion_lags=scene.diffusion_lags if scene.diffusion else 0,
-                   row_horizons=scene.row_horizons, boundary=boundary_for(scene),
+                   row_horizons=scene.row_horizons and not scene.cells,
+                   boundary=boundary_for(scene),
                    law=law_for(scene), tracer=scene.cooling,
                    stress=scene.stress,
                    transport_lags=scene.diffusion_lags if scene.transport else 0,
-                   profiles=scene.profiles)
+                   profiles=scene.profiles, cells=scene.cell_grid)
 
     @property
     def observers(self) -> tuple:
@@ -346,8 +352,8 @@ class Shift(NamedTuple):
     offset: jax.Array | None = None  # (*B) a sheared box's image offset the wrap applied
 
 
-# Rows of the per-disk int array I (3, N, *B).
-_PARTNER, _STAMP, _COUNT = range(3)
+# Rows of the per-disk int array I (3, N, *B; 4 with cells: each disk's cell slot).
+_PARTNER, _STAMP, _COUNT, _SLOT = range(4)
 #: Per-replica accumulators of the loop itself (the observers add their own after
 #: these, so the first rows are fixed: TF[_CLOCK], TF[_ELAPSED], TI[_STATUS], ...).
 _CORE_FLOATS = ("clock", "elapsed")
@@ -395,18 +401,56 @@ def _first_entry(boundary, position, velocity, g, k, radius=None):
     return t, m, stamp
 
 
-@functools.partial(jax.jit, static_argnames=("boundary",))
+def _first_entry_cells(grid, cg, boundary, position, velocity, g, members, k, radius=None):
+    """Disk k's entry from its cell row (:mod:`jaxdem.cells`): the earlier of its
+    contacts with the disks binned around it and its escape (a horizon with
+    partner k), with every collision count 0."""
+    n = position.shape[0]
+    ids = members[_cells.neighbour_slots(grid, _cells.cell_of(grid, cg, position[k, 0],
+                                                              position[k, 1]))]
+    safe = jnp.minimum(ids, n - 1)
+    delta = position[safe] - position[k]
+    dvel = velocity[safe] - velocity[k]
+    contact_sq = None if radius is None else (radius[safe] + radius[k]) ** 2
+    s = events.row_contacts(boundary, g, delta[:, 0], delta[:, 1], dvel[:, 0], dvel[:, 1], 0.0,
+                            contact_sq)
+    t, i = events.argmin(jnp.where(ids < n, s, jnp.inf))
+    t, collision = events.entry_with_row_horizon(t, _cells.escape_time(
+        cg, position[k, 0], position[k, 1], velocity[k, 0], velocity[k, 1]))
+    return t, jnp.where(collision, ids[i], k), events.stamp_for(collision, 0)
+
+
+@functools.partial(jax.jit, static_argnames=("boundary", "cells"))
 def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODIC, radius=None,
-                image_offset=None, shear_speed=None, walls=None):
+                image_offset=None, shear_speed=None, walls=None, cells=None):
     """Every disk's first entry (overlaps are left to the first event to flag).
     ``radius``: (N,) radii of disks of their own sizes (None: unit disks);
     ``image_offset``, ``shear_speed``: a sheared box's delta and gamma L
     (``boundary`` :data:`jaxdem.space.LEES_EDWARDS`; kept in the state);
-    ``walls``: a channel's (5,) wall numbers (``EngineState.walls``, kept).
+    ``walls``: a channel's (5,) wall numbers (``EngineState.walls``, kept);
+    ``cells``: a :class:`jaxdem.cells.CellGrid` (static): every disk binned at
+    its position and its row taken over its 3 x 3 cells (O(N) time too).
 
     O(N) memory: rows are computed in batches of about 2^20 pair slots."""
     n = position.shape[0]
     reach = 1.0 if radius is None else 2.0 * jnp.max(radius)
+    if cells is not None:
+        g = boundary.geometry(box_length, reach)
+        cg = _cells.cell_geometry(cells, box_length, reach)
+        members, slot, occupancy = _cells.bin_disks(cells, cg, position[:, 0], position[:, 1])
+        time, partner, stamp = jax.lax.map(
+            lambda k: _first_entry_cells(cells, cg, boundary, position, velocity, g, members, k,
+                                         radius), jnp.arange(n),
+            batch_size=max(1, min(n, 2**20 // cells.candidates)))
+        zeros = jnp.zeros(n, jnp.int32)
+        return EngineState(
+            position=position, velocity=velocity, box_length=box_length,
+            overlap_tol_sq=jnp.asarray(overlap_tol_sq, position.dtype), event_time=time,
+            event_partner=partner.astype(jnp.int32), event_stamp=stamp.astype(jnp.int32),
+            collision_count=zeros, flight_age=jnp.full(n, jnp.inf, position.dtype),
+            status=jnp.where(occupancy > cells.capacity, Status.CELL_OVERFLOW,
+                             Status.OK).astype(jnp.int32), radius=radius, cell_members=members,
+            cell_slot=slot)
     if boundary.shears:
         g = boundary.geometry(box_length, reach, image_offset, shear_speed)
     else:
@@ -479,6 +523,8 @@ def init_state(scene: Scene, positions, velocities, angular_velocities=None) -> 
     if scene.walled:
         shear = dict(boundary=boundary_for(scene),
                      walls=wall_params(scene, np.asarray([sqrt_psi]))[0])
+    if scene.cells:
+        shear = dict(cells=scene.cell_grid)
     state = predict_all(position, velocity, box_length, overlap_tol_sq(scene), radius=radius,
                         **shear)
     if scene.sized:
@@ -533,6 +579,65 @@ def _wall_kick(boundary, g, law, params, o, wall, kind, clock):
         rotational_change=rotational, y=y_now[0])
 
 
+def _rebin(lay, grid, cg, members, disks, old_slot, nr, clock, active, n_disks):
+    """Bin the event's two disks ``disks`` (2, *B) at their positions now (rows
+    ``nr`` in x0 form at ``clock``): each leaves its slot ``old_slot`` and takes
+    the first free slot of its new cell (the same disk twice -- a disk event --
+    takes one).  Returns (members, new slots (2, *B), their cells (2, *B),
+    overflow (*B): an active replica found a cell full).  Idle replicas keep
+    their table."""
+    cap = grid.capacity
+    batch = disks.shape[1:]
+    members = lay.scatter_one(members, lay.index(old_slot),
+                              jnp.where(active[None], n_disks, disks))
+    x_now, y_now = nr.x + nr.vx * clock[None], nr.y + nr.vy * clock[None]
+    cell = _cells.cell_of(grid, cg, x_now, y_now)
+    local = jax.lax.broadcasted_iota(jnp.int32, (2, cap) + batch, 1)
+    look = cell[:, None] * cap + local                                    # (2, cap, *B)
+    occupant = lay.gather_one(members, lay.index(look.reshape((2 * cap,) + batch)))
+    free = occupant.reshape((2, cap) + batch) == n_disks
+    first = _cells.first_free(free[0])
+    same_cell = (cell[1] == cell[0])[None]
+    second = _cells.first_free(free[1] & ~(same_cell & (local[1] == first[None])))
+    second = jnp.where(disks[1] == disks[0], first, second)
+    chosen = jnp.stack([first, second])
+    overflow = active & jnp.any(chosen >= cap, axis=0)
+    slot = jnp.where(active[None], cell * cap + jnp.minimum(chosen, cap - 1), old_slot)
+    return lay.scatter_one(members, lay.index(slot), disks), slot, cell, overflow
+
+
+def _cell_rows(lay, grid, cg, boundary, g, F, fields, members, nr, disks, cell, clock, tol_sq,
+               sized, n_disks):
+    """The two disks' rows over the disks binned in the 3 x 3 cells around their
+    new cells ``cell`` (2, *B): (entry time from now, partner, is_collision), each (2, *B); the
+    entry is the earlier of the first contact and the disk's escape (a horizon,
+    partner the disk itself)."""
+    batch = disks.shape[1:]
+    m_slots = grid.candidates
+    slots = jnp.moveaxis(_cells.neighbour_slots(grid, cell), 0, 1)       # (2, M, *B)
+    ids = lay.gather_one(members, lay.index(slots.reshape((2 * m_slots,) + batch)))
+    present = ids < n_disks
+    source = jnp.concatenate([F[:4], F[fields.index("radius")][None]]) if sized else F[:4]
+    G = lay.gather(source, lay.index(jnp.minimum(ids, n_disks - 1)))
+    G = G.reshape((source.shape[0], 2, m_slots) + batch)
+    ids = ids.reshape((2, m_slots) + batch)
+    present = present.reshape((2, m_slots) + batch)
+    row_dvx = G[2] - nr.vx[:, None]
+    row_dvy = G[3] - nr.vy[:, None]
+    c = clock[None, None]
+    contact_sq = jnp.square(G[4] + nr.radius[:, None]) if sized else None
+    s = events.row_contacts(boundary, g, (G[0] - nr.x[:, None]) + row_dvx * c,
+                            (G[1] - nr.y[:, None]) + row_dvy * c, row_dvx, row_dvy, tol_sq,
+                            contact_sq)
+    s = jax.lax.optimization_barrier(jnp.where(present, s, jnp.inf))
+    smin, at = events.argmin(s, 1)
+    iota = jax.lax.broadcasted_iota(jnp.int32, ids.shape, 1)
+    partner = jnp.min(jnp.where(iota == at[:, None], ids, n_disks), axis=1)
+    smin, collision = events.entry_with_row_horizon(smin, _cells.escape_time(
+        cg, nr.x + nr.vx * clock[None], nr.y + nr.vy * clock[None], nr.vx, nr.vy))
+    return smin, jnp.where(collision & (partner < n_disks), partner, disks), collision
+
+
 class _Rows:
     """Names of the rows of one stacked per-replica array (built at trace time)."""
 
@@ -582,6 +687,10 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     row_fn = events.row_contacts if cfg.row_horizons else events.row_times
     tol_sq = state.overlap_tol_sq.astype(dtype)
     tol_length = 1.0 - jnp.sqrt(tol_sq)            # a wall overlap's tolerance, in d
+    grid = cfg.cells
+    n_disks = state.position.shape[-2]
+    if grid is not None:
+        cg = _cells.cell_geometry(grid, g.box_length, g.reach)
 
     F = jnp.stack([to_loop(state.position[..., 0], nb), to_loop(state.position[..., 1], nb),
                    to_loop(state.velocity[..., 0], nb), to_loop(state.velocity[..., 1], nb),
@@ -591,7 +700,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
                       .astype(dtype)] if law.sized else []))
     ET = to_loop(state.event_time, nb)
     I = jnp.stack([to_loop(state.event_partner, nb), to_loop(state.event_stamp, nb),
-                   to_loop(state.collision_count, nb)])
+                   to_loop(state.collision_count, nb)]
+                  + ([to_loop(state.cell_slot, nb)] if grid is not None else []))
     wide = jnp.float64
     zero, izero = jnp.zeros(batch_shape, dtype), jnp.zeros(batch_shape, jnp.int32)
     start = {}
@@ -608,6 +718,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         extra["offset"] = to_loop(state.image_offset, nb).astype(dtype)
     if sliding:
         extra["bumps"] = to_loop(state.bump_offset, nb).astype(dtype)
+    if grid is not None:
+        extra["members"] = to_loop(state.cell_members, nb)
     if sampled:
         extra["deadline"] = zero
         source = next(s for s in (state.diffusion, state.transport, state.profiles)
@@ -727,24 +839,37 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
             speed_k = jnp.maximum(jnp.abs(nr.vx), jnp.abs(nr.vy))     # (2, *B)
             extra = dict(extra, vbound=jnp.maximum(extra["vbound"],
                                                    jnp.maximum(speed_k[0], speed_k[1])))
-        # The two rows (2, N, *B) against the updated arrays (k's row holds (k, p)).
-        row_dvx = F[2][None] - nr.vx[:, None]
-        row_dvy = F[3][None] - nr.vy[:, None]
-        c = clock[None, None]
-        contact_sq = None
-        if law.sized:
-            contact_sq = jnp.square(F[fields.index("radius")][None] + nr.radius[:, None])
-        s = row_fn(boundary, boundary.at_clock(g_reset, clock[None]),
-                   (F[0][None] - nr.x[:, None]) + row_dvx * c,
-                   (F[1][None] - nr.y[:, None]) + row_dvy * c, row_dvx, row_dvy, tol_sq,
-                   contact_sq)
-        s = jax.lax.optimization_barrier(s)                      # one loop, materialized
-        smin, m = events.argmin(s, 1)                            # (2, *B)
-        if cfg.row_horizons:
-            smin, collision = events.entry_with_row_horizon(
-                smin, boundary.row_horizon(g, speed_k, extra["vbound"][None]))
+        if grid is None:
+            # The two rows (2, N, *B) against the updated arrays (k's row holds (k, p)).
+            row_dvx = F[2][None] - nr.vx[:, None]
+            row_dvy = F[3][None] - nr.vy[:, None]
+            c = clock[None, None]
+            contact_sq = None
+            if law.sized:
+                contact_sq = jnp.square(F[fields.index("radius")][None] + nr.radius[:, None])
+            s = row_fn(boundary, boundary.at_clock(g_reset, clock[None]),
+                       (F[0][None] - nr.x[:, None]) + row_dvx * c,
+                       (F[1][None] - nr.y[:, None]) + row_dvy * c, row_dvx, row_dvy, tol_sq,
+                       contact_sq)
+            s = jax.lax.optimization_barrier(s)                      # one loop, materialized
+            smin, m = events.argmin(s, 1)                            # (2, *B)
+            if cfg.row_horizons:
+                smin, collision = events.entry_with_row_horizon(
+                    smin, boundary.row_horizon(g, speed_k, extra["vbound"][None]))
+            else:
+                collision = events.row_entry_is_contact(smin)
         else:
-            collision = events.row_entry_is_contact(smin)
+            # Both disks binned where they are now, their rows over the 3 x 3 cells
+            # around them, and the escape as the rows' horizon (jaxdem.cells).
+            members, slot_new, cell_new, overflow = _rebin(lay, grid, cg, extra["members"],
+                                                 jnp.stack([k, p]), old_i[_SLOT], nr, clock,
+                                                 active, n_disks)
+            extra = dict(extra, members=members)
+            smin, m, collision = _cell_rows(lay, grid, cg, boundary,
+                                            boundary.at_clock(g_reset, clock[None]), F, fields,
+                                            members, nr, jnp.stack([k, p]), cell_new, clock,
+                                            tol_sq,
+                                            law.sized, n_disks)
         cnt_at = jnp.where(m == k[None], cnt_new[0][None],
                            jnp.where(m == p[None], cnt_new[1][None],
                                      lay.gather(I, lay.index(m))[_COUNT]))
@@ -767,13 +892,16 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         status = merge_status(acc["status"], active & overlap, Status.OVERLAP)
         status = merge_status(status, active & ~finite & ~jnp.isposinf(t), Status.NON_FINITE)
         status = merge_status(status, active & jnp.isposinf(t), Status.NO_EVENT)
+        if grid is not None:
+            status = merge_status(status, overflow, Status.CELL_OVERFLOW)
         ok = active & (status == Status.OK)
         # New entries of k and p; an idle replica keeps its own.  (A replica flagged
         # at this event keeps the event's velocity update; flagged replicas are
         # excluded from every result and never move again.)
         own_t = jnp.where(active[None], smin + clock[None], lay.gather_one(ET, at))
         own_i = jnp.where(active[None, None],
-                          jnp.stack([m, stamp_new, cnt_new]), old_i)
+                          jnp.stack([m, stamp_new, cnt_new]
+                                    + ([slot_new] if grid is not None else [])), old_i)
         ET = lay.scatter_one(ET, at, own_t)
         I = lay.scatter(I, at, own_i)
 
@@ -905,6 +1033,9 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     if sliding:
         out = out._replace(bump_offset=from_loop(extra["bumps"], nb).astype(
             state.bump_offset.dtype))
+    if grid is not None:
+        out = out._replace(cell_members=from_loop(extra["members"], nb),
+                           cell_slot=from_loop(I[_SLOT], nb))
     tally = ChunkTally(
         elapsed=acc["elapsed"], collisions=acc["collisions"], events=acc["events"],
         min_separation_sq=acc["min_sq"],

@@ -249,8 +249,10 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         radius = jnp.asarray(np.broadcast_to(0.5 * scene.disk_diameters, (replicas, n)), dtype)
     state = _predict_ensemble(jnp.asarray(pos_all, dtype), jnp.asarray(vel_all, dtype), box,
                               tol_sq, radius, shear_speed,
-                              batch_size=max(1, min(replicas, 2**20 // (n * n))),
+                              batch_size=max(1, min(replicas, 2**20 // (
+                                  n * (scene.cell_grid.candidates if scene.cells else n)))),
                               boundary=boundary_for(scene) if scene.walled else None,
+                              cells=scene.cell_grid,
                               walls=jnp.asarray(wall_params(scene, sqrt_psi), dtype)
                               if scene.walled else None)
     if scene.sized:
@@ -293,19 +295,22 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
     return state, peculiar
 
 
-@functools.partial(jax.jit, static_argnames=("batch_size", "boundary"))
+@functools.partial(jax.jit, static_argnames=("batch_size", "boundary", "cells"))
 def _predict_ensemble(positions, velocities, box, tol_sq, radius, shear_speed, batch_size,
-                      image_offset=None, boundary=None, walls=None):
+                      image_offset=None, boundary=None, walls=None, cells=None):
     """Every replica's predictions from scratch; jitted at module level so repeated
     ``simulate`` calls with the same shapes reuse one compilation.  ``shear_speed``
     (R,) gamma L of a sheared scene and ``image_offset`` (R,) its offsets (None:
     0, a new start), None at rest; ``boundary`` a channel's (None: the periodic or
-    sheared box) with its (R, 5) ``walls``."""
+    sheared box) with its (R, 5) ``walls``; ``cells`` a periodic box's static
+    :class:`jaxdem.cells.CellGrid` (None: all pairs)."""
     if shear_speed is not None and image_offset is None:
         image_offset = jnp.zeros_like(shear_speed)
 
     def one(a):
         position, velocity, box_length, tol, radius, speed, offset, wall = a
+        if cells is not None:
+            return predict_all(position, velocity, box_length, tol, radius=radius, cells=cells)
         if boundary is not None:
             return predict_all(position, velocity, box_length, tol, boundary=boundary,
                                radius=radius, walls=wall)

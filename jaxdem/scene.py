@@ -30,6 +30,13 @@ DTYPES = ("float64", "float32")
 
 HORIZONS = ("auto", "pair", "row")
 
+NEIGHBOURS = ("auto", "all-pairs", "cells")
+
+#: ``neighbours="auto"`` takes cells from this many disks on (periodic box at rest,
+#: at least 3 cells per side).  Measured crossover: see the README's performance
+#: table (``scripts/bench_scenes.py --cells``).
+CELLS_MIN_DISKS = 512
+
 #: ``horizons="auto"`` takes one horizon per row when the box's half width exceeds
 #: this many kinetic mean free paths: (L/2 - 1) >= ROW_HORIZON_MIN_PATHS lambda.
 #: Measured (256 replicas, float64, one core), row against pair throughput:
@@ -279,6 +286,8 @@ class Scene:
     gravity: float = 0.0
     wall_temperatures: tuple | None = None
     wall_conductance: float | None = None
+    neighbours: str = "auto"
+    cell_capacity: int | None = None
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -435,6 +444,23 @@ class Scene:
                              "bins yet (their time units are those of the initial state)")
         self._check_shear()
         self._check_walls()
+        self._check_neighbours()
+
+    def _check_neighbours(self):
+        if not isinstance(self.neighbours, str) or self.neighbours not in NEIGHBOURS:
+            raise ValueError(f"neighbours must be one of {', '.join(NEIGHBOURS)}, "
+                             f"got {self.neighbours!r}")
+        if self.cell_capacity is not None:
+            object.__setattr__(self, "cell_capacity",
+                               integer("cell_capacity", self.cell_capacity, 1))
+        if self.neighbours != "cells":
+            return
+        if self.shear_rate or self.walled:
+            raise ValueError("neighbours='cells' is for the periodic box at rest: not yet with "
+                             "shear_rate or walls (use neighbours='all-pairs')")
+        from .cells import grid_for
+
+        grid_for(self)         # the box must hold 3 cells per side: a one-line error here
 
     def _check_shear(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -813,6 +839,29 @@ class Scene:
             return (0.25 * max_lag, max_lag)
         t_c = self.collision_interval
         return (self.fit_window[0] * t_c, min(self.fit_window[1] * t_c, max_lag))
+
+    @property
+    def cells(self) -> bool:
+        """Whether the event loop searches partners in a cell grid
+        (:mod:`jaxdem.cells`) rather than over all N disks: ``neighbours="cells"``,
+        or ``"auto"`` in a periodic box at rest with at least CELLS_MIN_DISKS disks
+        and 3 cells per side.  The collisions are the same either way."""
+        if self.neighbours != "auto":
+            return self.neighbours == "cells"
+        if self.shear_rate or self.walled or self.n_disks < CELLS_MIN_DISKS:
+            return False
+        from .cells import MIN_PER_SIDE, per_side_for
+
+        return per_side_for(self.box_length, self.reach) >= MIN_PER_SIDE
+
+    @property
+    def cell_grid(self):
+        """The scene's :class:`jaxdem.cells.CellGrid` (None without cells)."""
+        if not self.cells:
+            return None
+        from .cells import grid_for
+
+        return grid_for(self)
 
     @property
     def row_horizons(self) -> bool:

@@ -11,7 +11,7 @@ Contract
 * :data:`NAMES` gives the JSON names (``"ok"``, ``"event_budget"``, ...): a
   contract, later versions add names and never rename them.
 
-Codes 0-5 and 8 are the engine's (0-5 keep their numbers from the first
+Codes 0-5, 8 and 9 are the engine's (0-5 keep their numbers from the first
 release); 6-7 are fit outcomes.  ``EVENT_BUDGET`` is the engine's "budget exhausted",
 ``MAX_STEPS`` the fit's.
 """
@@ -37,13 +37,14 @@ class Status(enum.IntEnum):
     MAX_STEPS = 6      # fit: iteration budget used up before convergence
     STALLED = 7        # fit: linesearch found no decrease
     INELASTIC_COLLAPSE = 8  # engine: collisions pile up in a vanishing time (e < 1)
+    CELL_OVERFLOW = 9  # engine: a cell of the grid had no free slot (the host re-bins)
 
 
 #: JSON names of the codes (``summary()["status"]`` keys).
 NAMES = {Status.OK: "ok", Status.OVERLAP: "overlap", Status.NON_FINITE: "non_finite",
          Status.NO_EVENT: "no_event", Status.EVENT_BUDGET: "event_budget",
          Status.PADDING: "padding", Status.MAX_STEPS: "max_steps", Status.STALLED: "stalled",
-         Status.INELASTIC_COLLAPSE: "inelastic_collapse"}
+         Status.INELASTIC_COLLAPSE: "inelastic_collapse", Status.CELL_OVERFLOW: "cell_overflow"}
 
 # Kept on the class too (``Status.NAMES[code]``), as the first release had it.
 Status.NAMES = NAMES
@@ -59,6 +60,7 @@ DESCRIPTIONS = {
     Status.MAX_STEPS: "max_steps reached",
     Status.STALLED: "stalled: linesearch found no decrease",
     Status.INELASTIC_COLLAPSE: "inelastic collapse",
+    Status.CELL_OVERFLOW: "a cell of the neighbour grid overflowed",
 }
 
 

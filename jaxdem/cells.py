@@ -1,0 +1,221 @@
+"""Cell lists with a skin: a row of O(1) candidates instead of N (large periodic boxes).
+
+Contract
+--------
+* :class:`CellGrid` ``(per_side, capacity)`` is static (hashable, part of the
+  engine's config): ``per_side`` cells along each axis of the periodic box,
+  each with ``capacity`` member slots.  A disk's row is the ``9 * capacity``
+  slots of the 3 x 3 cells around its own cell (empty slots hold N).
+* Every function here is elementwise over arrays of any shape, so the
+  one-replica loop and the batched (N, R) loop call the same code; the member
+  table is (cells * capacity, *B) and is read and written by the layout.
+* :func:`bin_disks` bins every disk of one replica (a new start, a re-bin);
+  :func:`capacity_bound` is the most bin positions one cell can hold while the
+  replica is OK (the default capacity, so an OK replica never overflows);
+  :func:`grid_for` builds a scene's grid.
+
+The grid
+--------
+Cells are w = L / per_side >= D + s wide (D the largest contact distance, s
+the skin, :data:`SKIN`).  Each disk is *binned* in the cell of its position
+whenever its row is recomputed (its collisions, its stale or escape events),
+and its entry is the earlier of its row's contacts and its *escape*: the
+time it leaves its cell grown by e = ``ESCAPE_FRACTION`` (w - D) on every
+side (an escape event only re-bins the disk and recomputes its row).  A disk
+binned near a cell's edge may cross into the next cell and stay binned where
+it was until it is e past the edge; one binned at the centre flies w/2 + e
+before it escapes.
+
+Exactness
+---------
+(i) Every disk is inside its grown cell at every time up to the global next
+event: its entry is <= its escape time, and the clock never passes the
+smallest entry.  (ii) Two grown cells that are not neighbours (along x or y
+their indices differ by 2 or more, periodically) are w - 2e > D apart, so
+two disks in contact at time t (|r|_inf <= |r| <= D) are binned in
+neighbouring cells: each is in the other's row.  (iii) The engine's
+invariant -- for every pair (a, b) the entry of a or of b is <= the pair's
+next contact -- holds: let a's row be the later one computed (with both
+current trajectories and bins, since a bin changes only with a row).  If b was
+in a's row, a's row minimum bounds the contact as in the all-pairs engine
+(iv).  If not, by (ii) they cannot touch before one of them escapes, and each
+entry is <= its own escape time.  (iv) No periodic horizon is needed: a
+contact through an image I before both escapes has both disks in
+neighbouring grown cells through I from a's row on, so |r_I|_inf < 2 w + 2 e
+< L/2 at a's row (L >= 5 w): I is the minimum image the row used, and the row
+holds the true contact time of the two straight flights.  A contact after an
+escape is bounded by (iii).  Rows hold contact times only
+(:func:`jaxdem.events.row_contacts`), bit-identical to the all-pairs
+engine's, so both take the same collisions.
+
+Capacity: while a replica is OK, two disks are at least sigma_min (1 - tol)
+apart, and the disks binned in one cell are inside its grown cell, a square of
+side w + 2e.  :func:`capacity_bound` is the largest number of points with that
+separation in such a square (the known optimal packings for up to 16 points;
+a density bound beyond), so an OK replica never overflows the default
+capacity.  A smaller ``cell_capacity`` chosen by a user may: the replica is
+flagged ``Status.CELL_OVERFLOW`` (never silently wrong) and the driver re-bins
+with a larger capacity and reruns the chunk from its saved state.
+
+Units: lengths in d.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["CellGrid", "CellGeometry", "SKIN", "ESCAPE_FRACTION", "MIN_PER_SIDE",
+           "cell_geometry", "cell_of", "neighbour_slots", "escape_time", "first_free",
+           "bin_disks", "capacity_bound", "grid_for", "per_side_for"]
+
+#: Skin s in d: cells are at least D + s wide.  Measured at N = 4096, nu = 0.6
+#: (scripts/bench_scenes.py --cells): see the README's performance table.
+SKIN = 0.2
+#: The escape margin e as a fraction of the slack w - D (1/2 would be exact in
+#: exact arithmetic; the rest keeps a disk at a grown cell's edge safe in round-off).
+ESCAPE_FRACTION = 0.48
+#: Fewest cells per side: (iv) above needs L/2 > 2 w + 2 e.
+MIN_PER_SIDE = 5
+
+# Largest minimum distance of n points in the unit square (n = 2 .. 16):
+# Schaer 1965, Schaer & Meir 1965, Goldberg 1970, Markot & Csendes 2005.
+_PACKING = (math.sqrt(2.0), math.sqrt(6.0) - math.sqrt(2.0), 1.0, math.sqrt(2.0) / 2.0,
+            0.600925, 0.535898, 0.517638, 0.5, 0.421279, 0.398207, 0.388730, 0.366096,
+            0.348915, 0.341081, 1.0 / 3.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class CellGrid:
+    """Static shape of a cell grid: ``per_side`` cells per axis, ``capacity`` slots each."""
+
+    per_side: int
+    capacity: int
+
+    @property
+    def n_cells(self) -> int:
+        return self.per_side * self.per_side
+
+    @property
+    def candidates(self) -> int:
+        """Slots in one row (3 x 3 cells)."""
+        return 9 * self.capacity
+
+
+class CellGeometry(NamedTuple):
+    """Traced per-replica numbers of a grid (any shape that broadcasts)."""
+
+    width: jax.Array         # w = L / per_side
+    inv_width: jax.Array
+    escape: jax.Array        # e, how far past its cell's edges a binned disk may go
+
+
+def cell_geometry(grid: CellGrid, box_length, reach=1.0) -> CellGeometry:
+    width = box_length / grid.per_side
+    return CellGeometry(width, 1.0 / width, ESCAPE_FRACTION * (width - reach))
+
+
+def cell_of(grid: CellGrid, cg: CellGeometry, x, y):
+    """Flat index (row-major, y slow) of the cell holding (x, y), any image."""
+    n = grid.per_side
+    cx = jnp.floor(x * cg.inv_width).astype(jnp.int32) % n
+    cy = jnp.floor(y * cg.inv_width).astype(jnp.int32) % n
+    return cy * n + cx
+
+
+def neighbour_slots(grid: CellGrid, cell):
+    """The member-table slots of the 3 x 3 cells around ``cell`` (*S) -> (9 * capacity, *S)."""
+    n, cap = grid.per_side, grid.capacity
+    cx, cy = cell % n, cell // n
+    offsets = jnp.arange(-1, 2, dtype=jnp.int32)
+    expand = (slice(None),) + (None,) * jnp.ndim(cell)
+    nx = (cx[None] + offsets[expand]) % n                       # (3, *S)
+    ny = (cy[None] + offsets[expand]) % n
+    cells = ny[:, None] * n + nx[None, :]                       # (3, 3, *S)
+    local = jnp.arange(cap, dtype=jnp.int32)[(slice(None),) + (None,) * jnp.ndim(cell)]
+    slots = cells[:, :, None] * cap + local[None, None]         # (3, 3, cap, *S)
+    return slots.reshape((9 * cap,) + jnp.shape(cell))
+
+
+def escape_time(cg: CellGeometry, x, y, vx, vy):
+    """Time for a disk at (x, y) (any image), binned in the cell of (x, y), to
+    leave that cell grown by e (inf for a disk at rest)."""
+    def along(u, v):
+        inside = u - cg.width * jnp.floor(u * cg.inv_width)   # in [0, w)
+        gap = jnp.where(v > 0, cg.width - inside, inside) + cg.escape
+        speed = jnp.abs(v)
+        return jnp.where(speed > 0, gap / jnp.where(speed > 0, speed, 1.0), jnp.inf)
+
+    return jnp.minimum(along(x, vx), along(y, vy))
+
+
+def first_free(free, axis=0):
+    """First index along ``axis`` where ``free`` holds (its length if none)."""
+    size = free.shape[axis]
+    iota = jax.lax.broadcasted_iota(jnp.int32, free.shape, axis)
+    return jnp.min(jnp.where(free, iota, size), axis=axis)
+
+
+def bin_disks(grid: CellGrid, cg: CellGeometry, x, y):
+    """Bin the N disks of one replica at (x, y) (N,): (members (cells * capacity,)
+    int32 with N in empty slots, slot (N,) int32 each disk's flat slot,
+    occupancy () int32 the fullest cell's count; > capacity: overflowed)."""
+    n = x.shape[0]
+    cell = cell_of(grid, cg, x, y)
+    order = jnp.argsort(cell, stable=True)
+    ordered = cell[order]
+    rank_ordered = jnp.arange(n, dtype=jnp.int32) - jnp.searchsorted(
+        ordered, ordered, side="left").astype(jnp.int32)
+    rank = jnp.zeros(n, jnp.int32).at[order].set(rank_ordered)
+    size = grid.n_cells * grid.capacity
+    slot = cell * grid.capacity + jnp.minimum(rank, grid.capacity - 1)
+    members = jnp.full(size, n, jnp.int32).at[jnp.where(rank < grid.capacity, slot, size)].set(
+        jnp.arange(n, dtype=jnp.int32), mode="drop")
+    return members, slot.astype(jnp.int32), jnp.max(rank) + 1
+
+
+def capacity_bound(width: float, separation: float) -> int:
+    """Most points at mutual distances >= ``separation`` in a closed square of side
+    ``width`` (optimal packings up to 16 points; beyond, the hexagonal density
+    bound on disks of diameter ``separation`` in the square grown by it)."""
+    if separation <= 0.0:
+        raise ValueError(f"separation must be > 0, got {separation}")
+    ratio = separation / width
+    if ratio > _PACKING[0]:
+        return 1
+    best = 1
+    for n, d in enumerate(_PACKING, start=2):
+        if d >= ratio * (1.0 - 1e-12):
+            best = n
+    if best < 2 + len(_PACKING) - 1:
+        return best
+    return int(math.floor((width + separation) ** 2 / (0.5 * math.sqrt(3.0) * separation ** 2)))
+
+
+def per_side_for(box_length: float, reach: float, skin: float = SKIN) -> int:
+    """Cells per side: as many as fit at width >= reach + skin."""
+    return int(math.floor(box_length / (reach + skin)))
+
+
+def grid_for(scene) -> CellGrid:
+    """The grid of a scene with ``neighbours="cells"``: per side from L, the largest
+    contact distance and :data:`SKIN`; capacity from :func:`capacity_bound` unless
+    the scene sets ``cell_capacity``."""
+    per_side = per_side_for(scene.box_length, scene.reach)
+    if per_side < MIN_PER_SIDE:
+        raise ValueError(
+            f"neighbours='cells' needs L >= {MIN_PER_SIDE} (D + {SKIN}) = "
+            f"{MIN_PER_SIDE * (scene.reach + SKIN):.4g} d, got L = {scene.box_length:.4g} d "
+            f"(use neighbours='all-pairs')")
+    capacity = scene.cell_capacity
+    if capacity is None:
+        width = scene.box_length / per_side
+        escape = ESCAPE_FRACTION * (width - scene.reach)
+        sigma_min = float(np.min(scene.disk_diameters)) if scene.sized else 1.0
+        capacity = capacity_bound(width + 2.0 * escape, sigma_min * (1.0 - scene.tolerance))
+    return CellGrid(per_side, min(int(capacity), scene.n_disks))
