@@ -34,18 +34,18 @@ from .scene import Scene, MAX_SOLID_FRACTION  # noqa: E402
 from .status import Status, merge_status  # noqa: E402
 from .engine import (EngineState, ChunkTally, EngineConfig, init_state, predict_all,  # noqa: E402
                      run_chunk, run_chunk_batched, run_sampled)
-from .ensemble import initial_ensemble, collisions_per_replica  # noqa: E402
+from .ensemble import initial_ensemble, collisions_per_replica, rebin_cells  # noqa: E402
 from .results import EnsembleResult  # noqa: E402
 from .driver import simulate, event_budget, compile_ensemble, batched  # noqa: E402
 from .thermal import ThermalState  # noqa: E402
-from . import fit, events, law, layout, space, observers, outputs, initial  # noqa: E402
+from . import fit, events, law, layout, space, observers, outputs, initial, cells  # noqa: E402
 from . import trajectory, render, checkpoint, resources  # noqa: E402
 
 __all__ = [
     "Scene", "MAX_SOLID_FRACTION", "Status", "merge_status", "EngineState", "ChunkTally",
     "EngineConfig", "init_state", "predict_all", "run_chunk", "run_chunk_batched", "run_sampled",
-    "initial_ensemble", "collisions_per_replica", "EnsembleResult", "simulate", "event_budget",
+    "initial_ensemble", "collisions_per_replica", "rebin_cells", "EnsembleResult", "simulate", "event_budget",
     "compile_ensemble", "batched", "ThermalState", "theory", "fit", "events", "law", "layout",
     "space", "observers", "config", "outputs", "initial", "trajectory", "render", "checkpoint",
-    "resources",
+    "resources", "cells",
 ]

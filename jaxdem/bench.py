@@ -50,7 +50,7 @@ import time
 
 import numpy as np
 
-from .scene import HORIZONS
+from .scene import HORIZONS, NEIGHBOURS
 
 __all__ = ["run_bench", "machine_description", "event_kernels", "STANDARD_CASES", "GROWTH_NS",
            "add_bench_arguments", "main"]
@@ -91,6 +91,8 @@ def add_bench_arguments(bench: argparse.ArgumentParser) -> argparse.ArgumentPars
                        help="comma-separated N values for --growth")
     bench.add_argument("--horizons", choices=HORIZONS, default="auto",
                        help="periodic-image horizons per pair or per row (Scene.horizons)")
+    bench.add_argument("--neighbours", choices=NEIGHBOURS, default="auto",
+                       help="partner search: all pairs or a cell grid (Scene.neighbours)")
     bench.add_argument("--json", action="store_true", help="one JSON object per case on stdout")
     return bench
 
@@ -159,11 +161,11 @@ def _memory(scene, state, devices):
 
 
 def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_collisions=2000,
-               devices=None, reference=True, horizons="auto"):
+               devices=None, reference=True, horizons="auto", neighbours="auto"):
     from .driver import simulate
     from .scene import Scene
 
-    scene = Scene(n, nu, dtype=dtype, horizons=horizons)
+    scene = Scene(n, nu, dtype=dtype, horizons=horizons, neighbours=neighbours)
     devices = tuple(devices) if devices else None
     # Warm-up (not timed): the first execution on several host devices starts
     # their threads (~0.2 s), which would dominate short cases.
@@ -180,7 +182,8 @@ def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_c
     state_bytes, memory_bytes = _memory(scene, result.final_state, devices)
     return {
         "n": n, "nu": nu, "replicas": replicas, "dtype": dtype,
-        "horizons": "row" if scene.row_horizons else "pair",
+        "horizons": "cell" if scene.cells else ("row" if scene.row_horizons else "pair"),
+        "neighbours": "cells" if scene.cells else "all-pairs",
         "collisions_per_particle": collisions_per_particle,
         "collisions_total": result.collisions_total,
         "wall_seconds": result.wall_seconds,
@@ -247,7 +250,8 @@ def run_bench(args) -> int:
         row = bench_case(**case, collisions_per_particle=case_cpp,
                          reference_collisions=args.reference_collisions, devices=devices,
                          reference=_wants_reference(args, case["n"], growth),
-                         horizons=getattr(args, "horizons", "auto"))
+                         horizons=getattr(args, "horizons", "auto"),
+                         neighbours=getattr(args, "neighbours", "auto"))
         row["machine"] = machine
         if args.json:
             print(json.dumps({k: (None if isinstance(v, float) and np.isnan(v) else v)

@@ -197,9 +197,9 @@ def capacity_bound(width: float, separation: float) -> int:
     return int(math.floor((width + separation) ** 2 / (0.5 * math.sqrt(3.0) * separation ** 2)))
 
 
-def per_side_for(box_length: float, reach: float, skin: float = SKIN) -> int:
-    """Cells per side: as many as fit at width >= reach + skin."""
-    return int(math.floor(box_length / (reach + skin)))
+def per_side_for(box_length: float, reach: float, skin: float | None = None) -> int:
+    """Cells per side: as many as fit at width >= reach + skin (default :data:`SKIN`)."""
+    return int(math.floor(box_length / (reach + (SKIN if skin is None else skin))))
 
 
 def grid_for(scene) -> CellGrid:

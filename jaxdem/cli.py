@@ -31,7 +31,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 from .jsonio import dumps as _dumps  # noqa: E402
-from .scene import HORIZONS  # noqa: E402
+from .scene import HORIZONS, NEIGHBOURS  # noqa: E402
 
 
 def _load_positions(path, diameter):
@@ -98,7 +98,7 @@ RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dt
                  "spin_ratio", "diameters", "masses", "stress", "transport", "nusselt",
                  "contact_conductance", "shear_rate", "thermostat", "heat_capacity", "biot", "profiles",
                  "walls", "wall_restitution", "wall_roughness", "gravity",
-                 "wall_temperatures", "wall_conductance")
+                 "wall_temperatures", "wall_conductance", "neighbours", "cell_capacity")
 
 #: Exit status of a run that ended with no healthy replica, and of interrupted runs.
 EXIT_NO_HEALTHY = 3
@@ -154,7 +154,8 @@ def _scene_from(args, file_diameters=None):
                  biot=args.biot, profiles=args.profiles, walls=args.walls,
                  wall_restitution=args.wall_restitution, wall_roughness=args.wall_roughness,
                  gravity=args.gravity, wall_temperatures=args.wall_temperatures,
-                 wall_conductance=args.wall_conductance)
+                 wall_conductance=args.wall_conductance, neighbours=args.neighbours,
+                 cell_capacity=args.cell_capacity)
 
 
 def _trajectory_from(args, append=False):
@@ -432,6 +433,12 @@ def _parser():
     sim.add_argument("--horizons", choices=HORIZONS, default="auto",
                      help="periodic-image horizons per pair (dilute boxes) or per row (dense "
                           "boxes; cheaper rows); auto: row when (L/2 - 1) >= 8 lambda")
+    sim.add_argument("--neighbours", choices=NEIGHBOURS, default="auto",
+                     help="partner search: all pairs (O(N) per event) or a cell grid (O(1); "
+                          "periodic box at rest); auto: cells from N = 512 on")
+    sim.add_argument("--cell-capacity", type=int, default=None, metavar="C",
+                     help="disks per cell of the grid (default: the most an OK replica can "
+                          "hold; a smaller one that overflows is grown and the chunk rerun)")
     sim.add_argument("--positions",
                      help="initial positions: CSV (x,y per line), .npy, or a GSD frame "
                           "(FILE.gsd: the last frame; FILE.gsd:K: frame K)")

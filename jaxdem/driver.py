@@ -56,7 +56,7 @@ from .observers import transport as _transport
 from . import theory
 from .engine import EngineConfig, EngineState, Status, compiler_options, run_chunk, run_sampled
 from .ensemble import (collisions_per_replica, energies, initial_ensemble, isokinetic,
-                       peculiar_velocities)
+                       peculiar_velocities, rebin_cells)
 from .observers.tracer import start_tracer
 from .progress import Progress
 from .resources import check_run
@@ -361,6 +361,37 @@ class _Run:
     def step_for(self, phase):
         return self.sampled_fn if phase.sampled else self.chunk_fn
 
+    def _advance(self, phase, units):
+        """One chunk; where a replica's cell grid overflowed, the grid grows and the
+        chunk is rerun from its saved state (never averaged in, never lost)."""
+        saved = self.state
+        while True:
+            state, tally = self.step_for(phase)(saved, np.int32(units),
+                                                np.int32(self.budget(phase, units)))
+            if not self.scene.cells or not np.any(
+                    np.asarray(state.status) == Status.CELL_OVERFLOW):
+                return state, tally
+            saved = self.grow_cells(saved)
+
+    def grow_cells(self, state):
+        """``state`` re-binned on a grid of twice the capacity (the scene, the info
+        and the compiled chunks follow); returns the re-binned state."""
+        grid = self.scene.cell_grid
+        if grid.capacity >= self.scene.n_disks:
+            raise RuntimeError("cell grid overflow at capacity N: the state is corrupt")
+        self.scene = dataclasses.replace(self.scene, cell_capacity=min(
+            self.scene.n_disks, 2 * grid.capacity))
+        state = rebin_cells(self.scene, state)
+        self.info["cell_capacity"] = self.scene.cell_grid.capacity
+        self.info["cell_regrids"] = self.info.get("cell_regrids", 0) + 1
+        self.chunk_fn, seconds = compile_ensemble(self.scene, state, devices=self.devices)
+        if self.scene.sampled:
+            self.sampled_fn, more = compile_ensemble(self.scene, state, sampled=True,
+                                                     devices=self.devices)
+            seconds += more
+        self.info["compile_seconds"] += seconds
+        return state
+
     def budget(self, phase, units):
         n = self.scene.n_disks
         if phase.sampled:
@@ -402,7 +433,6 @@ class _Run:
                     if self.scene.cooling:     # displacements count from here
                         self.state = self.state._replace(tracer=start_tracer(self.state))
                     info["measure_started"] = True
-                step = self.step_for(phase)
                 if self.scene.dissipative:
                     # the gas is melted elastically (e = 1) and cools from there
                     # (a driven gas is not: sheared or between moving walls, it would heat
@@ -433,8 +463,7 @@ class _Run:
                                 rotational, jax.numpy.float64))
                     if phase.name == "measure":
                         self.energies.append(energy)
-                    self.state, tally = step(self.state, np.int32(units),
-                                             np.int32(self.budget(phase, units)))
+                    self.state, tally = self._advance(phase, units)
                     tally = jax.tree_util.tree_map(np.asarray, tally)
                     if self.scene.thermostat:      # back to the start's psi (info, checkpointed)
                         self.state = isokinetic(self.state, np.asarray(info["thermostat_psi"]))
@@ -757,6 +786,10 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
         run.sampled_fn, seconds = compile_ensemble(scene, state, sampled=True, devices=devices)
         compile_seconds += seconds
     info["compile_seconds"] += compile_seconds
+    if scene.cells:
+        while np.any(np.asarray(run.state.status) == Status.CELL_OVERFLOW):   # at the start
+            run.state = run.grow_cells(run.state)
+        scene = run.scene
     if ck is not None and ck.meta["chunks_measured"]:
         fn = batched(run_sampled(scene) if scene.sampled else run_chunk(scene), devices)
         template = jax.eval_shape(fn, state, np.int32(1), np.int32(1))[1]
@@ -777,6 +810,7 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
         run.bar.close()
         if trajectory is not None:
             trajectory.close()
+    scene = run.scene            # a grown cell grid is part of what ran
     partial = stopped is not None
     info["finished"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     prov = provenance(dict(info.get("run_info") or {}, **(run_info or {}), run_id=info["run_id"],

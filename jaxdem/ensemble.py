@@ -43,13 +43,14 @@ from .observers import profiles as _profiles
 from .observers import transport as _transport
 from .observers.tracer import start_tracer
 from .scene import Scene
+from .status import Status
 from .space import LEES_EDWARDS, boundary_for, streaming_velocity
 from . import thermal as _thermal_modes
 from .thermal import ThermalState
 
 __all__ = ["initial_ensemble", "collisions_per_replica", "energies", "law_params",
            "moments_of_inertia", "disk_velocities", "isokinetic",
-           "peculiar_velocities"]
+           "peculiar_velocities", "rebin_cells"]
 
 
 def moments_of_inertia(scene: Scene) -> np.ndarray:
@@ -129,6 +130,29 @@ def _isokinetic(state, psi_target, batch_size):
         event_partner=keep(fresh.event_partner, state.event_partner),
         event_stamp=keep(fresh.event_stamp, state.event_stamp),
         collision_count=keep(fresh.collision_count, state.collision_count))
+
+
+def rebin_cells(scene: Scene, state):
+    """A batched state of a cells scene re-binned on ``scene``'s grid (e.g. with a
+    larger ``cell_capacity`` after ``Status.CELL_OVERFLOW``): every disk's entry
+    predicted afresh from its position and velocity (collision counts back to 0,
+    which every new stamp refers to), everything else kept; a replica flagged
+    CELL_OVERFLOW is OK again (flagged again if the grid still overflows).
+    Exact: the dynamics continue from the same positions and velocities."""
+    if not scene.cells:
+        raise ValueError("rebin_cells needs a scene with neighbours='cells'")
+    replicas, n = state.position.shape[:2]
+    fresh = _predict_ensemble(state.position, state.velocity, state.box_length,
+                              state.overlap_tol_sq, state.radius, None,
+                              max(1, min(replicas, 2**20 // (n * scene.cell_grid.candidates))),
+                              cells=scene.cell_grid)
+    overflowed = np.asarray(state.status) == Status.CELL_OVERFLOW
+    status = np.where(overflowed, np.asarray(fresh.status), np.asarray(state.status))
+    return state._replace(
+        event_time=fresh.event_time, event_partner=fresh.event_partner,
+        event_stamp=fresh.event_stamp, collision_count=fresh.collision_count,
+        cell_members=fresh.cell_members, cell_slot=fresh.cell_slot,
+        status=jnp.asarray(status, state.status.dtype))
 
 
 def disk_velocities(scene: Scene, rng) -> np.ndarray:

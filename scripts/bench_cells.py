@@ -1,0 +1,82 @@
+"""Cells against all pairs: collisions per second, ns per collision and events per
+collision against N, both paths side by side in one run (``neighbours``).
+
+    python scripts/bench_cells.py                       # the growth table, R = 1
+    python scripts/bench_cells.py --ns 1024,4096 --replicas 16
+    python scripts/bench_cells.py --skins 0.1,0.2,0.4 --ns 4096   # the skin sweep
+
+Timed after compile (the first call of each case compiles and warms up); one
+process, the devices of this machine's default configuration unless
+``--devices``.  Prints a table with the machine and settings; never asserts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import numpy as np
+
+import jaxdem as jd
+from jaxdem.bench import machine_description
+
+
+def rate(scene, replicas, collisions_per_particle, devices):
+    """(collisions/s, events per collision, state bytes per replica, seconds) of one
+    timed run after a warm-up run of the same shapes."""
+    jd.simulate(scene, replicas=replicas, collisions_per_particle=0.5, equilibrate=0.0, seed=1,
+                progress=False, devices=devices)
+    t0 = time.perf_counter()
+    result = jd.simulate(scene, replicas=replicas, collisions_per_particle=collisions_per_particle,
+                         equilibrate=0.0, seed=0, progress=False, devices=devices)
+    wall = time.perf_counter() - t0
+    # events per collision over one more chunk of N collisions per replica
+    m = scene.n_disks
+    _, tally = jd.batched(jd.run_chunk(scene), devices)(result.final_state, np.int32(m),
+                                                        np.int32(jd.event_budget(m, scene)))
+    events = float(np.sum(np.asarray(tally.events))) / float(np.sum(np.asarray(tally.collisions)))
+    state_bytes = sum(x.nbytes for x in jax.tree_util.tree_leaves(result.final_state)) / replicas
+    return result.collisions_total / result.measure_seconds, events, state_bytes, wall
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ns", default="256,1024,4096,16384")
+    parser.add_argument("--nu", type=float, default=0.6)
+    parser.add_argument("--replicas", type=int, default=1)
+    parser.add_argument("--collisions", type=float, default=None,
+                        help="collisions per particle (default: ~2e5 collisions per case)")
+    parser.add_argument("--skins", default=None, help="comma-separated skins (cells only)")
+    parser.add_argument("--paths", default="all-pairs,cells")
+    parser.add_argument("--devices", type=int, default=None)
+    args = parser.parse_args(argv)
+    ns = [int(v) for v in args.ns.split(",")]
+    skins = [float(v) for v in args.skins.split(",")] if args.skins else [jd.cells.SKIN]
+    paths = args.paths.split(",")
+    devices = jd.driver.resolve_devices(args.devices, args.replicas)
+    print(f"# machine: {machine_description()}")
+    print(f"# nu = {args.nu}, R = {args.replicas}, float64, devices = "
+          f"{len(devices) if devices else 1}; timed after a warm-up run")
+    print(f"{'N':>6s} {'path':>9s} {'skin':>5s} {'grid':>10s} {'coll/s':>10s} {'ns/coll':>8s} "
+          f"{'ev/coll':>7s} {'B/replica':>10s}")
+    default_skin = jd.cells.SKIN
+    for n in ns:
+        cpp = args.collisions if args.collisions is not None else max(
+            2.0, 4e5 / (n * args.replicas))
+        for path in paths:
+            for skin in (skins if path == "cells" else [None]):
+                if skin is not None:
+                    jd.cells.SKIN = skin
+                scene = jd.Scene(n, args.nu, neighbours=path)
+                grid = scene.cell_grid
+                r, ev, nbytes, _ = rate(scene, args.replicas, cpp, devices)
+                label = "-" if grid is None else f"{grid.per_side}^2x{grid.capacity}"
+                print(f"{n:6d} {path:>9s} {'-' if skin is None else format(skin, '5.2f'):>5s} "
+                      f"{label:>10s} {r:10.3g} {1e9 / r:8.0f} {ev:7.3f} {nbytes:10.3g}",
+                      flush=True)
+                jd.cells.SKIN = default_skin
+
+
+if __name__ == "__main__":
+    main()
