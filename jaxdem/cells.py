@@ -74,9 +74,11 @@ __all__ = ["CellGrid", "CellGeometry", "SKIN", "ESCAPE_FRACTION", "MIN_PER_SIDE"
            "cell_geometry", "cell_of", "neighbour_slots", "escape_time", "first_free",
            "bin_disks", "capacity_bound", "grid_for", "per_side_for"]
 
-#: Skin s in d: cells are at least D + s wide.  Measured at N = 4096, nu = 0.6
-#: (scripts/bench_scenes.py --cells): see the README's performance table.
-SKIN = 0.2
+#: Skin s in d: cells are at least D + s wide.  Measured at N = 4096, nu = 0.6, one
+#: replica (``scripts/bench_cells.py --ns 4096 --skins 0.1,0.2,0.3,0.5``): 8.2e4,
+#: 6.9e4, 6.7e4, 6.9e4 collisions/s (capacity 4, 4, 5, 9; 1.34 to 1.25 events per
+#: collision): a thin skin wins, its extra escapes cost less than wider rows.
+SKIN = 0.1
 #: The escape margin e as a fraction of the slack w - D (1/2 would be exact in
 #: exact arithmetic; the rest keeps a disk at a grown cell's edge safe in round-off).
 ESCAPE_FRACTION = 0.48
