@@ -182,9 +182,10 @@ def bin_disks(grid: CellGrid, cg: CellGeometry, x, y):
 
 
 def capacity_bound(width: float, separation: float) -> int:
-    """Most points at mutual distances >= ``separation`` in a closed square of side
-    ``width`` (optimal packings up to 16 points; beyond, the hexagonal density
-    bound on disks of diameter ``separation`` in the square grown by it)."""
+    """An upper bound on the points at mutual distances >= ``separation`` in a
+    closed square of side ``width``: exact up to 15 (the optimal packings); from
+    16 on, the hexagonal density bound on disks of diameter ``separation`` in the
+    square grown by it."""
     if separation <= 0.0:
         raise ValueError(f"separation must be > 0, got {separation}")
     ratio = separation / width

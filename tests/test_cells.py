@@ -1,0 +1,159 @@
+"""Cell grid (neighbours="cells") against the NumPy oracle, the all-pairs engine,
+closed-form packings, and its own layouts (jaxdem.cells)."""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+
+import jaxdem as jd
+from jaxdem import Status, cells, initial
+from jaxdem.reference import reference_run
+
+
+def _start(scene, seed=1):
+    rng = np.random.default_rng(seed)
+    pos = initial.initial_positions(scene.n_disks, scene.box_length, rng)
+    vel = initial.hunt_velocities(scene.n_disks, rng)
+    return pos, vel
+
+
+def test_capacity_bound_is_the_known_optimal_packings():
+    # n points at mutual distance >= 1 fit in a square of side s_n exactly:
+    # s_4 = 1 (corners), s_5 = sqrt 2 (corners and centre), s_9 = 2 (3 x 3 grid)
+    assert cells.capacity_bound(1.0, 1.0) == 4
+    assert cells.capacity_bound(0.999, 1.0) == 3
+    assert cells.capacity_bound(math.sqrt(2.0), 1.0) == 5
+    assert cells.capacity_bound(2.0, 1.0) == 9
+    assert cells.capacity_bound(1.0, 1.5) == 1
+    assert cells.capacity_bound(2.99, 1.0) == 15
+    # from 16 points on a density bound: never below the square grid's count
+    assert cells.capacity_bound(3.0, 1.0) >= 16
+    assert cells.capacity_bound(5.0, 1.0) >= 36
+    with pytest.raises(ValueError, match="separation"):
+        cells.capacity_bound(1.0, 0.0)
+
+
+def test_default_capacity_holds_the_densest_state():
+    """At nu = 0.72 (denser than any of Hunt's cells) no cell ever holds more than
+    the default capacity: every start bins without overflow."""
+    scene = jd.Scene(900, 0.72, neighbours="cells")
+    grid = scene.cell_grid
+    state, _ = jd.initial_ensemble(scene, 2, seed=5)
+    assert np.all(np.asarray(state.status) == Status.OK)
+    members = np.asarray(state.cell_members).reshape(2, grid.n_cells, grid.capacity)
+    assert np.max(np.sum(members < scene.n_disks, axis=2)) <= grid.capacity
+
+
+def test_binning_places_every_disk_once_in_its_cell():
+    scene = jd.Scene(400, 0.5, neighbours="cells")
+    grid = scene.cell_grid
+    pos, vel = _start(scene)
+    state = jd.init_state(scene, pos, vel)
+    members, slot = np.asarray(state.cell_members), np.asarray(state.cell_slot)
+    assert sorted(members[members < 400].tolist()) == list(range(400))
+    np.testing.assert_array_equal(members[slot], np.arange(400))
+    width = scene.box_length / grid.per_side
+    cell = (np.floor(pos[:, 1] / width) * grid.per_side + np.floor(pos[:, 0] / width)).astype(int)
+    np.testing.assert_array_equal(slot // grid.capacity, cell)
+
+
+@pytest.mark.parametrize("n,nu", [(40, 0.6), (60, 0.1), (200, 0.3)],
+                         ids=["five-cells-dense", "dilute-long-flights", "mid"])
+def test_every_collision_matches_the_oracle(n, nu):
+    """From the engine's state at each collision the NumPy oracle (all pairs, 3x3
+    images) predicts the pair and interval the cell engine takes: in a box of
+    five cells per side (where the neighbourhood nearly wraps), and in a dilute
+    one where flights cross many cells (escape events between collisions)."""
+    scene = jd.Scene(n, nu, neighbours="cells")
+    assert scene.cells and scene.cell_grid.per_side >= 5
+    pos, vel = _start(scene)
+    state = jd.init_state(scene, pos, vel)
+    chunk = jax.jit(jd.run_chunk(scene))
+    events = 0
+    for _ in range(150):
+        before = state
+        state, tally = chunk(state, 1, 10_000)
+        ref = reference_run(np.asarray(before.position), np.asarray(before.velocity),
+                            scene.box_length, 1)
+        assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][0])
+        assert float(tally.elapsed) == pytest.approx(ref["times"][0], rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(np.asarray(state.velocity), ref["vel"], atol=1e-9)
+        assert int(state.status) == Status.OK
+        events += int(tally.events)
+    assert events > 150               # escapes and stale entries happened in between
+
+
+@pytest.mark.parametrize("kw", [
+    dict(),
+    dict(diameters="binary:1,1.4,0.5", friction=0.2, beta0=0.4, restitution=0.85),
+    dict(restitution=0.9, roughness=0.5)],
+    ids=["hunt", "binary-walton", "rough"])
+def test_cells_take_the_all_pairs_collisions(kw):
+    """From the same state, the next collision is the same pair at the same time
+    with the same velocities (to round-off), for Hunt's disks and for rough
+    inelastic disks of two sizes (a wider grid, a larger capacity)."""
+    n, nu = 300, 0.45
+    paths = {p: jd.Scene(n, nu, neighbours=p, **kw) for p in ("all-pairs", "cells")}
+    state, _ = jd.initial_ensemble(paths["cells"], 1, seed=2)
+    state = jax.tree_util.tree_map(lambda x: x[0], state)
+    chunks = {p: jax.jit(jd.run_chunk(s)) for p, s in paths.items()}
+    plain = jd.init_state(paths["all-pairs"], np.asarray(state.position),
+                          np.asarray(state.velocity), state.angular_velocity)
+    plain = plain._replace(law=state.law, kinetic_energy=state.kinetic_energy,
+                           rotational_energy=state.rotational_energy)
+    for _ in range(60):
+        c, tc = chunks["cells"](state, 1, 10_000)
+        a, ta = chunks["all-pairs"](plain, 1, 10_000)
+        assert tuple(np.asarray(tc.last_pair)) == tuple(np.asarray(ta.last_pair))
+        assert float(tc.elapsed) == pytest.approx(float(ta.elapsed), rel=1e-10, abs=1e-13)
+        np.testing.assert_allclose(np.asarray(c.velocity), np.asarray(a.velocity), atol=1e-10)
+        state, plain = c, a
+
+
+def test_batched_cells_equal_replicas_run_one_by_one():
+    scene = jd.Scene(120, 0.5, neighbours="cells", diameters="binary:1,1.4,0.5")
+    state, _ = jd.initial_ensemble(scene, 3, seed=4)
+    chunk = jd.run_chunk(scene)
+    out, tally = jax.jit(jax.vmap(chunk, in_axes=(0, None, None)))(state, 400, 100_000)
+    single = jax.jit(chunk)
+    for r in range(3):
+        one, one_tally = single(jax.tree_util.tree_map(lambda x: x[r], state), 400, 100_000)
+        assert int(one_tally.events) == int(tally.events[r])
+        np.testing.assert_array_equal(np.asarray(one.cell_members),
+                                      np.asarray(out.cell_members[r]))
+        np.testing.assert_allclose(np.asarray(one.velocity), np.asarray(out.velocity[r]),
+                                   atol=1e-12)
+
+
+def test_overflow_is_flagged_and_the_driver_grows_the_grid():
+    """A capacity below the densest cell's count is flagged CELL_OVERFLOW (never
+    silently wrong); simulate grows the grid, reruns, and gets the numbers of a
+    run with the default capacity."""
+    small = jd.Scene(300, 0.6, neighbours="cells", cell_capacity=1)
+    pos, vel = _start(small)
+    assert int(jd.init_state(small, pos, vel).status) == Status.CELL_OVERFLOW
+    run = dict(replicas=2, collisions_per_particle=10, equilibrate=2, seed=3, progress=False)
+    grown = jd.simulate(small, **run)
+    default = jd.simulate(jd.Scene(300, 0.6, neighbours="cells"), **run)
+    assert grown.scene.cell_capacity >= 2
+    assert grown.summary()["status"] == {"ok": 2}
+    assert grown.summary()["pressure"]["mean"] == pytest.approx(
+        default.summary()["pressure"]["mean"], rel=1e-12)
+
+
+def test_neighbours_option_and_auto_rule():
+    assert not jd.Scene(64, 0.6).cells
+    assert jd.Scene(1024, 0.6).cells
+    assert not jd.Scene(1024, 0.6, neighbours="all-pairs").cells
+    assert not jd.Scene(1024, 0.6, walls="flat").cells
+    assert jd.Scene(64, 0.6, neighbours="cells").cell_grid.per_side >= 5
+    with pytest.raises(ValueError, match="neighbours must be one of"):
+        jd.Scene(64, 0.6, neighbours="verlet")
+    with pytest.raises(ValueError, match="needs L >= "):
+        jd.Scene(16, 0.6, neighbours="cells")
+    with pytest.raises(ValueError, match="not yet with shear_rate or walls"):
+        jd.Scene(256, 0.5, neighbours="cells", walls="flat")
+    with pytest.raises(ValueError, match="cell_capacity"):
+        jd.Scene(256, 0.5, neighbours="cells", cell_capacity=0)
