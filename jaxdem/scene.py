@@ -244,6 +244,16 @@ class Scene:
       wall_conductance: X_w in [0, 1] (1: a disk leaves a wall at the wall's
         temperature, full accommodation; 0: adiabatic); default 1 with
         wall_temperatures.
+      neighbours: how a row finds a disk's partners: "all-pairs" (all N disks),
+        "cells" (the disks binned in the 3 x 3 cells of a grid around it,
+        :mod:`jaxdem.cells`; periodic box at rest, at least 5 cells of
+        d_max + 0.1 d per side) or "auto" (cells from CELLS_MIN_DISKS disks on,
+        where the box allows them).  The collisions are the same either way.
+        Compiled in (the grid's shape is static).
+      cell_capacity: slots per cell (>= 1); None: the packing bound of
+        :func:`jaxdem.cells.capacity_bound`, which an OK replica never exceeds.
+        A smaller one that overflows flags the replica CELL_OVERFLOW; simulate
+        then doubles it and reruns the chunk.
     """
 
     n_disks: int
