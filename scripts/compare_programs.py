@@ -76,7 +76,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", required=True, help="the old commit")
     ap.add_argument("--head", default=ROOT, help="the new commit or a folder (this checkout)")
+    ap.add_argument("--scenes", default=None,
+                    help="comma-separated parts of scene names to compare (default: all)")
     args = ap.parse_args(argv)
+    wanted = None if args.scenes is None else [w.strip() for w in args.scenes.split(",")]
     with tempfile.TemporaryDirectory() as tmp:
         trees = {}
         for name, rev in (("old", args.base), ("new", args.head)):
@@ -90,6 +93,8 @@ def main(argv=None) -> int:
         try:
             print(f"# old = {args.base}, new = {args.head}")
             for scene, kw in SCENES.items():
+                if wanted is not None and not any(w in scene for w in wanted):
+                    continue
                 old, new = _programs(trees["old"], kw), _programs(trees["new"], kw)
                 for layout in ("batched", "one"):
                     a, b = old[layout].splitlines(), new[layout].splitlines()
