@@ -182,6 +182,12 @@ pair_prediction = events.pair_prediction
 
 #: Events between two clock resets (positions advanced and wrapped).
 REBASE_EVERY = 16
+#: From this many disks on, each event's new entries are written into I at the start
+#: of the next event (:func:`_loop`): written at the end, XLA copied the whole
+#: (3, N, *B) array twice per event.  Measured on one core, float64, nu = 0.6:
+#: cells N = 4096 1.4x, N = 16 384 1.8x; all pairs N = 64 0.97-0.99x (noise level,
+#: the copies are 768 bytes there), so small boxes keep the single write.
+DEFERRED_ENTRIES_MIN_DISKS = 256
 #: Clock resets between two recomputations of the row horizons' speed bound in a
 #: dissipative scene (see the loop's ``rebase``).
 VBOUND_EVERY = 4
@@ -736,6 +742,12 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
 
     def event(_, carry):
         F, ET, I, TF, TI, obs, extra = carry
+        # The previous event's new entries, written first: every read of I below
+        # then follows its only write, and XLA updates I in place (written at the
+        # end of the event, the late reads of I that XLA fuses into the event's
+        # outputs made it copy the whole (3, N, *B) array twice per event).
+        if deferred:
+            I = lay.scatter(I, extra["pending_at"], extra["pending"])
         acc = {**floats.unpack(TF), **ints.unpack(TI)}
         t, k = events.argmin(ET, 0)
         active = active_of(TI, extra)
@@ -903,7 +915,10 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
                           jnp.stack([m, stamp_new, cnt_new]
                                     + ([slot_new] if grid is not None else [])), old_i)
         ET = lay.scatter_one(ET, at, own_t)
-        I = lay.scatter(I, at, own_i)
+        if deferred:
+            extra = dict(extra, pending_at=at, pending=own_i)
+        else:
+            I = lay.scatter(I, at, own_i)
 
         acc.update(
             clock=jnp.where(ok, clock, clock_old),
@@ -975,6 +990,10 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
             active = active & ~(jnp.min(carry[1], axis=0) > carry[6]["deadline"])
         return jnp.any(active)
 
+    deferred = n_disks >= DEFERRED_ENTRIES_MIN_DISKS
+    if deferred:        # no entries pending yet: disk 0's own, written back
+        extra["pending_at"] = lay.index(jnp.zeros((2,) + batch_shape, jnp.int32))
+        extra["pending"] = lay.gather(I, extra["pending_at"])
     carry = (F, ET, I, TF, TI, obs, extra)
     if not sampled:
         carry = jax.lax.while_loop(pending, body, carry)
@@ -1002,6 +1021,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
 
         carry = jax.lax.fori_loop(0, n_samples, one_sample, carry)
     F, ET, I, TF, TI, obs, extra = carry
+    if deferred:
+        I = lay.scatter(I, extra["pending_at"], extra["pending"])
     acc = {**floats.unpack(TF), **ints.unpack(TI)}
     status = acc["status"]
     if not sampled:

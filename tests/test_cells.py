@@ -59,13 +59,14 @@ def test_binning_places_every_disk_once_in_its_cell():
     np.testing.assert_array_equal(slot // grid.capacity, cell)
 
 
-@pytest.mark.parametrize("n,nu", [(40, 0.6), (60, 0.1), (200, 0.3)],
+@pytest.mark.parametrize("n,nu", [(40, 0.6), (60, 0.1), (300, 0.3)],
                          ids=["five-cells-dense", "dilute-long-flights", "mid"])
 def test_every_collision_matches_the_oracle(n, nu):
     """From the engine's state at each collision the NumPy oracle (all pairs, 3x3
     images) predicts the pair and interval the cell engine takes: in a box of
     five cells per side (where the neighbourhood nearly wraps), and in a dilute
-    one where flights cross many cells (escape events between collisions)."""
+    one where flights cross many cells (escape events between collisions); N = 300
+    takes the deferred write of the entries (engine.DEFERRED_ENTRIES_MIN_DISKS)."""
     scene = jd.Scene(n, nu, neighbours="cells")
     assert scene.cells and scene.cell_grid.per_side >= 5
     pos, vel = _start(scene)
