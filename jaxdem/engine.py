@@ -145,6 +145,7 @@ import numpy as np
 
 from . import cells as _cells
 from . import events
+from . import queue as _queue
 from .diffusion import DiffusionState, DiffusionTally
 from .law import ELASTIC, CollisionRecord, LawParams, law_for
 from .layout import (BATCHED, SINGLE, DiskRows, Layout, disk_fields, from_loop, rows,
@@ -188,6 +189,11 @@ REBASE_EVERY = 16
 #: cells N = 4096 1.4x, N = 16 384 1.8x; all pairs N = 64 0.97-0.99x (noise level,
 #: the copies are 768 bytes there), so small boxes keep the single write.
 DEFERRED_ENTRIES_MIN_DISKS = 256
+#: In boxes of N > 16 x this, a clock reset every N / this events (not every
+#: REBASE_EVERY): measured on one core (cells, nu = 0.6, one replica), 16 against
+#: never scaling: 2.0e5 against 1.7e5 collisions/s at N = 4096, 1.6e5 against
+#: 1.1e5 at 16 384, 9.2e4 against 1.9e4 at 65 536 (64: 1.9e5, 1.6e5).
+EVENTS_PER_RESET_DISKS = 16
 #: Clock resets between two recomputations of the row horizons' speed bound in a
 #: dissipative scene (see the loop's ``rebase``).
 VBOUND_EVERY = 4
@@ -705,6 +711,12 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
                   + ([to_loop(state.radius, nb).astype(dtype), to_loop(state.inv_mass, nb)
                       .astype(dtype)] if law.sized else []))
     ET = to_loop(state.event_time, nb)
+    # the event queue (jaxdem.queue): the flat argmin, or block minima for one large
+    # replica (its ET padded with +inf to whole blocks)
+    queue = _queue.queue_for(n_disks, lay.batched)
+    blocked = queue is not _queue.FLAT
+    if blocked and queue.padded(n_disks) > n_disks:
+        ET = jnp.concatenate([ET, jnp.full(queue.padded(n_disks) - n_disks, jnp.inf, ET.dtype)])
     I = jnp.stack([to_loop(state.event_partner, nb), to_loop(state.event_stamp, nb),
                    to_loop(state.collision_count, nb)]
                   + ([to_loop(state.cell_slot, nb)] if grid is not None else []))
@@ -749,7 +761,11 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         if deferred:
             I = lay.scatter(I, extra["pending_at"], extra["pending"])
         acc = {**floats.unpack(TF), **ints.unpack(TI)}
-        t, k = events.argmin(ET, 0)
+        if blocked:
+            t, k = queue.pop(ET, extra["queue"])
+            k = jnp.minimum(k, n_disks - 1)          # a NaN entry: a disk, flagged below
+        else:
+            t, k = events.argmin(ET, 0)
         active = active_of(TI, extra)
         if sampled:
             active = active & ~(t > extra["deadline"])           # NaN: pop it and flag it
@@ -915,6 +931,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
                           jnp.stack([m, stamp_new, cnt_new]
                                     + ([slot_new] if grid is not None else [])), old_i)
         ET = lay.scatter_one(ET, at, own_t)
+        if blocked:
+            extra = dict(extra, queue=queue.update(ET, extra["queue"], jnp.stack([k, p])))
         if deferred:
             extra = dict(extra, pending_at=at, pending=own_i)
         else:
@@ -977,9 +995,13 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
                 lambda: jnp.max(jnp.maximum(jnp.abs(F[2]), jnp.abs(F[3])), axis=0),
                 lambda: extra["vbound"])
             extra = dict(extra, vbound=vbound, resets=count)
+        if blocked:
+            extra = dict(extra, queue=queue.shift(extra["queue"], clock))
         return F, ET - clock[None], I, TF.at[_CLOCK].set(0.0), TI, obs, extra
 
-    block = SAMPLED_BLOCK if sampled else REBASE_EVERY
+    # Large boxes reset the clock less often (a reset is O(N) work; between two of
+    # them each disk still takes ~ 1/16 of a collision, so clocks stay small)
+    block = SAMPLED_BLOCK if sampled else max(REBASE_EVERY, n_disks // EVENTS_PER_RESET_DISKS)
 
     def body(carry):
         return rebase(jax.lax.fori_loop(0, block, event, carry))
@@ -991,6 +1013,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         return jnp.any(active)
 
     deferred = n_disks >= DEFERRED_ENTRIES_MIN_DISKS
+    if blocked:
+        extra["queue"] = queue.init(ET)
     if deferred:        # no entries pending yet: disk 0's own, written back
         extra["pending_at"] = lay.index(jnp.zeros((2,) + batch_shape, jnp.int32))
         extra["pending"] = lay.gather(I, extra["pending_at"])
@@ -1043,7 +1067,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     out = state._replace(
         position=jnp.stack([from_loop(F[0], nb), from_loop(F[1], nb)], axis=-1),
         velocity=jnp.stack([from_loop(F[2], nb), from_loop(F[3], nb)], axis=-1),
-        event_time=from_loop(ET, nb), event_partner=from_loop(I[_PARTNER], nb),
+        event_time=from_loop(ET[:n_disks] if blocked else ET, nb), event_partner=from_loop(I[_PARTNER], nb),
         event_stamp=from_loop(I[_STAMP], nb), collision_count=from_loop(I[_COUNT], nb),
         flight_age=-from_loop(F[4], nb), status=status, **state_fields)
     if law.rotates:

@@ -158,3 +158,55 @@ def test_neighbours_option_and_auto_rule():
         jd.Scene(256, 0.5, neighbours="cells", walls="flat")
     with pytest.raises(ValueError, match="cell_capacity"):
         jd.Scene(256, 0.5, neighbours="cells", cell_capacity=0)
+
+
+def test_blocked_queue_pops_what_the_flat_argmin_pops():
+    """Block minima with ties, +inf padding, updates of two entries (in one block
+    and in two) and a clock shift: every pop is the flat argmin's (time, disk)."""
+    import jax.numpy as jnp
+
+    from jaxdem import events, queue
+
+    rng = np.random.default_rng(0)
+    n = 1000
+    q = queue.Blocked(32)
+    et = np.round(rng.uniform(0, 10, n), 1)              # many ties
+    padded = jnp.asarray(np.concatenate([et, np.full(q.padded(n) - n, np.inf)]))
+    aux = q.init(padded)
+    for step in range(300):
+        t, k = q.pop(padded, aux)
+        t_flat, k_flat = events.argmin(padded[:n], 0)
+        assert (float(t), int(k)) == (float(t_flat), int(k_flat)), step
+        other = int(k) + 1 if step % 2 else int(rng.integers(n))
+        disks = jnp.asarray([int(k), min(other, n - 1)])
+        padded = padded.at[disks].set(float(t) + jnp.asarray(rng.uniform(0, 3, 2).round(1)))
+        aux = q.update(padded, aux, disks)
+        if step % 50 == 49:
+            padded, aux = padded - 2.5, q.shift(aux, 2.5)
+    assert queue.queue_for(4096, batched=False) == queue.Blocked(64)
+    assert queue.queue_for(4096, batched=True) is queue.FLAT
+    assert queue.queue_for(1024, batched=False) is queue.FLAT
+
+
+def test_one_large_replica_with_the_blocked_queue_takes_the_oracle_collisions():
+    """N = 2048, one replica: the blocked queue and clock resets every N/16 events;
+    each collision checked against the NumPy oracle from the engine's state, and the
+    whole run against the batched layout (flat argmin), collision by collision."""
+    scene = jd.Scene(2048, 0.5, neighbours="cells")
+    state, _ = jd.initial_ensemble(scene, 2, seed=6)
+    one = jax.tree_util.tree_map(lambda x: x[0], state)
+    chunk = jax.jit(jd.run_chunk(scene))
+    batched = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))
+    for i in range(200):
+        before = one
+        one, tally = chunk(one, 1, 10_000)
+        state, tallies = batched(state, 1, 10_000)
+        assert tuple(np.asarray(tally.last_pair)) == tuple(np.asarray(tallies.last_pair[0]))
+        assert float(tally.elapsed) == pytest.approx(float(tallies.elapsed[0]), rel=1e-11,
+                                                     abs=1e-14)
+        if i % 40 == 0:
+            ref = reference_run(np.asarray(before.position), np.asarray(before.velocity),
+                                scene.box_length, 1)
+            assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][0])
+            assert float(tally.elapsed) == pytest.approx(ref["times"][0], rel=1e-9, abs=1e-12)
+    assert int(one.status) == Status.OK

@@ -1,0 +1,106 @@
+"""The event queue of one replica's loop: the earliest entry of N, in less than O(N).
+
+Contract
+--------
+The event loop keeps every disk's entry in ``ET`` and pops the earliest one per
+event; only the two entries of the event's disks change, and a clock reset
+subtracts the clock from all of them.  A queue is a small frozen object with
+``init(ET) -> aux``, ``pop(ET, aux) -> (t, k)`` (the smallest entry and the
+first disk holding it, exactly as :func:`jaxdem.events.argmin` would return
+them), ``update(ET, aux, disks) -> aux`` after ``disks`` (2,) were written,
+and ``shift(aux, clock) -> aux`` at a clock reset.
+
+* :data:`FLAT`: no auxiliary state, ``pop`` is the argmin over N (a min and
+  an index-min reduction).  Every layout; the default.
+* :class:`Blocked` ``(block)``: ``ET`` is kept padded with +inf to ``blocks x
+  block`` entries and ``aux`` holds each block's minimum.  ``pop`` is the
+  argmin over the block minima, then over the one block that holds it (the
+  first block with the minimum, then its first entry: the same disk as the flat
+  argmin); ``update`` recomputes the minima of the (at most two) blocks that
+  changed.  Per event about 3 sqrt(N) entries are read instead of 2 N.  One
+  replica's layout only (the batched layout's argmin is a vector operation
+  over the replica axis, and its blocks would differ per replica).  ``shift``
+  is exact: subtracting one number is monotone in IEEE arithmetic, so each
+  block's minimum minus the clock is the minimum of its entries minus the clock.
+
+:func:`queue_for` picks one from N (measured crossover, below).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+from . import events
+
+__all__ = ["Flat", "FLAT", "Blocked", "queue_for", "BLOCKED_MIN_DISKS"]
+
+#: One replica takes the blocked queue from this many disks on.  Measured on one
+#: core (cells, nu = 0.6, float64; ``scripts/bench_cells.py --queues``): see the
+#: README's performance table.
+BLOCKED_MIN_DISKS = 2048
+
+
+@dataclasses.dataclass(frozen=True)
+class Flat:
+    """The argmin over all N entries."""
+
+    def padded(self, n: int) -> int:
+        return n
+
+    def init(self, ET):
+        return None
+
+    def pop(self, ET, aux):
+        return events.argmin(ET, 0)
+
+    def update(self, ET, aux, disks):
+        return None
+
+    def shift(self, aux, clock):
+        return None
+
+
+FLAT = Flat()
+
+
+@dataclasses.dataclass(frozen=True)
+class Blocked:
+    """Block minima over blocks of ``block`` entries (one replica's layout)."""
+
+    block: int
+
+    def padded(self, n: int) -> int:
+        return -(-n // self.block) * self.block
+
+    def _blocks(self, ET):
+        return ET.reshape(-1, self.block)
+
+    def init(self, ET):
+        return jnp.min(self._blocks(ET), axis=1)
+
+    def pop(self, ET, aux):
+        t, b = events.argmin(aux, 0)
+        row = jax.lax.dynamic_slice(ET, (b * self.block,), (self.block,))
+        _, j = events.argmin(row, 0)
+        return t, b * self.block + j
+
+    def update(self, ET, aux, disks):
+        which = disks // self.block                                   # (2,)
+        rows = self._blocks(ET)[which]                                # (2, block)
+        return aux.at[which].set(jnp.min(rows, axis=1))
+
+    def shift(self, aux, clock):
+        return aux - clock
+
+
+def queue_for(n_disks: int, batched: bool):
+    """The queue of a loop over ``n_disks`` disks: :class:`Blocked` with blocks of
+    about sqrt(N) (a power of two) for one replica from BLOCKED_MIN_DISKS on,
+    else :data:`FLAT`."""
+    if batched or n_disks < BLOCKED_MIN_DISKS:
+        return FLAT
+    return Blocked(2 ** int(round(0.5 * math.log2(n_disks))))
