@@ -1,4 +1,9 @@
-"""Cell lists with a skin: a row of O(1) candidates instead of N (large periodic boxes).
+"""Cell lists with a skin: a row of O(1) candidates instead of N (large boxes).
+
+The periodic box and the channel between walls (periodic along x; along y the
+3 x 3 neighbourhood's wrapped cells hold disks a box length away, which a row
+finds never to touch; under gravity a disk's escape along y is on its parabola).
+Not yet under shear (the sliding images would shift the neighbour cells).
 
 Contract
 --------
@@ -144,16 +149,32 @@ def neighbour_slots(grid: CellGrid, cell):
     return slots.reshape((9 * cap,) + jnp.shape(cell))
 
 
-def escape_time(cg: CellGeometry, x, y, vx, vy):
+def escape_time(cg: CellGeometry, x, y, vx, vy, accel=None):
     """Time for a disk at (x, y) (any image), binned in the cell of (x, y), to
-    leave that cell grown by e (inf for a disk at rest)."""
+    leave that cell grown by e (inf for a disk at rest).  ``accel``: an
+    acceleration g > 0 along -y (a channel's gravity; None: straight flights),
+    where the y bounds are the roots of y(t) = y + v t - g t^2 / 2, taken
+    without cancellation as the channel's wall times are (the lower bound at
+    (v + s) / g, s = sqrt(v^2 + 2 g h), written 2 h / (s - v) where v < 0; the
+    upper one, reached only if v^2 >= 2 g H, at 2 H / (v + sqrt(v^2 - 2 g H)))."""
     def along(u, v):
         inside = u - cg.width * jnp.floor(u * cg.inv_width)   # in [0, w)
         gap = jnp.where(v > 0, cg.width - inside, inside) + cg.escape
         speed = jnp.abs(v)
         return jnp.where(speed > 0, gap / jnp.where(speed > 0, speed, 1.0), jnp.inf)
 
-    return jnp.minimum(along(x, vx), along(y, vy))
+    if accel is None:
+        return jnp.minimum(along(x, vx), along(y, vy))
+    inside = y - cg.width * jnp.floor(y * cg.inv_width)
+    below = inside + cg.escape                       # h: down to the lower bound
+    above = (cg.width - inside) + cg.escape          # H: up to the upper bound
+    s = jnp.sqrt(vy * vy + 2.0 * accel * below)
+    down = jnp.where(vy >= 0, (vy + s) / accel, 2.0 * below / jnp.where(s - vy > 0, s - vy, 1.0))
+    disc = vy * vy - 2.0 * accel * above
+    up = (vy > 0) & (disc >= 0)
+    root = vy + jnp.sqrt(jnp.where(up, disc, 0.0))
+    rise = jnp.where(up, 2.0 * above / jnp.where(up, root, 1.0), jnp.inf)
+    return jnp.minimum(along(x, vx), jnp.minimum(down, rise))
 
 
 def first_free(free, axis=0):

@@ -392,6 +392,20 @@ def overlap_tol_sq(scene: Scene) -> float:
 # --------------------------------------------------------------------------- first prediction
 
 
+def _with_disk_event(boundary, position, velocity, g, k, radius, t, m, stamp):
+    """A first entry (t, m, stamp) of disk k made the earlier of it and the disk's
+    own boundary event (walls; a no-op without them)."""
+    if not boundary.disk_event_kinds:
+        return t, m, stamp
+    # overlaps are left to the first event to flag (tolerance inf here)
+    tw, kind = boundary.disk_event(g, position[k, 0], position[k, 1], velocity[k, 0],
+                                   velocity[k, 1], 0.0,
+                                   0.5 if radius is None else radius[k], jnp.inf)
+    first = tw < t
+    t, m = jnp.where(first, tw, t), jnp.where(first, k, m)
+    return t, m, jnp.where(first, events.BOUNDARY - kind, stamp)
+
+
 def _first_entry(boundary, position, velocity, g, k, radius=None):
     """Disk k's entry from a per-pair row against every disk (and, with walls, its
     wall contact): (time, partner, stamp) with every collision count 0."""
@@ -402,21 +416,13 @@ def _first_entry(boundary, position, velocity, g, k, radius=None):
                          contact_sq)
     t, m = events.argmin(s)
     stamp = events.stamp_for(events.row_entry_is_contact(t), 0)
-    if boundary.disk_event_kinds:
-        # overlaps are left to the first event to flag (tolerance inf here)
-        tw, kind = boundary.disk_event(g, position[k, 0], position[k, 1], velocity[k, 0],
-                                       velocity[k, 1], 0.0,
-                                       0.5 if radius is None else radius[k], jnp.inf)
-        first = tw < t
-        t, m = jnp.where(first, tw, t), jnp.where(first, k, m)
-        stamp = jnp.where(first, events.BOUNDARY - kind, stamp)
-    return t, m, stamp
+    return _with_disk_event(boundary, position, velocity, g, k, radius, t, m, stamp)
 
 
 def _first_entry_cells(grid, cg, boundary, position, velocity, g, members, k, radius=None):
-    """Disk k's entry from its cell row (:mod:`jaxdem.cells`): the earlier of its
-    contacts with the disks binned around it and its escape (a horizon with
-    partner k), with every collision count 0."""
+    """Disk k's entry from its cell row (:mod:`jaxdem.cells`): the earliest of its
+    contacts with the disks binned around it, its escape (a horizon with partner
+    k) and, with walls, its wall contact; every collision count 0."""
     n = position.shape[0]
     ids = members[_cells.neighbour_slots(grid, _cells.cell_of(grid, cg, position[k, 0],
                                                               position[k, 1]))]
@@ -428,8 +434,10 @@ def _first_entry_cells(grid, cg, boundary, position, velocity, g, members, k, ra
                             contact_sq)
     t, i = events.argmin(jnp.where(ids < n, s, jnp.inf))
     t, collision = events.entry_with_row_horizon(t, _cells.escape_time(
-        cg, position[k, 0], position[k, 1], velocity[k, 0], velocity[k, 1]))
-    return t, jnp.where(collision, ids[i], k), events.stamp_for(collision, 0)
+        cg, position[k, 0], position[k, 1], velocity[k, 0], velocity[k, 1],
+        g.walls[3] if boundary.gravity else None))
+    return _with_disk_event(boundary, position, velocity, g, k, radius, t,
+                            jnp.where(collision, ids[i], k), events.stamp_for(collision, 0))
 
 
 @functools.partial(jax.jit, static_argnames=("boundary", "cells"))
@@ -446,23 +454,6 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
     O(N) memory: rows are computed in batches of about 2^20 pair slots."""
     n = position.shape[0]
     reach = 1.0 if radius is None else 2.0 * jnp.max(radius)
-    if cells is not None:
-        g = boundary.geometry(box_length, reach)
-        cg = _cells.cell_geometry(cells, box_length, reach)
-        members, slot, occupancy = _cells.bin_disks(cells, cg, position[:, 0], position[:, 1])
-        time, partner, stamp = jax.lax.map(
-            lambda k: _first_entry_cells(cells, cg, boundary, position, velocity, g, members, k,
-                                         radius), jnp.arange(n),
-            batch_size=max(1, min(n, 2**20 // cells.candidates)))
-        zeros = jnp.zeros(n, jnp.int32)
-        return EngineState(
-            position=position, velocity=velocity, box_length=box_length,
-            overlap_tol_sq=jnp.asarray(overlap_tol_sq, position.dtype), event_time=time,
-            event_partner=partner.astype(jnp.int32), event_stamp=stamp.astype(jnp.int32),
-            collision_count=zeros, flight_age=jnp.full(n, jnp.inf, position.dtype),
-            status=jnp.where(occupancy > cells.capacity, Status.CELL_OVERFLOW,
-                             Status.OK).astype(jnp.int32), radius=radius, cell_members=members,
-            cell_slot=slot)
     if boundary.shears:
         g = boundary.geometry(box_length, reach, image_offset, shear_speed)
     else:
@@ -472,9 +463,21 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
         g = g._replace(walls=walls)
         if boundary.slides:            # a new start: the rows are at their origins
             g = g._replace(bump_offset=jnp.zeros(2, position.dtype))
-    time, partner, stamp = jax.lax.map(
-        lambda k: _first_entry(boundary, position, velocity, g, k, radius), jnp.arange(n),
-        batch_size=max(1, min(n, 2**20 // n)))
+    status, grid_fields = jnp.asarray(Status.OK, jnp.int32), {}
+    if cells is None:
+        time, partner, stamp = jax.lax.map(
+            lambda k: _first_entry(boundary, position, velocity, g, k, radius), jnp.arange(n),
+            batch_size=max(1, min(n, 2**20 // n)))
+    else:
+        cg = _cells.cell_geometry(cells, box_length, reach)
+        members, slot, occupancy = _cells.bin_disks(cells, cg, position[:, 0], position[:, 1])
+        time, partner, stamp = jax.lax.map(
+            lambda k: _first_entry_cells(cells, cg, boundary, position, velocity, g, members, k,
+                                         radius), jnp.arange(n),
+            batch_size=max(1, min(n, 2**20 // cells.candidates)))
+        status = jnp.where(occupancy > cells.capacity, Status.CELL_OVERFLOW,
+                           Status.OK).astype(jnp.int32)
+        grid_fields = dict(cell_members=members, cell_slot=slot)
     zeros = jnp.zeros(n, jnp.int32)
     return EngineState(
         position=position,
@@ -486,13 +489,14 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
         event_stamp=stamp.astype(jnp.int32),
         collision_count=zeros,
         flight_age=jnp.full(n, jnp.inf, position.dtype),
-        status=jnp.asarray(Status.OK, jnp.int32),
+        status=status,
         radius=radius,
         image_offset=None if not boundary.shears else jnp.asarray(image_offset, position.dtype),
         shear_speed=None if not boundary.shears else jnp.asarray(shear_speed, position.dtype),
         walls=walls if boundary.disk_event_kinds else None,
         bump_offset=jnp.zeros(2, position.dtype) if boundary.disk_event_kinds and
         boundary.slides else None,
+        **grid_fields,
     )
 
 
@@ -536,7 +540,7 @@ def init_state(scene: Scene, positions, velocities, angular_velocities=None) -> 
         shear = dict(boundary=boundary_for(scene),
                      walls=wall_params(scene, np.asarray([sqrt_psi]))[0])
     if scene.cells:
-        shear = dict(cells=scene.cell_grid)
+        shear = dict(shear, cells=scene.cell_grid)
     state = predict_all(position, velocity, box_length, overlap_tol_sq(scene), radius=radius,
                         **shear)
     if scene.sized:
@@ -591,9 +595,9 @@ def _wall_kick(boundary, g, law, params, o, wall, kind, clock):
         rotational_change=rotational, y=y_now[0])
 
 
-def _rebin(lay, grid, cg, members, disks, old_slot, nr, clock, active, n_disks):
-    """Bin the event's two disks ``disks`` (2, *B) at their positions now (rows
-    ``nr`` in x0 form at ``clock``): each leaves its slot ``old_slot`` and takes
+def _rebin(lay, grid, cg, members, disks, old_slot, x_now, y_now, active, n_disks):
+    """Bin the event's two disks ``disks`` (2, *B) at their positions now
+    (``x_now``, ``y_now``, (2, *B)): each leaves its slot ``old_slot`` and takes
     the first free slot of its new cell (the same disk twice -- a disk event --
     takes one).  Returns (members, new slots (2, *B), their cells (2, *B),
     overflow (*B): an active replica found a cell full).  Idle replicas keep
@@ -602,7 +606,6 @@ def _rebin(lay, grid, cg, members, disks, old_slot, nr, clock, active, n_disks):
     batch = disks.shape[1:]
     members = lay.scatter_one(members, lay.index(old_slot),
                               jnp.where(active[None], n_disks, disks))
-    x_now, y_now = nr.x + nr.vx * clock[None], nr.y + nr.vy * clock[None]
     cell = _cells.cell_of(grid, cg, x_now, y_now)
     local = jax.lax.broadcasted_iota(jnp.int32, (2, cap) + batch, 1)
     look = cell[:, None] * cap + local                                    # (2, cap, *B)
@@ -621,9 +624,8 @@ def _rebin(lay, grid, cg, members, disks, old_slot, nr, clock, active, n_disks):
 def _cell_rows(lay, grid, cg, boundary, g, F, fields, members, nr, disks, cell, clock, tol_sq,
                sized, n_disks):
     """The two disks' rows over the disks binned in the 3 x 3 cells around their
-    new cells ``cell`` (2, *B): (entry time from now, partner, is_collision), each (2, *B); the
-    entry is the earlier of the first contact and the disk's escape (a horizon,
-    partner the disk itself)."""
+    new cells ``cell`` (2, *B): (first contact time from now, its partner: N for
+    none), each (2, *B)."""
     batch = disks.shape[1:]
     m_slots = grid.candidates
     slots = jnp.moveaxis(_cells.neighbour_slots(grid, cell), 0, 1)       # (2, M, *B)
@@ -645,9 +647,7 @@ def _cell_rows(lay, grid, cg, boundary, g, F, fields, members, nr, disks, cell, 
     smin, at = events.argmin(s, 1)
     iota = jax.lax.broadcasted_iota(jnp.int32, ids.shape, 1)
     partner = jnp.min(jnp.where(iota == at[:, None], ids, n_disks), axis=1)
-    smin, collision = events.entry_with_row_horizon(smin, _cells.escape_time(
-        cg, nr.x + nr.vx * clock[None], nr.y + nr.vy * clock[None], nr.vx, nr.vy))
-    return smin, jnp.where(collision & (partner < n_disks), partner, disks), collision
+    return smin, partner
 
 
 class _Rows:
@@ -889,15 +889,23 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         else:
             # Both disks binned where they are now, their rows over the 3 x 3 cells
             # around them, and the escape as the rows' horizon (jaxdem.cells).
+            x_now = nr.x + nr.vx * clock[None]
+            if walled and boundary.gravity:
+                y_now, vy_now = boundary.fall(g, nr.y, nr.vy, clock[None])
+            else:
+                y_now, vy_now = nr.y + nr.vy * clock[None], nr.vy
             members, slot_new, cell_new, overflow = _rebin(lay, grid, cg, extra["members"],
-                                                 jnp.stack([k, p]), old_i[_SLOT], nr, clock,
+                                                 jnp.stack([k, p]), old_i[_SLOT], x_now, y_now,
                                                  active, n_disks)
             extra = dict(extra, members=members)
-            smin, m, collision = _cell_rows(lay, grid, cg, boundary,
+            smin, m = _cell_rows(lay, grid, cg, boundary,
                                             boundary.at_clock(g_reset, clock[None]), F, fields,
                                             members, nr, jnp.stack([k, p]), cell_new, clock,
-                                            tol_sq,
-                                            law.sized, n_disks)
+                                            tol_sq, law.sized, n_disks)
+            smin, collision = events.entry_with_row_horizon(smin, _cells.escape_time(
+                cg, x_now, y_now, nr.vx, vy_now,
+                g.walls[3] if walled and boundary.gravity else None))
+            m = jnp.where(collision, m, jnp.stack([k, p]))
         cnt_at = jnp.where(m == k[None], cnt_new[0][None],
                            jnp.where(m == p[None], cnt_new[1][None],
                                      lay.gather(I, lay.index(m))[_COUNT]))

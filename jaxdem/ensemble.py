@@ -333,11 +333,11 @@ def _predict_ensemble(positions, velocities, box, tol_sq, radius, shear_speed, b
 
     def one(a):
         position, velocity, box_length, tol, radius, speed, offset, wall = a
-        if cells is not None:
-            return predict_all(position, velocity, box_length, tol, radius=radius, cells=cells)
         if boundary is not None:
             return predict_all(position, velocity, box_length, tol, boundary=boundary,
-                               radius=radius, walls=wall)
+                               radius=radius, walls=wall, cells=cells)
+        if cells is not None:
+            return predict_all(position, velocity, box_length, tol, radius=radius, cells=cells)
         if speed is None:
             return predict_all(position, velocity, box_length, tol, radius=radius)
         return predict_all(position, velocity, box_length, tol, boundary=LEES_EDWARDS,

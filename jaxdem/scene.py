@@ -246,9 +246,9 @@ class Scene:
         wall_temperatures.
       neighbours: how a row finds a disk's partners: "all-pairs" (all N disks),
         "cells" (the disks binned in the 3 x 3 cells of a grid around it,
-        :mod:`jaxdem.cells`; periodic box at rest, at least 5 cells of
-        d_max + 0.1 d per side) or "auto" (cells from CELLS_MIN_DISKS disks on,
-        where the box allows them).  The collisions are the same either way.
+        :mod:`jaxdem.cells`; the periodic box or a channel, not yet under
+        shear; at least 5 cells of d_max + 0.1 d per side) or "auto" (cells from
+        CELLS_MIN_DISKS disks on, where the box allows them).  The collisions are the same either way.
         Compiled in (the grid's shape is static).
       cell_capacity: slots per cell (>= 1); None: the packing bound of
         :func:`jaxdem.cells.capacity_bound`, which an OK replica never exceeds.
@@ -465,9 +465,9 @@ class Scene:
                                integer("cell_capacity", self.cell_capacity, 1))
         if self.neighbours != "cells":
             return
-        if self.shear_rate or self.walled:
-            raise ValueError("neighbours='cells' is for the periodic box at rest: not yet with "
-                             "shear_rate or walls (use neighbours='all-pairs')")
+        if self.shear_rate:
+            raise ValueError("neighbours='cells' is not yet available under shear (shear_rate): "
+                             "use neighbours='all-pairs'")
         from .cells import grid_for
 
         grid_for(self)         # the box must hold 3 cells per side: a one-line error here
@@ -854,11 +854,11 @@ class Scene:
     def cells(self) -> bool:
         """Whether the event loop searches partners in a cell grid
         (:mod:`jaxdem.cells`) rather than over all N disks: ``neighbours="cells"``,
-        or ``"auto"`` in a periodic box at rest with at least CELLS_MIN_DISKS disks
-        and 3 cells per side.  The collisions are the same either way."""
+        or ``"auto"`` in a box not under shear with at least CELLS_MIN_DISKS disks
+        and 5 cells per side.  The collisions are the same either way."""
         if self.neighbours != "auto":
             return self.neighbours == "cells"
-        if self.shear_rate or self.walled or self.n_disks < CELLS_MIN_DISKS:
+        if self.shear_rate or self.n_disks < CELLS_MIN_DISKS:
             return False
         from .cells import MIN_PER_SIDE, per_side_for
 

@@ -148,14 +148,15 @@ def test_neighbours_option_and_auto_rule():
     assert not jd.Scene(64, 0.6).cells
     assert jd.Scene(1024, 0.6).cells
     assert not jd.Scene(1024, 0.6, neighbours="all-pairs").cells
-    assert not jd.Scene(1024, 0.6, walls="flat").cells
+    assert jd.Scene(1024, 0.6, walls="flat").cells
+    assert not jd.Scene(1024, 0.6, shear_rate=0.5, restitution=0.9).cells
     assert jd.Scene(64, 0.6, neighbours="cells").cell_grid.per_side >= 5
     with pytest.raises(ValueError, match="neighbours must be one of"):
         jd.Scene(64, 0.6, neighbours="verlet")
     with pytest.raises(ValueError, match="needs L >= "):
         jd.Scene(16, 0.6, neighbours="cells")
-    with pytest.raises(ValueError, match="not yet with shear_rate or walls"):
-        jd.Scene(256, 0.5, neighbours="cells", walls="flat")
+    with pytest.raises(ValueError, match="not yet available under shear"):
+        jd.Scene(256, 0.5, neighbours="cells", shear_rate=0.5, restitution=0.9)
     with pytest.raises(ValueError, match="cell_capacity"):
         jd.Scene(256, 0.5, neighbours="cells", cell_capacity=0)
 

@@ -509,3 +509,16 @@ def test_a_channel_run_stopped_and_resumed_repeats_bit_for_bit(tmp_path):
     assert resumed["conductivity"] == whole["conductivity"]
     assert resumed["profiles"] == whole["profiles"]
 
+
+
+@pytest.mark.parametrize("n,nu,kw", [
+    (60, 0.5, dict(walls="flat", gravity=0.2, restitution=0.95, restitution_threshold=1e-3)),
+    (60, 0.4, dict(walls="bumpy:2", restitution=0.9, roughness=0.3))],
+    ids=["bed-under-gravity", "sliding-bumps-rough"])
+def test_channels_with_cells_take_the_oracle_collisions(n, nu, kw):
+    """A cell grid in a channel (x periodic, y between the walls; escapes along y
+    on the parabola under gravity): every collision and wall contact is the
+    oracle's, from the engine's state before it."""
+    scene = jd.Scene(n, nu, neighbours="cells", **kw)
+    assert scene.cells and scene.cell_grid.per_side >= 5
+    assert _step_against_the_oracle(scene) > 0
