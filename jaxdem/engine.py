@@ -194,6 +194,12 @@ DEFERRED_ENTRIES_MIN_DISKS = 256
 #: never scaling: 2.0e5 against 1.7e5 collisions/s at N = 4096, 1.6e5 against
 #: 1.1e5 at 16 384, 9.2e4 against 1.9e4 at 65 536 (64: 1.9e5, 1.6e5).
 EVENTS_PER_RESET_DISKS = 16
+#: Ensembles of boxes this large run their replicas one after the other in the
+#: one-replica layout (``lax.map``) instead of side by side: measured (cells,
+#: nu = 0.6, 8 replicas, one core), side by side against one by one: 2.7e5 / 1.9e5
+#: collisions/s at N = 2048, 2.1e5 / 2.0e5 at 4096, 1.3e5 / 1.6e5 at 8192,
+#: 4.6e4 / 1.6e5 at 16 384.
+ONE_BY_ONE_MIN_DISKS = 8192
 #: Clock resets between two recomputations of the row horizons' speed bound in a
 #: dissipative scene (see the loop's ``rebase``).
 VBOUND_EVERY = 4
@@ -1128,16 +1134,25 @@ def _functions_for(cfg: EngineConfig) -> _Functions:
         out = fn(jax.tree_util.tree_map(squeeze, state), *(squeeze(x) for x in limits))
         return jax.tree_util.tree_map(lambda x: x[None], out)
 
+    # Large boxes: one replica after the other in the one-replica layout (its blocked
+    # queue and small gathers beat the replica lanes there; see ONE_BY_ONE_MIN_DISKS).
+    def one_by_one(fn, state, *limits):
+        return jax.lax.map(lambda a: fn(*a), (state,) + limits)
+
     def chunk_batched(state, n_collisions, max_events):
         limits = _per_replica(state.status.shape[0], n_collisions, max_events)
         if state.status.shape[0] == 1:
             return one(chunk, state, *limits)
+        if state.position.shape[1] >= ONE_BY_ONE_MIN_DISKS:
+            return one_by_one(chunk, state, *limits)
         return run_in_tiles(lambda s, n, m: _loop(cfg, BATCHED, s, n, m), state, *limits)
 
     def sampled_batched(state, n_samples, max_events_per_sample):
         limits = _per_replica(state.status.shape[0], max_events_per_sample)
         if state.status.shape[0] == 1:
             return one(lambda s, m: sampled(s, n_samples, m), state, *limits)
+        if state.position.shape[1] >= ONE_BY_ONE_MIN_DISKS:
+            return one_by_one(lambda s, m: sampled(s, n_samples, m), state, *limits)
         return run_in_tiles(lambda s, m: _loop(cfg, BATCHED, s, _INT32_MAX, m, n_samples),
                             state, *limits)
 
