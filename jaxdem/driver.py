@@ -73,7 +73,7 @@ __all__ = ["simulate", "compile_ensemble", "batched", "resolve_devices", "event_
 CHUNK_SECONDS = 1.0
 #: Cost model of the chunk schedule (this project's 2-core Xeon, XLA:CPU): a batched
 #: event costs about EVENT_SECONDS plus SLOT_SECONDS per pair slot of a device's
-#: replicas (2 N per replica), 1.25 events per collision.  Only the chunk *sizes*
+#: replicas (2 N per replica, 2 x 9 x capacity with cells), 1.25 events per collision.  Only the chunk *sizes*
 #: depend on it, never a result.
 EVENT_SECONDS = 4e-6
 SLOT_SECONDS = 4e-9
@@ -197,7 +197,8 @@ def chunk_size(scene: Scene, replicas: int, n_devices: int = 1, sampled: bool = 
     (module docstring), about ``seconds`` of this project's CPU, at most 2^24
     collisions per replica."""
     per_device = -(-replicas // max(1, n_devices))
-    cost = EVENT_SECONDS + SLOT_SECONDS * 2 * scene.n_disks * per_device
+    slots = scene.cell_grid.candidates if scene.cells else scene.n_disks   # per row
+    cost = EVENT_SECONDS + SLOT_SECONDS * 2 * slots * per_device
     modes = len(scene.channel_sigma) * (2 if getattr(scene, "biot", None) is not None else 1)
     cost *= 1.0 + 0.25 * modes + (3.0 if scene.diffusion else 0.0)
     collisions = int(max(1, min(seconds / (EVENTS_PER_COLLISION * cost), 2**24)))

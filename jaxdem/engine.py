@@ -35,7 +35,12 @@ Contract
   separate -- neither tunnels nor sticks.
 * Per event the work is O(N): one argmin over the event array and two "rows"
   of N pair predictions (the two disks whose trajectories changed).  Nothing
-  N x N is carried or built, not even for the first prediction.
+  N x N is carried or built, not even for the first prediction.  With a cell
+  grid (``Scene(neighbours="cells")``, :mod:`jaxdem.cells`) a row is the
+  9 x capacity slots around the disk and the escape from its cell is the row's
+  horizon; one large replica pops from block minima (:mod:`jaxdem.queue`), so
+  an event reads O(sqrt N) entries; what stays O(N) is the clock reset, every
+  max(REBASE_EVERY, N / EVENTS_PER_RESET_DISKS) events.
 
 Algorithm
 ---------
@@ -125,6 +130,12 @@ one batched event against a committed budget)
 * The row loop takes ~3.7 cycles per pair slot, about the throughput of one
   double-precision division plus one square root; the rest is ~30 small
   kernels (the two argmins' reductions, gathers, scatters) of ~0.5-2 us each.
+* Large boxes (cells, one replica, N = 4096 .. 65 536): the event's new entries
+  are written into I at the start of the next event (DEFERRED_ENTRIES_MIN_DISKS;
+  written last, XLA copied I twice per event: 1.4x at 4096, 1.8x at 16 384);
+  block minima for the queue (jaxdem.queue.BLOCKED_MIN_DISKS: 1.3x at 512, 2x
+  at 2048 and 16 384); clock resets every N/16 events (4.8x at 65 536); ensembles of
+  N >= ONE_BY_ONE_MIN_DISKS run one replica after the other (3.4x at 16 384).
 * Tried and dropped: a dense one-hot update instead of gathers/scatters
   (slower); a float32 screen of the float64 row (no faster: the conversions
   and extra products cost what the cheaper division saved); XLA's YNNPACK

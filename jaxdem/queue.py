@@ -39,9 +39,10 @@ from . import events
 __all__ = ["Flat", "FLAT", "Blocked", "queue_for", "BLOCKED_MIN_DISKS"]
 
 #: One replica takes the blocked queue from this many disks on.  Measured on one
-#: core (cells, nu = 0.6, float64; ``scripts/bench_cells.py --queues``): see the
-#: README's performance table.
-BLOCKED_MIN_DISKS = 2048
+#: core (nu = 0.6, float64, one replica; collisions/s, blocked against flat): cells
+#: 2.3e5 / 2.1e5 at N = 256, 2.3e5 / 1.7e5 at 512, 2.2e5 / 1.3e5 at 1024,
+#: 1.9e5 / 9.3e4 at 2048; all pairs 2.1e5 / 2.0e5 at 256.
+BLOCKED_MIN_DISKS = 256
 
 
 @dataclasses.dataclass(frozen=True)

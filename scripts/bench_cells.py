@@ -4,6 +4,15 @@ collision against N, both paths side by side in one run (``neighbours``).
     python scripts/bench_cells.py                       # the growth table, R = 1
     python scripts/bench_cells.py --ns 1024,4096 --replicas 16
     python scripts/bench_cells.py --skins 0.1,0.2,0.4 --ns 4096   # the skin sweep
+    python scripts/bench_cells.py --c-code /tmp/edmd/mdhdd         # with the C code
+
+``--c-code BINARY`` runs an external event-driven C code beside each N in the same
+run: the 2D hard-disk program of the l09rin/EDMD repository (``Cylinder2D/
+harddisks.c``, built outside this repository with ``gcc -Ofast -march=native
+harddisks.c -lm``; none of its code is in jaxdem), monodisperse, from a hexagonal
+lattice at the same nu, pinned to the same core as this process.  Its rate is the
+difference of two runs of different simulated time (its start-up and melting
+cancel).
 
 Timed after compile (the first call of each case compiles and warms up); one
 process, the devices of this machine's default configuration unless
@@ -13,6 +22,10 @@ process, the devices of this machine's default configuration unless
 from __future__ import annotations
 
 import argparse
+import os
+import re
+import subprocess
+import tempfile
 import time
 
 import jax
@@ -40,6 +53,33 @@ def rate(scene, replicas, collisions_per_particle, devices):
     return result.collisions_total / result.measure_seconds, events, state_bytes, wall
 
 
+def c_code_rate(binary, n, nu, seconds=3.0):
+    """Collisions per second of the C code at N, nu: runs of simulated time T and
+    6 T, with T sized to take about ``seconds``; (rate, or nan if it failed)."""
+    def run(sim_time, folder):
+        path = os.path.join(folder, f"in_{n}_{sim_time:g}.dat")
+        with open(path, "w") as f:
+            f.write(f"N_particles {n}\narea_fraction {nu}\ninitial_configuration hexagonal\n"
+                    f"size_ratio 1.0\nlarge_spheres_fraction 1.0\ntime {sim_time:g}\n"
+                    f"snapshots 100000\nwrite_interval {sim_time / 4:g}\nseed 1\n")
+        cpu = sorted(os.sched_getaffinity(0))[0]
+        t0 = time.perf_counter()
+        done = subprocess.run(["taskset", "-c", str(cpu), os.path.abspath(binary), path],
+                              cwd=folder, capture_output=True, text=True, timeout=900)
+        wall = time.perf_counter() - t0
+        counts = re.findall(r"Collisions: (\d+)", done.stdout)
+        return wall, (int(counts[-1]) if counts else -1)
+
+    with tempfile.TemporaryDirectory() as folder:
+        # ~1.8e6 collisions/s and ~ 2.5 n collisions per unit time at nu = 0.6
+        sim_time = max(1.0, seconds * 1.8e6 / (6.0 * 2.5 * n))
+        w1, c1 = run(sim_time, folder)
+        w2, c2 = run(6.0 * sim_time, folder)
+    if c1 < 0 or c2 <= c1 or w2 <= w1:
+        return float("nan")
+    return (c2 - c1) / (w2 - w1)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ns", default="256,1024,4096,16384")
@@ -50,6 +90,8 @@ def main(argv=None):
     parser.add_argument("--skins", default=None, help="comma-separated skins (cells only)")
     parser.add_argument("--paths", default="all-pairs,cells")
     parser.add_argument("--devices", type=int, default=None)
+    parser.add_argument("--c-code", default=None, metavar="BINARY",
+                        help="an EDMD hard-disk binary to run beside each N (see above)")
     args = parser.parse_args(argv)
     ns = [int(v) for v in args.ns.split(",")]
     skins = [float(v) for v in args.skins.split(",")] if args.skins else [jd.cells.SKIN]
@@ -64,6 +106,10 @@ def main(argv=None):
     for n in ns:
         cpp = args.collisions if args.collisions is not None else max(
             2.0, 4e5 / (n * args.replicas))
+        if args.c_code:
+            r = c_code_rate(args.c_code, n, args.nu)
+            print(f"{n:6d} {'C (EDMD)':>9s} {'-':>5s} {'-':>10s} {r:10.3g} {1e9 / r:8.0f} "
+                  f"{'-':>7s} {'-':>10s}", flush=True)
         for path in paths:
             for skin in (skins if path == "cells" else [None]):
                 if skin is not None:

@@ -186,7 +186,7 @@ def test_blocked_queue_pops_what_the_flat_argmin_pops():
             padded, aux = padded - 2.5, q.shift(aux, 2.5)
     assert queue.queue_for(4096, batched=False) == queue.Blocked(64)
     assert queue.queue_for(4096, batched=True) is queue.FLAT
-    assert queue.queue_for(1024, batched=False) is queue.FLAT
+    assert queue.queue_for(128, batched=False) is queue.FLAT
 
 
 def test_one_large_replica_with_the_blocked_queue_takes_the_oracle_collisions():
