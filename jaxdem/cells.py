@@ -22,7 +22,7 @@ Contract
 The grid
 --------
 Cells are w = L / per_side >= D + s wide (D the largest contact distance, s
-the skin, :data:`SKIN`).  Each disk is *binned* in the cell of its position
+the skin, :func:`skin_for`).  Each disk is *binned* in the cell of its position
 whenever its row is recomputed (its collisions, its stale or escape events),
 and its entry is the earlier of its row's contacts and its *escape*: the
 time it leaves its cell grown by e = ``ESCAPE_FRACTION`` (w - D) on every
@@ -75,15 +75,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["CellGrid", "CellGeometry", "SKIN", "ESCAPE_FRACTION", "MIN_PER_SIDE",
+__all__ = ["CellGrid", "CellGeometry", "SKIN", "SKIN_RANGE", "skin_for", "ESCAPE_FRACTION",
+           "MIN_PER_SIDE",
            "cell_geometry", "cell_of", "neighbour_slots", "escape_time", "first_free",
            "bin_disks", "capacity_bound", "grid_for", "per_side_for"]
 
-#: Skin s in d: cells are at least D + s wide.  Measured at N = 4096, nu = 0.6, one
-#: replica (``scripts/bench_cells.py --ns 4096 --skins 0.1,0.2,0.3,0.5``): 8.2e4,
-#: 6.9e4, 6.7e4, 6.9e4 collisions/s (capacity 4, 4, 5, 9; 1.34 to 1.25 events per
-#: collision): a thin skin wins, its extra escapes cost less than wider rows.
-SKIN = 0.1
+#: A fixed skin s in d (cells at least D + s wide), or None: from the mean free
+#: path (:func:`skin_for`).  Fixed skins measured at N = 4096, nu = 0.6, one replica
+#: (``scripts/bench_cells.py --ns 4096 --skins 0.1,0.2,0.3,0.5``): 8.2e4, 6.9e4,
+#: 6.7e4, 6.9e4 collisions/s (capacity 4, 4, 5, 9; 1.34 to 1.25 events per
+#: collision): there a thin skin wins, its extra escapes cost less than wider rows.
+SKIN = None
+#: The skin follows the kinetic mean free path lambda, clipped to this range (d):
+#: measured best at lambda itself at nu = 0.6 (lambda = 0.10: the sweep above) and
+#: at nu = 0.3 (lambda = 0.52; N = 16 384, one replica: 0.1, 0.25, 0.5, 0.8 d give
+#: 9.6e4, 1.06e5, 1.14e5, 1.05e5 collisions/s; 2.12, 1.84, 1.59, 1.43 events per
+#: collision): fewer escapes against wider rows.  ``SKIN`` (a number) overrides it.
+SKIN_RANGE = (0.1, 0.5)
 #: The escape margin e as a fraction of the slack w - D (1/2 would be exact in
 #: exact arithmetic; the rest keeps a disk at a grown cell's edge safe in round-off).
 ESCAPE_FRACTION = 0.48
@@ -221,20 +229,32 @@ def capacity_bound(width: float, separation: float) -> int:
     return int(math.floor((width + separation) ** 2 / (0.5 * math.sqrt(3.0) * separation ** 2)))
 
 
-def per_side_for(box_length: float, reach: float, skin: float | None = None) -> int:
-    """Cells per side: as many as fit at width >= reach + skin (default :data:`SKIN`)."""
-    return int(math.floor(box_length / (reach + (SKIN if skin is None else skin))))
+def skin_for(solid_fraction: float) -> float:
+    """The skin of a grid at solid fraction nu: :data:`SKIN` if set, else the kinetic
+    mean free path (:func:`jaxdem.theory.mean_free_path`) clipped to SKIN_RANGE."""
+    if SKIN is not None:
+        return float(SKIN)
+    from .theory import mean_free_path
+
+    low, high = SKIN_RANGE
+    return float(min(max(float(mean_free_path(solid_fraction)), low), high))
+
+
+def per_side_for(box_length: float, reach: float, skin: float) -> int:
+    """Cells per side: as many as fit at width >= reach + skin."""
+    return int(math.floor(box_length / (reach + skin)))
 
 
 def grid_for(scene) -> CellGrid:
     """The grid of a scene with ``neighbours="cells"``: per side from L, the largest
-    contact distance and :data:`SKIN`; capacity from :func:`capacity_bound` unless
+    contact distance and :func:`skin_for`; capacity from :func:`capacity_bound` unless
     the scene sets ``cell_capacity``."""
-    per_side = per_side_for(scene.box_length, scene.reach)
+    skin = skin_for(scene.solid_fraction)
+    per_side = per_side_for(scene.box_length, scene.reach, skin)
     if per_side < MIN_PER_SIDE:
         raise ValueError(
-            f"neighbours='cells' needs L >= {MIN_PER_SIDE} (D + {SKIN}) = "
-            f"{MIN_PER_SIDE * (scene.reach + SKIN):.4g} d, got L = {scene.box_length:.4g} d "
+            f"neighbours='cells' needs L >= {MIN_PER_SIDE} (D + {skin:.3g}) = "
+            f"{MIN_PER_SIDE * (scene.reach + skin):.4g} d, got L = {scene.box_length:.4g} d "
             f"(use neighbours='all-pairs')")
     capacity = scene.cell_capacity
     if capacity is None:

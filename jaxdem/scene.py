@@ -247,7 +247,8 @@ class Scene:
       neighbours: how a row finds a disk's partners: "all-pairs" (all N disks),
         "cells" (the disks binned in the 3 x 3 cells of a grid around it,
         :mod:`jaxdem.cells`; the periodic box or a channel, not yet under
-        shear; at least 5 cells of d_max + 0.1 d per side) or "auto" (cells from
+        shear; at least 5 cells of d_max + s per side, s the mean free path
+        clipped to 0.1-0.5 d) or "auto" (cells from
         CELLS_MIN_DISKS disks on, where the box allows them).  The collisions are the same either way.
         Compiled in (the grid's shape is static).
       cell_capacity: slots per cell (>= 1); None: the packing bound of
@@ -860,9 +861,10 @@ class Scene:
             return self.neighbours == "cells"
         if self.shear_rate or self.n_disks < CELLS_MIN_DISKS:
             return False
-        from .cells import MIN_PER_SIDE, per_side_for
+        from .cells import MIN_PER_SIDE, per_side_for, skin_for
 
-        return per_side_for(self.box_length, self.reach) >= MIN_PER_SIDE
+        return per_side_for(self.box_length, self.reach,
+                            skin_for(self.solid_fraction)) >= MIN_PER_SIDE
 
     @property
     def cell_grid(self):

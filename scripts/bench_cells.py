@@ -94,7 +94,7 @@ def main(argv=None):
                         help="an EDMD hard-disk binary to run beside each N (see above)")
     args = parser.parse_args(argv)
     ns = [int(v) for v in args.ns.split(",")]
-    skins = [float(v) for v in args.skins.split(",")] if args.skins else [jd.cells.SKIN]
+    skins = [float(v) for v in args.skins.split(",")] if args.skins else [None]
     paths = args.paths.split(",")
     devices = jd.driver.resolve_devices(args.devices, args.replicas)
     print(f"# machine: {machine_description()}")
@@ -118,7 +118,8 @@ def main(argv=None):
                 grid = scene.cell_grid
                 r, ev, nbytes, _ = rate(scene, args.replicas, cpp, devices)
                 label = "-" if grid is None else f"{grid.per_side}^2x{grid.capacity}"
-                print(f"{n:6d} {path:>9s} {'-' if skin is None else format(skin, '5.2f'):>5s} "
+                used = jd.cells.skin_for(args.nu)
+                print(f"{n:6d} {path:>9s} {'-' if grid is None else format(used, '5.2f'):>5s} "
                       f"{label:>10s} {r:10.3g} {1e9 / r:8.0f} {ev:7.3f} {nbytes:10.3g}",
                       flush=True)
                 jd.cells.SKIN = default_skin
