@@ -155,8 +155,13 @@ def event_budget(n_collisions: int, scene: Scene) -> int:
     events per collision at nu = 0.015 (0.74 half boxes per flight), 24.7 at
     nu = 1e-4, N = 64 (7.9), 126 at nu = 1e-5, N = 16 (50).  The budget is 64
     times 1 + that ratio per collision: generous for every box, and it still
-    stops a replica stuck in zero-time events."""
+    stops a replica stuck in zero-time events.  With cells a flight also escapes
+    about lambda / (w/2) cells (w the cell width): that ratio is added too."""
     per_collision = _events_per_collision_allowed(scene.solid_fraction, scene.box_length)
+    grid = scene.cell_grid
+    if grid is not None:
+        width = scene.box_length / grid.per_side
+        per_collision += 64.0 * float(theory.mean_free_path(scene.solid_fraction)) / (0.5 * width)
     return int(min(per_collision * n_collisions + 16 * scene.n_disks + 1024, 2**31 - 1))
 
 

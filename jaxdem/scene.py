@@ -32,10 +32,15 @@ HORIZONS = ("auto", "pair", "row")
 
 NEIGHBOURS = ("auto", "all-pairs", "cells")
 
-#: ``neighbours="auto"`` takes cells from this many disks on (periodic box at rest,
-#: at least 3 cells per side).  Measured crossover: see the README's performance
-#: table (``scripts/bench_scenes.py --cells``).
+#: ``neighbours="auto"`` takes cells from CELLS_MIN_DISKS max(1, lambda / CELLS_PATH)
+#: disks on (not under shear; at least 5 cells per side).  Measured crossover at
+#: nu = 0.6 (``scripts/bench_cells.py``; README, Performance): one replica ties at
+#: N = 256 and wins 2.7x at 1024; 16 replicas lose 1.4x at 256 and win 2.3x at 1024.
+#: In dilute gases a flight escapes ~lambda / (w/2) cells (one event each), so the
+#: threshold grows with lambda beyond CELLS_PATH d (nu < 0.3): at nu = 0.001 and
+#: N = 1024 cells spent 64 events per collision (a stability case).
 CELLS_MIN_DISKS = 512
+CELLS_PATH = 0.5
 
 #: ``horizons="auto"`` takes one horizon per row when the box's half width exceeds
 #: this many kinetic mean free paths: (L/2 - 1) >= ROW_HORIZON_MIN_PATHS lambda.
@@ -859,7 +864,10 @@ class Scene:
         and 5 cells per side.  The collisions are the same either way."""
         if self.neighbours != "auto":
             return self.neighbours == "cells"
-        if self.shear_rate or self.n_disks < CELLS_MIN_DISKS:
+        from . import theory
+
+        path = float(theory.mean_free_path(self.solid_fraction))
+        if self.shear_rate or self.n_disks < CELLS_MIN_DISKS * max(1.0, path / CELLS_PATH):
             return False
         from .cells import MIN_PER_SIDE, per_side_for, skin_for
 

@@ -147,6 +147,8 @@ def test_overflow_is_flagged_and_the_driver_grows_the_grid():
 def test_neighbours_option_and_auto_rule():
     assert not jd.Scene(64, 0.6).cells
     assert jd.Scene(1024, 0.6).cells
+    assert not jd.Scene(1024, 0.001).cells       # flights of ~2800 d: escapes every w/2
+    assert jd.Scene(8192, 0.1).cells
     assert not jd.Scene(1024, 0.6, neighbours="all-pairs").cells
     assert jd.Scene(1024, 0.6, walls="flat").cells
     assert not jd.Scene(1024, 0.6, shear_rate=0.5, restitution=0.9).cells
