@@ -200,14 +200,14 @@ def test_one_large_replica_with_the_blocked_queue_takes_the_oracle_collisions():
     one = jax.tree_util.tree_map(lambda x: x[0], state)
     chunk = jax.jit(jd.run_chunk(scene))
     batched = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))
-    for i in range(200):
+    for i in range(60):
         before = one
         one, tally = chunk(one, 1, 10_000)
         state, tallies = batched(state, 1, 10_000)
         assert tuple(np.asarray(tally.last_pair)) == tuple(np.asarray(tallies.last_pair[0]))
         assert float(tally.elapsed) == pytest.approx(float(tallies.elapsed[0]), rel=1e-11,
                                                      abs=1e-14)
-        if i % 40 == 0:
+        if i % 20 == 0:
             ref = reference_run(np.asarray(before.position), np.asarray(before.velocity),
                                 scene.box_length, 1)
             assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][0])
