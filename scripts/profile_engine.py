@@ -66,6 +66,7 @@ def main(argv=None):
     ap.add_argument("--replicas", type=int, default=64)
     ap.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     ap.add_argument("--horizons", default="auto", choices=jd.scene.HORIZONS)
+    ap.add_argument("--neighbours", default="auto", choices=jd.scene.NEIGHBOURS)
     ap.add_argument("--bifo", type=float, nargs="*", default=(), help="thermal channels")
     ap.add_argument("--collisions", type=int, default=300, help="collisions per replica profiled")
     ap.add_argument("--plain", action="store_true",
@@ -76,7 +77,8 @@ def main(argv=None):
     ap.add_argument("--hlo", help="directory for the HLO texts")
     args = ap.parse_args(argv)
 
-    scene = jd.Scene(args.n, args.nu, dtype=args.dtype, bifo=tuple(args.bifo), horizons=args.horizons)
+    scene = jd.Scene(args.n, args.nu, dtype=args.dtype, bifo=tuple(args.bifo), horizons=args.horizons,
+                     neighbours=args.neighbours)
     state, _ = initial_ensemble(scene, args.replicas, seed=0)
     chunk = jd.run_chunk(scene, fast_batching=not args.plain)
     fn = jax.jit(jax.vmap(chunk, in_axes=(0, None, None)),
