@@ -134,8 +134,11 @@ one batched event against a committed budget)
   are written into I at the start of the next event (DEFERRED_ENTRIES_MIN_DISKS;
   written last, XLA copied I twice per event: 1.4x at 4096, 1.8x at 16 384);
   block minima for the queue (jaxdem.queue.BLOCKED_MIN_DISKS: 1.3x at 512, 2x
-  at 2048 and 16 384); clock resets every N/16 events (4.8x at 65 536); ensembles of
-  N >= ONE_BY_ONE_MIN_DISKS run one replica after the other (3.4x at 16 384).
+  at 2048 and 16 384; in the batched layout from 1024: 2x at 4096, 16 replicas);
+  clock resets every N/16 events (4.8x at 65 536).  (Running the replicas of a
+  large ensemble one after the other in the one-replica layout won 3.4x at
+  N = 16 384 over the batched layout with the flat argmin, and lost to it once
+  that had block minima too: 1.4e5 against 2.6e5 collisions/s, 8 replicas.)
 * Tried and dropped: a dense one-hot update instead of gathers/scatters
   (slower); a float32 screen of the float64 row (no faster: the conversions
   and extra products cost what the cheaper division saved); XLA's YNNPACK
@@ -205,12 +208,6 @@ DEFERRED_ENTRIES_MIN_DISKS = 256
 #: never scaling: 2.0e5 against 1.7e5 collisions/s at N = 4096, 1.6e5 against
 #: 1.1e5 at 16 384, 9.2e4 against 1.9e4 at 65 536 (64: 1.9e5, 1.6e5).
 EVENTS_PER_RESET_DISKS = 16
-#: Ensembles of boxes this large run their replicas one after the other in the
-#: one-replica layout (``lax.map``) instead of side by side: measured (cells,
-#: nu = 0.6, 8 replicas, one core), side by side against one by one: 2.7e5 / 1.9e5
-#: collisions/s at N = 2048, 2.1e5 / 2.0e5 at 4096, 1.3e5 / 1.6e5 at 8192,
-#: 4.6e4 / 1.6e5 at 16 384.
-ONE_BY_ONE_MIN_DISKS = 8192
 #: Clock resets between two recomputations of the row horizons' speed bound in a
 #: dissipative scene (see the loop's ``rebase``).
 VBOUND_EVERY = 4
@@ -733,7 +730,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     queue = _queue.queue_for(n_disks, lay.batched)
     blocked = queue is not _queue.FLAT
     if blocked and queue.padded(n_disks) > n_disks:
-        ET = jnp.concatenate([ET, jnp.full(queue.padded(n_disks) - n_disks, jnp.inf, ET.dtype)])
+        ET = jnp.concatenate([ET, jnp.full((queue.padded(n_disks) - n_disks,) + batch_shape,
+                                           jnp.inf, ET.dtype)])
     I = jnp.stack([to_loop(state.event_partner, nb), to_loop(state.event_stamp, nb),
                    to_loop(state.collision_count, nb)]
                   + ([to_loop(state.cell_slot, nb)] if grid is not None else []))
@@ -957,7 +955,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
                                     + ([slot_new] if grid is not None else [])), old_i)
         ET = lay.scatter_one(ET, at, own_t)
         if blocked:
-            extra = dict(extra, queue=queue.update(ET, extra["queue"], jnp.stack([k, p])))
+            extra = dict(extra, queue=queue.update(ET, extra["queue"], jnp.stack([k, p]), lay))
         if deferred:
             extra = dict(extra, pending_at=at, pending=own_i)
         else:
@@ -1021,7 +1019,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
                 lambda: extra["vbound"])
             extra = dict(extra, vbound=vbound, resets=count)
         if blocked:
-            extra = dict(extra, queue=queue.shift(extra["queue"], clock))
+            extra = dict(extra, queue=queue.shift(extra["queue"], clock[None]))
         return F, ET - clock[None], I, TF.at[_CLOCK].set(0.0), TI, obs, extra
 
     # Large boxes reset the clock less often (a reset is O(N) work; between two of
@@ -1145,25 +1143,16 @@ def _functions_for(cfg: EngineConfig) -> _Functions:
         out = fn(jax.tree_util.tree_map(squeeze, state), *(squeeze(x) for x in limits))
         return jax.tree_util.tree_map(lambda x: x[None], out)
 
-    # Large boxes: one replica after the other in the one-replica layout (its blocked
-    # queue and small gathers beat the replica lanes there; see ONE_BY_ONE_MIN_DISKS).
-    def one_by_one(fn, state, *limits):
-        return jax.lax.map(lambda a: fn(*a), (state,) + limits)
-
     def chunk_batched(state, n_collisions, max_events):
         limits = _per_replica(state.status.shape[0], n_collisions, max_events)
         if state.status.shape[0] == 1:
             return one(chunk, state, *limits)
-        if state.position.shape[1] >= ONE_BY_ONE_MIN_DISKS:
-            return one_by_one(chunk, state, *limits)
         return run_in_tiles(lambda s, n, m: _loop(cfg, BATCHED, s, n, m), state, *limits)
 
     def sampled_batched(state, n_samples, max_events_per_sample):
         limits = _per_replica(state.status.shape[0], max_events_per_sample)
         if state.status.shape[0] == 1:
             return one(lambda s, m: sampled(s, n_samples, m), state, *limits)
-        if state.position.shape[1] >= ONE_BY_ONE_MIN_DISKS:
-            return one_by_one(lambda s, m: sampled(s, n_samples, m), state, *limits)
         return run_in_tiles(lambda s, m: _loop(cfg, BATCHED, s, _INT32_MAX, m, n_samples),
                             state, *limits)
 

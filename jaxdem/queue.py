@@ -17,9 +17,9 @@ and ``shift(aux, clock) -> aux`` at a clock reset.
   argmin over the block minima, then over the one block that holds it (the
   first block with the minimum, then its first entry: the same disk as the flat
   argmin); ``update`` recomputes the minima of the (at most two) blocks that
-  changed.  Per event about 3 sqrt(N) entries are read instead of 2 N.  One
-  replica's layout only (the batched layout's argmin is a vector operation
-  over the replica axis, and its blocks would differ per replica).  ``shift``
+  changed.  Per event about 3 sqrt(N) entries are read instead of 2 N.  In
+  the batched layout each replica has its own block minima ((blocks, R)) and
+  its block is gathered along the block axis.  ``shift``
   is exact: subtracting one number is monotone in IEEE arithmetic, so each
   block's minimum minus the clock is the minimum of its entries minus the clock.
 
@@ -43,6 +43,11 @@ __all__ = ["Flat", "FLAT", "Blocked", "queue_for", "BLOCKED_MIN_DISKS"]
 #: 2.3e5 / 2.1e5 at N = 256, 2.3e5 / 1.7e5 at 512, 2.2e5 / 1.3e5 at 1024,
 #: 1.9e5 / 9.3e4 at 2048; all pairs 2.1e5 / 2.0e5 at 256.
 BLOCKED_MIN_DISKS = 256
+#: The same in the batched layout (each replica its own block minima, gathered along
+#: the block axis).  Measured on one core (nu = 0.6; blocked against flat): cells,
+#: 64 replicas at N = 256 4.0e5 / 4.3e5 (slower), 16 replicas at 1024 4.7e5 /
+#: 3.8e5, at 4096 3.8e5 / 1.9e5; all pairs, 16 replicas at 1024 1.70e5 / 1.61e5.
+BATCHED_BLOCKED_MIN_DISKS = 1024
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,21 +83,29 @@ class Blocked:
         return -(-n // self.block) * self.block
 
     def _blocks(self, ET):
-        return ET.reshape(-1, self.block)
+        return ET.reshape((-1, self.block) + ET.shape[1:])           # (blocks, block, *B)
 
     def init(self, ET):
         return jnp.min(self._blocks(ET), axis=1)
 
     def pop(self, ET, aux):
         t, b = events.argmin(aux, 0)
-        row = jax.lax.dynamic_slice(ET, (b * self.block,), (self.block,))
+        if ET.ndim == 1:
+            row = jax.lax.dynamic_slice(ET, (b * self.block,), (self.block,))
+        else:     # each replica's own block (R,): a gather along the block axis
+            at = jnp.broadcast_to(b[None, None], (1, self.block) + b.shape)
+            row = jnp.take_along_axis(self._blocks(ET), at, axis=0)[0]
         _, j = events.argmin(row, 0)
         return t, b * self.block + j
 
-    def update(self, ET, aux, disks):
-        which = disks // self.block                                   # (2,)
-        rows = self._blocks(ET)[which]                                # (2, block)
-        return aux.at[which].set(jnp.min(rows, axis=1))
+    def update(self, ET, aux, disks, lay=None):
+        which = disks // self.block                                   # (2, *B)
+        if ET.ndim == 1:
+            rows = self._blocks(ET)[which]                            # (2, block)
+            return aux.at[which].set(jnp.min(rows, axis=1))
+        at = jnp.broadcast_to(which[:, None], (2, self.block) + which.shape[1:])
+        rows = jnp.take_along_axis(self._blocks(ET), at, axis=0)     # (2, block, R)
+        return lay.scatter_one(aux, lay.index(which), jnp.min(rows, axis=1))
 
     def shift(self, aux, clock):
         return aux - clock
@@ -100,8 +113,8 @@ class Blocked:
 
 def queue_for(n_disks: int, batched: bool):
     """The queue of a loop over ``n_disks`` disks: :class:`Blocked` with blocks of
-    about sqrt(N) (a power of two) for one replica from BLOCKED_MIN_DISKS on,
-    else :data:`FLAT`."""
-    if batched or n_disks < BLOCKED_MIN_DISKS:
+    about sqrt(N) (a power of two) from BLOCKED_MIN_DISKS on (BATCHED_BLOCKED_MIN_DISKS
+    in the batched layout), else :data:`FLAT`."""
+    if n_disks < (BATCHED_BLOCKED_MIN_DISKS if batched else BLOCKED_MIN_DISKS):
         return FLAT
     return Blocked(2 ** int(round(0.5 * math.log2(n_disks))))

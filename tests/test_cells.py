@@ -187,14 +187,15 @@ def test_blocked_queue_pops_what_the_flat_argmin_pops():
         if step % 50 == 49:
             padded, aux = padded - 2.5, q.shift(aux, 2.5)
     assert queue.queue_for(4096, batched=False) == queue.Blocked(64)
-    assert queue.queue_for(4096, batched=True) is queue.FLAT
+    assert queue.queue_for(4096, batched=True) == queue.Blocked(64)
+    assert queue.queue_for(512, batched=True) is queue.FLAT
     assert queue.queue_for(128, batched=False) is queue.FLAT
 
 
 def test_one_large_replica_with_the_blocked_queue_takes_the_oracle_collisions():
-    """N = 2048, one replica: the blocked queue and clock resets every N/16 events;
-    each collision checked against the NumPy oracle from the engine's state, and the
-    whole run against the batched layout (flat argmin), collision by collision."""
+    """N = 2048: the blocked queue (one replica's, and the batched layout's per
+    replica) and clock resets every N/16 events; each collision of one replica
+    against the batched layout, and every 20th against the NumPy oracle."""
     scene = jd.Scene(2048, 0.5, neighbours="cells")
     state, _ = jd.initial_ensemble(scene, 2, seed=6)
     one = jax.tree_util.tree_map(lambda x: x[0], state)
