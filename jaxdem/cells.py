@@ -68,6 +68,7 @@ Units: lengths in d.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import NamedTuple
 
@@ -75,7 +76,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["CellGrid", "CellGeometry", "SKIN", "SKIN_RANGE", "skin_for", "ESCAPE_FRACTION",
+__all__ = ["CellGrid", "CellGeometry", "SKIN", "SKIN_RANGE", "skin_for", "mean_free_path",
+           "ESCAPE_FRACTION",
            "MIN_PER_SIDE",
            "cell_geometry", "cell_of", "neighbour_slots", "escape_time", "first_free",
            "bin_disks", "capacity_bound", "grid_for", "per_side_for"]
@@ -229,15 +231,22 @@ def capacity_bound(width: float, separation: float) -> int:
     return int(math.floor((width + separation) ** 2 / (0.5 * math.sqrt(3.0) * separation ** 2)))
 
 
+@functools.lru_cache(maxsize=256)
+def mean_free_path(solid_fraction: float) -> float:
+    """The kinetic lambda (:func:`jaxdem.theory.mean_free_path`) as a host float, once
+    per nu (scenes ask for it per chunk: the event budget, the auto rule)."""
+    from . import theory
+
+    return float(theory.mean_free_path(solid_fraction))
+
+
 def skin_for(solid_fraction: float) -> float:
     """The skin of a grid at solid fraction nu: :data:`SKIN` if set, else the kinetic
-    mean free path (:func:`jaxdem.theory.mean_free_path`) clipped to SKIN_RANGE."""
+    mean free path clipped to SKIN_RANGE."""
     if SKIN is not None:
         return float(SKIN)
-    from .theory import mean_free_path
-
     low, high = SKIN_RANGE
-    return float(min(max(float(mean_free_path(solid_fraction)), low), high))
+    return min(max(mean_free_path(solid_fraction), low), high)
 
 
 def per_side_for(box_length: float, reach: float, skin: float) -> int:

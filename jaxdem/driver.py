@@ -49,6 +49,7 @@ import uuid
 import jax
 import numpy as np
 
+from . import cells as _cells
 from . import checkpoint as _checkpoint
 from . import distributed as _distributed
 from . import diffusion as _diffusion
@@ -161,7 +162,7 @@ def event_budget(n_collisions: int, scene: Scene) -> int:
     grid = scene.cell_grid
     if grid is not None:
         width = scene.box_length / grid.per_side
-        per_collision += 64.0 * float(theory.mean_free_path(scene.solid_fraction)) / (0.5 * width)
+        per_collision += 64.0 * _cells.mean_free_path(scene.solid_fraction) / (0.5 * width)
     return int(min(per_collision * n_collisions + 16 * scene.n_disks + 1024, 2**31 - 1))
 
 

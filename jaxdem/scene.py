@@ -864,9 +864,9 @@ class Scene:
         and 5 cells per side.  The collisions are the same either way."""
         if self.neighbours != "auto":
             return self.neighbours == "cells"
-        from . import theory
+        from .cells import mean_free_path
 
-        path = float(theory.mean_free_path(self.solid_fraction))
+        path = mean_free_path(self.solid_fraction)
         if self.shear_rate or self.n_disks < CELLS_MIN_DISKS * max(1.0, path / CELLS_PATH):
             return False
         from .cells import MIN_PER_SIDE, per_side_for, skin_for
