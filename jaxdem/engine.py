@@ -281,6 +281,7 @@ class ChunkTally(NamedTuple):
     transport: object | None = None  # observers.transport.TransportTally
     profiles: jax.Array | None = None  # (5, B) sums per bin of y (observers.profiles)
     walls: jax.Array | None = None  # (8,) observers.walls: contacts and impulses per wall
+    rounds: jax.Array | None = None  # () int32 rounds of parallel events (jaxdem.rounds)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -302,6 +303,7 @@ class EngineConfig:
     cells: _cells.CellGrid | None = None
     gradient_along_x: tuple = ()   # per thermal channel (mode): its gradient is along x
     cross_flux: bool = False       # tally each channel's flux across its gradient too
+    parallel_events: int = 0       # lanes of a round (jaxdem.rounds); 0: one event per iteration
 
     @classmethod
     def from_scene(cls, scene: Scene) -> "EngineConfig":
@@ -313,7 +315,8 @@ class EngineConfig:
                    stress=scene.stress,
                    transport_lags=scene.diffusion_lags if scene.transport else 0,
                    profiles=scene.profiles, cells=scene.cell_grid,
-                   gradient_along_x=scene.mode_along_x, cross_flux=scene.gradient_axis == "both")
+                   gradient_along_x=scene.mode_along_x, cross_flux=scene.gradient_axis == "both",
+                   parallel_events=scene.parallel_events)
 
     @property
     def observers(self) -> tuple:
@@ -672,6 +675,77 @@ def _cell_rows(lay, grid, cg, boundary, g, F, fields, members, nr, disks, cell, 
     return smin, partner
 
 
+def _kicked_rows(law, o, kick, jx_w, jy_w, sign_w, spin_w, moved, clock):
+    """The pair's rows (C, 2, *B) after the impulse (jx_w, jy_w) (float64; k gains
+    sign_w J, p loses it) at ``clock``, where ``moved``; also J rounded to the
+    state's dtype (jx, jy)."""
+    wide, dtype = jnp.float64, o.x.dtype
+    jx, jy = jx_w.astype(dtype), jy_w.astype(dtype)
+    sign = sign_w.astype(dtype)
+    # x0 = x - v t: a velocity change dv at time t moves x0 by -dv t
+    # (where(valid): not 0 * inf for a replica at rest)
+    if kick.inv_mass is None:
+        new = [o.x - sign * jnp.where(moved, jx * clock, 0.0),
+               o.y - sign * jnp.where(moved, jy * clock, 0.0),
+               (o.vx.astype(wide) + sign_w * jx_w).astype(dtype),
+               (o.vy.astype(wide) + sign_w * jy_w).astype(dtype)]
+    else:
+        dvx_w, dvy_w = sign_w * jx_w * kick.inv_mass, sign_w * jy_w * kick.inv_mass
+        new = [o.x - jnp.where(moved, dvx_w.astype(dtype) * clock, 0.0),
+               o.y - jnp.where(moved, dvy_w.astype(dtype) * clock, 0.0),
+               (o.vx.astype(wide) + dvx_w).astype(dtype),
+               (o.vy.astype(wide) + dvy_w).astype(dtype)]
+    new.append(jnp.where(moved, clock, o.flight_start))
+    if law.rotates:
+        new.append((o.spin.astype(wide) + spin_w).astype(dtype))
+    if law.sized:
+        new += [o.radius, o.inv_mass]
+    return jnp.stack(new), jx, jy
+
+
+def _cell_entries(lay, grid, cg, boundary, g, g_reset, F, fields, members, nr, disks, old_slot,
+                  clock, active, tol_sq, sized, n_disks):
+    """The new entries of an event's two disks ``disks`` (2, *B) in a cell grid: both
+    binned where they are now (leaving ``old_slot``), their rows over the 3 x 3 cells
+    around them, and the escape (under shear: or the expiry) as the rows' horizon
+    (:mod:`jaxdem.cells`).  Returns (members, new slots, overflow (*B), row minimum
+    from now (2, *B), partner, whether it is a contact)."""
+    walled = boundary.disk_event_kinds > 0
+    x_now = nr.x + nr.vx * clock[None]
+    vx_now = nr.vx
+    g_now = boundary.at_clock(g_reset, clock[None])
+    if walled and boundary.gravity:
+        y_now, vy_now = boundary.fall(g, nr.y, nr.vy, clock[None])
+    else:
+        y_now, vy_now = nr.y + nr.vy * clock[None], nr.vy
+    if grid.sheared:
+        # binned as its image in the cell (positions wrap only at clock resets)
+        x_now, y_now, vx_now = _cells.image_in_cell(
+            grid, cg, x_now, y_now, nr.vx, g_now.image_offset, g.shear_speed)
+    members, slot_new, cell_new, overflow = _rebin(lay, grid, cg, members, disks, old_slot,
+                                                   x_now, y_now, active, n_disks)
+    window = (_cells.crossing_window(grid, cg, cell_new, g_now.image_offset,
+                                     g.shear_speed) if grid.sheared else None)
+    smin, m = _cell_rows(lay, grid, cg, boundary, g_now, F, fields, members, nr, disks,
+                         cell_new, clock, tol_sq, sized, n_disks,
+                         None if window is None else window[:2])
+    horizon = _cells.escape_time(cg, x_now, y_now, vx_now, vy_now,
+                                 g.walls[3] if walled and boundary.gravity else None)
+    if window is not None:
+        horizon = jnp.minimum(horizon, window[2])
+    smin, collision = events.entry_with_row_horizon(smin, horizon)
+    return members, slot_new, overflow, smin, jnp.where(collision, m, disks), collision
+
+
+def _new_stamps(lay, I, m, k, p, cnt_new, collision):
+    """The stamps of the two new entries (2, *B): the partner's collision count
+    (k's and p's own new counts where the partner is one of them), or the kind."""
+    cnt_at = jnp.where(m == k[None], cnt_new[0][None],
+                       jnp.where(m == p[None], cnt_new[1][None],
+                                 lay.gather(I, lay.index(m))[_COUNT]))
+    return events.stamp_for(collision, cnt_at)
+
+
 class _Rows:
     """Names of the rows of one stacked per-replica array (built at trace time)."""
 
@@ -845,27 +919,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
             if law.rotates:
                 spin_w = spin_w + wall_kick.dspin
             changed = jnp.where(wall[None], row0, valid[None])
-        jx, jy = jx_w.astype(dtype), jy_w.astype(dtype)
-        sign = sign_w.astype(dtype)
-        # x0 = x - v t: a velocity change dv at time t moves x0 by -dv t
-        # (where(valid): not 0 * inf for a replica at rest)
-        if kick.inv_mass is None:
-            new = [o.x - sign * jnp.where(moved, jx * clock, 0.0),
-                   o.y - sign * jnp.where(moved, jy * clock, 0.0),
-                   (o.vx.astype(wide) + sign_w * jx_w).astype(dtype),
-                   (o.vy.astype(wide) + sign_w * jy_w).astype(dtype)]
-        else:
-            dvx_w, dvy_w = sign_w * jx_w * kick.inv_mass, sign_w * jy_w * kick.inv_mass
-            new = [o.x - jnp.where(moved, dvx_w.astype(dtype) * clock, 0.0),
-                   o.y - jnp.where(moved, dvy_w.astype(dtype) * clock, 0.0),
-                   (o.vx.astype(wide) + dvx_w).astype(dtype),
-                   (o.vy.astype(wide) + dvy_w).astype(dtype)]
-        new.append(jnp.where(moved, clock, o.flight_start))
-        if law.rotates:
-            new.append((o.spin.astype(wide) + spin_w).astype(dtype))
-        if law.sized:
-            new += [o.radius, o.inv_mass]
-        new = jnp.stack(new)
+        new, jx, jy = _kicked_rows(law, o, kick, jx_w, jy_w, sign_w, spin_w, moved, clock)
         # Materialized: otherwise XLA fuses this per-replica arithmetic into the row
         # loop and repeats it for every particle slot (measured 4x slower rows).
         new, clock = jax.lax.optimization_barrier((new, clock))
@@ -910,39 +964,11 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
             else:
                 collision = events.row_entry_is_contact(smin)
         else:
-            # Both disks binned where they are now, their rows over the 3 x 3 cells
-            # around them, and the escape as the rows' horizon (jaxdem.cells).
-            x_now = nr.x + nr.vx * clock[None]
-            vx_now = nr.vx
-            g_now = boundary.at_clock(g_reset, clock[None])
-            if walled and boundary.gravity:
-                y_now, vy_now = boundary.fall(g, nr.y, nr.vy, clock[None])
-            else:
-                y_now, vy_now = nr.y + nr.vy * clock[None], nr.vy
-            if grid.sheared:
-                # binned as its image in the cell (positions wrap only at clock resets)
-                x_now, y_now, vx_now = _cells.image_in_cell(
-                    grid, cg, x_now, y_now, nr.vx, g_now.image_offset, g.shear_speed)
-            members, slot_new, cell_new, overflow = _rebin(lay, grid, cg, extra["members"],
-                                                 jnp.stack([k, p]), old_i[_SLOT], x_now, y_now,
-                                                 active, n_disks)
+            members, slot_new, overflow, smin, m, collision = _cell_entries(
+                lay, grid, cg, boundary, g, g_reset, F, fields, extra["members"], nr,
+                jnp.stack([k, p]), old_i[_SLOT], clock, active, tol_sq, law.sized, n_disks)
             extra = dict(extra, members=members)
-            window = (_cells.crossing_window(grid, cg, cell_new, g_now.image_offset,
-                                             g.shear_speed) if grid.sheared else None)
-            smin, m = _cell_rows(lay, grid, cg, boundary, g_now, F, fields,
-                                 members, nr, jnp.stack([k, p]), cell_new, clock,
-                                 tol_sq, law.sized, n_disks,
-                                 None if window is None else window[:2])
-            horizon = _cells.escape_time(cg, x_now, y_now, vx_now, vy_now,
-                                         g.walls[3] if walled and boundary.gravity else None)
-            if window is not None:
-                horizon = jnp.minimum(horizon, window[2])
-            smin, collision = events.entry_with_row_horizon(smin, horizon)
-            m = jnp.where(collision, m, jnp.stack([k, p]))
-        cnt_at = jnp.where(m == k[None], cnt_new[0][None],
-                           jnp.where(m == p[None], cnt_new[1][None],
-                                     lay.gather(I, lay.index(m))[_COUNT]))
-        stamp_new = events.stamp_for(collision, cnt_at)
+        stamp_new = _new_stamps(lay, I, m, k, p, cnt_new, collision)
         if walled:
             # each disk's entry: the earlier of its row and its own wall contact
             tw, kind_new = boundary.disk_event(boundary.at_clock(g_reset, clock),
@@ -1148,6 +1174,9 @@ def _per_replica(replicas, *limits):
 @functools.lru_cache(maxsize=None)
 def _functions_for(cfg: EngineConfig) -> _Functions:
     def chunk(state, n_collisions, max_events):
+        if cfg.parallel_events:
+            from . import rounds
+            return rounds.run(cfg, state, n_collisions, max_events)
         return _loop(cfg, SINGLE, state, n_collisions, max_events)
 
     def sampled(state, n_samples, max_events_per_sample):
@@ -1165,6 +1194,9 @@ def _functions_for(cfg: EngineConfig) -> _Functions:
         limits = _per_replica(state.status.shape[0], n_collisions, max_events)
         if state.status.shape[0] == 1:
             return one(chunk, state, *limits)
+        if cfg.parallel_events:
+            # one large replica after the other, each in rounds of parallel events
+            return jax.lax.map(lambda a: chunk(*a), (state,) + limits)
         return run_in_tiles(lambda s, n, m: _loop(cfg, BATCHED, s, n, m), state, *limits)
 
     def sampled_batched(state, n_samples, max_events_per_sample):

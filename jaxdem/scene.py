@@ -46,6 +46,8 @@ GRADIENT_AXES = ("y", "x", "both")
 #: threshold grows with lambda beyond CELLS_PATH d (nu < 0.3): at nu = 0.001 and
 #: N = 1024 cells spent 64 events per collision (a stability case).
 CELLS_MIN_DISKS = 512
+#: The most lanes of a round of parallel events (``parallel_events``).
+MAX_PARALLEL_EVENTS = 1024
 CELLS_PATH = 0.5
 
 #: ``horizons="auto"`` takes one horizon per row when the box's half width exceeds
@@ -273,6 +275,12 @@ class Scene:
         k_yx).  Under shear the fluid moves with the mean flow and a disk drifts
         through its field with its peculiar velocity (:mod:`jaxdem.thermal`).
         Not with walls, contact_conductance or profiles; slices along x only at rest.
+      parallel_events: K >= 2 lanes per round (:mod:`jaxdem.rounds`): each loop
+        iteration takes up to K pending events of one replica at once and commits
+        those that provably come next (the same collisions, bit for bit, as one
+        event per iteration, 0, the default).  The periodic box of identical elastic
+        smooth disks with cells and the dynamics observers only; pays from a few
+        thousand disks on (``scripts/bench_cells.py --parallel-events``).
     """
 
     n_disks: int
@@ -318,6 +326,7 @@ class Scene:
     neighbours: str = "auto"
     cell_capacity: int | None = None
     gradient_axis: str = "y"
+    parallel_events: int = 0
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -476,6 +485,30 @@ class Scene:
         self._check_walls()
         self._check_neighbours()
         self._check_gradient_axis()
+        self._check_parallel_events()
+
+    def _check_parallel_events(self):
+        lanes = integer("parallel_events", self.parallel_events, 0)
+        object.__setattr__(self, "parallel_events", lanes)
+        if lanes == 0:
+            return
+        if not 2 <= lanes <= MAX_PARALLEL_EVENTS:
+            raise ValueError(f"parallel_events must be 0 or in [2, {MAX_PARALLEL_EVENTS}], "
+                             f"got {lanes}")
+        if not self.cells:
+            raise ValueError("parallel_events needs a cell grid: neighbours='cells' (the "
+                             "independence of events is decided by their cells)")
+        if self.shear_rate or self.walled:
+            raise ValueError("parallel_events runs the periodic box at rest only (not under "
+                             "shear, not with walls) yet")
+        if self.dissipative or self.rough or self.sized:
+            raise ValueError("parallel_events runs identical elastic smooth disks only yet "
+                             "(restitution = 1, no roughness, one diameter and mass)")
+        if (self.thermal or self.diffusion or self.speed_bins or self.stress or self.transport
+                or self.profiles or self.cooling):
+            raise ValueError("parallel_events carries the dynamics observers only yet (no "
+                             "thermal channels, diffusion, speed bins, stress, transport, "
+                             "profiles or cooling)")
 
     def _check_gradient_axis(self):
         axis = self.gradient_axis

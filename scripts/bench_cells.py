@@ -51,7 +51,9 @@ def rate(scene, replicas, collisions_per_particle, devices):
                                                         np.int32(jd.event_budget(m, scene)))
     events = float(np.sum(np.asarray(tally.events))) / float(np.sum(np.asarray(tally.collisions)))
     state_bytes = sum(x.nbytes for x in jax.tree_util.tree_leaves(result.final_state)) / replicas
-    return result.collisions_total / result.measure_seconds, events, state_bytes, wall
+    per_round = (float("nan") if tally.rounds is None else
+                 float(np.sum(np.asarray(tally.events))) / float(np.sum(np.asarray(tally.rounds))))
+    return result.collisions_total / result.measure_seconds, events, state_bytes, wall, per_round
 
 
 def c_code_rate(binary, n, nu, seconds=3.0):
@@ -94,6 +96,8 @@ def main(argv=None):
     parser.add_argument("--shear-rate", type=float, default=0.0,
                         help="Lees-Edwards shear (sqrt(psi_0)/d); give --restitution < 1")
     parser.add_argument("--restitution", type=float, default=1.0)
+    parser.add_argument("--parallel-events", default="",
+                        help="comma-separated lanes K: also cells in rounds of K parallel events")
     parser.add_argument("--c-code", default=None, metavar="BINARY",
                         help="an EDMD hard-disk binary to run beside each N (see above)")
     args = parser.parse_args(argv)
@@ -107,7 +111,9 @@ def main(argv=None):
           f"R = {args.replicas}, float64, devices = "
           f"{len(devices) if devices else 1}; timed after a warm-up run")
     print(f"{'N':>6s} {'path':>9s} {'skin':>5s} {'grid':>10s} {'coll/s':>10s} {'ns/coll':>8s} "
-          f"{'ev/coll':>7s} {'B/replica':>10s}")
+          f"{'ev/coll':>7s} {'B/replica':>10s} {'ev/round':>8s}")
+    lanes = [int(v) for v in args.parallel_events.split(",") if v]
+    paths = paths + [f"rounds:{k}" for k in lanes]
     default_skin = jd.cells.SKIN
     for n in ns:
         cpp = args.collisions if args.collisions is not None else max(
@@ -120,13 +126,18 @@ def main(argv=None):
             for skin in (skins if path == "cells" else [None]):
                 if skin is not None:
                     jd.cells.SKIN = skin
-                scene = jd.Scene(n, args.nu, neighbours=path, **drive)
+                if path.startswith("rounds:"):
+                    scene = jd.Scene(n, args.nu, neighbours="cells",
+                                     parallel_events=int(path.split(":")[1]), **drive)
+                else:
+                    scene = jd.Scene(n, args.nu, neighbours=path, **drive)
                 grid = scene.cell_grid
-                r, ev, nbytes, _ = rate(scene, args.replicas, cpp, devices)
+                r, ev, nbytes, _, per_round = rate(scene, args.replicas, cpp, devices)
                 label = "-" if grid is None else f"{grid.per_side}^2x{grid.capacity}"
                 used = jd.cells.skin_for(args.nu)
                 print(f"{n:6d} {path:>9s} {'-' if grid is None else format(used, '5.2f'):>5s} "
-                      f"{label:>10s} {r:10.3g} {1e9 / r:8.0f} {ev:7.3f} {nbytes:10.3g}",
+                      f"{label:>10s} {r:10.3g} {1e9 / r:8.0f} {ev:7.3f} {nbytes:10.3g} "
+                      f"{per_round:8.1f}",
                       flush=True)
                 jd.cells.SKIN = default_skin
 

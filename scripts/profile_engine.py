@@ -68,6 +68,8 @@ def main(argv=None):
     ap.add_argument("--horizons", default="auto", choices=jd.scene.HORIZONS)
     ap.add_argument("--neighbours", default="auto", choices=jd.scene.NEIGHBOURS)
     ap.add_argument("--bifo", type=float, nargs="*", default=(), help="thermal channels")
+    ap.add_argument("--parallel-events", type=int, default=0,
+                    help="lanes per round (jaxdem.rounds); the table is then per round")
     ap.add_argument("--collisions", type=int, default=300, help="collisions per replica profiled")
     ap.add_argument("--plain", action="store_true",
                     help="profile jax.vmap of the single-replica loop instead")
@@ -78,7 +80,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     scene = jd.Scene(args.n, args.nu, dtype=args.dtype, bifo=tuple(args.bifo), horizons=args.horizons,
-                     neighbours=args.neighbours)
+                     neighbours=args.neighbours, parallel_events=args.parallel_events)
     state, _ = initial_ensemble(scene, args.replicas, seed=0)
     chunk = jd.run_chunk(scene, fast_batching=not args.plain)
     fn = jax.jit(jax.vmap(chunk, in_axes=(0, None, None)),
@@ -119,6 +121,10 @@ def main(argv=None):
     events = np.asarray(tally.events)
     collisions = int(np.sum(tally.collisions))
     iterations = int(np.max(events))                  # batched events (lockstep)
+    if tally.rounds is not None:                      # rounds of parallel events
+        iterations = int(np.max(np.asarray(tally.rounds)))
+        print(f"# {int(events.sum()) / iterations:.2f} events per round of "
+              f"{args.parallel_events} lanes")
     kernels = [(k, v) for k, v in total.items()
                if not k.startswith(SKIP) and calls[k] >= 0.5 * iterations]
     kernels.sort(key=lambda kv: -kv[1])

@@ -1,0 +1,360 @@
+"""Many events at once in one large replica: rounds of provably independent events.
+
+Contract
+--------
+``run(cfg, state, n_collisions, max_events) -> (state, ChunkTally)`` is the chunk of
+one replica (the same inputs, outputs and semantics as the one-replica event loop of
+:mod:`jaxdem.engine`) for a scene with ``Scene(parallel_events=K)``: a periodic box
+of identical elastic smooth disks searched in a cell grid (:mod:`jaxdem.cells`),
+with the dynamics observers (flights, virial).  Each iteration of its
+``lax.while_loop`` (a *round*) takes up to K pending events of the replica at once,
+as K lanes of one vector computation, and commits the ones that provably come next
+in the sequential order.  It takes **exactly the collisions of the sequential
+engine, in the same order, bit for bit** (positions, velocities, event times,
+collision counts; only sums over events, such as the flight lengths, are summed in
+another order), checked in ``tests/test_rounds.py`` against the sequential cells
+engine and the NumPy oracle.  ``EngineConfig`` decides it: nothing else changes.
+
+The physics is the engine's, called on K lanes: the pair update
+(``engine._kicked_rows``), the collision law, the cell rows, escapes and stamps
+(``engine._cell_entries``, ``engine._new_stamps``), the observers' ``on_event``.
+This module only chooses the lanes, proves them independent, and moves data.
+
+A round
+-------
+1. *Selection.*  The queue is kept as block minima.  With a threshold
+   tau = t_min + Delta, the blocks whose minimum is <= tau (the first KB of them)
+   are gathered, and their entries <= tau (the first K) become the lanes, each with
+   its disk k, time t and rank (its position in the order (t, k) of the sequential
+   engine's argmin: earliest time, then lowest disk).  Every entry that was not
+   taken is either > tau or was dropped for lack of room; ``t_drop`` is the
+   earliest dropped one.  Delta adapts so that about K/2 entries fall below tau;
+   any Delta gives the same collisions.
+2. *Which lanes are events, and which are independent.*  Every lane's event is
+   first computed as the sequential engine would take it now (the collision law,
+   the pair's new rows, the cells its two disks are binned in next).  A lane whose
+   disk's entry an earlier lane rewrites (the twin entry of a predicted collision,
+   held by its partner) is no event: the sequential engine replaces that entry
+   before it could pop it.  (Only where the rewriting lane is itself no such lane;
+   a longer chain is cut.)  A lane's event touches its two disks k, p (p = k for an
+   escape): it moves them, re-bins them (it *writes* their bin cells and new
+   cells), and computes their rows over the 3 x 3 cells around their new cells
+   (it *reads* those cells' member slots and disks).  Two lanes that share no disk
+   and whose writes lie more than one cell from the other's new cells (periodic
+   Chebyshev distance > 1) read nothing the other writes, so each one's outcome is
+   the same whether the other's event comes before it, after it, or at the same
+   time.  (A disk binned in a cell is in every row that reads that cell, so the
+   disks are covered by the cells.)  Two maps of the grid, written by the lanes in
+   order, find these conflicts in O(K).  Lane j is *processed* if every earlier
+   event of the round is, none of them conflicts with it, t_j < t_drop, and the
+   chunk's limits (collisions asked for, event budget, next clock reset) leave
+   room for it.
+3. *Order.*  All processed lanes are computed at once; each yields its two new
+   entries.  The sequential engine, after the events of ranks < j, pops next the
+   earliest of: the untaken entries (> tau >= t_j, or >= t_drop > t_j), the lanes of
+   rank > j (later in (t, k) order), and the new entries of ranks < j.  So it pops
+   lane j next iff every new entry of an earlier lane is > t_j (ties are cut:
+   conservative), and what lane j reads is untouched by them (step 2), so it takes
+   the same event with the same numbers.  The round *commits* the
+   processed lanes up to the first that fails this (and up to the first that flags
+   its replica, where the sequential engine stops); the earliest lane always
+   commits unless the chunk is done or the selection dropped the global minimum
+   (then Delta shrinks).  The processed lanes after the cut are
+   undone: their disks' old rows and member slots are written back (nobody else
+   touched them: step 2) and their entries are never written.
+4. The committed lanes' entries and block minima are written; the clock is the
+   last committed event's time.  Clock resets come at the same event counts as in
+   the sequential engine (the limits in step 2 stop a round there), so positions
+   are advanced and wrapped at the same times with the same arithmetic.
+
+Events per round: events close in time are close in space too (a collision makes
+its neighbours' entries stale, and those come next), so a round ends at the first
+conflict sooner than for independent positions: measured 11 at N = 4096 (K = 32),
+24-33 at 16 384 and 27-67 at 65 536 (K = 64-256), nu = 0.6 (``tests/test_rounds.py``,
+``scripts/bench_cells.py --parallel-events``).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+
+from . import cells as _cells
+from . import events
+from .layout import SINGLE, disk_fields, rows
+from .status import Status, merge_status
+
+__all__ = ["run", "lanes_block"]
+
+_OOB = 2 ** 30          # a scatter index past every array: the write is dropped
+
+
+def lanes_block(n_disks: int, lanes: int) -> int:
+    """Entries per block of the rounds' queue: a power of two near sqrt(N / K), so
+    that the block minima (N / block) and the gathered blocks (K x block) are alike."""
+    return max(8, 2 ** int(round(0.5 * math.log2(max(1.0, n_disks / lanes)))))
+
+
+def _around(cell, per_side):
+    """The 3 x 3 cells around ``cell`` (*S) -> (9, *S) (periodic, row-major, y slow)."""
+    cx, cy = cell % per_side, cell // per_side
+    return jnp.stack([((cy + dy) % per_side) * per_side + (cx + dx) % per_side
+                      for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
+
+
+def run(cfg, state, n_collisions, max_events):
+    """The chunk of one replica in rounds of ``cfg.parallel_events`` lanes."""
+    from .engine import (ChunkTally, Event, LoopContext, REBASE_EVERY, EVENTS_PER_RESET_DISKS,
+                         _COUNT, _PARTNER, _SLOT, _STAMP, _cell_entries, _kicked_rows,
+                         _new_stamps)
+
+    lanes = cfg.parallel_events
+    boundary, law, grid = cfg.boundary, cfg.law, cfg.cells
+    dtype = state.position.dtype
+    n = state.position.shape[0]
+    cap, per_side = grid.capacity, grid.per_side
+    fields = disk_fields(False, False)
+    g = boundary.geometry(state.box_length.astype(dtype), 1.0)
+    cg = _cells.cell_geometry(grid, g.box_length, g.reach)
+    tol_sq = state.overlap_tol_sq.astype(dtype)
+    observers = cfg.observers
+    ctx = LoopContext(SINGLE, boundary, dtype, (lanes,), n, g, g)
+    block = lanes_block(n, lanes)
+    blocks = -(-n // block)
+    picked = min(lanes, blocks)                  # KB: blocks gathered per round
+    reset_every = max(REBASE_EVERY, n // EVENTS_PER_RESET_DISKS)
+
+    F = jnp.stack([state.position[:, 0], state.position[:, 1], state.velocity[:, 0],
+                   state.velocity[:, 1], -state.flight_age])
+    ET = jnp.concatenate([state.event_time, jnp.full(blocks * block - n, jnp.inf, dtype)])
+    I = jnp.stack([state.event_partner, state.event_stamp, state.collision_count,
+                   state.cell_slot])
+    lane_acc = {}
+    for observer in observers:
+        for name in observer.float_fields:
+            lane_acc[name] = jnp.zeros(lanes, dtype)
+        for name in observer.int_fields:
+            lane_acc[name] = jnp.zeros(lanes, jnp.int32)
+    obs = tuple(o.init(ctx, state) for o in observers)
+    finite = jnp.isfinite(state.event_time)
+    mean_entry = (jnp.sum(jnp.where(finite, state.event_time, 0.0))
+                  / jnp.maximum(jnp.sum(finite), 1))
+    zero, izero = jnp.zeros((), dtype), jnp.zeros((), jnp.int32)
+    carry = dict(F=F, ET=ET, I=I, members=state.cell_members,
+                 Bm=jnp.min(ET.reshape(blocks, block), axis=1), lanes=lane_acc, obs=obs,
+                 map_w=jnp.zeros(grid.n_cells, jnp.int32),
+                 map_n=jnp.zeros(grid.n_cells, jnp.int32),
+                 clock=zero, elapsed=zero, min_sq=jnp.full((), jnp.inf, dtype),
+                 delta=(0.5 * lanes / n) * mean_entry.astype(dtype),
+                 status=state.status, collisions=izero, events=izero, rounds=izero,
+                 pair_i=izero - 1, pair_j=izero - 1, next_reset=izero + reset_every)
+    sign_w = jnp.array([1.0, -1.0], jnp.float64)[:, None]
+
+    def pending(c):
+        return ((c["status"] == Status.OK) & (c["collisions"] < n_collisions)
+                & (c["events"] < max_events))
+
+    def select(c):
+        """The lanes: (disk, time, filled) (K,) and the earliest entry left out."""
+        Bm, ET = c["Bm"], c["ET"]
+        t_min = jnp.min(Bm)
+        tau = t_min + c["delta"]
+        chosen = Bm <= tau
+        at = jnp.cumsum(chosen.astype(jnp.int32)) - 1
+        kept = chosen & (at < picked)
+        t_drop = jnp.min(jnp.where(chosen & ~kept, Bm, jnp.inf))
+        which = jnp.full(picked, blocks, jnp.int32).at[jnp.where(kept, at, _OOB)].set(
+            jnp.arange(blocks, dtype=jnp.int32))
+        E = ET.reshape(blocks, block)[jnp.minimum(which, blocks - 1)]       # (KB, block)
+        disk = which[:, None] * block + jnp.arange(block, dtype=jnp.int32)[None]
+        take = ((which[:, None] < blocks) & (E <= tau) & (disk < n)).ravel()
+        at = jnp.cumsum(take.astype(jnp.int32)) - 1
+        kept = take & (at < lanes)
+        t_drop = jnp.minimum(t_drop, jnp.min(jnp.where(take & ~kept, E.ravel(), jnp.inf)))
+        slot = jnp.where(kept, at, _OOB)
+        k = jnp.full(lanes, n, jnp.int32).at[slot].set(disk.ravel())
+        t = jnp.full(lanes, jnp.inf, dtype).at[slot].set(E.ravel())
+        return k, t, k < n, t_drop, jnp.sum(take), t_min
+
+    def one_round(c):
+        k, t, filled, t_drop, taken, t_min = select(c)
+        F, I, members = c["F"], c["I"], c["members"]
+        # i before j in the sequential engine's (time, disk) order
+        before = (filled[:, None] & ((t[:, None] < t[None]) | ((t[:, None] == t[None])
+                                                               & (k[:, None] < k[None]))))
+        ks = jnp.minimum(k, n - 1)
+        gk = I[:, ks]
+        p = gk[_PARTNER]
+        pair = jnp.stack([ks, p])                                            # (2, K)
+        old = F[:, pair]                                                     # (5, 2, K)
+        old_i = I[:, pair]                                                   # (4, 2, K)
+        contact = filled & events.is_contact(gk[_STAMP], old_i[_COUNT][1])
+        # the event of every lane, as the sequential engine takes it (its functions)
+        o = rows(old, fields)
+        clock = jnp.where(filled, t, 0.0)
+        when = jnp.where(contact, clock, 0.0)
+        dvx_pair, dvy_pair = o.vx[1] - o.vx[0], o.vy[1] - o.vy[0]
+        rx, ry, _, _ = boundary.image(boundary.at_clock(g, when),
+                                      (o.x[1] - o.x[0]) + dvx_pair * when,
+                                      (o.y[1] - o.y[0]) + dvy_pair * when, dvx_pair, dvy_pair)
+        kick, record = law.collide(rx, ry, o, contact, None, None)
+        new, jx, jy = _kicked_rows(law, o, kick, kick.jx, kick.jy, sign_w, None, contact, clock)
+        new, clock = jax.lax.optimization_barrier((new, clock))
+        nr = rows(new, fields)
+        # step 2: which lanes are independent.  A lane writes its disks' bin cells and
+        # new cells (and the disks), and reads the cells within one of its new cells.
+        new_cell = _cells.cell_of(grid, cg, nr.x + nr.vx * clock[None],
+                                  nr.y + nr.vy * clock[None])               # (2, K)
+        writes = jnp.concatenate([old_i[_SLOT] // cap, new_cell])           # (4, K)
+        shared = functools.reduce(jnp.logical_or, [pair[a][:, None] == pair[b][None]
+                                                   for a in range(2) for b in range(2)])
+        # A lane whose disk's entry an earlier lane rewrites is no event at all (the
+        # sequential engine replaces that entry before it could pop it): the two
+        # entries of a predicted collision, one in each disk, are the common case.
+        # Superseded for sure where an earlier lane that rewrites it is itself no
+        # such lane; a longer chain is cut (blocked) rather than decided.
+        rewrites = before & ((pair[0][:, None] == ks[None]) | (pair[1][:, None] == ks[None]))
+        rewritten = jnp.any(rewrites, axis=0)
+        superseded = jnp.any(rewrites & ~rewritten[:, None], axis=0)
+        lane = filled & ~superseded
+        ahead = before & lane[:, None]             # i is an event of the round before j
+        order = jnp.sum(ahead, axis=0, dtype=jnp.int32)   # j's place among the events
+        room = jnp.minimum(max_events, c["next_reset"]) - c["events"]
+        collisions_before = jnp.sum(ahead & contact[:, None], axis=0, dtype=jnp.int32)
+        # Conflicts through two maps of the grid (each cell: the earliest lane that
+        # writes it, or whose new cell it is), read around each lane's new cells and
+        # its written cells: O(K) work, not K x K pairs of cells.
+        # A map holds (round + 1) (K + 1) - place: the largest is this round's earliest
+        # lane, and anything below (round + 1) (K + 1) - K is an earlier round's (empty).
+        place = jnp.where(lane, order, lanes)
+        mark = (c["rounds"] + 1) * (lanes + 1) - place
+        map_w = c["map_w"].at[jnp.where(lane[None], writes, _OOB)].max(
+            jnp.broadcast_to(mark, writes.shape))
+        map_n = c["map_n"].at[jnp.where(lane[None], new_cell, _OOB)].max(
+            jnp.broadcast_to(mark, new_cell.shape))
+        seen = jnp.maximum(jnp.max(map_w[_around(new_cell, per_side)], axis=(0, 1)),
+                           jnp.max(map_n[_around(writes, per_side)], axis=(0, 1)))
+        near = (seen > mark) | jnp.any(ahead & shared, axis=0)
+        blocked = lane & ((rewritten & ~superseded) | near
+                          | ~(t < t_drop) | (order >= room)
+                          | (c["collisions"] + collisions_before >= n_collisions))
+        first_blocked = jnp.min(jnp.where(blocked, order, lanes))
+        active = lane & (order < first_blocked) & (c["status"] == Status.OK)
+        at = jnp.where(active[None], pair, _OOB)
+        valid = active & contact
+        cnt_new = old_i[_COUNT] + valid.astype(jnp.int32)
+        age = clock - o.flight_start
+        ev = Event(k=ks, p=p, at=pair, active=active, valid=valid, clock=clock, old=o,
+                   new=nr, record=record, age=age,
+                   closed=valid & jnp.isfinite(age), speed=jnp.sqrt(o.vx ** 2 + o.vy ** 2),
+                   rx=rx, ry=ry)
+        F = F.at[:, at].set(new)
+        acc = dict(c["lanes"])
+        obs = c["obs"]
+        new_obs = []
+        for observer, carry_o in zip(observers, obs):
+            acc, carry_o = observer.on_event(ctx, ev, acc, carry_o)
+            new_obs.append(carry_o)
+        members, slot_new, overflow, smin, m, collision = _cell_entries(
+            SINGLE, grid, cg, boundary, g, g, F, fields, members, ev.new, pair,
+            jnp.where(active[None], old_i[_SLOT], _OOB), clock, active, tol_sq, False, n)
+        stamp_new = _new_stamps(SINGLE, I, m, ks, p, cnt_new, collision)
+        own_t = smin + clock[None]
+        row_min = jnp.minimum(smin[0], smin[1])
+        overlap = row_min < 0
+        finite = jnp.isfinite(t) & jnp.isfinite(jx) & jnp.isfinite(jy)
+        lane_status = merge_status(jnp.zeros(lanes, jnp.int32), active & overlap,
+                                   Status.OVERLAP)
+        lane_status = merge_status(lane_status, active & ~finite & ~jnp.isposinf(t),
+                                   Status.NON_FINITE)
+        lane_status = merge_status(lane_status, active & jnp.isposinf(t), Status.NO_EVENT)
+        lane_status = merge_status(lane_status, overflow, Status.CELL_OVERFLOW)
+        flagged = active & (lane_status != Status.OK)
+
+        # step 3: commit up to the first lane an earlier lane's new entry precedes
+        first = jnp.minimum(own_t[0], own_t[1])
+        # lane i (row) before lane j (column): i's new entry is not later than t_j, or
+        # i flagged the replica (the sequential engine stops there)
+        precedes = (active[:, None] & (first[:, None] <= t[None])) | flagged[:, None]
+        preceded = active & jnp.any(ahead & precedes, axis=0)
+        cut = jnp.minimum(first_blocked, jnp.min(jnp.where(preceded, order, lanes)))
+        commit = active & (order < cut)
+        undo = active & ~commit
+        back = jnp.where(undo[None], pair, _OOB)
+        F = F.at[:, back].set(old)
+        members = members.at[jnp.where(undo[None], slot_new, _OOB)].set(n)
+        members = members.at[jnp.where(undo[None], old_i[_SLOT], _OOB)].set(pair)
+        at_c = jnp.where(commit[None], pair, _OOB)
+        ET = c["ET"].at[at_c].set(own_t)
+        I = I.at[:, at_c].set(jnp.stack([m, stamp_new, cnt_new, slot_new]))
+        touched = jnp.where(commit[None], pair // block, _OOB).ravel()
+        Bm = c["Bm"].at[touched].set(jnp.min(
+            ET.reshape(blocks, block)[jnp.minimum(touched, blocks - 1)], axis=1))
+        acc = {name: jnp.where(commit, acc[name], c["lanes"][name]) for name in acc}
+
+        committed = jnp.sum(commit, dtype=jnp.int32)
+        clock_new = jnp.where(committed > 0, jnp.max(jnp.where(commit, t, -jnp.inf)),
+                              c["clock"])
+        last = jnp.max(jnp.where(commit & valid, order, -1))
+        is_last = commit & valid & (order == last)
+        pick = lambda x, default: jnp.where(
+            last >= 0, jnp.sum(jnp.where(is_last, x, 0), dtype=jnp.int32), default)
+        status = jnp.where(jnp.any(commit & flagged),
+                           jnp.sum(jnp.where(commit & flagged, lane_status, 0), dtype=jnp.int32),
+                           c["status"])
+        status = merge_status(status, jnp.isnan(t_min), Status.NON_FINITE)
+        # Delta: about K/2 entries below tau next time; shrink fast where nothing came
+        grow = jnp.clip(0.5 * lanes / jnp.maximum(taken, 1).astype(dtype), 0.5, 2.0)
+        delta = c["delta"] * jnp.where(committed > 0, grow, 0.25)
+        min_sq = jnp.minimum(c["min_sq"], jnp.min(jnp.where(
+            commit, jnp.minimum(jnp.where(valid, record.dist_sq, jnp.inf),
+                                jnp.where(overlap, row_min + 2.0, jnp.inf)), jnp.inf)))
+        return dict(c, F=F, ET=ET, I=I, members=members, Bm=Bm, map_w=map_w, map_n=map_n, lanes=acc, obs=tuple(new_obs),
+                    clock=clock_new, elapsed=c["elapsed"] + (clock_new - c["clock"]),
+                    min_sq=min_sq, delta=delta, status=status.astype(jnp.int32),
+                    collisions=c["collisions"] + jnp.sum(commit & valid, dtype=jnp.int32),
+                    events=c["events"] + committed, rounds=c["rounds"] + 1,
+                    pair_i=pick(jnp.minimum(ks, p), c["pair_i"]),
+                    pair_j=pick(jnp.maximum(ks, p), c["pair_j"]))
+
+    def rebase(c):
+        """The sequential engine's clock reset (periodic box), at the same event count."""
+        clock = c["clock"]
+        F = c["F"]
+        x, y, _, _ = boundary.wrap(g, F[0] + F[2] * clock, F[1] + F[3] * clock)
+        F = jnp.stack([x, y, F[2], F[3], F[4] - clock])
+        return dict(c, F=F, ET=c["ET"] - clock, Bm=c["Bm"] - clock, clock=jnp.zeros_like(clock),
+                    next_reset=c["next_reset"] + reset_every)
+
+    def segment(c):
+        c = jax.lax.while_loop(lambda c: pending(c) & (c["events"] < c["next_reset"]),
+                               one_round, c)
+        return rebase(c)
+
+    c = jax.lax.while_loop(pending, segment, carry)
+    status = merge_status(c["status"], c["collisions"] < n_collisions, Status.EVENT_BUDGET)
+    F = c["F"]
+    status = merge_status(status, ~jnp.all(jnp.isfinite(F[:4])), Status.NON_FINITE)
+    acc = {"clock": c["clock"], "elapsed": c["elapsed"], "collisions": c["collisions"],
+           "events": c["events"], "status": status,
+           **{name: jnp.sum(v) for name, v in c["lanes"].items()}}
+    view = rows(F, fields)
+    state_fields, tally_fields = {}, {}
+    for observer, carry_o in zip(observers, c["obs"]):
+        s_part, t_part = observer.finish(ctx, carry_o, acc, view)
+        state_fields.update(s_part)
+        tally_fields.update(t_part)
+    I = c["I"]
+    out = state._replace(
+        position=jnp.stack([F[0], F[1]], axis=-1), velocity=jnp.stack([F[2], F[3]], axis=-1),
+        event_time=c["ET"][:n], event_partner=I[_PARTNER], event_stamp=I[_STAMP],
+        collision_count=I[_COUNT], flight_age=-F[4], status=status.astype(jnp.int32),
+        cell_members=c["members"], cell_slot=I[_SLOT], **state_fields)
+    tally = ChunkTally(elapsed=c["elapsed"], collisions=c["collisions"], events=c["events"],
+                       min_separation_sq=c["min_sq"],
+                       last_pair=jnp.stack([c["pair_i"], c["pair_j"]]), rounds=c["rounds"],
+                       **tally_fields)
+    return out, tally

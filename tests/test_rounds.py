@@ -1,0 +1,144 @@
+"""Rounds of parallel events (Scene(parallel_events=K), jaxdem.rounds) against the
+sequential cells engine (bit for bit) and the NumPy oracle."""
+
+import jax
+import numpy as np
+import pytest
+
+import jaxdem as jd
+from jaxdem import Status, initial
+from jaxdem.reference import reference_run
+
+
+def _melted(scene, collisions, seed=1):
+    """A state of ``scene`` after ``collisions`` sequential collisions from a lattice."""
+    rng = np.random.default_rng(seed)
+    pos = initial.initial_positions(scene.n_disks, scene.box_length, rng)
+    vel = initial.hunt_velocities(scene.n_disks, rng)
+    state = jd.init_state(scene, pos, vel)
+    if collisions:
+        state, _ = jax.jit(jd.run_chunk(scene))(state, collisions, 100 * collisions)
+    return state
+
+
+_EXACT = ("position", "velocity", "event_time", "event_partner", "event_stamp",
+          "collision_count", "flight_age", "cell_members", "cell_slot", "status")
+
+
+def _assert_same_run(a, ta, b, tb):
+    for name in _EXACT:
+        np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)),
+                                      err_msg=name)
+    for name in ("collisions", "events", "flights", "last_pair"):
+        np.testing.assert_array_equal(np.asarray(getattr(ta, name)), np.asarray(getattr(tb, name)),
+                                      err_msg=name)
+    for name in ("elapsed", "flight_length", "virial", "min_separation_sq"):
+        # sums over events, added in another order
+        np.testing.assert_allclose(np.asarray(getattr(tb, name)), np.asarray(getattr(ta, name)),
+                                   rtol=1e-12, err_msg=name)
+
+
+@pytest.mark.parametrize("n,nu,lanes", [(2048, 0.6, 32), (1024, 0.15, 16)],
+                         ids=["dense", "dilute-escapes"])
+def test_rounds_take_the_sequential_collisions_bit_for_bit(n, nu, lanes):
+    """Two chunks (a chunk boundary, and a dozen clock resets in each) from a melted
+    state: every position, velocity, entry, count and member slot is the same bit
+    for bit as one event per iteration, and the rounds did take many events at
+    once (the dense box: superseded twin entries and cell conflicts; the dilute
+    one: mostly escapes)."""
+    sequential = jd.Scene(n, nu, neighbours="cells")
+    parallel = jd.Scene(n, nu, neighbours="cells", parallel_events=lanes)
+    assert parallel.cell_grid == sequential.cell_grid
+    start = _melted(sequential, 4 * n)
+    one, rounds = jax.jit(jd.run_chunk(sequential)), jax.jit(jd.run_chunk(parallel))
+    a, b = start, start
+    taken = 0
+    for _ in range(2):
+        a, ta = one(a, 2 * n, 100 * n)
+        b, tb = rounds(b, 2 * n, 100 * n)
+        _assert_same_run(a, ta, b, tb)
+        assert int(ta.collisions) == 2 * n and int(a.status) == Status.OK
+        assert tb.rounds is not None and ta.rounds is None
+        taken += int(tb.events) / int(tb.rounds)
+    assert taken / 2 > 3.0
+
+
+def test_rounds_match_the_numpy_oracle():
+    """From a melted state, 400 collisions in one chunk of rounds against the
+    all-pairs NumPy oracle: every disk's collision count, the last pair, the
+    elapsed time and all velocities."""
+    scene = jd.Scene(1024, 0.5, neighbours="cells", parallel_events=16)
+    state = _melted(jd.Scene(1024, 0.5, neighbours="cells"), 2000, seed=3)
+    out, tally = jax.jit(jd.run_chunk(scene))(state, 400, 40_000)
+    assert int(out.status) == Status.OK and int(tally.events) > int(tally.rounds)
+    ref = reference_run(np.asarray(state.position), np.asarray(state.velocity),
+                        scene.box_length, 400)
+    counts = np.bincount(ref["pairs"].ravel(), minlength=scene.n_disks)
+    np.testing.assert_array_equal(np.asarray(out.collision_count)
+                                  - np.asarray(state.collision_count), counts)
+    assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][-1])
+    assert float(tally.elapsed) == pytest.approx(ref["times"][-1], rel=1e-9)
+    np.testing.assert_allclose(np.asarray(out.velocity), ref["vel"], atol=1e-9)
+
+
+def test_rounds_stop_where_the_sequential_engine_stops():
+    """The collisions asked for, an event budget that runs out (EVENT_BUDGET at the
+    same event), and an overlap in the start (OVERLAP at the same event)."""
+    sequential = jd.Scene(2048, 0.6, neighbours="cells")
+    parallel = jd.Scene(2048, 0.6, neighbours="cells", parallel_events=32)
+    one, rounds = jax.jit(jd.run_chunk(sequential)), jax.jit(jd.run_chunk(parallel))
+    start = _melted(sequential, 0)
+    for collisions, budget in ((37, 10_000), (500, 300)):
+        a, ta = one(start, collisions, budget)
+        b, tb = rounds(start, collisions, budget)
+        _assert_same_run(a, ta, b, tb)
+    assert int(b.status) == Status.EVENT_BUDGET and int(tb.events) == 300
+    # two disks pushed into each other: both engines flag the same event
+    pos = np.asarray(start.position).copy()
+    partner = int(np.asarray(start.event_partner)[0])
+    pos[partner] = pos[0] + np.array([0.5, 0.0])
+    bad = jd.init_state(sequential, np.mod(pos, sequential.box_length),
+                        np.asarray(start.velocity))
+    a, ta = one(bad, 100, 10_000)
+    b, tb = rounds(bad, 100, 10_000)
+    assert int(a.status) == int(b.status) == Status.OVERLAP
+    assert int(ta.events) == int(tb.events)
+
+
+def test_batched_replicas_run_one_after_the_other():
+    scene = jd.Scene(1024, 0.5, neighbours="cells", parallel_events=16)
+    states, _ = jd.initial_ensemble(scene, 2, seed=4)
+    out, tally = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
+        states, 300, 30_000)
+    one = jax.jit(jd.run_chunk(scene))
+    for r in range(2):
+        state = jax.tree_util.tree_map(lambda x: x[r], states)
+        single, t1 = one(state, 300, 30_000)
+        np.testing.assert_array_equal(np.asarray(out.position[r]), np.asarray(single.position))
+        assert int(tally.collisions[r]) == int(t1.collisions) == 300
+
+
+def test_simulate_runs_rounds_and_reports_them():
+    result = jd.simulate(jd.Scene(1024, 0.5, neighbours="cells", parallel_events=16),
+                         replicas=1, collisions_per_particle=2.0, equilibrate=0.0, seed=0,
+                         progress=False)
+    summary = result.summary()
+    assert summary["status"] == {"ok": 1}
+    # Z against Henderson's equation of state (~1 % at nu = 0.5), within its sem
+    z, theory = summary["pressure"], float(jd.theory.compressibility_factor(0.5))
+    assert abs(z["mean"] - theory) <= 4.0 * z["sem"] + 0.02 * theory
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(parallel_events=1), r"parallel_events must be 0 or in \[2, 1024\], got 1"),
+    (dict(parallel_events=-3), "parallel_events must be an integer >= 0"),
+    (dict(parallel_events=2.5), "parallel_events must be an integer >= 0"),
+    (dict(parallel_events=8, neighbours="all-pairs"), "parallel_events needs a cell grid"),
+    (dict(parallel_events=8, neighbours="cells", restitution=0.9), "elastic smooth"),
+    (dict(parallel_events=8, neighbours="cells", bifo=(1.0,)), "dynamics observers only"),
+    (dict(parallel_events=8, neighbours="cells", shear_rate=0.5, restitution=0.9),
+     "not under shear"),
+])
+def test_bad_parallel_events_are_refused_before_compiling(kw, match):
+    with pytest.raises(ValueError, match=match):
+        jd.Scene(1024, 0.5, **kw)
