@@ -99,7 +99,7 @@ RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dt
                  "contact_conductance", "shear_rate", "thermostat", "heat_capacity", "biot", "profiles",
                  "walls", "wall_restitution", "wall_roughness", "gravity",
                  "wall_temperatures", "wall_conductance", "neighbours", "cell_capacity",
-                 "gradient_axis")
+                 "gradient_axis", "parallel_events")
 
 #: Exit status of a run that ended with no healthy replica, and of interrupted runs.
 EXIT_NO_HEALTHY = 3
@@ -157,7 +157,8 @@ def _scene_from(args, file_diameters=None):
                  gravity=args.gravity, wall_temperatures=args.wall_temperatures,
                  wall_conductance=args.wall_conductance, neighbours=args.neighbours,
                  cell_capacity=args.cell_capacity,
-                 gradient_axis=getattr(args, "gradient_axis", None) or "y")
+                 gradient_axis=getattr(args, "gradient_axis", None) or "y",
+                 parallel_events=getattr(args, "parallel_events", None) or 0)
 
 
 def _trajectory_from(args, append=False):
@@ -438,6 +439,9 @@ def _parser():
     sim.add_argument("--neighbours", choices=NEIGHBOURS, default="auto",
                      help="partner search: all pairs (O(N) per event) or a cell grid (O(1); "
                           "periodic box at rest); auto: cells from N = 512 on")
+    sim.add_argument("--parallel-events", type=int, default=0, metavar="K",
+                     help="rounds of up to K events at once in one replica (the same "
+                          "collisions; cells, periodic box, elastic disks, dynamics only)")
     sim.add_argument("--cell-capacity", type=int, default=None, metavar="C",
                      help="disks per cell of the grid (default: the most an OK replica can "
                           "hold; a smaller one that overflows is grown and the chunk rerun)")

@@ -647,18 +647,23 @@ def _rebin(lay, grid, cg, members, disks, old_slot, x_now, y_now, active, n_disk
 
 
 def _cell_rows(lay, grid, cg, boundary, g, F, fields, members, nr, disks, cell, clock, tol_sq,
-               sized, n_disks, window=None):
+               sized, n_disks, window=None, disk_major=None):
     """The two disks' rows over the disks binned in the 3 x 3 cells around their
     new cells ``cell`` (2, *B) (under shear: with the crossing ``window``): (first
-    contact time from now, its partner: N for none), each (2, *B)."""
+    contact time from now, its partner: N for none), each (2, *B).  ``disk_major``:
+    one replica's disks as (N, C) rows (:mod:`jaxdem.rounds`) to read the candidates
+    from (one cache line per candidate) instead of ``F``."""
     batch = disks.shape[1:]
     m_slots = grid.candidates
     slots = jnp.moveaxis(_cells.neighbour_slots(grid, cell, window), 0, 1)   # (2, M, *B)
     ids = lay.gather_one(members, lay.index(slots.reshape((2 * m_slots,) + batch)))
     present = ids < n_disks
-    source = jnp.concatenate([F[:4], F[fields.index("radius")][None]]) if sized else F[:4]
-    G = lay.gather(source, lay.index(jnp.minimum(ids, n_disks - 1)))
-    G = G.reshape((source.shape[0], 2, m_slots) + batch)
+    if disk_major is not None:
+        G = jnp.moveaxis(disk_major[jnp.minimum(ids, n_disks - 1)][..., :4], -1, 0)
+    else:
+        source = jnp.concatenate([F[:4], F[fields.index("radius")][None]]) if sized else F[:4]
+        G = lay.gather(source, lay.index(jnp.minimum(ids, n_disks - 1)))
+    G = G.reshape((G.shape[0], 2, m_slots) + batch)
     ids = ids.reshape((2, m_slots) + batch)
     present = present.reshape((2, m_slots) + batch)
     row_dvx = G[2] - nr.vx[:, None]
@@ -704,7 +709,7 @@ def _kicked_rows(law, o, kick, jx_w, jy_w, sign_w, spin_w, moved, clock):
 
 
 def _cell_entries(lay, grid, cg, boundary, g, g_reset, F, fields, members, nr, disks, old_slot,
-                  clock, active, tol_sq, sized, n_disks):
+                  clock, active, tol_sq, sized, n_disks, disk_major=None):
     """The new entries of an event's two disks ``disks`` (2, *B) in a cell grid: both
     binned where they are now (leaving ``old_slot``), their rows over the 3 x 3 cells
     around them, and the escape (under shear: or the expiry) as the rows' horizon
@@ -728,7 +733,7 @@ def _cell_entries(lay, grid, cg, boundary, g, g_reset, F, fields, members, nr, d
                                      g.shear_speed) if grid.sheared else None)
     smin, m = _cell_rows(lay, grid, cg, boundary, g_now, F, fields, members, nr, disks,
                          cell_new, clock, tol_sq, sized, n_disks,
-                         None if window is None else window[:2])
+                         None if window is None else window[:2], disk_major)
     horizon = _cells.escape_time(cg, x_now, y_now, vx_now, vy_now,
                                  g.walls[3] if walled and boundary.gravity else None)
     if window is not None:

@@ -89,6 +89,11 @@ from .status import Status, merge_status
 
 __all__ = ["run", "lanes_block"]
 
+#: Entries a round selects per event it may process (about half of them are the
+#: twin entries of collisions, superseded; of the rest the first conflict ends the
+#: round): the cheap part (selection, order, conflicts) runs on this many lanes, the
+#: re-binning and the rows on ``parallel_events``.
+SELECTED_PER_EVENT = 2
 _OOB = 2 ** 30          # a scatter index past every array: the write is dropped
 
 
@@ -111,7 +116,8 @@ def run(cfg, state, n_collisions, max_events):
                          _COUNT, _PARTNER, _SLOT, _STAMP, _cell_entries, _kicked_rows,
                          _new_stamps)
 
-    lanes = cfg.parallel_events
+    width = cfg.parallel_events            # events a round processes at most
+    lanes = SELECTED_PER_EVENT * width     # entries it looks at
     boundary, law, grid = cfg.boundary, cfg.law, cfg.cells
     dtype = state.position.dtype
     n = state.position.shape[0]
@@ -121,23 +127,27 @@ def run(cfg, state, n_collisions, max_events):
     cg = _cells.cell_geometry(grid, g.box_length, g.reach)
     tol_sq = state.overlap_tol_sq.astype(dtype)
     observers = cfg.observers
-    ctx = LoopContext(SINGLE, boundary, dtype, (lanes,), n, g, g)
+    ctx = LoopContext(SINGLE, boundary, dtype, (width,), n, g, g)
     block = lanes_block(n, lanes)
     blocks = -(-n // block)
     picked = min(lanes, blocks)                  # KB: blocks gathered per round
     reset_every = max(REBASE_EVERY, n // EVENTS_PER_RESET_DISKS)
 
+    # The disks as (N, 8) rows, padded to one 64-byte cache line each: a row of
+    # candidates reads 72 scattered disks, and (C, N) arrays would cost 4 lines each
+    # (measured: the rows' kernel 42 -> xx us at N = 16 384, 32 lanes).
     F = jnp.stack([state.position[:, 0], state.position[:, 1], state.velocity[:, 0],
-                   state.velocity[:, 1], -state.flight_age])
+                   state.velocity[:, 1], -state.flight_age]
+                  + [jnp.zeros_like(state.flight_age)] * 3, axis=1)
     ET = jnp.concatenate([state.event_time, jnp.full(blocks * block - n, jnp.inf, dtype)])
     I = jnp.stack([state.event_partner, state.event_stamp, state.collision_count,
                    state.cell_slot])
     lane_acc = {}
     for observer in observers:
         for name in observer.float_fields:
-            lane_acc[name] = jnp.zeros(lanes, dtype)
+            lane_acc[name] = jnp.zeros(width, dtype)
         for name in observer.int_fields:
-            lane_acc[name] = jnp.zeros(lanes, jnp.int32)
+            lane_acc[name] = jnp.zeros(width, jnp.int32)
     obs = tuple(o.init(ctx, state) for o in observers)
     finite = jnp.isfinite(state.event_time)
     mean_entry = (jnp.sum(jnp.where(finite, state.event_time, 0.0))
@@ -152,6 +162,8 @@ def run(cfg, state, n_collisions, max_events):
                  status=state.status, collisions=izero, events=izero, rounds=izero,
                  pair_i=izero - 1, pair_j=izero - 1, next_reset=izero + reset_every)
     sign_w = jnp.array([1.0, -1.0], jnp.float64)[:, None]
+    slots = jnp.arange(width, dtype=jnp.int32)
+    earlier = slots[:, None] < slots[None]               # (s', s): s' comes first
 
     def pending(c):
         return ((c["status"] == Status.OK) & (c["collisions"] < n_collisions)
@@ -189,7 +201,7 @@ def run(cfg, state, n_collisions, max_events):
         gk = I[:, ks]
         p = gk[_PARTNER]
         pair = jnp.stack([ks, p])                                            # (2, K)
-        old = F[:, pair]                                                     # (5, 2, K)
+        old = jnp.moveaxis(F[pair][..., :5], -1, 0)                          # (5, 2, K)
         old_i = I[:, pair]                                                   # (4, 2, K)
         contact = filled & events.is_contact(gk[_STAMP], old_i[_COUNT][1])
         # the event of every lane, as the sequential engine takes it (its functions)
@@ -242,16 +254,28 @@ def run(cfg, state, n_collisions, max_events):
                           | ~(t < t_drop) | (order >= room)
                           | (c["collisions"] + collisions_before >= n_collisions))
         first_blocked = jnp.min(jnp.where(blocked, order, lanes))
-        active = lane & (order < first_blocked) & (c["status"] == Status.OK)
-        at = jnp.where(active[None], pair, _OOB)
-        valid = active & contact
+        active = (lane & (order < first_blocked) & (order < width)
+                  & (c["status"] == Status.OK))
+        # The processed lanes, in order, onto the `width` lanes of the heavy part (the
+        # re-binning and the rows): slot s holds the event of place s in the round.
+        source = jnp.full(width, lanes, jnp.int32).at[jnp.where(active, order, _OOB)].set(
+            jnp.arange(lanes, dtype=jnp.int32))
+        use = source < lanes
+        take = lambda x: jnp.take(x, jnp.minimum(source, lanes - 1), axis=-1)
+        ks, p, pair, old_i, t, clock = map(take, (ks, p, pair, old_i, t, clock))
+        old, new, jx, jy = map(take, (old, new, kick.jx, kick.jy))
+        o, nr = rows(old, fields), rows(new, fields)
+        record = jax.tree_util.tree_map(take, record)
+        rx, ry, contact = take(rx), take(ry), take(contact)
+        at = jnp.where(use[None], pair, _OOB)
+        valid = use & contact
         cnt_new = old_i[_COUNT] + valid.astype(jnp.int32)
         age = clock - o.flight_start
-        ev = Event(k=ks, p=p, at=pair, active=active, valid=valid, clock=clock, old=o,
+        ev = Event(k=ks, p=p, at=pair, active=use, valid=valid, clock=clock, old=o,
                    new=nr, record=record, age=age,
                    closed=valid & jnp.isfinite(age), speed=jnp.sqrt(o.vx ** 2 + o.vy ** 2),
                    rx=rx, ry=ry)
-        F = F.at[:, at].set(new)
+        F = F.at[at, :5].set(jnp.moveaxis(new, 0, -1))
         acc = dict(c["lanes"])
         obs = c["obs"]
         new_obs = []
@@ -259,32 +283,31 @@ def run(cfg, state, n_collisions, max_events):
             acc, carry_o = observer.on_event(ctx, ev, acc, carry_o)
             new_obs.append(carry_o)
         members, slot_new, overflow, smin, m, collision = _cell_entries(
-            SINGLE, grid, cg, boundary, g, g, F, fields, members, ev.new, pair,
-            jnp.where(active[None], old_i[_SLOT], _OOB), clock, active, tol_sq, False, n)
+            SINGLE, grid, cg, boundary, g, g, None, fields, members, nr, pair,
+            jnp.where(use[None], old_i[_SLOT], _OOB), clock, use, tol_sq, False, n, F)
         stamp_new = _new_stamps(SINGLE, I, m, ks, p, cnt_new, collision)
         own_t = smin + clock[None]
         row_min = jnp.minimum(smin[0], smin[1])
         overlap = row_min < 0
         finite = jnp.isfinite(t) & jnp.isfinite(jx) & jnp.isfinite(jy)
-        lane_status = merge_status(jnp.zeros(lanes, jnp.int32), active & overlap,
-                                   Status.OVERLAP)
-        lane_status = merge_status(lane_status, active & ~finite & ~jnp.isposinf(t),
+        lane_status = merge_status(jnp.zeros(width, jnp.int32), use & overlap, Status.OVERLAP)
+        lane_status = merge_status(lane_status, use & ~finite & ~jnp.isposinf(t),
                                    Status.NON_FINITE)
-        lane_status = merge_status(lane_status, active & jnp.isposinf(t), Status.NO_EVENT)
+        lane_status = merge_status(lane_status, use & jnp.isposinf(t), Status.NO_EVENT)
         lane_status = merge_status(lane_status, overflow, Status.CELL_OVERFLOW)
-        flagged = active & (lane_status != Status.OK)
+        flagged = use & (lane_status != Status.OK)
 
-        # step 3: commit up to the first lane an earlier lane's new entry precedes
-        first = jnp.minimum(own_t[0], own_t[1])
-        # lane i (row) before lane j (column): i's new entry is not later than t_j, or
-        # i flagged the replica (the sequential engine stops there)
-        precedes = (active[:, None] & (first[:, None] <= t[None])) | flagged[:, None]
-        preceded = active & jnp.any(ahead & precedes, axis=0)
-        cut = jnp.minimum(first_blocked, jnp.min(jnp.where(preceded, order, lanes)))
-        commit = active & (order < cut)
-        undo = active & ~commit
+        # step 3: commit up to the first slot an earlier slot's new entry precedes
+        # (or that follows a slot which flagged the replica: the sequential engine
+        # stops there); slots are in the round's order, so "earlier" is s' < s
+        first = jnp.where(use, jnp.minimum(own_t[0], own_t[1]), jnp.inf)
+        precedes = earlier & ((first[:, None] <= t[None]) | flagged[:, None])
+        preceded = use & jnp.any(precedes, axis=0)
+        cut = jnp.min(jnp.where(preceded, slots, width))
+        commit = use & (slots < cut)
+        undo = use & ~commit
         back = jnp.where(undo[None], pair, _OOB)
-        F = F.at[:, back].set(old)
+        F = F.at[back, :5].set(jnp.moveaxis(old, 0, -1))
         members = members.at[jnp.where(undo[None], slot_new, _OOB)].set(n)
         members = members.at[jnp.where(undo[None], old_i[_SLOT], _OOB)].set(pair)
         at_c = jnp.where(commit[None], pair, _OOB)
@@ -298,8 +321,8 @@ def run(cfg, state, n_collisions, max_events):
         committed = jnp.sum(commit, dtype=jnp.int32)
         clock_new = jnp.where(committed > 0, jnp.max(jnp.where(commit, t, -jnp.inf)),
                               c["clock"])
-        last = jnp.max(jnp.where(commit & valid, order, -1))
-        is_last = commit & valid & (order == last)
+        last = jnp.max(jnp.where(commit & valid, slots, -1))
+        is_last = commit & valid & (slots == last)
         pick = lambda x, default: jnp.where(
             last >= 0, jnp.sum(jnp.where(is_last, x, 0), dtype=jnp.int32), default)
         status = jnp.where(jnp.any(commit & flagged),
@@ -324,8 +347,9 @@ def run(cfg, state, n_collisions, max_events):
         """The sequential engine's clock reset (periodic box), at the same event count."""
         clock = c["clock"]
         F = c["F"]
-        x, y, _, _ = boundary.wrap(g, F[0] + F[2] * clock, F[1] + F[3] * clock)
-        F = jnp.stack([x, y, F[2], F[3], F[4] - clock])
+        x, y, _, _ = boundary.wrap(g, F[:, 0] + F[:, 2] * clock, F[:, 1] + F[:, 3] * clock)
+        F = jnp.concatenate([jnp.stack([x, y, F[:, 2], F[:, 3], F[:, 4] - clock], axis=1),
+                             F[:, 5:]], axis=1)
         return dict(c, F=F, ET=c["ET"] - clock, Bm=c["Bm"] - clock, clock=jnp.zeros_like(clock),
                     next_reset=c["next_reset"] + reset_every)
 
@@ -336,7 +360,7 @@ def run(cfg, state, n_collisions, max_events):
 
     c = jax.lax.while_loop(pending, segment, carry)
     status = merge_status(c["status"], c["collisions"] < n_collisions, Status.EVENT_BUDGET)
-    F = c["F"]
+    F = c["F"][:, :5].T
     status = merge_status(status, ~jnp.all(jnp.isfinite(F[:4])), Status.NON_FINITE)
     acc = {"clock": c["clock"], "elapsed": c["elapsed"], "collisions": c["collisions"],
            "events": c["events"], "status": status,

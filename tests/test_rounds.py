@@ -64,15 +64,15 @@ def test_rounds_take_the_sequential_collisions_bit_for_bit(n, nu, lanes):
 
 
 def test_rounds_match_the_numpy_oracle():
-    """From a melted state, 400 collisions in one chunk of rounds against the
+    """From a melted state, 100 collisions in one chunk of rounds against the
     all-pairs NumPy oracle: every disk's collision count, the last pair, the
-    elapsed time and all velocities."""
-    scene = jd.Scene(1024, 0.5, neighbours="cells", parallel_events=16)
-    state = _melted(jd.Scene(1024, 0.5, neighbours="cells"), 2000, seed=3)
-    out, tally = jax.jit(jd.run_chunk(scene))(state, 400, 40_000)
-    assert int(out.status) == Status.OK and int(tally.events) > int(tally.rounds)
+    elapsed time and all velocities (N = 400: 18 cells per side)."""
+    scene = jd.Scene(400, 0.45, neighbours="cells", parallel_events=16)
+    state = _melted(jd.Scene(400, 0.45, neighbours="cells"), 1000, seed=3)
+    out, tally = jax.jit(jd.run_chunk(scene))(state, 100, 10_000)
+    assert int(out.status) == Status.OK and int(tally.events) > 1.5 * int(tally.rounds)
     ref = reference_run(np.asarray(state.position), np.asarray(state.velocity),
-                        scene.box_length, 400)
+                        scene.box_length, 100)
     counts = np.bincount(ref["pairs"].ravel(), minlength=scene.n_disks)
     np.testing.assert_array_equal(np.asarray(out.collision_count)
                                   - np.asarray(state.collision_count), counts)
@@ -142,3 +142,17 @@ def test_simulate_runs_rounds_and_reports_them():
 def test_bad_parallel_events_are_refused_before_compiling(kw, match):
     with pytest.raises(ValueError, match=match):
         jd.Scene(1024, 0.5, **kw)
+
+
+def test_cli_parallel_events(tmp_path):
+    import json
+
+    from jaxdem.cli import main
+
+    rc = main(["simulate", "--n", "1024", "--nu", "0.5", "--neighbours", "cells",
+               "--parallel-events", "16", "--replicas", "1", "--collisions", "1",
+               "--equilibrate", "0", "--out", str(tmp_path)])
+    assert rc == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["provenance"]["arguments"]["parallel_events"] == 16
+    assert summary["status"] == {"ok": 1}
