@@ -103,6 +103,20 @@ def lanes_block(n_disks: int, lanes: int) -> int:
     return max(8, 2 ** int(round(0.5 * math.log2(max(1.0, n_disks / lanes)))))
 
 
+def _places(mask):
+    """For each element of the 1-D ``mask``, how many True elements precede it: the
+    compaction's target slots, from 32-bit words and their population counts (a
+    prefix sum over n/32 words; XLA:CPU's prefix sum over n costs ~5 ns per element)."""
+    n = mask.shape[0]
+    words = jnp.pad(mask, (0, -n % 32)).reshape(-1, 32).astype(jnp.uint32)
+    bits = jnp.left_shift(jnp.uint32(1), jnp.arange(32, dtype=jnp.uint32))
+    words = jnp.sum(words * bits, axis=1, dtype=jnp.uint32)       # distinct bits: the OR
+    counts = jax.lax.population_count(words).astype(jnp.int32)
+    before_word = jnp.cumsum(counts) - counts
+    below = jax.lax.population_count(words[:, None] & (bits - 1)[None]).astype(jnp.int32)
+    return (before_word[:, None] + below).reshape(-1)[:n]
+
+
 def _around(cell, per_side):
     """The 3 x 3 cells around ``cell`` (*S) -> (9, *S) (periodic, row-major, y slow)."""
     cx, cy = cell % per_side, cell // per_side
@@ -175,7 +189,7 @@ def run(cfg, state, n_collisions, max_events):
         t_min = jnp.min(Bm)
         tau = t_min + c["delta"]
         chosen = Bm <= tau
-        at = jnp.cumsum(chosen.astype(jnp.int32)) - 1
+        at = _places(chosen)
         kept = chosen & (at < picked)
         t_drop = jnp.min(jnp.where(chosen & ~kept, Bm, jnp.inf))
         which = jnp.full(picked, blocks, jnp.int32).at[jnp.where(kept, at, _OOB)].set(
@@ -183,7 +197,7 @@ def run(cfg, state, n_collisions, max_events):
         E = ET.reshape(blocks, block)[jnp.minimum(which, blocks - 1)]       # (KB, block)
         disk = which[:, None] * block + jnp.arange(block, dtype=jnp.int32)[None]
         take = ((which[:, None] < blocks) & (E <= tau) & (disk < n)).ravel()
-        at = jnp.cumsum(take.astype(jnp.int32)) - 1
+        at = _places(take)
         kept = take & (at < lanes)
         t_drop = jnp.minimum(t_drop, jnp.min(jnp.where(take & ~kept, E.ravel(), jnp.inf)))
         slot = jnp.where(kept, at, _OOB)
