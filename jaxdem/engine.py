@@ -40,7 +40,10 @@ Contract
   9 x capacity slots around the disk and the escape from its cell is the row's
   horizon; one large replica pops from block minima (:mod:`jaxdem.queue`), so
   an event reads O(sqrt N) entries; what stays O(N) is the clock reset, every
-  max(REBASE_EVERY, N / EVENTS_PER_RESET_DISKS) events.
+  max(REBASE_EVERY, N / EVENTS_PER_RESET_DISKS) events.  ``Scene(parallel_events=K)``
+  runs one replica in rounds of up to K events per iteration instead
+  (:mod:`jaxdem.rounds`, through ``_kicked_rows``, ``_cell_entries`` and
+  ``_new_stamps`` below): the same collisions, bit for bit.
 
 Algorithm
 ---------
