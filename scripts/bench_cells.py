@@ -6,6 +6,10 @@ collision against N, both paths side by side in one run (``neighbours``).
     python scripts/bench_cells.py --skins 0.1,0.2,0.4 --ns 4096   # the skin sweep
     python scripts/bench_cells.py --c-code /tmp/edmd/mdhdd         # with the C code
     python scripts/bench_cells.py --shear-rate 0.5 --restitution 0.9 --nu 0.3  # sheared
+    python scripts/bench_cells.py --ns 16384,65536 --paths cells --parallel-events 16,32,64
+
+``--parallel-events K1,K2`` adds cells in rounds of K parallel events (``jaxdem.rounds``;
+the same collisions) with their events per round.
 
 ``--c-code BINARY`` runs an external event-driven C code beside each N in the same
 run: the 2D hard-disk program of the l09rin/EDMD repository (``Cylinder2D/

@@ -4,6 +4,8 @@ Usage::
 
     python scripts/profile_engine.py --n 64 --nu 0.6 --replicas 64            # op table
     python scripts/profile_engine.py --n 64 --nu 0.6 --replicas 64 --hlo out/ # + HLO text
+    python scripts/profile_engine.py --n 65536 --replicas 1 --neighbours cells \
+        --parallel-events 64                                  # per round of parallel events
     python scripts/profile_engine.py --plain ...                               # vmap of the
                                                         # single-replica loop, for comparison
 
