@@ -20,6 +20,9 @@ JSON keys per case (later versions add keys, never rename them): ``n``, ``nu``,
   each);
 * ``events_per_collision``: popped events (collisions + stale + horizon) per
   collision, over one extra chunk of N collisions per replica after the run;
+* ``parallel_events`` (``--parallel-events K``, 0: one event per iteration) and
+  ``events_per_round``: the events a round of parallel events took on average over
+  that chunk (:mod:`jaxdem.rounds`; null without rounds);
 * ``state_bytes_per_replica``: the EngineState of one replica;
   ``memory_bytes_per_replica``: the compiled chunk's arguments + outputs +
   temporaries (XLA's memory analysis) over the replicas of one device;
@@ -93,6 +96,9 @@ def add_bench_arguments(bench: argparse.ArgumentParser) -> argparse.ArgumentPars
                        help="periodic-image horizons per pair or per row (Scene.horizons)")
     bench.add_argument("--neighbours", choices=NEIGHBOURS, default="auto",
                        help="partner search: all pairs or a cell grid (Scene.neighbours)")
+    bench.add_argument("--parallel-events", type=int, default=0, metavar="K",
+                       help="one replica in rounds of up to K events at once "
+                            "(Scene.parallel_events; cells, the same collisions)")
     bench.add_argument("--json", action="store_true", help="one JSON object per case on stdout")
     return bench
 
@@ -129,7 +135,8 @@ def _reference_rate(n, nu, collisions, seed=0):
 
 
 def _events_per_collision(scene, state, devices):
-    """Events per collision over one more chunk of N collisions per replica from ``state``."""
+    """(events per collision, events per round or None) over one more chunk of N
+    collisions per replica from ``state`` (rounds: ``Scene.parallel_events``)."""
     from .driver import batched, event_budget
     from .engine import run_chunk
 
@@ -138,7 +145,9 @@ def _events_per_collision(scene, state, devices):
     _, tally = fn(state, np.int32(m), np.int32(event_budget(m, scene)))
     events = float(np.sum(np.asarray(tally.events, np.float64)))
     collisions = float(np.sum(np.asarray(tally.collisions, np.float64)))
-    return events / collisions if collisions else float("nan")
+    per_round = (None if tally.rounds is None else
+                 events / max(1.0, float(np.sum(np.asarray(tally.rounds, np.float64)))))
+    return (events / collisions if collisions else float("nan")), per_round
 
 
 def _memory(scene, state, devices):
@@ -161,11 +170,13 @@ def _memory(scene, state, devices):
 
 
 def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_collisions=2000,
-               devices=None, reference=True, horizons="auto", neighbours="auto"):
+               devices=None, reference=True, horizons="auto", neighbours="auto",
+               parallel_events=0):
     from .driver import simulate
     from .scene import Scene
 
-    scene = Scene(n, nu, dtype=dtype, horizons=horizons, neighbours=neighbours)
+    scene = Scene(n, nu, dtype=dtype, horizons=horizons, neighbours=neighbours,
+                  parallel_events=parallel_events)
     devices = tuple(devices) if devices else None
     # Warm-up (not timed): the first execution on several host devices starts
     # their threads (~0.2 s), which would dominate short cases.
@@ -180,6 +191,7 @@ def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_c
         ref_rate = _reference_rate(n, nu, ref_coll)
     rate = result.collisions_total / result.measure_seconds
     state_bytes, memory_bytes = _memory(scene, result.final_state, devices)
+    per_collision, per_round = _events_per_collision(scene, result.final_state, devices)
     return {
         "n": n, "nu": nu, "replicas": replicas, "dtype": dtype,
         "horizons": "cell" if scene.cells else ("row" if scene.row_horizons else "pair"),
@@ -193,7 +205,9 @@ def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_c
         "speedup_vs_reference": rate / ref_rate if reference else None,
         "healthy_replicas": int(np.sum(result.healthy)),
         "devices": len(devices) if devices else 1,
-        "events_per_collision": _events_per_collision(scene, result.final_state, devices),
+        "events_per_collision": per_collision,
+        "parallel_events": scene.parallel_events,
+        "events_per_round": per_round,
         "state_bytes_per_replica": state_bytes,
         "memory_bytes_per_replica": memory_bytes,
         "ns_per_collision": 1e9 * result.wall_seconds / result.collisions_total,
@@ -251,7 +265,8 @@ def run_bench(args) -> int:
                          reference_collisions=args.reference_collisions, devices=devices,
                          reference=_wants_reference(args, case["n"], growth),
                          horizons=getattr(args, "horizons", "auto"),
-                         neighbours=getattr(args, "neighbours", "auto"))
+                         neighbours=getattr(args, "neighbours", "auto"),
+                         parallel_events=getattr(args, "parallel_events", 0) or 0)
         row["machine"] = machine
         if args.json:
             print(json.dumps({k: (None if isinstance(v, float) and np.isnan(v) else v)

@@ -156,3 +156,15 @@ def test_cli_parallel_events(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["provenance"]["arguments"]["parallel_events"] == 16
     assert summary["status"] == {"ok": 1}
+
+
+def test_bench_reports_events_per_round(capsys):
+    import json
+
+    from jaxdem.cli import main
+
+    rc = main(["bench", "--n", "1024", "--nu", "0.5", "--neighbours", "cells",
+               "--parallel-events", "16", "--replicas", "1", "--collisions", "1",
+               "--no-reference", "--json"])
+    row = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert rc == 0 and row["parallel_events"] == 16 and row["events_per_round"] > 1.5

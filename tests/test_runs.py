@@ -238,6 +238,7 @@ def test_bench_accepts_devices_zero(capsys):
     assert rc == 0 and json.loads(out.splitlines()[-1])["n"] == 16
     row = json.loads(out.splitlines()[-1])
     assert row["reference_collisions_per_second"] > 0            # N <= 1024: on by default
+    assert row["parallel_events"] == 0 and row["events_per_round"] is None
 
 
 def test_bench_reference_can_be_switched_off(capsys, monkeypatch):
