@@ -277,7 +277,7 @@ def run(cfg, state, n_collisions, max_events):
         use = source < lanes
         take = lambda x: jnp.take(x, jnp.minimum(source, lanes - 1), axis=-1)
         ks, p, pair, old_i, t, clock = map(take, (ks, p, pair, old_i, t, clock))
-        old, new, jx, jy = map(take, (old, new, kick.jx, kick.jy))
+        old, new, jx, jy = map(take, (old, new, jx, jy))
         o, nr = rows(old, fields), rows(new, fields)
         record = jax.tree_util.tree_map(take, record)
         rx, ry, contact = take(rx), take(ry), take(contact)
