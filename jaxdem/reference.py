@@ -56,7 +56,9 @@ the torque (c x P)_z; e_w = 1 below ``restitution_threshold``, as for pairs.
 With ``gravity`` g every disk falls, y += v_y t - g t^2 / 2 (relative motions,
 hence pair contacts and tau_cap, are unchanged), and a wall contact is the
 first positive real root of that quadratic (numpy.roots, polished by Newton
-steps).
+steps); with bumps, a falling disk's contact with a bump at rest in y is the
+first real root of a quartic at which the two approach (eigenvalues of its
+companion matrix, polished by Newton steps).
 
 Bound on the image search (tau_cap)
 -----------------------------------
@@ -133,11 +135,53 @@ def _collision_impulse(r, vi, vj, wi, wj, ai, aj, mi, mj, Ii, Ij, e, beta, frict
     return impulse
 
 
+def _falling_contact_times(r, u, reach, g):
+    """(N, B) first contact times of disks falling at g relative to partners at rest
+    in y: r(t) = r + u t + (0, g) t^2 / 2 (partner minus disk), |r(t)| = reach.  The
+    quartic |r(t)|^2 - reach^2, multiplied out as polynomials in t, is solved by the
+    eigenvalues of its companion matrix (numpy.linalg.eigvals, batched), the real
+    roots are polished by Newton steps, and the first one at which the disks
+    approach (the quartic's slope < 0) is the contact; inf where there is none."""
+    x = [r[..., 0], u[..., 0]]                                   # x(t) coefficients
+    y = [r[..., 1], u[..., 1], np.full(r.shape[:-1], 0.5 * g)]   # y(t) coefficients
+    c = [np.zeros(r.shape[:-1]) for _ in range(5)]               # c[k] t^k
+    for i, a in enumerate(x):
+        for j, b in enumerate(x):
+            c[i + j] = c[i + j] + a * b
+    for i, a in enumerate(y):
+        for j, b in enumerate(y):
+            c[i + j] = c[i + j] + a * b
+    c[0] = c[0] - reach**2
+    lead = c[4][..., None]
+    companion = np.zeros(r.shape[:-1] + (4, 4))
+    companion[..., 1:, :3] = np.eye(3)
+    companion[..., :, 3] = -np.stack(c[:4], axis=-1) / lead
+    roots = np.linalg.eigvals(companion)                         # (..., 4) complex
+    real = np.abs(roots.imag) <= 1e-6 * (1.0 + np.abs(roots.real))
+    t = roots.real
+
+    def f(t):
+        return (((c[4][..., None] * t + c[3][..., None]) * t + c[2][..., None]) * t
+                + c[1][..., None]) * t + c[0][..., None]
+
+    def slope(t):
+        return ((4 * c[4][..., None] * t + 3 * c[3][..., None]) * t
+                + 2 * c[2][..., None]) * t + c[1][..., None]
+
+    for _ in range(3):
+        d = slope(t)
+        t = np.where(real & (d != 0), t - f(t) / np.where(d != 0, d, 1.0), t)
+    ok = real & (t > -1e-12) & (slope(t) < 0)
+    return np.where(ok, np.maximum(t, 0.0), np.inf).min(axis=-1)
+
+
 def _bump_times(pos, vel, radius, L, spacing, bump_radius, shifts=(0.0, 0.0),
-                speeds=(0.0, 0.0)):
+                speeds=(0.0, 0.0), gravity=0.0):
     """Each disk's earliest contact with a bump (the disks at (j spacing + shift, 0)
     and (j spacing + shift, L), moving at the rows' ``speeds`` along x; the x
-    images -1, 0, 1 around the nearest) and that bump's centre (in the cell)."""
+    images -1, 0, 1 around the nearest) and that bump's centre (in the cell).  Under
+    ``gravity`` the disks fall and the bumps do not: the times are quartic roots
+    (:func:`_falling_contact_times`)."""
     count = int(round(L / spacing))
     xs = np.arange(count) * spacing
     centres = np.concatenate([np.stack([xs + shifts[0], np.zeros(count)], -1),
@@ -151,7 +195,11 @@ def _bump_times(pos, vel, radius, L, spacing, bump_radius, shifts=(0.0, 0.0),
     where = np.zeros((len(pos), 2))
     for a in (-1.0, 0.0, 1.0):
         shifted = r + np.array([a * L, 0.0])
-        t = pair_collision_time(shifted, relative, radius[:, None] + bump_radius)
+        if gravity:
+            t = _falling_contact_times(shifted, relative, radius[:, None] + bump_radius,
+                                       gravity)
+        else:
+            t = pair_collision_time(shifted, relative, radius[:, None] + bump_radius)
         k = np.argmin(t, axis=1)
         tk = t[np.arange(len(pos)), k]
         better = tk < best
@@ -360,7 +408,7 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
             bump_at = None
             if bumps is not None:
                 t_bump, bump_at = _bump_times(pos, vel, radius, L, *bumps, shifts=bump_shift,
-                                              speeds=bump_speeds)
+                                              speeds=bump_speeds, gravity=gravity)
                 vx_top = float(np.max(np.abs(vel[:, 0])))
                 with np.errstate(divide="ignore"):
                     tau_cap = min(tau_cap, _SAFETY * (1.5 * L - np.max(radius) - bumps[1])

@@ -233,8 +233,7 @@ class Scene:
         -U/2 (bottom) and +U/2 (top), plane Couette flow, U in sqrt(psi_0)
         (nonzero; either sign); "bumpy" adds fixed disks of diameter 1 centred
         on both walls' lines, spaced L / floor(L) apart, at rest, and
-        "bumpy:U" slides those rows at -U/2 and +U/2 (bumps under gravity not
-        yet).  Wall contacts are events of
+        "bumpy:U" slides those rows at -U/2 and +U/2.  Wall contacts are events of
         their own.  Not yet with shear_rate, diffusion, transport, speed bins,
         cooling or the thermostat.
       wall_restitution: normal restitution e_w of wall contacts, in (0, 1].
@@ -246,7 +245,8 @@ class Scene:
         ratio of a disk's fall over one diameter to its thermal energy), the
         same for every disk, so pairs move as without it and only the wall
         contacts and the flights' shape change (exact: parabolic flights,
-        quadratic wall times without cancellation).  Needs walls (a periodic y
+        quadratic wall times without cancellation, bump contacts at the first
+        root of a quartic).  Needs walls (a periodic y
         axis has no floor).  0: none, compiled out.
       wall_temperatures: (T_bottom, T_top), thermal walls in units of the fluid's
         temperature difference (Hunt's fluid is y/L, so (0, 1) matches it at
@@ -639,9 +639,6 @@ class Scene:
             return
         if self.wall_roughness is None:
             set_("wall_roughness", 0.0 if kind == "moving" else -1.0)
-        if self.gravity and kind == "bumpy":
-            raise ValueError("gravity with bumpy walls is not implemented yet (a falling disk "
-                             "meets a bump at a root of a quartic): use walls='flat'")
         if self.shear_rate:
             raise ValueError("walls: a channel with walls is not sheared by Lees-Edwards "
                              "images (shear_rate); drive it with walls='moving:U'")

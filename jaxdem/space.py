@@ -261,6 +261,136 @@ class WallKick(NamedTuple):
     dspin: jax.Array | None = None   # rough disks only
 
 
+def _earlier_bump_event(best_t, best_k, contact, horizon, kind):
+    """A row's bump event (its earliest contact of ``kind`` if before its horizon,
+    else the horizon) folded into the earliest so far (None: none yet)."""
+    is_contact = contact < horizon
+    t_side = jnp.where(is_contact, contact, horizon)
+    k_side = jnp.where(is_contact, kind, BUMP_HORIZON).astype(jnp.int32)
+    if best_t is None:
+        return t_side, k_side
+    first = t_side < best_t
+    return jnp.where(first, t_side, best_t), jnp.where(first, k_side, best_k)
+
+
+def fall_time(height, v, accel):
+    """Time for a body at ``height`` >= 0 above a level, moving up at ``v``, to fall to
+    that level under the acceleration ``accel`` > 0 along -y: the positive root of
+    height + v t - accel t^2 / 2 = 0, (v + s) / accel with s = sqrt(v^2 + 2 accel
+    height), written 2 height / (s - v) where v < 0 (no cancellation either way)."""
+    s = jnp.sqrt(v * v + 2.0 * accel * height)
+    return jnp.where(v >= 0, (v + s) / accel,
+                     2.0 * height / jnp.where(s - v > 0, s - v, 1.0))
+
+
+def rise_time(depth, v, accel):
+    """Time for a body ``depth`` >= 0 below a level, moving up at ``v``, to reach it
+    under the acceleration ``accel`` > 0 along -y: only if v > 0 and v^2 >= 2 accel
+    depth, first at the smaller root 2 depth / (v + sqrt(v^2 - 2 accel depth));
+    else inf."""
+    disc = v * v - 2.0 * accel * depth
+    up = (v > 0) & (disc >= 0)
+    root = v + jnp.sqrt(jnp.where(up, disc, 0.0))
+    return jnp.where(up, 2.0 * depth / jnp.where(up, root, 1.0), jnp.inf)
+
+
+#: Bisection steps of :func:`falling_contact_time`: 2^-64 of a bracket no longer than
+#: a flight to the floor (at most ~1e3 in d/sqrt(psi) for g >= 1e-3), below 1e-16.
+BISECTION_STEPS = 64
+
+
+def _bisect(fn, lo, hi, steps=BISECTION_STEPS):
+    """(lo, hi) narrowed by halving ``steps`` times, keeping fn(lo) > 0 >= fn(hi)
+    where the bracket held it (elementwise; a fixed count, so it vectorises).
+    Unrolled, not a ``fori_loop``: the loop nested in the event loop's body came
+    out wrong in the replica-sharded program (one stationary point's bisection
+    returned its bracket's end; 1 event in ~1e6 under two CPU devices, measured,
+    and right again once anything else changed the compiled program)."""
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        above = fn(mid) > 0
+        lo, hi = jnp.where(above, mid, lo), jnp.where(above, hi, mid)
+    return lo, hi
+
+
+def falling_contact_time(px, py, ux, uy, accel, reach, limit):
+    """First time t in (0, ``limit``] at which two disks that move relative to each
+    other along a parabola touch, or inf: the relative position is
+    r(t) = p + u t + (0, accel) t^2 / 2 (p the partner's centre minus the disk's,
+    u their relative velocity, accel > 0 the partner's acceleration relative to the
+    disk: a falling disk and a fixed bump), and contact is f(t) = |r(t)|^2 - R^2 = 0
+    with R = ``reach``.  f is the quartic
+
+        f = c0 + c1 t + c2 t^2 + c3 t^3 + c4 t^4,   c0 = |p|^2 - R^2,  c1 = 2 p.u,
+        c2 = |u|^2 + accel p_y,  c3 = accel u_y,  c4 = accel^2 / 4,
+
+    and its first root is isolated without solving it in closed form (Ferrari's
+    formulas cancel badly near the grazing and resting contacts that gravity
+    makes common): f'' = 2 c2 + 6 c3 t + 12 c4 t^2 vanishes at most twice, at
+    t = (-u_y -+ sqrt(u_y^2 - 2 c2 / 3)) / accel, so [0, limit] splits into at
+    most three pieces on each of which f' is monotone, hence has at most one root
+    (a stationary point of f, found by bisecting f' where it changes sign).  The
+    at most seven points 0 <= m1 <= s1 <= m2 <= s2 <= m3 <= limit then cut
+    [0, limit] into pieces on each of which f is monotone, so a piece holds a root
+    of f exactly when f changes sign over it.  A contact is a root at which f
+    falls (the disks approach), so the first contact is in the first piece that
+    starts falling (f' <= 0 at its left end) and ends at f <= 0; bisection keeps
+    f(lo) > 0 >= f(hi) and the time returned is hi, within 2^-64 of the piece's
+    length past the contact.
+
+    A disk already touching (f(0) <= 0) and approaching (f'(0) < 0) meets now
+    (t = 0).  One touching and leaving (f'(0) > 0: a contact just resolved, f(0)
+    a round-off either side of 0) starts on a rising piece, so the departing
+    contact is not found again, while a return along the parabola (a bounce on
+    top of a bump) is."""
+    c0 = px * px + py * py - reach * reach
+    c1 = 2.0 * (px * ux + py * uy)
+    c2 = ux * ux + uy * uy + accel * py
+    c3 = accel * uy
+    c4 = 0.25 * accel * accel
+
+    def f(t):
+        return (((c4 * t + c3) * t + c2) * t + c1) * t + c0
+
+    def slope(t, c=(c1, c2, c3, c4)):
+        return ((4.0 * c[3] * t + 3.0 * c[2]) * t + 2.0 * c[1]) * t + c[0]
+
+    limit = jnp.maximum(limit, 0.0)
+    disc = uy * uy - (2.0 / 3.0) * c2
+    real = disc > 0
+    root = jnp.sqrt(jnp.where(real, disc, 0.0))
+    s1 = jnp.where(real, jnp.clip((-uy - root) / accel, 0.0, limit), limit)
+    s2 = jnp.where(real, jnp.clip((-uy + root) / accel, 0.0, limit), limit)
+    # f' is monotone on each of [0, s1], [s1, s2], [s2, limit] (stacked on a last axis,
+    # one bisection for the three): a stationary point inside where it changes sign
+    left = jnp.stack([jnp.zeros_like(limit), s1, s2], axis=-1)
+    right = jnp.stack([s1, s2, limit], axis=-1)
+    stacked = tuple(jnp.expand_dims(jnp.broadcast_to(c, jnp.shape(limit)), -1)
+                    for c in (c1, c2, c3, c4))
+    at_left, at_right = slope(left, stacked), slope(right, stacked)
+    sign = jnp.where(at_right > at_left, 1.0, -1.0)    # sign * f' is negative at left
+    _, hi = _bisect(lambda t: -sign * slope(t, stacked), left, right)
+    stationary = jnp.where(at_left * at_right < 0, hi, right)
+    points = [jnp.zeros_like(limit)]
+    for i, end in enumerate((s1, s2, limit)):
+        points += [stationary[..., i], end]
+    values = [f(t) for t in points]
+    slopes = [slope(t) for t in points]
+    time = jnp.full_like(limit, jnp.inf)
+    lo, hi = points[-1], points[-1]
+    # walk the pieces backwards so that the first bracket wins; a piece that starts
+    # rising (f' > 0 at its left end) rises throughout and holds no contact
+    for k in range(len(points) - 1, 0, -1):
+        bracket = (values[k] <= 0) & (slopes[k - 1] <= 0)
+        lo = jnp.where(bracket, points[k - 1], lo)
+        hi = jnp.where(bracket, points[k], hi)
+        time = jnp.where(bracket, 0.0, time)
+    found = jnp.isfinite(time)
+    _, hi = _bisect(f, lo, hi)
+    time = jnp.where(found, hi, jnp.inf)
+    return jnp.where((values[0] <= 0) & (slopes[0] < 0), 0.0, time)
+
+
 @dataclasses.dataclass(frozen=True)
 class Channel(Periodic):
     """A channel periodic along x (period L) between flat walls at y = 0 and y = L.
@@ -404,12 +534,18 @@ class Channel(Periodic):
             kind = jnp.where(down, WALL_BOTTOM, WALL_TOP).astype(jnp.int32)
         if not self.bumps:
             return time, kind
-        bump_time, bump_kind = self._bump_event(g, x0 + vx * clock, y0 + vy * clock, vx, vy,
-                                                radius, tolerance)
+        if self.gravity:
+            # the disk's height and v_y now; no bump event after the flat contact matters
+            y_now, vy_now = self.fall(g, y0, vy, clock)
+            bump_time, bump_kind = self._bump_event(g, x0 + vx * clock, y_now, vx, vy_now,
+                                                    radius, tolerance, limit=time)
+        else:
+            bump_time, bump_kind = self._bump_event(g, x0 + vx * clock, y0 + vy * clock, vx,
+                                                    vy, radius, tolerance)
         first = bump_time < time
         return jnp.where(first, bump_time, time), jnp.where(first, bump_kind, kind)
 
-    def _bump_event(self, g, x, y, vx, vy, radius, tolerance):
+    def _bump_event(self, g, x, y, vx, vy, radius, tolerance, limit=None):
         """The earliest bump contact or bump horizon of a disk at (x, y) now.
 
         The bumps of a wall are fixed disks of radius r_b centred on the wall's
@@ -425,10 +561,21 @@ class Channel(Periodic):
         bump it can touch lies within s/2 + R of it, hence within K = floor(1 +
         R/s) of j0 (``bump_window``, static): the candidates are complete, and
         the entry bounds every bump contact (the engine's invariant).  Contact
-        times are the pairs' cancellation-free root with sigma = R."""
+        times are the pairs' cancellation-free root with sigma = R.
+
+        Under gravity (v_y the disk's now, ``limit`` its flat contact's time, which
+        is finite: every disk falls to the floor) the zone's entry and exit are the
+        times to fall or rise to its edges (:func:`fall_time`, :func:`rise_time`;
+        the bottom zone is entered falling, possibly after rising first, and left
+        rising, the top one the other way round), the window along x is unchanged
+        (x stays linear), and a contact is the first root of a quartic
+        (:func:`falling_contact_time`: the bump is at rest and the disk falls, so
+        the bump accelerates at +g along y relative to it), sought up to
+        min(horizon, limit): the disk's path changes at either."""
         spacing, bump_radius = g.walls[5], g.walls[6]
         reach = radius + bump_radius
         best_t, best_k = None, None
+        falling, rows = [], []          # under gravity: (rx, ry, ux, uy, limit), (horizon, kind)
         for row, (side, line, kind) in enumerate(((1.0, 0.0, BUMP_BOTTOM),
                                                   (-1.0, g.box_length, BUMP_TOP))):
             x_row, vx_row, _ = self._bump_frame(g, row, x, vx)
@@ -440,16 +587,40 @@ class Channel(Periodic):
             # round-offs): entered at R + m/2, left at R + 2m, so that neither
             # horizon can fall back to zero time at the zone's edge
             margin = tolerance
+            if self.gravity:
+                # the first prediction passes an infinite tolerance (overlaps are left
+                # to the first event): the zones must stay disjoint for the one-row
+                # search below, so their margin is then 0
+                margin = jnp.where(jnp.isfinite(tolerance), tolerance, 0.0)
             inside = height < reach + margin
-            entry = jnp.where(toward & ~inside & (speed > 0),
-                              (height - (reach + 0.5 * margin)) / safe, jnp.inf)
-            exit_ = jnp.where(~toward & inside & (speed > 0),
-                              ((reach + 2.0 * margin) - height) / safe, jnp.inf)
+            if self.gravity:
+                accel = g.walls[3]
+                gap_in = jnp.maximum(height - (reach + 0.5 * margin), 0.0)
+                gap_out = jnp.maximum((reach + 2.0 * margin) - height, 0.0)
+                if row == 0:      # the floor's zone: entered falling, left rising
+                    entry, exit_ = fall_time(gap_in, vy, accel), rise_time(gap_out, vy, accel)
+                else:             # the ceiling's: entered rising, left falling
+                    entry, exit_ = rise_time(gap_in, vy, accel), fall_time(gap_out, vy, accel)
+                entry = jnp.where(inside, jnp.inf, entry)
+                exit_ = jnp.where(inside, exit_, jnp.inf)
+            else:
+                entry = jnp.where(toward & ~inside & (speed > 0),
+                                  (height - (reach + 0.5 * margin)) / safe, jnp.inf)
+                exit_ = jnp.where(~toward & inside & (speed > 0),
+                                  ((reach + 2.0 * margin) - height) / safe, jnp.inf)
             ax = jnp.abs(vx_row)
             window = jnp.where(ax > 0, 0.5 * spacing / jnp.where(ax > 0, ax, 1.0), jnp.inf)
             horizon = jnp.where(inside, jnp.minimum(window, exit_), entry)
             j0 = jnp.round(x_row / spacing)
             contact = jnp.full_like(horizon, jnp.inf)
+            if self.gravity:
+                # the candidates go to one vectorised quartic search below
+                for k in range(-self.bump_window, self.bump_window + 1):
+                    rx = (j0 + k) * spacing - x_row
+                    rx = rx - g.box_length * jnp.round(rx * g.inv_box)
+                    falling.append((rx, line - y, -vx_row, -vy, jnp.minimum(horizon, limit)))
+                rows.append((horizon, kind, inside))
+                continue
             for k in range(-self.bump_window, self.bump_window + 1):
                 rx = (j0 + k) * spacing - x_row
                 rx = rx - g.box_length * jnp.round(rx * g.inv_box)
@@ -466,15 +637,31 @@ class Channel(Periodic):
                 # an overlap beyond the tolerance: the squared distance in R minus 2 (< 0)
                 t = jnp.where(dist < reach - tolerance, jnp.square(dist / reach) - 2.0, t)
                 contact = jnp.minimum(contact, t)
-            is_contact = contact < horizon
-            t_side = jnp.where(is_contact, contact, horizon)
-            k_side = jnp.where(is_contact, kind, BUMP_HORIZON).astype(jnp.int32)
-            if best_t is None:
-                best_t, best_k = t_side, k_side
-            else:
-                first = t_side < best_t
-                best_t, best_k = jnp.where(first, t_side, best_t), jnp.where(first, k_side,
-                                                                             best_k)
+            best_t, best_k = _earlier_bump_event(best_t, best_k, contact, horizon, kind)
+        if self.gravity:
+            # Only one row's candidates are searched: a row's contacts can only come
+            # inside its zone (outside, its horizon is the entry, before any of them),
+            # and the zones are disjoint, so the floor's row where the disk is in its
+            # zone, else the ceiling's (which finds nothing before its entry where the
+            # disk is in neither).  Candidates on a last axis: per-disk and
+            # per-replica numbers follow.
+            last = lambda a: jnp.expand_dims(a, -1) if jnp.ndim(a) else a
+            width = 2 * self.bump_window + 1
+            low = rows[0][2]
+            picked = [tuple(jnp.where(low, b, t) for b, t in zip(bottom, top))
+                      for bottom, top in zip(falling[:width], falling[width:])]
+            rx, ry, ux, uy, until = (jnp.stack(jnp.broadcast_arrays(*c), axis=-1)
+                                     for c in zip(*picked))
+            span = last(reach)
+            t = falling_contact_time(rx, ry, ux, uy, last(g.walls[3]), span, until)
+            dist = jnp.sqrt(jnp.maximum(rx * rx + ry * ry, 0.0))
+            t = jnp.where(dist < span - last(tolerance), jnp.square(dist / span) - 2.0, t)
+            contact = jnp.min(t, axis=-1)
+            for row, (horizon, kind, _) in enumerate(rows):
+                mine = low if row == 0 else ~low
+                best_t, best_k = _earlier_bump_event(best_t, best_k,
+                                                     jnp.where(mine, contact, jnp.inf),
+                                                     horizon, kind)
         return best_t, best_k
 
     @staticmethod
@@ -487,18 +674,14 @@ class Channel(Periodic):
         H = L - a - y below the ceiling at ``clock`` (v = v_y then):
         the floor at tau = (v + s) / g, s = sqrt(v^2 + 2 g h), written 2 h / (s - v)
         where v < 0 (no cancellation either way); the ceiling, reached only if
-        v > 0 and v^2 >= 2 g H, first at its smaller root 2 H / (v + sqrt(v^2 - 2 g H))."""
+        v > 0 and v^2 >= 2 g H, first at its smaller root 2 H / (v + sqrt(v^2 - 2 g H))
+        (:func:`fall_time`, :func:`rise_time`)."""
         accel = g.walls[3]
         y, v = self.fall(g, y0, vy0, clock)
         h = jnp.maximum(y - radius, 0.0)
         ceiling = jnp.maximum((g.box_length - radius) - y, 0.0)
-        s = jnp.sqrt(v * v + 2.0 * accel * h)
-        floor_time = jnp.where(v >= 0, (v + s) / accel,
-                               2.0 * h / jnp.where(s - v > 0, s - v, 1.0))
-        disc = v * v - 2.0 * accel * ceiling
-        up = (v > 0) & (disc >= 0)
-        root = v + jnp.sqrt(jnp.where(up, disc, 0.0))
-        ceiling_time = jnp.where(up, 2.0 * ceiling / jnp.where(up, root, 1.0), jnp.inf)
+        floor_time = fall_time(h, v, accel)
+        ceiling_time = rise_time(ceiling, v, accel)
         top = ceiling_time < floor_time
         time = jnp.where(top, ceiling_time, floor_time)
         return self._overlap(g, time, y, radius, tolerance), jnp.where(

@@ -47,6 +47,9 @@ def channel_variants():
          dict(walls="moving:2", restitution=0.9, wall_restitution=0.9)),
         ("inelastic disks, periodic (same law)", dict(restitution=0.9)),
         ("flat walls + gravity 0.05", dict(walls="flat", gravity=0.05)),
+        ("bumpy walls", dict(walls="bumpy")),
+        ("bumpy walls + gravity 0.05 (quartic bump contacts)",
+         dict(walls="bumpy", gravity=0.05)),
         ("flat walls + thermal walls, 4 channels",
          dict(walls="flat", bifo=(0.01, 0.1, 1.0, 10.0), wall_temperatures=(0.0, 1.0))),
         ("periodic + 4 channels", dict(bifo=(0.01, 0.1, 1.0, 10.0))),
@@ -64,6 +67,9 @@ def main(argv=None):
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--channels", action="store_true",
                         help="the periodic box against channels between walls")
+    parser.add_argument("--only", default=None,
+                        help="comma-separated substrings: run only the scenes whose name "
+                             "has one (the first scene listed is still the reference)")
     args = parser.parse_args(argv)
     machine = machine_description()
     if not args.json:
@@ -72,7 +78,11 @@ def main(argv=None):
         print("| scene | collisions/s | relative to dynamics only | compile s |")
         print("|---|---|---|---|")
     base = None
-    for name, extra in (channel_variants() if args.channels else variants()):
+    scenes = channel_variants() if args.channels else variants()
+    if args.only:
+        wanted = [w.strip() for w in args.only.split(",")]
+        scenes = scenes[:1] + [s for s in scenes[1:] if any(w in s[0] for w in wanted)]
+    for name, extra in scenes:
         scene = jd.Scene(args.n, args.nu, dtype=args.dtype, **extra)
         best = compile_seconds = None
         for _ in range(args.repeats):

@@ -3,6 +3,7 @@ oracle (taught the walls independently), event by event; the exact momentum,
 energy and virial balances of a chunk; batched replicas; the contact theorem;
 bad input."""
 
+import contextlib
 import json
 import math
 
@@ -42,9 +43,10 @@ def _oracle(scene, before, n_collisions=1):
                          else tuple(np.asarray(before.bump_offset, np.float64)))
 
 
-def _step_against_the_oracle(scene, steps=120):
+def _step_against_the_oracle(scene, steps=120, kinds=None):
     """One chunk per collision from a fresh state, each checked against the oracle
-    run from the state before it; returns the wall contacts seen."""
+    run from the state before it; returns the wall contacts seen (their kinds are
+    appended to ``kinds`` when given)."""
     one = _one(scene, 5)
     chunk = jax.jit(jd.run_chunk(scene))
     contacts = 0
@@ -55,6 +57,8 @@ def _step_against_the_oracle(scene, steps=120):
         walls = np.asarray(tally.walls)
         assert int(walls[0] + walls[1]) == len(ref["wall_times"])
         contacts += len(ref["wall_times"])
+        if kinds is not None:
+            kinds.extend(ref["wall_kinds"])
         assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][0])
         assert float(tally.elapsed) == pytest.approx(ref["times"][0], rel=1e-9, abs=1e-12)
         np.testing.assert_allclose(np.asarray(one.velocity), ref["vel"], atol=1e-9)
@@ -192,7 +196,6 @@ def test_flat_elastic_walls_keep_the_energy_and_press_with_the_bulk_pressure():
 
 
 @pytest.mark.parametrize("kw, match", [
-    (dict(walls="bumpy", gravity=0.1), "bumpy walls is not implemented"),
     (dict(walls="moving:0"), "nonzero"),
     (dict(walls="moving:fast"), "must be a number"),
     (dict(walls="flat:2"), "walls must be"),
@@ -260,13 +263,79 @@ def test_every_falling_collision_and_wall_contact_matches_the_oracle(n, nu, kw):
     assert _step_against_the_oracle(jd.Scene(n, nu, **kw)) >= 10
 
 
-def test_batched_falling_replicas_equal_replicas_run_one_by_one():
-    scene = jd.Scene(30, 0.3, walls="moving:1.0", wall_restitution=0.8, restitution=0.9,
+# bumps under gravity: a falling disk meets a bump at a root of a quartic (elastic and
+# dilute: long parabolas over many bumps; inelastic, dense, bouncing on the bumps; the
+# bump rows sliding under a falling gas)
+BUMPY_GRAVITY_CASES = [(20, 0.1, dict(walls="bumpy", gravity=0.3)),
+                       (30, 0.3, dict(walls="bumpy", gravity=1.0, restitution=0.9,
+                                      wall_restitution=0.9, restitution_threshold=0.05)),
+                       (20, 0.2, dict(walls="bumpy:2.0", gravity=0.5, restitution=0.9,
+                                      wall_roughness=0.3, roughness=0.2))]
+
+
+@pytest.mark.parametrize("n, nu, kw", BUMPY_GRAVITY_CASES)
+def test_every_falling_bump_contact_matches_the_oracle(n, nu, kw):
+    """The oracle (the quartic's roots as companion-matrix eigenvalues) finds the
+    same bump and wall contacts, pair, interval, velocities and positions at every
+    step, and bumps were among the contacts."""
+    kinds = []
+    assert _step_against_the_oracle(jd.Scene(n, nu, **kw), steps=150, kinds=kinds) >= 10
+    assert sum(1 for k in kinds if k >= 2) >= 5
+
+
+def test_the_falling_contact_time_has_the_closed_forms():
+    """falling_contact_time against cases solved by hand, and against the oracle's
+    eigenvalue roots for random parabolas (R = 1, relative acceleration g up)."""
+    from jaxdem.reference import _falling_contact_times
+    from jaxdem.space import falling_contact_time
+
+    g, R = 0.7, 1.0
+    contact = jax.jit(lambda px, py, ux, uy, limit: falling_contact_time(px, py, ux, uy, g, R,
+                                                                          limit))
+    f = lambda p, u, limit=50.0: float(contact(*map(np.atleast_1d, (*p, *u, limit)))[0])
+    # dropped from rest at height 3 above a bump: |3 - g t^2/2| = 1
+    assert f((0.0, -3.0), (0.0, 0.0)) == pytest.approx(math.sqrt(2 * 2.0 / g), rel=1e-14)
+    # just bounced straight up off the bump's top at 0.8: back after 2 v / g
+    assert f((0.0, -1.0), (0.0, -0.8)) == pytest.approx(2 * 0.8 / g, rel=1e-12)
+    # leaving a grazing contact sideways, falling away from the bump's top: none
+    assert f((1.0, 0.0), (0.5, 0.0)) == math.inf
+    # touching and approaching: now
+    assert f((0.0, -1.0 + 1e-14), (0.0, 0.3)) == 0.0
+    # the same drop with the search stopped short of it (the limit): none
+    assert f((0.0, -3.0), (0.0, 0.0), limit=2.0) == math.inf
+    rng = np.random.default_rng(4)
+    p = rng.uniform((-3.0, -5.0), (3.0, 1.0), (3000, 2))       # mostly above the bump
+    p = p[np.hypot(p[:, 0], p[:, 1]) > 1.05]
+    u = rng.normal(0.0, 1.0, p.shape)
+    ours = np.asarray(contact(p[:, 0], p[:, 1], u[:, 0], u[:, 1], np.full(len(p), 30.0)))
+    theirs = _falling_contact_times(p[:, None, :], u[:, None, :], np.ones((len(p), 1)), g)[:, 0]
+    theirs = np.where(theirs <= 30.0, theirs, np.inf)
+    assert np.array_equal(np.isinf(ours), np.isinf(theirs))
+    hit = np.isfinite(ours)
+    assert hit.sum() > 400
+    np.testing.assert_allclose(ours[hit], theirs[hit], rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("walls", ["moving:1.0", "bumpy"])
+def test_batched_falling_replicas_equal_replicas_run_one_by_one(walls):
+    """Flat sliding walls: bit for bit.  Bumps under gravity: to round-off (1e-10
+    over 40 collisions; the quartic's polynomial products are fused into
+    multiply-adds differently by the two layouts, and round-off grows
+    chaotically), with the same contacts."""
+    scene = jd.Scene(30, 0.3, walls=walls, wall_restitution=0.8, restitution=0.9,
                      gravity=0.5)
-    batched, tb, ones = _batched_and_one_by_one(scene, 3, 300)
+    exact = walls != "bumpy"
+    batched, tb, ones = _batched_and_one_by_one(scene, 3, 300 if exact else 40)
     for r, (one, t) in enumerate(ones):
-        np.testing.assert_array_equal(np.asarray(one.velocity), np.asarray(batched.velocity[r]))
-        np.testing.assert_array_equal(np.asarray(t.energy_time), np.asarray(tb.energy_time[r]))
+        if exact:
+            np.testing.assert_array_equal(np.asarray(one.velocity),
+                                          np.asarray(batched.velocity[r]))
+            np.testing.assert_array_equal(np.asarray(t.energy_time),
+                                          np.asarray(tb.energy_time[r]))
+        else:
+            np.testing.assert_allclose(np.asarray(one.velocity),
+                                       np.asarray(batched.velocity[r]), atol=1e-10)
+            np.testing.assert_array_equal(np.asarray(t.walls)[:2], np.asarray(tb.walls[r])[:2])
 
 
 def test_a_falling_chunk_balances_weight_mechanical_energy_and_int_e_dt():
@@ -310,19 +379,29 @@ def test_a_falling_chunk_balances_weight_mechanical_energy_and_int_e_dt():
     assert 0.5 * (kinetic[0] + kinetic[1]) == pytest.approx(float(tally.energy_time), rel=1e-10)
 
 
-def test_a_dilute_column_is_barometric():
-    """Elastic disks on flat elastic walls under gravity, nu = 0.005: the density of
+@pytest.mark.parametrize("walls", ["flat", "bumpy"])
+def test_a_dilute_column_is_barometric(walls):
+    """Elastic disks on elastic walls under gravity, nu = 0.005: the density of
     centres falls as exp(-kappa y) with kappa = g / kT, and kT is psi corrected to
-    the microcanonical ensemble of N disks whose x momentum is kept:
-    kT = 2N psi / (2N - 3) (4.9 % at N = 32; excluded volume adds ~1 %), within
-    4 sem + 2 %.  The temperature profile is flat (within 4 sem + 3 %)."""
-    scene = jd.Scene(32, 0.005, walls="flat", gravity=0.028, profiles=16)
-    result = jd.simulate(scene, replicas=16, collisions_per_particle=300, equilibrate=300,
-                         seed=3)
+    the microcanonical ensemble of N disks with f kinetic degrees of freedom,
+    kT = 2N psi / (f - 2) (the centres' density goes as (E - U)^(f/2 - 1)): flat
+    smooth walls keep the x momentum, f = 2N - 1 (4.9 % at N = 32), bumps do not,
+    f = 2N; excluded volume adds ~1 %; within 4 sem + 2 %.  The temperature
+    profile is flat (within 4 sem + 3 %).  Over bumps the column is the same: its
+    floor's shape does not enter the equilibrium above it."""
+    scene = jd.Scene(32, 0.005, walls=walls, gravity=0.028, profiles=16)
+    one_device = walls == "bumpy" and len(jax.local_devices()) > 1
+    with (pytest.warns(RuntimeWarning, match="one device") if one_device
+          else contextlib.nullcontext()):
+        # (bumps under gravity are not sharded: jaxdem.driver.SINGLE_DEVICE_REASON)
+        result = jd.simulate(scene, replicas=16, collisions_per_particle=300,
+                             equilibrate=300, seed=3)
     pr = result.per_replica
+    assert np.all(np.asarray(result.final_state.status) == Status.OK)
     n = scene.n_disks
+    f = 2 * n - 1 if walls == "flat" else 2 * n
     kappa = np.asarray(result.final_state.walls)[:, 3] / pr["granular_temperature"]
-    kappa = kappa * (2 * n - 3) / (2 * n)
+    kappa = kappa * (f - 2) / (2 * n)
     L = scene.box_length
     y = (np.arange(16) + 0.5) * L / 16
     inner = slice(1, 15)           # the end bins hold the strips no centre reaches
@@ -513,8 +592,9 @@ def test_a_channel_run_stopped_and_resumed_repeats_bit_for_bit(tmp_path):
 
 @pytest.mark.parametrize("n,nu,kw", [
     (60, 0.5, dict(walls="flat", gravity=0.2, restitution=0.95, restitution_threshold=1e-3)),
-    (60, 0.4, dict(walls="bumpy:2", restitution=0.9, roughness=0.3))],
-    ids=["bed-under-gravity", "sliding-bumps-rough"])
+    (60, 0.4, dict(walls="bumpy:2", restitution=0.9, roughness=0.3)),
+    (60, 0.4, dict(walls="bumpy", gravity=0.5, restitution=0.9, restitution_threshold=1e-3))],
+    ids=["bed-under-gravity", "sliding-bumps-rough", "bed-on-bumps"])
 def test_channels_with_cells_take_the_oracle_collisions(n, nu, kw):
     """A cell grid in a channel (x periodic, y between the walls; escapes along y
     on the parabola under gravity): every collision and wall contact is the
