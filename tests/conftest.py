@@ -7,7 +7,9 @@ programs released after each test module.
   the session reads and writes it.  The user's cache (``~/.cache/jaxdem/xla``) can
   hold entries a killed or concurrent process left half written (reading one
   segfaulted a run, measured), so the tests point ``JAXDEM_COMPILE_CACHE`` at a fresh
-  folder unless the caller chose one.
+  folder unless the caller chose one, one folder per worker when pytest-xdist runs
+  the modules in parallel (``-n``; each worker takes whole files, ``--dist loadfile``,
+  so a module's tests still share its compiled programs).
 * Every compiled program keeps ~85 memory maps of JIT code alive while anything
   holds it (jax's caches, ``driver.batched``, ``engine._functions_for``,
   ``sharding.sharded``).  A whole session compiles hundreds of programs and ran into
@@ -23,7 +25,14 @@ import tempfile
 import jax
 import pytest
 
-os.environ.setdefault("JAXDEM_COMPILE_CACHE", tempfile.mkdtemp(prefix="jaxdem-test-cache-"))
+#: Set when this session (not its caller) chose the cache folder.
+_OWN_CACHE = "JAXDEM_TEST_OWN_CACHE"
+_worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+if "JAXDEM_COMPILE_CACHE" not in os.environ or os.environ.get(_OWN_CACHE) not in (None, _worker):
+    # One folder per pytest-xdist worker: two processes writing one cache at once is
+    # what left the half-written entries described above.
+    os.environ["JAXDEM_COMPILE_CACHE"] = tempfile.mkdtemp(prefix=f"jaxdem-test-cache-{_worker}-")
+    os.environ[_OWN_CACHE] = _worker
 
 jax.config.update("jax_enable_x64", True)
 
