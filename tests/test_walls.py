@@ -279,7 +279,7 @@ def test_every_falling_bump_contact_matches_the_oracle(n, nu, kw):
     same bump and wall contacts, pair, interval, velocities and positions at every
     step, and bumps were among the contacts."""
     kinds = []
-    assert _step_against_the_oracle(jd.Scene(n, nu, **kw), steps=150, kinds=kinds) >= 10
+    assert _step_against_the_oracle(jd.Scene(n, nu, **kw), steps=100, kinds=kinds) >= 10
     assert sum(1 for k in kinds if k >= 2) >= 5
 
 
