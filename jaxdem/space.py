@@ -376,7 +376,7 @@ def falling_contact_time(px, py, ux, uy, accel, reach, limit):
         points += [stationary[..., i], end]
     values = [f(t) for t in points]
     slopes = [slope(t) for t in points]
-    time = jnp.full_like(limit, jnp.inf)
+    found = jnp.zeros(jnp.shape(limit), bool)
     lo, hi = points[-1], points[-1]
     # walk the pieces backwards so that the first bracket wins; a piece that starts
     # rising (f' > 0 at its left end) rises throughout and holds no contact
@@ -384,8 +384,7 @@ def falling_contact_time(px, py, ux, uy, accel, reach, limit):
         bracket = (values[k] <= 0) & (slopes[k - 1] <= 0)
         lo = jnp.where(bracket, points[k - 1], lo)
         hi = jnp.where(bracket, points[k], hi)
-        time = jnp.where(bracket, 0.0, time)
-    found = jnp.isfinite(time)
+        found = found | bracket
     _, hi = _bisect(f, lo, hi)
     time = jnp.where(found, hi, jnp.inf)
     return jnp.where((values[0] <= 0) & (slopes[0] < 0), 0.0, time)

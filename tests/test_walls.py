@@ -131,6 +131,19 @@ def _batched_and_one_by_one(scene, replicas, collisions):
     return batched, tb, ones
 
 
+def _assert_layouts_agree(batched, tb, ones, exact):
+    """Each replica's velocities equal in both layouts (bit for bit where ``exact``,
+    else to 1e-10), with the same wall contacts."""
+    for r, (one, t) in enumerate(ones):
+        if exact:
+            np.testing.assert_array_equal(np.asarray(one.velocity),
+                                          np.asarray(batched.velocity[r]))
+        else:
+            np.testing.assert_allclose(np.asarray(one.velocity),
+                                       np.asarray(batched.velocity[r]), atol=1e-10)
+        np.testing.assert_array_equal(np.asarray(t.walls)[:2], np.asarray(tb.walls[r])[:2])
+
+
 def test_batched_channel_replicas_equal_replicas_run_one_by_one():
     scene = jd.Scene(30, 0.2, walls="moving:1.0", wall_restitution=0.9, restitution=0.9)
     batched, tb, ones = _batched_and_one_by_one(scene, 4, 300)
@@ -326,16 +339,11 @@ def test_batched_falling_replicas_equal_replicas_run_one_by_one(walls):
                      gravity=0.5)
     exact = walls != "bumpy"
     batched, tb, ones = _batched_and_one_by_one(scene, 3, 300 if exact else 40)
-    for r, (one, t) in enumerate(ones):
-        if exact:
-            np.testing.assert_array_equal(np.asarray(one.velocity),
-                                          np.asarray(batched.velocity[r]))
+    _assert_layouts_agree(batched, tb, ones, exact)
+    if exact:
+        for r, (_, t) in enumerate(ones):
             np.testing.assert_array_equal(np.asarray(t.energy_time),
                                           np.asarray(tb.energy_time[r]))
-        else:
-            np.testing.assert_allclose(np.asarray(one.velocity),
-                                       np.asarray(batched.velocity[r]), atol=1e-10)
-            np.testing.assert_array_equal(np.asarray(t.walls)[:2], np.asarray(tb.walls[r])[:2])
 
 
 def test_a_falling_chunk_balances_weight_mechanical_energy_and_int_e_dt():
@@ -562,14 +570,7 @@ def test_batched_bumpy_channels_equal_replicas_run_one_by_one():
         scene = jd.Scene(30, 0.3, **kw)
         collisions = 150 if exact else 40       # round-off grows chaotically
         batched, tb, ones = _batched_and_one_by_one(scene, 2, collisions)
-        for r, (one, t) in enumerate(ones):
-            if exact:
-                np.testing.assert_array_equal(np.asarray(one.velocity),
-                                              np.asarray(batched.velocity[r]))
-            else:
-                np.testing.assert_allclose(np.asarray(one.velocity),
-                                           np.asarray(batched.velocity[r]), atol=1e-10)
-            np.testing.assert_array_equal(np.asarray(t.walls)[:2], np.asarray(tb.walls[r])[:2])
+        _assert_layouts_agree(batched, tb, ones, exact)
 
 
 def test_a_channel_run_stopped_and_resumed_repeats_bit_for_bit(tmp_path):
