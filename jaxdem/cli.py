@@ -520,10 +520,14 @@ def _parser():
     sim.add_argument("--profiles", type=int, default=0, metavar="BINS",
                      help="profiles in BINS bins of y: solid fraction, velocity, granular "
                           "temperature (JSON key profiles, profiles.csv); samples at fixed times")
-    sim.add_argument("--walls", default="none", metavar="flat|moving:U|none",
+    sim.add_argument("--walls", default="none",
+                     metavar="flat|bumpy|bumpy:U|moving:U|vibrated:A:F|none",
                      help="a channel periodic in x between flat walls at y = 0 and y = L; "
                           "moving:U slides them at -U/2 and +U/2 along x (plane Couette, U in "
-                          "sqrt(psi_0)); JSON key walls")
+                          "sqrt(psi_0)); bumpy puts fixed disks on them (bumpy:U slides those); "
+                          "vibrated:A:F makes the bottom one a floor y = A (1 + sin 2 pi F t) "
+                          "(A in d, F in sqrt(psi_0)/d; a vibrated bed with --gravity); "
+                          "JSON key walls")
     sim.add_argument("--wall-restitution", type=float, default=1.0, metavar="E",
                      help="normal restitution of wall contacts, in (0, 1]")
     sim.add_argument("--wall-roughness", type=float, default=None, metavar="B",

@@ -170,7 +170,7 @@ from .layout import (BATCHED, SINGLE, DiskRows, Layout, disk_fields, from_loop, 
 from .observers import observers_for
 from .observers.speed_bins import SpeedBins
 from .scene import Scene
-from .space import (BUMP_HORIZON, PERIODIC, Geometry, Periodic, WallKick, boundary_for,
+from .space import (DISK_HORIZON, PERIODIC, Geometry, Periodic, WallKick, boundary_for,
                     streaming_velocity)
 from .status import Status, merge_status
 from .thermal import ThermalState, ThermalTally
@@ -255,6 +255,8 @@ class EngineState(NamedTuple):
     #                                 replica's units), channel scenes only
     bump_offset: jax.Array | None = None  # (2,) sliding bump rows' x shifts, bottom and top,
     #                                       in [0, spacing) (walls="bumpy:U" only)
+    wall_phase: jax.Array | None = None   # () a vibrating floor's phase theta in [0, 2 pi)
+    #                                       (walls="vibrated:A:F" only; 0 at the start)
     cell_members: jax.Array | None = None  # (cells * capacity,) int32 disks binned in each
     #                                        cell's slots, N in empty ones (cells scenes only)
     cell_slot: jax.Array | None = None     # (N,) int32 each disk's slot in cell_members
@@ -491,6 +493,8 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
         g = g._replace(walls=walls)
         if boundary.slides:            # a new start: the rows are at their origins
             g = g._replace(bump_offset=jnp.zeros(2, position.dtype))
+        if boundary.vibrates:          # and a vibrating floor at phase 0
+            g = g._replace(wall_phase=jnp.zeros((), position.dtype))
     status, grid_fields = jnp.asarray(Status.OK, jnp.int32), {}
     if cells is None:
         time, partner, stamp = jax.lax.map(
@@ -524,6 +528,8 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
         walls=walls if boundary.disk_event_kinds else None,
         bump_offset=jnp.zeros(2, position.dtype) if boundary.disk_event_kinds and
         boundary.slides else None,
+        wall_phase=jnp.zeros((), position.dtype) if boundary.disk_event_kinds and
+        boundary.vibrates else None,
         **grid_fields,
     )
 
@@ -792,6 +798,7 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         g = g._replace(shear_speed=to_loop(state.shear_speed, nb).astype(dtype))
     walled = boundary.disk_event_kinds > 0
     sliding = walled and boundary.slides       # bump rows that move: their shifts ride along
+    vibrating = walled and boundary.vibrates   # a floor that moves: its phase rides along
     if walled:
         g = g._replace(walls=to_loop(state.walls, nb).astype(dtype))
         # k's row and "p's" (k again) at a wall contact: only row 0 changes
@@ -841,6 +848,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         extra["offset"] = to_loop(state.image_offset, nb).astype(dtype)
     if sliding:
         extra["bumps"] = to_loop(state.bump_offset, nb).astype(dtype)
+    if vibrating:
+        extra["phase"] = to_loop(state.wall_phase, nb).astype(dtype)
     if grid is not None:
         extra["members"] = to_loop(state.cell_members, nb)
     if sampled:
@@ -886,13 +895,15 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
             # horizon is a disk event too, but changes nothing: not a contact)
             wall_kind = events.BOUNDARY - stamp
             wall = active & events.is_boundary_event(stamp)
-            if boundary.bumps:
-                wall = wall & (wall_kind != BUMP_HORIZON)
+            if boundary.horizons:
+                wall = wall & (wall_kind != DISK_HORIZON)
         clock_old = acc["clock"]
         clock = jnp.where(active, t, clock_old)
         g_reset = g._replace(image_offset=extra["offset"]) if boundary.shears else g
         if sliding:
             g_reset = g._replace(bump_offset=extra["bumps"])
+        if vibrating:
+            g_reset = g_reset._replace(wall_phase=extra["phase"])
 
         # The collision law on the image in contact (velocities in float64, rounded once).
         o = rows(old, fields)
@@ -1051,6 +1062,9 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         if sliding:
             extra = dict(extra, bumps=boundary.advance_bumps(
                 g._replace(bump_offset=extra["bumps"]), clock))
+        if vibrating:
+            extra = dict(extra, phase=boundary.advance_phase(
+                g._replace(wall_phase=extra["phase"]), clock))
         F = moved if len(fields) == 5 else jnp.concatenate([moved, F[5:]])
         shift = Shift(clock, sx, sy, old, offset_now)
         obs = tuple(o.on_rebase(ctx, c, shift) for o, c in zip(observers, obs))
@@ -1153,6 +1167,9 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     if sliding:
         out = out._replace(bump_offset=from_loop(extra["bumps"], nb).astype(
             state.bump_offset.dtype))
+    if vibrating:
+        out = out._replace(wall_phase=from_loop(extra["phase"], nb).astype(
+            state.wall_phase.dtype))
     if grid is not None:
         out = out._replace(cell_members=from_loop(extra["members"], nb),
                            cell_slot=from_loop(I[_SLOT], nb))

@@ -208,16 +208,22 @@ def wall_params(scene: Scene, sqrt_psi) -> np.ndarray:
     """(R, 7) the traced wall numbers of a channel scene (``EngineState.walls``):
     restitution e_w, roughness beta_w, the top wall's speed U/2, gravity g,
     the restitution threshold (the scene's, which wall contacts share), and
-    the bumps' spacing and radius (bumpy walls; 0 else),
+    the bumps' spacing and radius (bumpy walls; 0 else); (R, 9) with a vibrating
+    floor, its amplitude A and angular frequency omega = 2 pi F last,
     converted from sqrt(psi_0) and psi_0/d to each replica's own units
     (velocity unit ``sqrt_psi`` (R,), lengths in d)."""
     sqrt_psi = np.asarray(sqrt_psi, np.float64)
-    return np.stack([np.full_like(sqrt_psi, scene.wall_restitution),
-                     np.full_like(sqrt_psi, scene.wall_roughness),
-                     0.5 * scene.wall_speed * sqrt_psi, scene.gravity * sqrt_psi ** 2,
-                     (scene.restitution_threshold or 0.0) * sqrt_psi,
-                     np.full_like(sqrt_psi, scene.bump_spacing),
-                     np.full_like(sqrt_psi, 0.5 * scene.bump_diameter)], axis=-1)
+    columns = [np.full_like(sqrt_psi, scene.wall_restitution),
+               np.full_like(sqrt_psi, scene.wall_roughness),
+               0.5 * scene.wall_speed * sqrt_psi, scene.gravity * sqrt_psi ** 2,
+               (scene.restitution_threshold or 0.0) * sqrt_psi,
+               np.full_like(sqrt_psi, scene.bump_spacing),
+               np.full_like(sqrt_psi, 0.5 * scene.bump_diameter)]
+    if scene.vibrated:
+        # and (R, 9) with a vibrating floor: its amplitude A (d) and omega = 2 pi F
+        columns += [np.full_like(sqrt_psi, scene.wall_amplitude),
+                    2.0 * np.pi * scene.wall_frequency * sqrt_psi]
+    return np.stack(columns, axis=-1)
 
 
 def collisions_per_replica(scene: Scene, collisions_per_particle: float) -> int:
@@ -247,7 +253,8 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
             raise ValueError(
                 f"positions must have shape ({n}, 2) or ({replicas}, {n}, 2), got {positions.shape}")
         positions = np.stack([validate_positions(p, L, scene.tolerance, scene.disk_diameters,
-                                                 walls=scene.walled, bumps=bumps)
+                                                 walls=scene.walled, bumps=bumps,
+                                                 floor=scene.wall_amplitude)
                               for p in positions])
     streams = np.random.SeedSequence(int(seed)).spawn(replicas)
     pos_all = np.empty((replicas, n, 2))
@@ -257,7 +264,7 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
         vel_all[r] = disk_velocities(scene, rng)
         pos_all[r] = positions[r] if positions is not None else initial_positions(
             n, L, rng, scene.disk_diameters if scene.sized else None, walls=scene.walled,
-            clearance=0.5 * scene.bump_diameter if bumps else 0.0)
+            clearance=0.5 * scene.bump_diameter if bumps else 2.0 * scene.wall_amplitude)
     dtype = jnp.dtype(scene.dtype)
     mass = scene.disk_masses[None, :, None]
     sqrt_psi = np.sqrt(np.sum(mass * vel_all**2, axis=(1, 2)) / (2.0 * n))

@@ -78,7 +78,7 @@ def closest_pair(positions, box_length, diameters=None):
 
 
 def validate_positions(positions, box_length, tolerance=0.0, diameters=None, walls=False,
-                       bumps=None):
+                       bumps=None, floor=0.0):
     """Check a user's positions: shape (N, 2), finite, inside [0, L), no overlap.
 
     ``tolerance``: the overlap (in d) accepted, as the engine does (pass the
@@ -87,7 +87,8 @@ def validate_positions(positions, box_length, tolerance=0.0, diameters=None, wal
     whose centres must also keep their radius from y = 0 and y = L (the
     periodic check of the pairs is then conservative: it also tests pairs
     across the walls, which are at least a diameter apart there); ``bumps``
-    (spacing, radius): a bumpy wall's fixed disks, which no disk may overlap.
+    (spacing, radius): a bumpy wall's fixed disks, which no disk may overlap;
+    ``floor``: the bottom wall's height at the start (a vibrating floor's A).
     Returns the positions as float64.  Raises ValueError naming ``positions``.
     """
     positions = np.asarray(positions, dtype=np.float64)
@@ -99,7 +100,8 @@ def validate_positions(positions, box_length, tolerance=0.0, diameters=None, wal
         raise ValueError(f"positions must lie in [0, L) with L = {box_length:.6g}")
     if walls:
         radius = 0.5 if diameters is None else 0.5 * np.asarray(diameters, np.float64)
-        gap = np.minimum(positions[:, 1] - radius, box_length - radius - positions[:, 1])
+        gap = np.minimum(positions[:, 1] - radius - floor,
+                         box_length - radius - positions[:, 1])
         if np.min(gap) < -tolerance:
             k = int(np.argmin(gap))
             raise ValueError(f"positions: disk {k} overlaps a wall (its centre is "
@@ -234,7 +236,8 @@ def lattice_positions(n_disks, box_length, rng, diameters=None):
 def channel_positions(n_disks, box_length, rng, diameters=None, clearance=0.0):
     """Disks between walls at y = 0 and y = L (periodic along x), every centre at
     least a = the largest radius + ``clearance`` (a bumpy wall's bump radius: then
-    no disk starts on a bump) from both walls' lines: random sequential addition
+    no disk starts on a bump; a vibrating floor's 2 A: then none starts below its
+    highest point) from both walls' lines: random sequential addition
     for nu <= 0.3 and N <= RSA_MAX_DISKS, else a staggered lattice whose first
     and last rows sit at a and L - a, jittered within half its slack (and
     clipped into [a, L - a], which keeps each disk inside its own jitter disk)."""

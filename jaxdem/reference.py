@@ -59,6 +59,12 @@ first positive real root of that quadratic (numpy.roots, polished by Newton
 steps); with bumps, a falling disk's contact with a bump at rest in y is the
 first real root of a quartic at which the two approach (eigenvalues of its
 companion matrix, polished by Newton steps).
+With ``vibration`` (A, omega, theta_0) the bottom wall is a floor at
+y_w(t) = A (1 + sin(theta_0 + omega t)) moving at v_w = A omega cos(...): a
+disk's contact with it is the first sign change of f(s) = y(s) - a - y_w(s)
+from positive to non-positive on a grid of the coming flight (T/512 apart, T
+the period, or finer when the next other event is close), refined by 200
+bisections; the wall law then takes the velocity relative to the floor.
 
 Bound on the image search (tau_cap)
 -----------------------------------
@@ -226,6 +232,39 @@ def _falling_wall_times(y, vy, radius, L, g):
     return times, kinds
 
 
+def _vibrating_floor_times(y, vy, radius, g, vibration, t_abs, span):
+    """Each disk's first contact with a vibrating floor within ``span`` from t_abs, or
+    inf, by sampling (module doc); ``vibration`` (A, omega, theta_0)."""
+    amplitude, omega, phase0 = vibration
+    period = 2.0 * np.pi / omega
+    span = min(span, 20.0 * period)
+    step = min(period / 512.0, span / 64.0) if span > 0 else 0.0
+
+    def f(s):
+        floor = amplitude * (1.0 + np.sin(phase0 + omega * (t_abs + s)))
+        return y[:, None] + vy[:, None] * s - 0.5 * g * s * s - radius[:, None] - floor
+
+    times = np.full(len(y), np.inf)
+    now = f(np.zeros((len(y), 1)))[:, 0]
+    approach = vy - amplitude * omega * np.cos(phase0 + omega * t_abs)
+    times[(now <= 0) & (approach < 0)] = 0.0
+    if step <= 0:
+        return times
+    grid = np.arange(0.0, span + step, step)[None, :].repeat(len(y), axis=0)
+    values = f(grid)
+    falls = (values[:, :-1] > 0) & (values[:, 1:] <= 0)
+    for i in np.nonzero(np.isinf(times) & falls.any(axis=1))[0]:
+        k = int(np.argmax(falls[i]))
+        lo, hi = grid[i, k], grid[i, k + 1]
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            gap = (y[i] + vy[i] * mid - 0.5 * g * mid * mid - radius[i]
+                   - amplitude * (1.0 + np.sin(phase0 + omega * (t_abs + mid))))
+            lo, hi = (mid, hi) if gap > 0 else (lo, mid)
+        times[i] = hi
+    return times
+
+
 def _sheared_wrap(pos, vel, L, offset, gamma):
     """Lees-Edwards wrap: through y = L re-enter at y - L, x - offset, u_x - gamma L."""
     for _ in range(4):                      # a disk a few cells out comes back in steps
@@ -259,7 +298,7 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
                   diameters=None, masses=None, roughness=-1.0, friction=None, beta0=None,
                   inertia=0.5, spin=None, shear_rate=0.0, image_offset=0.0, walls=False,
                   wall_restitution=1.0, wall_roughness=-1.0, wall_speed=0.0, gravity=0.0,
-                  bumps=None, bump_shift=(0.0, 0.0)):
+                  bumps=None, bump_shift=(0.0, 0.0), vibration=None):
     """Run exactly `n_collisions` collisions.
 
     ``last_collision`` (N,): for the TC model, the time before the start at which
@@ -278,7 +317,9 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
     (j spacing, L) (kinds 2 and 3), with the flat walls behind them, fixed, or
     sliding with their walls at -/+ U/2 when ``wall_speed`` U is given, the rows
     shifted by ``bump_shift`` (bottom, top) at the start (returned as
-    'bump_shift', mod the spacing).
+    'bump_shift', mod the spacing).  ``vibration`` (A, omega, theta_0): the bottom
+    wall is a vibrating floor (module doc), its phase theta_0 at the start
+    (returned as 'wall_phase', mod 2 pi, at the end).
 
     Returns dict:
       'times'  (n_collisions,) absolute collision times (Python-float sum of steps)
@@ -396,7 +437,22 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         t_min = float(t_img[p, m])
         if walls:
             radius = 0.5 * diam
-            if gravity:
+            if vibration is not None:
+                # the fixed top wall as usual (its time from the flat-wall formulas, the
+                # bottom one's dropped), the floor by sampling up to the next other event
+                if gravity:
+                    t_top, top = _falling_wall_times(pos[:, 1], vel[:, 1], radius, L, gravity)
+                    t_top = np.where(top == 1, t_top, np.inf)
+                else:
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        t_top = np.where(vel[:, 1] > 0, (L - radius - pos[:, 1]) / vel[:, 1],
+                                         np.inf)
+                span = min(t_min, tau_cap, float(np.min(t_top)))
+                t_floor = _vibrating_floor_times(pos[:, 1], vel[:, 1], radius, gravity,
+                                                 vibration, t_abs, span)
+                t_wall = np.minimum(t_top, t_floor)
+                kinds = np.where(t_floor < t_top, 0, 1)
+            elif gravity:
                 t_wall, kinds = _falling_wall_times(pos[:, 1], vel[:, 1], radius, L, gravity)
             else:
                 with np.errstate(divide="ignore", invalid="ignore"):
@@ -437,6 +493,9 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
                 side = kind % 2
                 wall_velocity = np.array([(-0.5 if side == 0 else 0.5) * wall_speed
                                           if kind < 2 or bump_speeds[side] else 0.0, 0.0])
+                if vibration is not None and kind == 0:
+                    amplitude, w_floor, phase0 = vibration
+                    wall_velocity[1] = amplitude * w_floor * np.cos(phase0 + w_floor * t_abs)
                 g = vel[w] + omega[w] * zc - wall_velocity
                 e_w = wall_restitution
                 if restitution_threshold is not None and abs(g @ normal) < restitution_threshold:
@@ -529,4 +588,6 @@ def reference_run(pos, vel, box_length, n_collisions, max_steps=10_000_000, rest
         "wall_impulses": np.asarray(wall_impulses).reshape(-1, 2),
         "bump_shift": (np.mod(bump_shift, bumps[0]) if bumps is not None
                        else np.zeros(2)),
+        "wall_phase": (float(np.mod(vibration[2] + vibration[1] * t_abs, 2.0 * np.pi))
+                       if vibration is not None else 0.0),
     }

@@ -233,7 +233,12 @@ class Scene:
         -U/2 (bottom) and +U/2 (top), plane Couette flow, U in sqrt(psi_0)
         (nonzero; either sign); "bumpy" adds fixed disks of diameter 1 centred
         on both walls' lines, spaced L / floor(L) apart, at rest, and
-        "bumpy:U" slides those rows at -U/2 and +U/2.  Wall contacts are events of
+        "bumpy:U" slides those rows at -U/2 and +U/2; "vibrated:A:F" makes the
+        bottom wall a vibrating floor, y_w = A (1 + sin(2 pi F t)) (amplitude A > 0
+        in d, frequency F > 0 in sqrt(psi_0)/d; its lowest point y = 0, at
+        mid-height moving up at t = 0; Gamma = A (2 pi F)^2 / g its peak
+        acceleration in g), below a flat fixed top wall (a vibrated bed; every
+        disk starts above the floor's highest point 2 A).  Wall contacts are events of
         their own.  Not yet with shear_rate, diffusion, transport, speed bins,
         cooling or the thermostat.
       wall_restitution: normal restitution e_w of wall contacts, in (0, 1].
@@ -470,11 +475,11 @@ class Scene:
                                  "conducted between touching disks; use slices = 0 (the flux "
                                  "estimator)")
         if (self.dissipative and self.thermal and not self.shear_rate
-                and not str(self.walls).startswith(("moving:", "bumpy:"))):
+                and not str(self.walls).startswith(("moving:", "bumpy:", "vibrated:"))):
             raise ValueError("thermal channels need a gas in a steady state: an undriven "
                              "dissipative gas (restitution < 1, rough disks) cools, and Hunt's "
                              "estimators assume a steady psi (shear it: shear_rate, or "
-                             "walls='moving:U' / 'bumpy:U')")
+                             "walls='moving:U' / 'bumpy:U' / 'vibrated:A:F')")
         if self.sized and (self.thermal or self.speed_bins):
             raise ValueError("disks of their own diameters do not carry thermal channels or "
                              "speed bins (Hunt's estimators assume identical disks)")
@@ -600,11 +605,16 @@ class Scene:
         if not isinstance(walls, str):
             raise ValueError(f"walls must be 'none', 'flat' or 'moving:U', got {walls!r}")
         kind, _, speed = walls.partition(":")
-        if (kind not in ("none", "flat", "bumpy", "moving")
-                or (kind == "moving" and not _) or (kind in ("none", "flat") and _)):
-            raise ValueError(f"walls must be 'none', 'flat', 'bumpy', 'bumpy:U' or 'moving:U' "
-                             f"(U the walls' relative speed in sqrt(psi_0)), got {walls!r}")
-        if _:
+        if (kind not in ("none", "flat", "bumpy", "moving", "vibrated")
+                or (kind in ("moving", "vibrated") and not _)
+                or (kind in ("none", "flat") and _)):
+            raise ValueError(f"walls must be 'none', 'flat', 'bumpy', 'bumpy:U', 'moving:U' or "
+                             f"'vibrated:A:F' (U the walls' relative speed in sqrt(psi_0); A "
+                             f"the floor's amplitude in d, F its frequency in sqrt(psi_0)/d), "
+                             f"got {walls!r}")
+        if kind == "vibrated":
+            self._check_vibration(speed)
+        elif _:
             try:
                 u = float(speed)
             except ValueError:
@@ -650,6 +660,32 @@ class Scene:
             raise ValueError("walls: thermal channels in a channel take Hunt's heat-transfer "
                              "model with contact conduction only (no gravity, biot, nusselt "
                              "or heat_capacity yet)")
+
+    def _check_vibration(self, spec):
+        """walls='vibrated:A:F': A > 0 and F > 0 finite, and room for a disk above the
+        floor's highest point 2 A."""
+        parts = spec.split(":")
+        values = []
+        for name, text in zip(("amplitude A", "frequency F"), parts):
+            try:
+                values.append(float(text))
+            except ValueError:
+                raise ValueError(f"walls: the {name} of 'vibrated:A:F' must be a number, got "
+                                 f"{text!r}") from None
+        if len(parts) != 2:
+            raise ValueError(f"walls: a vibrating floor is 'vibrated:A:F' (amplitude A in d, "
+                             f"frequency F in sqrt(psi_0)/d), got 'vibrated:{spec}'")
+        amplitude, frequency = values
+        for name, value in (("amplitude A (d)", amplitude),
+                            ("frequency F (sqrt(psi_0)/d)", frequency)):
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"walls: the {name} of 'vibrated:A:F' must be finite and > 0, "
+                                 f"got {value!r}")
+        if not 2.0 * amplitude + self.reach < self.box_length:
+            raise ValueError(f"walls: the vibrating floor's highest point 2 A = "
+                             f"{2.0 * amplitude:.6g} d leaves no room for a disk below the top "
+                             f"wall at L = {self.box_length:.6g} d (needs 2 A + d < L, d the largest diameter)")
+        object.__setattr__(self, "walls", f"vibrated:{amplitude!r}:{frequency!r}")
 
     def _check_thermal_walls(self, kind):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -829,6 +865,22 @@ class Scene:
         return self.walls.partition(":")[0] == "bumpy"
 
     @property
+    def vibrated(self) -> bool:
+        """Whether the bottom wall is a vibrating floor (walls="vibrated:A:F")."""
+        return self.walls.partition(":")[0] == "vibrated"
+
+    @property
+    def wall_amplitude(self) -> float:
+        """A of ``walls="vibrated:A:F"`` in d (the floor's y_w = A (1 + sin 2 pi F t)); 0
+        else."""
+        return float(self.walls.split(":")[1]) if self.vibrated else 0.0
+
+    @property
+    def wall_frequency(self) -> float:
+        """F of ``walls="vibrated:A:F"`` in sqrt(psi_0)/d; 0 else."""
+        return float(self.walls.split(":")[2]) if self.vibrated else 0.0
+
+    @property
     def bump_diameter(self) -> float:
         """Diameter of a bumpy wall's fixed disks (bumps), in d: the unit disk's."""
         return 1.0
@@ -854,7 +906,7 @@ class Scene:
         if not self.walled:
             return True
         beta = self.wall_roughness
-        if self.wall_restitution != 1.0:
+        if self.wall_restitution != 1.0 or self.vibrated:
             return False
         if self.wall_speed == 0.0:
             return beta in (-1.0, 1.0)

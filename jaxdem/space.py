@@ -64,6 +64,8 @@ import numpy as np
 
 __all__ = ["Geometry", "Periodic", "PERIODIC", "LeesEdwards", "LEES_EDWARDS", "Channel",
            "WallKick", "WALL_BOTTOM", "WALL_TOP", "BUMP_BOTTOM", "BUMP_TOP", "BUMP_HORIZON",
+           "DISK_HORIZON", "fall_time", "rise_time", "falling_contact_time",
+           "first_falling_root", "vibrating_floor_time",
            "wall_side", "boundary_for", "minimum_image_np",
            "neighbour_pairs_np", "streaming_velocity"]
 
@@ -80,6 +82,8 @@ class Geometry(NamedTuple):
     #                              bump spacing, bump radius
     bump_offset: object = None   # Channel with sliding bumps: (2, *B) the bottom and top
     #                              rows' x shift at the last clock reset
+    wall_phase: object = None    # Channel with a vibrating floor: (*B) its phase theta in
+    #                              [0, 2 pi) at the last clock reset (at_clock: at the clock)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -241,10 +245,12 @@ class LeesEdwards(Periodic):
 LEES_EDWARDS = LeesEdwards()
 
 
-#: Kinds of a channel's disk events (the event's ``kind``): the flat wall at y = 0 and
-#: the one at y = L, a bump of the bottom and of the top wall, and a bump horizon (a
-#: re-prediction only, no contact).
-WALL_BOTTOM, WALL_TOP, BUMP_BOTTOM, BUMP_TOP, BUMP_HORIZON = 0, 1, 2, 3, 4
+#: Kinds of a channel's disk events (the event's ``kind``): the flat wall at y = 0 (or
+#: the vibrating floor) and the one at y = L, a bump of the bottom and of the top wall,
+#: and a horizon (a re-prediction only, no contact: a bump zone's edge or window, or the
+#: end of a vibrating floor's search window; ``BUMP_HORIZON`` is its first name).
+WALL_BOTTOM, WALL_TOP, BUMP_BOTTOM, BUMP_TOP, DISK_HORIZON = 0, 1, 2, 3, 4
+BUMP_HORIZON = DISK_HORIZON
 
 
 def wall_side(kind):
@@ -327,22 +333,12 @@ def falling_contact_time(px, py, ux, uy, accel, reach, limit):
     and its first root is isolated without solving it in closed form (Ferrari's
     formulas cancel badly near the grazing and resting contacts that gravity
     makes common): f'' = 2 c2 + 6 c3 t + 12 c4 t^2 vanishes at most twice, at
-    t = (-u_y -+ sqrt(u_y^2 - 2 c2 / 3)) / accel, so [0, limit] splits into at
-    most three pieces on each of which f' is monotone, hence has at most one root
-    (a stationary point of f, found by bisecting f' where it changes sign).  The
-    at most seven points 0 <= m1 <= s1 <= m2 <= s2 <= m3 <= limit then cut
-    [0, limit] into pieces on each of which f is monotone, so a piece holds a root
-    of f exactly when f changes sign over it.  A contact is a root at which f
-    falls (the disks approach), so the first contact is in the first piece that
-    starts falling (f' <= 0 at its left end) and ends at f <= 0; bisection keeps
-    f(lo) > 0 >= f(hi) and the time returned is hi, within 2^-64 of the piece's
-    length past the contact.
-
-    A disk already touching (f(0) <= 0) and approaching (f'(0) < 0) meets now
-    (t = 0).  One touching and leaving (f'(0) > 0: a contact just resolved, f(0)
-    a round-off either side of 0) starts on a rising piece, so the departing
-    contact is not found again, while a return along the parabola (a bounce on
-    top of a bump) is."""
+    t = (-u_y -+ sqrt(u_y^2 - 2 c2 / 3)) / accel, and :func:`first_falling_root`
+    takes it from there.  A contact is a root at which f falls (the disks
+    approach).  A disk already touching (f(0) <= 0) and approaching (f'(0) < 0)
+    meets now (t = 0); one touching and leaving (a contact just resolved) is not
+    found again, while a return along the parabola (a bounce on top of a bump)
+    is."""
     c0 = px * px + py * py - reach * reach
     c1 = 2.0 * (px * ux + py * uy)
     c2 = ux * ux + uy * uy + accel * py
@@ -361,15 +357,36 @@ def falling_contact_time(px, py, ux, uy, accel, reach, limit):
     root = jnp.sqrt(jnp.where(real, disc, 0.0))
     s1 = jnp.where(real, jnp.clip((-uy - root) / accel, 0.0, limit), limit)
     s2 = jnp.where(real, jnp.clip((-uy + root) / accel, 0.0, limit), limit)
+    stacked = tuple(jnp.expand_dims(jnp.broadcast_to(c, jnp.shape(limit)), -1)
+                    for c in (c1, c2, c3, c4))
+    return first_falling_root(f, slope, lambda t: slope(t, stacked), s1, s2, limit)
+
+
+def first_falling_root(f, slope, slope_stacked, s1, s2, limit):
+    """First time t in [0, ``limit``] at which a smooth f falls through zero, or inf,
+    given f, its derivative ``slope`` and the zeros 0 <= s1 <= s2 <= limit of f''
+    (at most two in [0, limit]; a missing one given as ``limit``), elementwise.
+    ``slope_stacked`` is ``slope`` for times with a trailing axis of 3 (the three
+    pieces bisected at once).
+
+    f' is monotone on each of [0, s1], [s1, s2], [s2, limit], so has at most one
+    root there (a stationary point of f, found by bisecting f' where it changes
+    sign); the at most seven points 0 <= m1 <= s1 <= m2 <= s2 <= m3 <= limit then
+    cut [0, limit] into pieces on each of which f is monotone, and a piece holds
+    a root exactly when f changes sign over it.  The first root at which f falls
+    lies in the first piece that starts falling (f' <= 0 at its left end) and
+    ends at f <= 0; bisection keeps f(lo) > 0 >= f(hi) and returns hi, within
+    2^-64 of the piece's length past the root.  f(0) <= 0 with f'(0) < 0 (falling
+    now): 0.  f(0) <= 0 with f'(0) > 0 (a contact just resolved, f(0) a
+    round-off either side of 0) starts on a rising piece, so that contact is not
+    found again while a later return is."""
     # f' is monotone on each of [0, s1], [s1, s2], [s2, limit] (stacked on a last axis,
     # one bisection for the three): a stationary point inside where it changes sign
     left = jnp.stack([jnp.zeros_like(limit), s1, s2], axis=-1)
     right = jnp.stack([s1, s2, limit], axis=-1)
-    stacked = tuple(jnp.expand_dims(jnp.broadcast_to(c, jnp.shape(limit)), -1)
-                    for c in (c1, c2, c3, c4))
-    at_left, at_right = slope(left, stacked), slope(right, stacked)
+    at_left, at_right = slope_stacked(left), slope_stacked(right)
     sign = jnp.where(at_right > at_left, 1.0, -1.0)    # sign * f' is negative at left
-    _, hi = _bisect(lambda t: -sign * slope(t, stacked), left, right)
+    _, hi = _bisect(lambda t: -sign * slope_stacked(t), left, right)
     stationary = jnp.where(at_left * at_right < 0, hi, right)
     points = [jnp.zeros_like(limit)]
     for i, end in enumerate((s1, s2, limit)):
@@ -388,6 +405,46 @@ def falling_contact_time(px, py, ux, uy, accel, reach, limit):
     _, hi = _bisect(f, lo, hi)
     time = jnp.where(found, hi, jnp.inf)
     return jnp.where((values[0] <= 0) & (slopes[0] < 0), 0.0, time)
+
+
+#: 2 pi, the period of a vibrating floor's phase.
+TWO_PI = 2.0 * math.pi
+
+
+def vibrating_floor_time(height, v, accel, amplitude, omega, phase, limit):
+    """First time t in [0, ``limit``] (``limit`` at most one period 2 pi / omega) at
+    which a disk meets a floor oscillating as y_w = A (1 + sin(theta + omega t)),
+    or inf: ``height`` = y - a is the disk's centre height minus its radius, v its
+    v_y and ``accel`` >= 0 the gravity g, now; the floor's phase now is ``phase``.
+    Contact is the first root at which
+
+        f(t) = (height - A) + v t - g t^2 / 2 - A sin(theta + omega t)
+
+    falls (the disk approaches the floor); no closed form exists.  f'' = -g +
+    A omega^2 sin(theta + omega t) vanishes where sin = c = g / (A omega^2): at
+    most twice in a period (phases arcsin c and pi - arcsin c; never where c >= 1,
+    Gamma = A omega^2 / g <= 1, when f is concave), so :func:`first_falling_root`
+    isolates the root.  A disk just bounced off the floor starts on a rising
+    piece and is not found again; its return (the bouncing ball) is."""
+    limit = jnp.maximum(limit, 0.0)
+    level = height - amplitude
+
+    def f(t, p=(level, v, accel, amplitude, omega, phase)):
+        return (p[0] + (p[1] - 0.5 * p[2] * t) * t) - p[3] * jnp.sin(p[5] + p[4] * t)
+
+    def slope(t, p=(v, accel, amplitude, omega, phase)):
+        return (p[0] - p[1] * t) - p[2] * p[3] * jnp.cos(p[4] + p[3] * t)
+
+    c = accel / (amplitude * omega * omega)
+    real = c < 1.0
+    first = jnp.arcsin(jnp.where(real, c, 0.0))
+    z1 = jnp.mod(first - phase, TWO_PI) / omega
+    z2 = jnp.mod((math.pi - first) - phase, TWO_PI) / omega
+    s1 = jnp.where(real, jnp.clip(jnp.minimum(z1, z2), 0.0, limit), limit)
+    s2 = jnp.where(real, jnp.clip(jnp.maximum(z1, z2), 0.0, limit), limit)
+    stacked = tuple(jnp.expand_dims(jnp.broadcast_to(q, jnp.shape(limit)), -1)
+                    for q in (v, accel, amplitude, omega, phase))
+    return first_falling_root(f, slope, lambda t: slope(t, stacked), s1, s2, limit)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -436,6 +493,15 @@ class Channel(Periodic):
       collision's dv changes v0 as it would v).  The wall times are then the
       roots of a quadratic, taken in the form without cancellation
       (:meth:`disk_event`).
+    * A vibrating floor (``vibrates`` static; ``walls="vibrated:A:F"``, A in
+      ``walls[7]``, omega = 2 pi F in ``walls[8]``): the bottom wall is at
+      y_w = A (1 + sin theta), theta = omega t (its lowest point the line y = 0,
+      at mid-height moving up at t = 0), and moves at v_w = A omega cos theta;
+      the phase at the last clock reset rides in ``Geometry.wall_phase``.  Its
+      contact is the first falling root of f(t) = y(t) - a - y_w(t)
+      (:func:`vibrating_floor_time`); the wall law takes the contact point's
+      velocity relative to the floor, so v_y' = v_w - e_w (v_y - v_w).  The top
+      wall stays flat and fixed.
     """
 
     name: str = "channel"
@@ -445,18 +511,40 @@ class Channel(Periodic):
     bumps: bool = False
     slides: bool = False        # bumps that slide with the walls (walls="bumpy:U")
     bump_window: int = 2
+    vibrates: bool = False      # a floor oscillating in y (walls="vibrated:A:F")
+
+    @property
+    def horizons(self) -> bool:
+        """Whether the channel has horizon events (re-predictions, no contact)."""
+        return self.bumps or self.vibrates
 
     def _bump_speeds(self, g):
         """(bottom, top) x velocities of the bump rows: -U/2 and +U/2."""
         return -g.walls[2], g.walls[2]
 
     def at_clock(self, g: Geometry, clock) -> Geometry:
-        """With sliding bumps, the rows' shifts at ``clock`` after the reset."""
-        if not self.slides:
-            return g
-        bottom, top = self._bump_speeds(g)
-        return g._replace(bump_offset=jnp.stack([g.bump_offset[0] + bottom * clock,
-                                                 g.bump_offset[1] + top * clock]))
+        """With sliding bumps, the rows' shifts at ``clock`` after the reset; with a
+        vibrating floor, its phase then."""
+        if self.slides:
+            bottom, top = self._bump_speeds(g)
+            g = g._replace(bump_offset=jnp.stack([g.bump_offset[0] + bottom * clock,
+                                                  g.bump_offset[1] + top * clock]))
+        if self.vibrates:
+            g = g._replace(wall_phase=g.wall_phase + g.walls[8] * clock)
+        return g
+
+    def advance_phase(self, g: Geometry, clock):
+        """The vibrating floor's phase at ``clock`` after the reset, mod 2 pi (``g``
+        holds the reset's)."""
+        theta = self.at_clock(g, clock).wall_phase
+        return theta - TWO_PI * jnp.floor(theta / TWO_PI)
+
+    @staticmethod
+    def floor_motion(g: Geometry):
+        """(y_w, v_w): the vibrating floor's height and velocity at ``g``'s phase."""
+        amplitude, omega = g.walls[7], g.walls[8]
+        return (amplitude * (1.0 + jnp.sin(g.wall_phase)),
+                amplitude * omega * jnp.cos(g.wall_phase))
 
     def advance_bumps(self, g: Geometry, clock):
         """The rows' shifts at ``clock`` after the reset, mod the spacing (``g`` holds
@@ -520,6 +608,8 @@ class Channel(Periodic):
         overlap: the time is then s - 2 < 0 with s = ((a + gap) / a)^2 the
         squared distance to the wall in radii (the event rows' convention, whose
         overlaps read as squared distance - 2), which flags the replica."""
+        if self.vibrates:
+            return self._vibrating_event(g, y0, vy, clock, radius, tolerance)
         if self.gravity:
             time, kind = self._falling_event(g, y0, vy, clock, radius, tolerance)
         else:
@@ -686,6 +776,46 @@ class Channel(Periodic):
         return self._overlap(g, time, y, radius, tolerance), jnp.where(
             top, WALL_TOP, WALL_BOTTOM).astype(jnp.int32)
 
+    def _vibrating_event(self, g, y0, vy0, clock, radius, tolerance):
+        """Wall times with a vibrating floor (``g`` at the clock: its phase now) from
+        the disk's height y and v_y now: the fixed ceiling's as for flat walls
+        (:func:`rise_time` under gravity); the floor's contact is sought only within
+        its zone, below its highest point 2 A (+ the margin m = ``tolerance``, as for
+        bumps, so that the zone's edge cannot trap a disk in zero-time horizons);
+        outside, the next floor event is the zone's entry at 2 A + m / 2 (a
+        horizon).  Inside, :func:`vibrating_floor_time` searches up to one period or
+        the ceiling's contact, whichever is first, and where it finds no contact the
+        window's end is a horizon."""
+        accel = g.walls[3] if self.gravity else jnp.zeros_like(g.walls[3])
+        amplitude, omega = g.walls[7], g.walls[8]
+        y, v = self.fall(g, y0, vy0, clock)
+        ceiling = jnp.maximum((g.box_length - radius) - y, 0.0)
+        if self.gravity:
+            ceiling_time = rise_time(ceiling, v, accel)
+        else:
+            ceiling_time = jnp.where(v > 0, ceiling / jnp.where(v > 0, v, 1.0), jnp.inf)
+        # the first prediction passes an infinite tolerance: no margin then
+        margin = jnp.where(jnp.isfinite(tolerance), tolerance, 0.0)
+        above = y - radius - 2.0 * amplitude            # the height over the floor's top
+        inside = above < margin
+        gap_in = jnp.maximum(above - 0.5 * margin, 0.0)
+        if self.gravity:
+            entry = fall_time(gap_in, v, accel)
+        else:
+            entry = jnp.where(v < 0, gap_in / jnp.where(v < 0, -v, 1.0), jnp.inf)
+        until = jnp.where(inside, jnp.minimum(TWO_PI / omega, ceiling_time), 0.0)
+        contact = vibrating_floor_time(y - radius, v, accel, amplitude, omega, g.wall_phase,
+                                       until)
+        hit = inside & jnp.isfinite(contact)
+        floor_time = jnp.where(inside, jnp.where(hit, contact, until), entry)
+        top = ceiling_time <= floor_time
+        time = jnp.where(top, ceiling_time, floor_time)
+        kind = jnp.where(top, WALL_TOP, jnp.where(hit, WALL_BOTTOM, DISK_HORIZON))
+        floor_height, _ = self.floor_motion(g)
+        near = jnp.minimum(y - radius - floor_height, (g.box_length - radius) - y)
+        time = jnp.where(near < -tolerance, jnp.square(1.0 + near / radius) - 2.0, time)
+        return time, kind.astype(jnp.int32)
+
     def contact_normal(self, g: Geometry, kind, x, y):
         """(n_x, n_y) of a contact of ``kind`` at the centre (x, y): the flat walls'
         normals into the gas, or the unit vector from the touched bump's centre
@@ -741,6 +871,11 @@ class Channel(Periodic):
                 moving = moving | (kind == BUMP_BOTTOM) | (kind == BUMP_TOP)
             wall_vx = jnp.where(moving, jnp.where(bottom, -half_speed, half_speed), 0.0)
         gx, gy = vx_w - wall_vx, vy_w
+        if self.vibrates:
+            # relative to the floor, which moves along y at v_w = A omega cos(theta)
+            floor_vy = (g.walls[7].astype(wide) * g.walls[8].astype(wide)
+                        * jnp.cos(g.wall_phase.astype(wide)))
+            gy = gy - jnp.where(kind == WALL_BOTTOM, floor_vy, 0.0)
         a = None
         if spin is not None:
             a = radius.astype(wide) if radius is not None else 0.5
@@ -750,7 +885,7 @@ class Channel(Periodic):
         # below the scene's threshold speed a contact is elastic (as for pairs): with
         # gravity a disk would otherwise bounce ever lower, infinitely often
         restitution = jnp.where(jnp.abs(g_n) < threshold, 1.0, restitution)
-        active = kind != BUMP_HORIZON
+        active = kind != DISK_HORIZON
         normal = jnp.where(active, -(1.0 + restitution) * g_n, 0.0)
         dvx, dvy = normal * nx, normal * ny
         if not self.tangential:
@@ -784,7 +919,8 @@ def boundary_for(scene) -> Periodic:
                        conserves_energy=scene.walls_conserve_energy and not scene.gravity,
                        gravity=scene.gravity > 0, bumps=bumps,
                        slides=bumps and scene.wall_speed != 0.0,
-                       disk_event_kinds=5 if bumps else 2, bump_window=window)
+                       disk_event_kinds=5 if bumps or scene.vibrated else 2,
+                       bump_window=window, vibrates=scene.vibrated)
     return PERIODIC
 
 

@@ -41,6 +41,8 @@ SCENES = {
     "cells, N=1024 nu=0.6": dict(n_disks=1024, solid_fraction=0.6, neighbours="cells"),
     "flat walls, gravity 0.2": dict(n_disks=64, solid_fraction=0.3, walls="flat", gravity=0.2),
     "bumpy walls": dict(n_disks=64, solid_fraction=0.3, walls="bumpy"),
+    "bumpy walls, gravity 0.05": dict(n_disks=64, solid_fraction=0.3, walls="bumpy",
+                                      gravity=0.05),
 }
 
 _CHILD = r"""

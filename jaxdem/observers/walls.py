@@ -1,6 +1,6 @@
 """Walls: contacts, forces and work of the two walls of a channel.
 
-Only channel scenes (``Scene.walls`` "flat" or "moving:U",
+Only channel scenes (``Scene.walls`` "flat", "bumpy", "moving:U" or "vibrated:A:F",
 :class:`jaxdem.space.Channel`) carry it.  Each wall contact (the event loop's
 :class:`~jaxdem.engine.WallContact`) adds, for its wall (bottom y = 0, top
 y = L): one contact, the momentum (dp_x, dp_y) the disk gained from it, and
@@ -110,4 +110,13 @@ class Walls(Observer):
                         "sqrt(psi)/d, power per disk in m psi^(3/2)/d, speed in sqrt(psi_0)"}
         if scene.wall_speed:
             out["apparent_viscosity"] = stat("wall_apparent_viscosity")
+        if scene.vibrated:
+            # the floor y_w = A (1 + sin 2 pi F t); Gamma = A (2 pi F)^2 / g its peak
+            # acceleration in g (None without gravity)
+            omega = 2.0 * np.pi * scene.wall_frequency
+            out.update(amplitude=scene.wall_amplitude, frequency=scene.wall_frequency,
+                       peak_acceleration=(scene.wall_amplitude * omega ** 2 / scene.gravity
+                                          if scene.gravity else None))
+            out["units"] += ("; amplitude in d, frequency in sqrt(psi_0)/d, "
+                             "peak_acceleration in g")
         return {"walls": out}
