@@ -300,9 +300,18 @@ def rise_time(depth, v, accel):
     return jnp.where(up, 2.0 * depth / jnp.where(up, root, 1.0), jnp.inf)
 
 
-#: Bisection steps of :func:`falling_contact_time`: 2^-64 of a bracket no longer than
-#: a flight to the floor (at most ~1e3 in d/sqrt(psi) for g >= 1e-3), below 1e-16.
+#: Bisection steps for a root of :func:`first_falling_root`: 2^-64 of a bracket no
+#: longer than a flight to the floor (at most ~1e3 in d/sqrt(psi) for g >= 1e-3), below
+#: 1e-16.
 BISECTION_STEPS = 64
+
+#: Bisection steps for a stationary point of f (a root of f'): only the pieces' ends
+#: depend on it, and f is flat there, so an end found within delta = 2^-32 of the
+#: piece's length moves f by f'' delta^2 / 2 ~ 1e-19 f'' W^2, below f's round-off
+#: (the root's own bisection then runs to 2^-64).  Half the steps of a root:
+#: bumps under gravity ran 1.38x and a vibrating floor 1.60x faster than with 64
+#: (measured side by side, README).
+STATIONARY_STEPS = 32
 
 
 def _bisect(fn, lo, hi, steps=BISECTION_STEPS):
@@ -371,7 +380,7 @@ def first_falling_root(f, slope, slope_stacked, s1, s2, limit):
 
     f' is monotone on each of [0, s1], [s1, s2], [s2, limit], so has at most one
     root there (a stationary point of f, found by bisecting f' where it changes
-    sign); the at most seven points 0 <= m1 <= s1 <= m2 <= s2 <= m3 <= limit then
+    sign, to 2^-32 of the piece: :data:`STATIONARY_STEPS`); the at most seven points 0 <= m1 <= s1 <= m2 <= s2 <= m3 <= limit then
     cut [0, limit] into pieces on each of which f is monotone, and a piece holds
     a root exactly when f changes sign over it.  The first root at which f falls
     lies in the first piece that starts falling (f' <= 0 at its left end) and
@@ -386,7 +395,7 @@ def first_falling_root(f, slope, slope_stacked, s1, s2, limit):
     right = jnp.stack([s1, s2, limit], axis=-1)
     at_left, at_right = slope_stacked(left), slope_stacked(right)
     sign = jnp.where(at_right > at_left, 1.0, -1.0)    # sign * f' is negative at left
-    _, hi = _bisect(lambda t: -sign * slope_stacked(t), left, right)
+    _, hi = _bisect(lambda t: -sign * slope_stacked(t), left, right, STATIONARY_STEPS)
     stationary = jnp.where(at_left * at_right < 0, hi, right)
     points = [jnp.zeros_like(limit)]
     for i, end in enumerate((s1, s2, limit)):

@@ -60,7 +60,7 @@ print(json.dumps({"rate": r.collisions_total / r.measure_seconds,
 
 def _run_cli(tree, cli, cpu):
     env = dict(os.environ, PYTHONPATH=tree)
-    cmd = ["python", "-m", "jaxdem.cli"] + cli.split() + ["--json"]
+    cmd = [sys.executable, "-m", "jaxdem.cli"] + cli.split() + ["--json"]
     if cpu is not None:
         cmd = ["taskset", "-c", str(cpu)] + cmd
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tempfile.gettempdir())
@@ -71,7 +71,7 @@ def _run_cli(tree, cli, cpu):
 
 def _run(tree, scene, cpu, env_extra):
     env = dict(os.environ, PYTHONPATH=tree, **env_extra)
-    cmd = ["python", "-c", RUN, json.dumps(scene)]
+    cmd = [sys.executable, "-c", RUN, json.dumps(scene)]
     if cpu is not None:
         cmd = ["taskset", "-c", str(cpu)] + cmd
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tempfile.gettempdir())

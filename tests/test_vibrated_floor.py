@@ -318,3 +318,36 @@ def test_cli_runs_a_vibrated_bed_and_writes_the_walls_key(tmp_path):
     assert walls["frequency"] == 0.5
     assert walls["peak_acceleration"] == pytest.approx(0.4 * math.pi ** 2, rel=1e-12)
     assert walls["power"]["mean"] > 0
+
+
+def test_vibrated_bed_study_quick_mode_writes_its_tables(tmp_path):
+    """scripts/vibrated_bed.py --quick: its tables, profiles and figure, every replica
+    OK, the temperature and height growing with the floor's speed, and the power law
+    fitted with a finite error."""
+    import csv
+
+    from jaxdem import vibrated_bed
+
+    assert vibrated_bed.main(["--quick", "--out", str(tmp_path)]) == 0
+    for name in ("vibrated_bed.csv", "vibrated_bed.md", "vibrated_bed_profiles.csv",
+                 "vibrated_bed.png"):
+        assert (tmp_path / name).exists()
+    rows = list(csv.DictReader(open(tmp_path / "vibrated_bed.csv")))
+    assert len(rows) == 2 and all(r["status"] == "ok:8" for r in rows)
+    temperature = [float(r["temperature"]) for r in rows]
+    height = [float(r["centre_height"]) for r in rows]
+    assert temperature[1] > temperature[0] > 0 and height[1] > height[0] > 0
+    # at rest, 40 disks in rows of floor(L) = 17 (L = 17.7): 17 at 1/2, 17 at 1/2 +
+    # sqrt(3)/2, 6 at 1/2 + sqrt(3)
+    assert float(rows[0]["rest_height"]) == pytest.approx(
+        0.5 + (17 * math.sqrt(3) / 2 + 6 * math.sqrt(3)) / 40, rel=1e-12)
+    assert [a for a, _ in vibrated_bed.local_exponents([1.0, 2.0], [3.0, 12.0], [0.1, 0.1])] \
+        == pytest.approx([2.0], rel=1e-12)
+    alpha, sem = vibrated_bed.scaling_exponent(
+        [float(r["peak_speed"]) for r in rows], temperature,
+        [float(r["temperature_sem"]) for r in rows])
+    assert math.isfinite(alpha) and 0 < sem < 1
+    # the fit itself, on exact power laws: the exponent back
+    assert vibrated_bed.scaling_exponent([1.0, 2.0, 4.0], [3.0, 3.0 * 2 ** 1.4,
+                                                           3.0 * 4 ** 1.4],
+                                         [0.1, 0.2, 0.3])[0] == pytest.approx(1.4, rel=1e-12)
