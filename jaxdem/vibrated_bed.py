@@ -13,10 +13,13 @@ unit cancels in these ratios):
   N m g / L; reported as the excess in sems (a check, not a fit).
 * **The granular temperature** psi/(g d) (the bed's mean, time averaged) and the
   height of the centre of mass above the floor's mean height A, h_cm/d, against
-  the floor's peak speed V = A omega at fixed frequency.  Both grow as a power
-  V^alpha; :func:`scaling_exponent` fits alpha with its standard error (a
-  weighted least-squares line through log psi against log V).  For comparison,
-  as summed up by Yang & Candela (2000) for the rise of the centre of mass:
+  the floor's peak speed V = A omega at fixed frequency, and the bed's rise
+  h_cm - h_rest over its centre of mass at rest (:func:`rest_height`).  Both grow
+  as a power V^alpha: :func:`local_exponents` gives d log / d log V between
+  neighbouring speeds with their errors (the table's line; a confined bed bends
+  the law), :func:`scaling_exponent` one weighted least-squares line.  For comparison,
+  as summed up by Yang & Candela (2000, arXiv cond-mat/0001115) for the rise of
+  the centre of mass:
   alpha = 2 in one dimension (a single ball on a fast floor: energy ~ V^2) and
   1.3 - 1.5 in 2D experiments and simulations of inelastic beds (Warr, Huntley &
   Jacques 1995 measured psi ~ V^1.41), their own 3D beds 1.0; the exponent
@@ -35,6 +38,7 @@ import numpy as np
 from .driver import simulate
 from .outputs import pyplot, save_figure, study_arguments, write_study_table
 from .scene import Scene
+from .stats import mean_sem
 
 __all__ = ["vibrated_bed_cell", "rest_height", "scaling_exponent", "local_exponents", "main",
            "BED_COLUMNS", "PROFILE_COLUMNS"]
@@ -49,11 +53,9 @@ PROFILE_COLUMNS = ["case", "y", "solid_fraction", "solid_fraction_sem", "tempera
 
 
 def _mean_sem(values):
-    values = np.asarray(values, np.float64)
-    values = values[np.isfinite(values)]
-    if values.size < 2:
-        return float(np.mean(values)) if values.size else math.nan, math.nan
-    return float(values.mean()), float(values.std(ddof=1) / math.sqrt(values.size))
+    """(mean, sem) over the finite values (:func:`jaxdem.stats.mean_sem`)."""
+    m = mean_sem(values)
+    return m["mean"], m["sem"]
 
 
 def rest_height(n_disks, width):

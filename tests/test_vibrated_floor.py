@@ -19,6 +19,7 @@ from jaxdem.cli import main as cli_main
 from jaxdem.ensemble import energies
 from jaxdem.observers.walls import FIELDS
 from jaxdem.reference import _vibrating_floor_times, reference_run
+from layouts import batched_and_one_by_one
 
 
 def _one(scene, seed):
@@ -242,12 +243,8 @@ def test_batched_vibrated_replicas_equal_replicas_run_one_by_one():
     polynomial and trigonometric terms differently), with the same wall contacts."""
     scene = jd.Scene(30, 0.3, walls="vibrated:0.4:0.5", wall_restitution=0.8,
                      restitution=0.9, gravity=0.5)
-    state, _ = initial_ensemble(scene, 3, seed=2)
-    batched, tb = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
-        state, 40, 100_000)
-    chunk = jax.jit(jd.run_chunk(scene))
-    for r in range(3):
-        one, t = chunk(jax.tree_util.tree_map(lambda x: x[r], state), 40, 100_000)
+    batched, tb, ones = batched_and_one_by_one(scene, 3, 40)
+    for r, (one, t) in enumerate(ones):
         np.testing.assert_allclose(np.asarray(one.velocity), np.asarray(batched.velocity[r]),
                                    atol=1e-10)
         np.testing.assert_array_equal(np.asarray(t.walls)[:2], np.asarray(tb.walls[r])[:2])

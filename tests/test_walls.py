@@ -17,6 +17,7 @@ from jaxdem.cli import main as cli_main
 from jaxdem.ensemble import energies
 from jaxdem.observers.walls import FIELDS, Walls
 from jaxdem.reference import reference_run
+from layouts import batched_and_one_by_one
 
 
 def _one(scene, seed):
@@ -119,18 +120,6 @@ def test_a_channel_sequence_matches_the_oracle_in_one_run():
     assert contacts == len(ref["wall_times"])
 
 
-def _batched_and_one_by_one(scene, replicas, collisions):
-    """One chunk of ``replicas`` replicas batched, and each replica's chunk alone:
-    (batched state, batched tally, [(state, tally) of each replica])."""
-    state, _ = initial_ensemble(scene, replicas, seed=2)
-    batched, tb = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
-        state, collisions, 100_000)
-    chunk = jax.jit(jd.run_chunk(scene))
-    ones = [chunk(jax.tree_util.tree_map(lambda x: x[r], state), collisions, 100_000)
-            for r in range(replicas)]
-    return batched, tb, ones
-
-
 def _assert_layouts_agree(batched, tb, ones, exact):
     """Each replica's velocities equal in both layouts (bit for bit where ``exact``,
     else to 1e-10), with the same wall contacts."""
@@ -146,7 +135,7 @@ def _assert_layouts_agree(batched, tb, ones, exact):
 
 def test_batched_channel_replicas_equal_replicas_run_one_by_one():
     scene = jd.Scene(30, 0.2, walls="moving:1.0", wall_restitution=0.9, restitution=0.9)
-    batched, tb, ones = _batched_and_one_by_one(scene, 4, 300)
+    batched, tb, ones = batched_and_one_by_one(scene, 4, 300)
     for r, (one, t) in enumerate(ones):
         np.testing.assert_array_equal(np.asarray(one.velocity), np.asarray(batched.velocity[r]))
         np.testing.assert_array_equal(np.asarray(t.walls), np.asarray(tb.walls[r]))
@@ -338,7 +327,7 @@ def test_batched_falling_replicas_equal_replicas_run_one_by_one(walls):
     scene = jd.Scene(30, 0.3, walls=walls, wall_restitution=0.8, restitution=0.9,
                      gravity=0.5)
     exact = walls != "bumpy"
-    batched, tb, ones = _batched_and_one_by_one(scene, 3, 300 if exact else 40)
+    batched, tb, ones = batched_and_one_by_one(scene, 3, 300 if exact else 40)
     _assert_layouts_agree(batched, tb, ones, exact)
     if exact:
         for r, (_, t) in enumerate(ones):
@@ -569,7 +558,7 @@ def test_batched_bumpy_channels_equal_replicas_run_one_by_one():
                             roughness=0.2, restitution=0.9), False)):
         scene = jd.Scene(30, 0.3, **kw)
         collisions = 150 if exact else 40       # round-off grows chaotically
-        batched, tb, ones = _batched_and_one_by_one(scene, 2, collisions)
+        batched, tb, ones = batched_and_one_by_one(scene, 2, collisions)
         _assert_layouts_agree(batched, tb, ones, exact)
 
 
