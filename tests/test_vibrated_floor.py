@@ -279,6 +279,21 @@ def test_a_vibrated_bed_is_steady_and_carries_its_weight_on_every_device():
     assert np.argmax(density) <= 2 and density[-1] < 0.1 * density.max()
 
 
+def test_a_vibrated_bed_stopped_and_resumed_repeats_bit_for_bit(tmp_path):
+    """The floor's phase rides in the state, hence in the checkpoint: a run split at a
+    chunk and resumed is the run done in one go."""
+    scene = jd.Scene(**BED)
+    kw = dict(replicas=8, collisions_per_particle=30, equilibrate=10, seed=3,
+              chunk_seconds=0.001)
+    whole = jd.simulate(scene, **kw).summary()
+    path = tmp_path / "run.npz"
+    part = jd.simulate(scene, **kw, checkpoint=str(path), stop_after_chunks=2)
+    assert part.summary()["partial"]
+    resumed = jd.simulate(resume=str(path)).summary()
+    for key in ("walls", "profiles", "granular_temperature", "collisions_total"):
+        assert resumed[key] == whole[key]
+
+
 @pytest.mark.parametrize("kw, match", [
     (dict(walls="vibrated:0.5"), "vibrated:A:F"),
     (dict(walls="vibrated"), "walls must be"),

@@ -240,6 +240,31 @@ def test_cli_runs_a_couette_channel_and_writes_the_walls_key(tmp_path):
                      str(tmp_path / "bad")]) == 2
 
 
+@pytest.mark.parametrize("kw", [dict(walls="moving:1.0", restitution=0.9),
+                                dict(walls="vibrated:0.3:0.5", gravity=1.0, restitution=0.9,
+                                     restitution_threshold=0.02)], ids=["couette", "vibrated"])
+def test_float32_channels_run_and_balance_their_momentum(kw):
+    """Channels in float32 (the walls observer once summed a float64 virial into its
+    float32 tally, and no channel compiled): every replica OK, and the gas's momentum
+    changes by the walls' impulses less the weight N m g T, to float32 round-off."""
+    scene = jd.Scene(32, 0.1, dtype="float32", **kw)
+    state, _ = initial_ensemble(scene, 4, seed=1)
+    out, tally = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))(
+        state, 1000, 1_000_000)
+    assert out.velocity.dtype == np.float32
+    assert np.all(np.asarray(out.status) == Status.OK)
+    w = {f: np.asarray(tally.walls, np.float64)[:, i] for i, f in enumerate(FIELDS)}
+    assert np.all(w["contacts_bottom"] > 20)
+    v0, v1 = np.asarray(state.velocity, np.float64), np.asarray(out.velocity, np.float64)
+    g = np.asarray(state.walls, np.float64)[:, 3]
+    weight = scene.n_disks * g * np.asarray(tally.elapsed, np.float64)
+    scale = np.abs(w["py_bottom"]).max() + 1.0
+    np.testing.assert_allclose(v1.sum(axis=1)[:, 0] - v0.sum(axis=1)[:, 0],
+                               w["px_bottom"] + w["px_top"], atol=1e-4 * scale)
+    np.testing.assert_allclose(v1.sum(axis=1)[:, 1] - v0.sum(axis=1)[:, 1],
+                               w["py_bottom"] + w["py_top"] - weight, atol=1e-4 * scale)
+
+
 def test_the_walls_observer_is_compiled_only_in_channels():
     assert "walls" not in [o.name for o in jd.EngineConfig.from_scene(
         jd.Scene(16, 0.3)).observers]

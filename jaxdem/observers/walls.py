@@ -59,7 +59,9 @@ class Walls(Observer):
                 name = f"wall_{axis}_{side}"
                 acc[name] = acc[name] + jnp.where(here, impulse, 0.0).astype(dtype)
         acc["wall_work"] = acc["wall_work"] + jnp.where(hit, w.energy_change, 0.0)
-        acc["wall_virial_y"] = acc["wall_virial_y"] + jnp.where(hit, w.y * w.dpy, 0.0)
+        # dp_y is float64 (the wall law's); the tally keeps the state's dtype
+        acc["wall_virial_y"] = acc["wall_virial_y"] + jnp.where(hit, w.y * w.dpy,
+                                                                0.0).astype(dtype)
         return acc, carry
 
     def finish(self, ctx, carry, acc, F):
