@@ -233,6 +233,10 @@ def _shear_temperature(p, x, nu):
     return theory.steady_shear_temperature(nu, x) * (1.0 + p[0] * loss + p[1] * loss**2)
 
 
+def _power_law(p, x, nu):
+    return p[0] * x ** p[1]
+
+
 MODELS: dict = {}
 
 
@@ -308,6 +312,11 @@ for _m in (
              "shear, jaxdem simulate --shear-rate]",
              ("c1", "c2"), (0.0, 0.0), _shear_temperature, "e", "psi/(gamma d)^2", True,
              (0.0, 0.0)),
+    FitModel("power_law",
+             "y = c x^alpha   [a vibrated bed's rise (h_cm - h_rest)/d or psi/(g d) against "
+             "the floor's peak speed x = V/sqrt(g d): scripts/vibrated_bed.py writes "
+             "vibrated_bed_rise.csv; alpha = 2 in 1D, 1.3 - 1.5 published for 2D beds]",
+             ("c", "alpha"), (1.0, 1.0), _power_law, "V/sqrt(g d)", "y", False),
 ):
     register_model(_m)
 del _m

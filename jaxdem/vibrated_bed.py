@@ -40,7 +40,8 @@ from .outputs import pyplot, save_figure, study_arguments, write_study_table
 from .scene import Scene
 from .stats import mean_sem
 
-__all__ = ["vibrated_bed_cell", "rest_height", "scaling_exponent", "local_exponents", "main",
+__all__ = ["vibrated_bed_cell", "rest_height", "scaling_exponent", "local_exponents",
+           "write_rise_table", "main",
            "BED_COLUMNS", "PROFILE_COLUMNS"]
 
 BED_COLUMNS = ["n", "nu", "e", "wall_e", "amplitude", "frequency", "gravity",
@@ -135,6 +136,20 @@ def local_exponents(speeds, values, sems):
     return out
 
 
+def write_rise_table(out, beds):
+    """``vibrated_bed_rise.csv``: x = V/sqrt(g d), y = the rise (h_cm - h_rest)/d, yerr
+    its sem, the input of ``jaxdem fit --model power_law``."""
+    import csv
+    import os
+
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "vibrated_bed_rise.csv"), "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["x", "y", "yerr"])
+        for r in beds:
+            writer.writerow([r["peak_speed"], r["rise"], r["rise_sem"]])
+
+
 def _plot(beds, profiles, out):
     plt = pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
@@ -157,7 +172,7 @@ def main(argv=None):
                            "floor's speed", argv)
     if args.quick:
         plan = [dict(n=40, nu=0.1, amplitude=a, frequency=0.5, replicas=8, collisions=20,
-                     equilibrate=10.0, bins=8) for a in (0.4, 0.6)]
+                     equilibrate=10.0, bins=8) for a in (0.4, 0.5, 0.6)]
     else:
         plan = [dict(n=64, nu=0.1, amplitude=v / (2.0 * math.pi), frequency=1.0, replicas=16,
                      collisions=600, equilibrate=300.0, bins=32)
@@ -190,6 +205,7 @@ def main(argv=None):
               f"{show(local['temperature'])}; the rise, {show(local['rise'])} (published "
               f"for the rise: 2 in 1D, 1.3 - 1.5 in 2D inelastic beds)."]
     text = write_study_table(args.out, "vibrated_bed", beds, BED_COLUMNS, lines)
+    write_rise_table(args.out, beds)
     write_study_table(args.out, "vibrated_bed_profiles", profiles, PROFILE_COLUMNS, lines)
     _plot(beds, profiles, args.out)
     print(text)

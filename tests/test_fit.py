@@ -72,6 +72,9 @@ CASES = {
                          * (1 + p[0] * x + p[1] * x**2), 0.01),
     "gas_conductivity_enskog": (NU, None, (0.1, 0.2), lambda x, p: enskog_np(
         x, 2.0, 3.0, 9 / 4 + 4 / math.pi) * (1 + p[0] * x + p[1] * x**2), 0.01),
+    # a vibrated bed's rise against the floor's peak speed (scripts/vibrated_bed.py)
+    "power_law": (np.linspace(0.7, 2.8, 7), None, (2.1, 1.4), lambda x, p: p[0] * x ** p[1],
+                  0.005),
 }
 
 
@@ -100,10 +103,13 @@ def test_registry_lists_every_shipped_model():
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_model_reduces_to_uncorrected_theory_and_matches_numpy(name):
-    """Each model equals the independently written formula, at theory_params and at the truth."""
+    """Each model equals the independently written formula, at theory_params (where it has
+    them) and at the truth."""
     x, nu, truth, f, _ = CASES[name]
     m = F.MODELS[name]
     np.testing.assert_allclose(np.asarray(m(truth, x, nu)), f(x, truth), rtol=1e-12)
+    if m.theory_params is None:          # an empirical law (power_law): no theory to reduce to
+        return
     np.testing.assert_allclose(np.asarray(m(m.theory_params, x, nu)), f(x, m.theory_params)
                                if name != "diffusion_pade" else diffusion_np(x, 0.0, 0.0), rtol=1e-12)
 

@@ -342,13 +342,19 @@ def test_vibrated_bed_study_quick_mode_writes_its_tables(tmp_path):
 
     assert vibrated_bed.main(["--quick", "--out", str(tmp_path)]) == 0
     for name in ("vibrated_bed.csv", "vibrated_bed.md", "vibrated_bed_profiles.csv",
-                 "vibrated_bed.png"):
+                 "vibrated_bed.png", "vibrated_bed_rise.csv"):
         assert (tmp_path / name).exists()
+    # the rise table is jaxdem fit's input: the power law through its three points
+    data = jd.fit.read_fit_csv(tmp_path / "vibrated_bed_rise.csv")
+    assert data["x"].size == 3 and np.all(data["yerr"] > 0)
+    law = jd.fit.fit("power_law", data["x"], data["y"], data["yerr"])
+    assert law.converged and law.params[1] > 0
     rows = list(csv.DictReader(open(tmp_path / "vibrated_bed.csv")))
-    assert len(rows) == 2 and all(r["status"] == "ok:8" for r in rows)
+    assert len(rows) == 3 and all(r["status"] == "ok:8" for r in rows)
     temperature = [float(r["temperature"]) for r in rows]
     height = [float(r["centre_height"]) for r in rows]
-    assert temperature[1] > temperature[0] > 0 and height[1] > height[0] > 0
+    assert temperature[2] > temperature[1] > temperature[0] > 0
+    assert height[2] > height[1] > height[0] > 0
     # at rest, 40 disks in rows of floor(L) = 17 (L = 17.7): 17 at 1/2, 17 at 1/2 +
     # sqrt(3)/2, 6 at 1/2 + sqrt(3)
     assert float(rows[0]["rest_height"]) == pytest.approx(
