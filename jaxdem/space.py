@@ -366,9 +366,14 @@ def falling_contact_time(px, py, ux, uy, accel, reach, limit):
     root = jnp.sqrt(jnp.where(real, disc, 0.0))
     s1 = jnp.where(real, jnp.clip((-uy - root) / accel, 0.0, limit), limit)
     s2 = jnp.where(real, jnp.clip((-uy + root) / accel, 0.0, limit), limit)
-    stacked = tuple(jnp.expand_dims(jnp.broadcast_to(c, jnp.shape(limit)), -1)
-                    for c in (c1, c2, c3, c4))
+    stacked = _stacked((c1, c2, c3, c4), limit)
     return first_falling_root(f, slope, lambda t: slope(t, stacked), s1, s2, limit)
+
+
+def _stacked(params, limit):
+    """``params`` broadcast to ``limit``'s shape with a trailing axis of 1, for a
+    ``slope_stacked`` of :func:`first_falling_root`."""
+    return tuple(jnp.expand_dims(jnp.broadcast_to(q, jnp.shape(limit)), -1) for q in params)
 
 
 def first_falling_root(f, slope, slope_stacked, s1, s2, limit):
@@ -451,8 +456,7 @@ def vibrating_floor_time(height, v, accel, amplitude, omega, phase, limit):
     z2 = jnp.mod((math.pi - first) - phase, TWO_PI) / omega
     s1 = jnp.where(real, jnp.clip(jnp.minimum(z1, z2), 0.0, limit), limit)
     s2 = jnp.where(real, jnp.clip(jnp.maximum(z1, z2), 0.0, limit), limit)
-    stacked = tuple(jnp.expand_dims(jnp.broadcast_to(q, jnp.shape(limit)), -1)
-                    for q in (v, accel, amplitude, omega, phase))
+    stacked = _stacked((v, accel, amplitude, omega, phase), limit)
     return first_falling_root(f, slope, lambda t: slope(t, stacked), s1, s2, limit)
 
 
@@ -763,8 +767,12 @@ class Channel(Periodic):
         return best_t, best_k
 
     @staticmethod
-    def _overlap(g, time, y, radius, tolerance):
-        near = jnp.minimum(y - radius, (g.box_length - radius) - y)
+    def _overlap(g, time, y, radius, tolerance, floor=None):
+        """``time``, or the overlap code (squared distance in radii - 2 < 0) where the
+        centre is more than ``tolerance`` past a wall (the bottom one at ``floor``: a
+        vibrating floor's height; None: the line y = 0, traced as before)."""
+        above = y - radius if floor is None else y - radius - floor
+        near = jnp.minimum(above, (g.box_length - radius) - y)
         return jnp.where(near < -tolerance, jnp.square(1.0 + near / radius) - 2.0, time)
 
     def _falling_event(self, g, y0, vy0, clock, radius, tolerance):
@@ -821,9 +829,8 @@ class Channel(Periodic):
         time = jnp.where(top, ceiling_time, floor_time)
         kind = jnp.where(top, WALL_TOP, jnp.where(hit, WALL_BOTTOM, DISK_HORIZON))
         floor_height, _ = self.floor_motion(g)
-        near = jnp.minimum(y - radius - floor_height, (g.box_length - radius) - y)
-        time = jnp.where(near < -tolerance, jnp.square(1.0 + near / radius) - 2.0, time)
-        return time, kind.astype(jnp.int32)
+        return (self._overlap(g, time, y, radius, tolerance, floor_height),
+                kind.astype(jnp.int32))
 
     def contact_normal(self, g: Geometry, kind, x, y):
         """(n_x, n_y) of a contact of ``kind`` at the centre (x, y): the flat walls'
