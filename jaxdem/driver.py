@@ -387,6 +387,24 @@ class _Run:
     def step_for(self, phase):
         return self.sampled_fn if phase.sampled else self.chunk_fn
 
+    def compile(self, state) -> float:
+        """Compile, ahead of time, the chunks the phases still to run use (a sampled
+        scene with no equilibration never runs the plain chunk: one program less, ~2-4 s
+        of compile); returns the seconds it took."""
+        # (a plan not yet kept is not kept here: the run plans once a cell grid has
+        # grown at its start, and only the phases' kinds matter)
+        todo = (self.phases() if "phases" in self.info else self._plan())[self.info["phase_index"]:]
+        seconds = 0.0
+        self.chunk_fn = self.sampled_fn = None
+        for sampled in sorted({phase.sampled for phase in todo}):
+            fn, more = compile_ensemble(self.scene, state, sampled=sampled, devices=self.devices)
+            if sampled:
+                self.sampled_fn = fn
+            else:
+                self.chunk_fn = fn
+            seconds += more
+        return seconds
+
     def _advance(self, phase, units):
         """One chunk; where a replica's cell grid overflowed, the grid grows and the
         chunk is rerun from its saved state (never averaged in, never lost)."""
@@ -410,12 +428,7 @@ class _Run:
         state = rebin_cells(self.scene, state)
         self.info["cell_capacity"] = self.scene.cell_grid.capacity
         self.info["cell_regrids"] = self.info.get("cell_regrids", 0) + 1
-        self.chunk_fn, seconds = compile_ensemble(self.scene, state, devices=self.devices)
-        if self.scene.sampled:
-            self.sampled_fn, more = compile_ensemble(self.scene, state, sampled=True,
-                                                     devices=self.devices)
-            seconds += more
-        self.info["compile_seconds"] += seconds
+        self.info["compile_seconds"] += self.compile(state)
         return state
 
     def budget(self, phase, units):
@@ -811,10 +824,7 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
         run.plan_devices = (len(devices) if devices else 1) * _distributed.process_count()
         run.distributed = True
     # Compiled ahead of time so compile time is reported on its own.
-    run.chunk_fn, compile_seconds = compile_ensemble(scene, state, devices=devices)
-    if scene.sampled:
-        run.sampled_fn, seconds = compile_ensemble(scene, state, sampled=True, devices=devices)
-        compile_seconds += seconds
+    compile_seconds = run.compile(state)
     info["compile_seconds"] += compile_seconds
     if scene.cells:
         while np.any(np.asarray(run.state.status) == Status.CELL_OVERFLOW):   # at the start
