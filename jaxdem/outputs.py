@@ -173,15 +173,23 @@ def write_study_table(out, stem, rows, columns, lines) -> str:
     return text
 
 
-def study_arguments(description: str, argv=None):
+def study_arguments(description: str, argv=None, parts=None):
     """The command line every study shares: ``--quick`` (the test-sized run) and
-    ``--out DIR`` (default ``results``)."""
+    ``--out DIR`` (default ``results``); a study made of ``parts`` (names) also
+    takes ``--only PART`` (repeatable; default: every part), so one part's tables
+    can be rerun without the others'."""
     import argparse
 
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default="results")
-    return ap.parse_args(argv)
+    if parts:
+        ap.add_argument("--only", action="append", choices=list(parts), metavar="PART",
+                        help=f"run only this part ({', '.join(parts)}); repeatable")
+    args = ap.parse_args(argv)
+    if parts and not args.only:
+        args.only = list(parts)
+    return args
 
 
 def save_figure(fig, out, name, dpi=120):

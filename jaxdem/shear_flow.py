@@ -26,21 +26,30 @@ What is measured and against what:
   (``gradient_axis="both"``: the fluid's gradient along y and along x, the fluid
   moving with the mean flow, :mod:`jaxdem.thermal`) against BiFo, beside the gas
   at rest's eq. 15.  Shear makes both anisotropic: largest along the flow, with
-  negative off-diagonal parts (Campbell 1997; Savage & Dai 1993).
+  negative off-diagonal parts (Campbell 1997; Savage & Dai 1993).  Beside D, the
+  kinetic temperatures t_ab = <c_a c_b> (the kinetic stress over n) and the
+  relaxation model's D_xx and D_xy (:func:`jaxdem.theory.sheared_self_diffusion`,
+  zeta = t_yy / D_yy fixed by the measured D_yy), replica by replica.
+
+``--only steady|tensors`` runs a part of the study alone (``steady``: the steady
+states and the NEMD viscosity, which share a table).
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from . import theory
 from .driver import simulate
 from .gas_transport import transport_cell
 from .outputs import pyplot, save_figure, study_arguments, write_study_table
 from .scene import Scene
+from .stats import mean_sem
 
-__all__ = ["steady_cell", "nemd_cell", "tensor_cell", "main", "STEADY_COLUMNS", "NEMD_COLUMNS",
-           "TENSOR_COLUMNS"]
+__all__ = ["steady_cell", "nemd_cell", "tensor_cell", "diffusion_model", "main", "STEADY_COLUMNS",
+           "NEMD_COLUMNS", "TENSOR_COLUMNS", "PARTS"]
 
 STEADY_COLUMNS = ["n", "nu", "e", "replicas", "collisions", "temperature_ratio",
                   "temperature_ratio_sem", "temperature_ratio_theory", "shear_rate",
@@ -53,7 +62,12 @@ NEMD_COLUMNS = ["n", "nu", "shear_rate", "shear_rate_sem", "replicas", "collisio
 TENSOR_COLUMNS = ["n", "nu", "e", "bifo", "replicas", "collisions", "shear_rate", "shear_rate_sem",
                   "d_xx", "d_xx_sem", "d_yy", "d_yy_sem", "d_xy", "d_xy_sem", "d_enskog",
                   "k_xx", "k_xx_sem", "k_yy", "k_yy_sem", "k_xy", "k_xy_sem", "k_yx", "k_yx_sem",
-                  "k_eq15", "status"]
+                  "k_eq15", "status", "t_xx", "t_xx_sem", "t_yy", "t_yy_sem", "t_xy", "t_xy_sem",
+                  "zeta", "zeta_sem", "d_xx_model", "d_xx_model_sem", "d_xy_model",
+                  "d_xy_model_sem"]
+#: The study's parts (``--only``): the steady states with the NEMD viscosity (one
+#: table, shear_flow.{csv,md,png} and shear_flow_nemd.csv), and the tensors.
+PARTS = ("steady", "tensors")
 
 
 def _status(summary):
@@ -99,14 +113,17 @@ def tensor_cell(n, nu, e, bifos=(0.01, 0.1, 1.0, 10.0), replicas=16, collisions=
     start = 1.0 / math.sqrt(float(theory.steady_shear_temperature(nu, e)))
     scene = Scene(n, nu, restitution=e, shear_rate=start, diffusion=True, diffusion_lags=lags,
                   bifo=tuple(bifos), gradient_axis="both")
-    summary = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
-                       equilibrate=equilibrate, seed=seed, progress=False).summary()
+    result = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
+                      equilibrate=equilibrate, seed=seed, progress=False)
+    summary = result.summary()
     d, shear = summary["diffusion"], summary["shear"]
     base = {"n": n, "nu": nu, "e": e, "replicas": replicas, "collisions": collisions,
             "shear_rate": shear["shear_rate"]["mean"], "shear_rate_sem": shear["shear_rate"]["sem"],
             "d_enskog": d["theory"], "status": _status(summary)}
     for name in ("xx", "yy", "xy"):
         base[f"d_{name}"], base[f"d_{name}_sem"] = d[name]["mean"], d[name]["sem"]
+    for name, q in diffusion_model(result).items():
+        base[name], base[f"{name}_sem"] = q["mean"], q["sem"]
     entries = summary["conductivity"]
     along_y = [c for c in entries if c["axis"] == "y"]
     along_x = [c for c in entries if c["axis"] == "x"]
@@ -118,6 +135,25 @@ def tensor_cell(n, nu, e, bifos=(0.01, 0.1, 1.0, 10.0), replicas=16, collisions=
             row[f"k_{name}"], row[f"k_{name}_sem"] = k["mean"], k["sem"]
         rows.append(row)
     return rows
+
+
+def diffusion_model(result) -> dict:
+    """The relaxation model of the D tensor (:func:`jaxdem.theory.sheared_self_diffusion`)
+    against a sheared run's own D, replica by replica: the kinetic temperatures
+    t_ab = <c_a c_b> (the kinetic stress over n = 4 nu / pi, in psi), zeta =
+    t_yy / D_yy (sqrt(psi)/d), and the model's D_xx and D_xy at the replica's
+    gamma d/sqrt(psi) (d sqrt(psi)); each ``{mean, sem, n}`` over healthy replicas."""
+    pr, scene = result.per_replica, result.scene
+    density = 4.0 * scene.solid_fraction / math.pi
+    t_xx = pr["kinetic_stress_xx"] / density
+    t_yy = pr["kinetic_stress_yy"] / density
+    t_xy = 0.5 * (pr["kinetic_stress_xy"] + pr["kinetic_stress_yx"]) / density
+    zeta = t_yy / pr["D_yy"]
+    d_xx, _, d_xy = (np.asarray(q) for q in theory.sheared_self_diffusion(
+        t_xx, t_yy, t_xy, pr["shear_rate"], zeta))
+    values = {"t_xx": t_xx, "t_yy": t_yy, "t_xy": t_xy, "zeta": zeta, "d_xx_model": d_xx,
+              "d_xy_model": d_xy}
+    return {name: mean_sem(v, result.healthy) for name, v in values.items()}
 
 
 def _errorbars(ax, x, rows, series, scale=None):
@@ -208,7 +244,8 @@ def _plot(steady, nemd, out):
 
 
 def main(argv=None):
-    args = study_arguments("simple shear: steady inelastic states and NEMD viscosity", argv)
+    args = study_arguments("simple shear: steady inelastic states and NEMD viscosity", argv,
+                           parts=PARTS)
     if args.quick:
         steady_plan = [dict(n=64, nu=0.3, e=0.9, replicas=4, collisions=40, equilibrate=20.0),
                        dict(n=64, nu=0.1, e=0.9, replicas=4, collisions=40, equilibrate=20.0)]
@@ -226,6 +263,15 @@ def main(argv=None):
         helfand = dict(n=256, nu=0.3, replicas=32, collisions=1000)
         tensor_plan = [dict(n=256, nu=nu, e=0.9, replicas=16, collisions=300)
                        for nu in (0.1, 0.2, 0.3, 0.4, 0.5)]
+    if "steady" in args.only:
+        _steady_and_nemd(args, steady_plan, nemd_plan, helfand)
+    if "tensors" in args.only:
+        _tensors(args, tensor_plan)
+    return 0
+
+
+def _steady_and_nemd(args, steady_plan, nemd_plan, helfand):
+    """The steady-state and NEMD tables (shear_flow.{csv,md,png}, shear_flow_nemd.csv)."""
     steady = [steady_cell(**p) for p in steady_plan]
     nemd = [nemd_cell(**p) for p in nemd_plan]
     eq = transport_cell(**helfand)
@@ -258,6 +304,11 @@ def main(argv=None):
                              lines + [""] + nemd_lines)
     write_study_table(args.out, "shear_flow_nemd", nemd, NEMD_COLUMNS, nemd_lines)
     _plot(steady, nemd, args.out)
+    print(text)
+
+
+def _tensors(args, tensor_plan):
+    """The D and k tensors (shear_flow_tensors.{csv,md,png})."""
     tensors = [row for p in tensor_plan for row in tensor_cell(**p)]
     tensor_lines = [
         "## Transport tensors under steady shear", "",
@@ -275,9 +326,26 @@ def main(argv=None):
             f"{r['d_xx']:.4f} ± {r['d_xx_sem']:.2g} | {r['d_yy']:.4f} ± {r['d_yy_sem']:.2g} | "
             f"{r['d_xy']:.4f} ± {r['d_xy_sem']:.2g} | {r['bifo']:g} | {k('xx')} | {k('yy')} | "
             f"{k('xy')} | {k('yx')} |")
+    model_lines = [
+        "## The D tensor against the relaxation model", "",
+        "t_ab = <c_a c_b> (psi); zeta = t_yy/D_yy fixes the model's one rate; D_xx and D_xy "
+        "then follow with no free parameter (jaxdem.theory.sheared_self_diffusion). "
+        "Differences in sem of the measured D.", "",
+        "| N | nu | e | gamma d/sqrt(psi) | t_xx | t_yy | t_xy | zeta | D_xx | model | "
+        "(D - model)/sem | D_xy | model | (D - model)/sem |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    states = {}
+    for r in tensors:                       # one row per state (its first BiFo's)
+        states.setdefault((r["n"], r["nu"], r["e"]), r)
+    for r in states.values():
+        model_lines.append(
+            f"| {r['n']} | {r['nu']} | {r['e']} | {r['shear_rate']:.3f} | {r['t_xx']:.4f} | "
+            f"{r['t_yy']:.4f} | {r['t_xy']:.4f} | {r['zeta']:.3f} ± {r['zeta_sem']:.2g} | "
+            f"{r['d_xx']:.4f} ± {r['d_xx_sem']:.2g} | {r['d_xx_model']:.4f} | "
+            f"{(r['d_xx'] - r['d_xx_model']) / r['d_xx_sem']:+.1f} | "
+            f"{r['d_xy']:.4f} ± {r['d_xy_sem']:.2g} | {r['d_xy_model']:.4f} | "
+            f"{(r['d_xy'] - r['d_xy_model']) / r['d_xy_sem']:+.1f} |")
     tensor_text = write_study_table(args.out, "shear_flow_tensors", tensors, TENSOR_COLUMNS,
-                                    tensor_lines)
+                                    tensor_lines + [""] + model_lines)
     _plot_tensors(tensors, args.out)
     print(tensor_text)
-    print(text)
-    return 0

@@ -23,6 +23,7 @@ __all__ = [
     "cooling_rate_per_collision",
     "haff_time",
     "steady_shear_temperature",
+    "sheared_self_diffusion",
     "msd_per_collision_cooling",
     "contact_value_virial",
     "contact_value",
@@ -486,6 +487,41 @@ def steady_shear_temperature(nu, e, g0=None):
     omega = collision_frequency(nu, 1.0, g0)
     density = 4.0 * jnp.asarray(nu) / jnp.pi
     return eta / (density * cooling_rate_per_collision(e) * omega)
+
+
+def sheared_self_diffusion(kinetic_xx, kinetic_yy, kinetic_xy, shear_rate, relaxation_rate):
+    """(D_xx, D_yy, D_xy) of a disk in simple shear (flow along x, gradient along y)
+    in a relaxation model of its peculiar velocity, from the measured kinetic
+    temperatures <c_a c_b> (per unit mass: the summary's ``stress.kinetic`` over
+    n), the shear rate gamma and the relaxation rate zeta; D from the non-affine
+    displacement (:mod:`jaxdem.diffusion`), in the units of <c c> / zeta.
+
+    Derivation.  The peculiar velocity is c = u - gamma (y - L/2) x.  In free flight
+    u is constant and dy/dt = c_y, so dc/dt = -A c with A_xy = gamma its only
+    entry (a disk drifting up meets faster streaming: its c_x falls).  The model
+    takes the collisions as a loss of memory at rate zeta, <dc> = -zeta c dt, so
+    the velocity autocorrelation is C(t) = <c(t) c(0)^T> = exp(-M t) T with
+    M = zeta I + A and T = <c c^T>.  The MSD of the non-affine displacement grows
+    as 2 D t with D the symmetric part of the integral of C, M^-1 T, and A is
+    nilpotent (M^-1 = I/zeta - A/zeta^2):
+
+        D_yy = T_yy / zeta,
+        D_xx = T_xx / zeta - gamma T_xy / zeta^2,
+        D_xy = T_xy / zeta - gamma T_yy / (2 zeta^2).
+
+    At rest it is D = T / zeta (zeta = psi / D, one scalar relaxation).  Under
+    shear, given D_yy (which fixes zeta = T_yy / D_yy), D_xx and D_xy follow with
+    no free parameter: shear makes D_xx > D_yy both through T_xx > T_yy and
+    through -gamma T_xy > 0, and D_xy < 0.  The model has one velocity memory
+    time; the collision operator of hard disks (Garzo 2002 for the Boltzmann
+    equation of a sheared granular gas) has a spectrum, so this is a closure to
+    measure against, not an exact result."""
+    zeta = jnp.asarray(relaxation_rate)
+    gamma = jnp.asarray(shear_rate)
+    d_yy = jnp.asarray(kinetic_yy) / zeta
+    d_xx = jnp.asarray(kinetic_xx) / zeta - gamma * jnp.asarray(kinetic_xy) / zeta**2
+    d_xy = jnp.asarray(kinetic_xy) / zeta - 0.5 * gamma * jnp.asarray(kinetic_yy) / zeta**2
+    return d_xx, d_yy, d_xy
 
 
 def _enskog(nu, psi, g0, dilute, dilute_factor, linear, quadratic):

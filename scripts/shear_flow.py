@@ -3,10 +3,12 @@
 elastic-transport closure, and the NEMD viscosity of elastic disks against the
 equilibrium Einstein-Helfand value (the study is :mod:`jaxdem.shear_flow`).
 
-    python scripts/shear_flow.py            # ~20 minutes on 2 cores
-    python scripts/shear_flow.py --quick    # ~20 s
+    python scripts/shear_flow.py                  # ~20 minutes on 2 cores
+    python scripts/shear_flow.py --quick          # ~20 s
+    python scripts/shear_flow.py --only tensors   # the D and k tensors alone (~1 min)
 
-Writes shear_flow.{csv,md,png} and shear_flow_nemd.csv to ``--out``.
+Writes shear_flow.{csv,md,png}, shear_flow_nemd.csv and shear_flow_tensors.{csv,md,png}
+to ``--out`` (``--only steady`` or ``--only tensors``: that part's files alone).
 """
 
 import sys

@@ -306,6 +306,17 @@ def test_shear_flow_study_quick_mode_writes_its_tables(tmp_path):
     tensors = (tmp_path / "shear_flow_tensors.csv").read_text().splitlines()
     assert tensors[0].split(",") == shear_flow.TENSOR_COLUMNS and len(tensors) == 3
     assert "nan" not in tensors[1]
+    row = dict(zip(tensors[0].split(","), tensors[1].split(",")))
+    # the kinetic temperatures are the peculiar psi's components: t_xx + t_yy = 2 psi
+    assert float(row["t_xx"]) + float(row["t_yy"]) == pytest.approx(2.0, rel=1e-6)
+    assert float(row["t_xy"]) < 0 and float(row["d_xy_model"]) < 0
+    assert "relaxation model" in (tmp_path / "shear_flow_tensors.md").read_text()
+    # one part alone writes its own tables and leaves the others'
+    alone = tmp_path / "alone"
+    assert shear_flow.main(["--quick", "--out", str(alone), "--only", "tensors"]) == 0
+    assert sorted(p.name for p in alone.iterdir()) == [
+        "shear_flow_tensors.csv", "shear_flow_tensors.md", "shear_flow_tensors.png"]
+    assert (alone / "shear_flow_tensors.csv").read_text().splitlines() == tensors
 
 
 def test_non_affine_displacement_is_the_integral_of_the_peculiar_velocity():

@@ -126,3 +126,54 @@ def test_flight_time_ratio_against_sampled_maxwellian():
         sampled = math.sqrt(math.pi * psi) / np.mean(np.hypot(*(other - c).T))
         assert float(theory.flight_time_ratio(s)) == pytest.approx(sampled, rel=2e-3)
     assert float(theory.flight_time_ratio(0.0)) == pytest.approx(math.sqrt(2), rel=1e-14)
+
+
+def test_sheared_self_diffusion_is_the_integral_of_the_models_velocity_correlation():
+    """theory.sheared_self_diffusion against the model it states, integrated
+    numerically: the correlation C(t) = <c(t) c(0)^T> obeys dC/dt = -(zeta I + A) C
+    with A_xy = gamma (free flight: dc_x/dt = -gamma c_y) from C(0) = T; D is the
+    symmetric part of the integral of C (RK4 steps on C and its integral together,
+    to 1e-9).  At rest it is T / zeta; -gamma mirrors D_xy with T_xy."""
+    T = np.array([[1.11, -0.37], [-0.37, 0.89]])
+    zeta, gamma = 2.1, 0.7
+    M = np.array([[zeta, gamma], [0.0, zeta]])
+
+    def rate(y):                                     # y = (C, int C)
+        return np.stack([-M @ y[0], y[0]])
+
+    dt, steps = 1e-3, 20_000                         # to zeta t = 42: e^-42 left out
+    y = np.stack([T, np.zeros((2, 2))])
+    for _ in range(steps):
+        k1 = rate(y)
+        k2 = rate(y + 0.5 * dt * k1)
+        k3 = rate(y + 0.5 * dt * k2)
+        k4 = rate(y + dt * k3)
+        y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    integral = y[1]
+    D = 0.5 * (integral + integral.T)
+    d_xx, d_yy, d_xy = (float(x) for x in theory.sheared_self_diffusion(
+        T[0, 0], T[1, 1], T[0, 1], gamma, zeta))
+    assert (d_xx, d_yy, d_xy) == pytest.approx((D[0, 0], D[1, 1], D[0, 1]), rel=1e-9)
+    rest = [float(x) for x in theory.sheared_self_diffusion(1.0, 1.0, 0.0, 0.0, 2.0)]
+    assert rest == pytest.approx([0.5, 0.5, 0.0])
+    mirrored = [float(x) for x in theory.sheared_self_diffusion(
+        T[0, 0], T[1, 1], -T[0, 1], -gamma, zeta)]
+    assert mirrored == pytest.approx([d_xx, d_yy, -d_xy], rel=1e-12)
+    # differentiable, like the rest of the module
+    grad = jax.grad(lambda z: theory.sheared_self_diffusion(1.1, 0.9, -0.3, 0.7, z)[2])(2.0)
+    assert float(grad) == pytest.approx(0.3 / 4.0 + 0.7 * 0.9 / 8.0, rel=1e-12)
+
+
+def test_sheared_self_diffusion_is_exact_for_randomising_collisions():
+    """A second derivation: collisions at Poisson rate omega that each draw a fresh
+    velocity with <c c> = I, free flights streaming c_x = c_x0 - gamma c_y0 a at
+    age a.  Flight by flight (duration tau ~ Exp(omega), <tau^k> = k!/omega^k):
+    X = c_x0 tau - gamma c_y0 tau^2/2 and Y = c_y0 tau give D_xx = 1/omega +
+    3 gamma^2/omega^3, D_yy = 1/omega, D_xy = -3 gamma/(2 omega^2); the time-averaged
+    moments are t_xx = 1 + 2 gamma^2/omega^2, t_yy = 1, t_xy = -gamma/omega.  The
+    relaxation model with zeta = omega reproduces them exactly."""
+    for omega, gamma in ((1.0, 0.3), (2.5, 1.7), (0.4, 0.05)):
+        model = [float(x) for x in theory.sheared_self_diffusion(
+            1 + 2 * gamma**2 / omega**2, 1.0, -gamma / omega, gamma, omega)]
+        flights = [1 / omega + 3 * gamma**2 / omega**3, 1 / omega, -1.5 * gamma / omega**2]
+        assert model == pytest.approx(flights, rel=1e-13)
