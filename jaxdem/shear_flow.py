@@ -64,7 +64,7 @@ TENSOR_COLUMNS = ["n", "nu", "e", "bifo", "replicas", "collisions", "shear_rate"
                   "k_xx", "k_xx_sem", "k_yy", "k_yy_sem", "k_xy", "k_xy_sem", "k_yx", "k_yx_sem",
                   "k_eq15", "status", "t_xx", "t_xx_sem", "t_yy", "t_yy_sem", "t_xy", "t_xy_sem",
                   "zeta", "zeta_sem", "d_xx_model", "d_xx_model_sem", "d_xy_model",
-                  "d_xy_model_sem"]
+                  "d_xy_model_sem", "d_xx_gap", "d_xx_gap_sem", "d_xy_gap", "d_xy_gap_sem"]
 #: The study's parts (``--only``): the steady states with the NEMD viscosity (one
 #: table, shear_flow.{csv,md,png} and shear_flow_nemd.csv), and the tensors.
 PARTS = ("steady", "tensors")
@@ -142,7 +142,9 @@ def diffusion_model(result) -> dict:
     against a sheared run's own D, replica by replica: the kinetic temperatures
     t_ab = <c_a c_b> (the kinetic stress over n = 4 nu / pi, in psi), zeta =
     t_yy / D_yy (sqrt(psi)/d), and the model's D_xx and D_xy at the replica's
-    gamma d/sqrt(psi) (d sqrt(psi)); each ``{mean, sem, n}`` over healthy replicas."""
+    gamma d/sqrt(psi) (d sqrt(psi)), and the gaps D - model of each replica (their sem
+    holds the correlation of D with its own prediction); each ``{mean, sem, n}`` over
+    healthy replicas."""
     pr, scene = result.per_replica, result.scene
     density = 4.0 * scene.solid_fraction / math.pi
     t_xx = pr["kinetic_stress_xx"] / density
@@ -152,7 +154,7 @@ def diffusion_model(result) -> dict:
     d_xx, _, d_xy = (np.asarray(q) for q in theory.sheared_self_diffusion(
         t_xx, t_yy, t_xy, pr["shear_rate"], zeta))
     values = {"t_xx": t_xx, "t_yy": t_yy, "t_xy": t_xy, "zeta": zeta, "d_xx_model": d_xx,
-              "d_xy_model": d_xy}
+              "d_xy_model": d_xy, "d_xx_gap": pr["D_xx"] - d_xx, "d_xy_gap": pr["D_xy"] - d_xy}
     return {name: mean_sem(v, result.healthy) for name, v in values.items()}
 
 
@@ -330,7 +332,7 @@ def _tensors(args, tensor_plan):
         "## The D tensor against the relaxation model", "",
         "t_ab = <c_a c_b> (psi); zeta = t_yy/D_yy fixes the model's one rate; D_xx and D_xy "
         "then follow with no free parameter (jaxdem.theory.sheared_self_diffusion). "
-        "Differences in sem of the measured D.", "",
+        "The gaps D - model are taken replica by replica, in their own sem.", "",
         "| N | nu | e | gamma d/sqrt(psi) | t_xx | t_yy | t_xy | zeta | D_xx | model | "
         "(D - model)/sem | D_xy | model | (D - model)/sem |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -342,9 +344,9 @@ def _tensors(args, tensor_plan):
             f"| {r['n']} | {r['nu']} | {r['e']} | {r['shear_rate']:.3f} | {r['t_xx']:.4f} | "
             f"{r['t_yy']:.4f} | {r['t_xy']:.4f} | {r['zeta']:.3f} ± {r['zeta_sem']:.2g} | "
             f"{r['d_xx']:.4f} ± {r['d_xx_sem']:.2g} | {r['d_xx_model']:.4f} | "
-            f"{(r['d_xx'] - r['d_xx_model']) / r['d_xx_sem']:+.1f} | "
+            f"{r['d_xx_gap'] / r['d_xx_gap_sem']:+.1f} | "
             f"{r['d_xy']:.4f} ± {r['d_xy_sem']:.2g} | {r['d_xy_model']:.4f} | "
-            f"{(r['d_xy'] - r['d_xy_model']) / r['d_xy_sem']:+.1f} |")
+            f"{r['d_xy_gap'] / r['d_xy_gap_sem']:+.1f} |")
     tensor_text = write_study_table(args.out, "shear_flow_tensors", tensors, TENSOR_COLUMNS,
                                     tensor_lines + [""] + model_lines)
     _plot_tensors(tensors, args.out)

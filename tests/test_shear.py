@@ -310,6 +310,9 @@ def test_shear_flow_study_quick_mode_writes_its_tables(tmp_path):
     # the kinetic temperatures are the peculiar psi's components: t_xx + t_yy = 2 psi
     assert float(row["t_xx"]) + float(row["t_yy"]) == pytest.approx(2.0, rel=1e-6)
     assert float(row["t_xy"]) < 0 and float(row["d_xy_model"]) < 0
+    for c in ("xx", "xy"):      # replica by replica, the gaps average to the means' gap
+        assert float(row[f"d_{c}_gap"]) == pytest.approx(
+            float(row[f"d_{c}"]) - float(row[f"d_{c}_model"]), abs=1e-12)
     assert "relaxation model" in (tmp_path / "shear_flow_tensors.md").read_text()
     # one part alone writes its own tables and leaves the others'
     alone = tmp_path / "alone"
