@@ -352,3 +352,24 @@ def test_summary_records_provenance_and_config_repeats_the_run(tmp_path, capsys)
     rc, stdout, _ = _run_cli(["simulate", "--config", str(out / "summary.json"), "--seed", "8",
                               "--json"], capsys)
     assert json.loads(stdout)["seed"] == 8                        # flags override the file
+
+
+def test_a_run_compiles_only_the_chunks_its_phases_use(monkeypatch):
+    """A sampled scene with no equilibration runs only the sampled chunk, so only that
+    one is compiled; with equilibration the plain chunk is compiled too."""
+    from jaxdem import driver
+
+    compiled = []
+    real = driver.compile_ensemble
+
+    def counting(scene, state, sampled=False, devices=None):
+        compiled.append(sampled)
+        return real(scene, state, sampled=sampled, devices=devices)
+
+    monkeypatch.setattr(driver, "compile_ensemble", counting)
+    scene = jd.Scene(16, 0.3, diffusion=True, diffusion_lags=5, diffusion_origins=2)
+    result = jd.simulate(scene, replicas=2, collisions_per_particle=5, equilibrate=0, seed=1)
+    assert compiled == [True] and np.all(np.asarray(result.status) == 0)
+    compiled.clear()
+    result = jd.simulate(scene, replicas=2, collisions_per_particle=5, equilibrate=2, seed=1)
+    assert compiled == [False, True] and np.all(np.asarray(result.status) == 0)
