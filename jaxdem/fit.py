@@ -29,6 +29,12 @@ all reduce to the uncorrected theory of Hunt (1997) at ``theory_params``:
 * ``shear_temperature``: psi/(gamma d)^2 of inelastic disks in steady simple
   shear (``--shear-rate``) against e at the given nu, the elastic-transport
   closure x (1 + c1 (1 - e^2) + c2 (1 - e^2)^2) (c = 0: exact as e -> 1).
+* ``sheared_diffusion_xx``, ``sheared_diffusion_xy``: the self-diffusion tensor
+  of a sheared gas against x = gamma d/sqrt(psi), the relaxation model
+  (:func:`jaxdem.theory.sheared_self_diffusion`) with its streaming coupling
+  scaled by c(nu) = c0 + c1 nu + c2 nu^2 (c = 1: the model); they read each
+  state's kinetic temperatures t_xx, t_yy, t_xy and rate zeta from columns of
+  their own (``FitModel.columns``), and need nu.
 
 Covariance convention: ``covariance`` is (J^T W J)^-1 at the minimum, J the
 Jacobian of the model, W = diag(1/yerr^2): the errors are taken as absolute
@@ -89,6 +95,9 @@ _MAX_STALL = 8
 
 # --------------------------------------------------------------------------- models
 
+#: The columns every fit CSV has (``nu`` optional); a model's own ``columns`` come beside them.
+_DATA_COLUMNS = ("x", "y", "yerr", "nu")
+
 
 @dataclasses.dataclass(frozen=True)
 class FitModel:
@@ -96,7 +105,10 @@ class FitModel:
 
     ``fn`` must be pure JAX (traceable, differentiable in ``params``); ``params``
     is a 1-D array ordered as ``param_names``, ``x`` and ``nu`` are 1-D arrays of
-    the data length.  ``x_name`` says what x is: when it is ``"nu"`` the solid
+    the data length.  A model that reads more measured numbers of each point
+    names them in ``columns`` (CSV columns beside x,y,yerr[,nu], taken as exact,
+    like nu): its ``fn`` is then ``fn(params, x, nu, columns)`` with ``columns``
+    a {name: 1-D array} dict.  ``x_name`` says what x is: when it is ``"nu"`` the solid
     fraction defaults to x; otherwise ``nu`` must be given if ``uses_nu`` and
     is passed as NaN if not.  ``theory_params``, when set, are the parameters
     at which the model is the uncorrected kinetic theory (drawn in the plot).
@@ -111,9 +123,18 @@ class FitModel:
     y_name: str = "y"
     uses_nu: bool = False
     theory_params: Optional[tuple] = None
+    columns: tuple = ()
 
     def __post_init__(self):
         object.__setattr__(self, "param_names", tuple(self.param_names))
+        object.__setattr__(self, "columns", tuple(self.columns))
+        for name in self.columns:
+            if not (isinstance(name, str) and name.isidentifier() and name == name.lower()
+                    and name not in _DATA_COLUMNS):
+                raise ValueError(f"columns: model {self.name!r} names column {name!r}; a column "
+                                 f"is a lower-case identifier other than {', '.join(_DATA_COLUMNS)}")
+        if len(set(self.columns)) != len(self.columns):
+            raise ValueError(f"columns: model {self.name!r} names a column twice")
         object.__setattr__(self, "initial", tuple(float(v) for v in self.initial))
         if self.theory_params is not None:
             object.__setattr__(self, "theory_params", tuple(float(v) for v in self.theory_params))
@@ -127,9 +148,24 @@ class FitModel:
         if not all(math.isfinite(v) for v in self.initial):
             raise ValueError(f"initial: model {self.name!r} has non-finite initial values")
 
-    def __call__(self, params, x, nu=None):
+    def __call__(self, params, x, nu=None, columns=None):
         x = jnp.asarray(x, dtype=jnp.float64)
-        return self.fn(jnp.asarray(params, dtype=jnp.float64), x, model_nu(self, x, nu))
+        cols = None
+        if self.columns:
+            if columns is None or any(name not in columns for name in self.columns):
+                raise ValueError(f"columns: model {self.name!r} needs the columns "
+                                 f"{', '.join(self.columns)} of every point")
+            cols = {name: jnp.broadcast_to(jnp.asarray(columns[name], jnp.float64), x.shape)
+                    for name in self.columns}
+        return self.evaluate(jnp.asarray(params, dtype=jnp.float64), x,
+                             (model_nu(self, x, nu), cols))
+
+    def evaluate(self, params, x, aux):
+        """``fn`` on the solver's data: ``aux`` = (nu, {column: array} or None)."""
+        nu, cols = aux
+        if self.columns:
+            return self.fn(params, x, nu, cols)
+        return self.fn(params, x, nu)
 
 
 def model_nu(model, x, nu):
@@ -237,6 +273,22 @@ def _power_law(p, x, nu):
     return p[0] * x ** p[1]
 
 
+def _sheared_diffusion(component):
+    """D_xx or D_xy of the relaxation model with its streaming coupling scaled by
+    c(nu) = c0 + c1 nu + c2 nu^2: the model is linear in gamma (A^2 = 0), so the
+    scaled coupling is the model at the shear rate c gamma."""
+    def fn(p, x, nu, cols):
+        c = p[0] + p[1] * nu + p[2] * nu**2
+        d_xx, _, d_xy = theory.sheared_self_diffusion(cols["t_xx"], cols["t_yy"], cols["t_xy"],
+                                                      c * x, cols["zeta"])
+        return d_xx if component == "xx" else d_xy
+    fn.__name__ = f"_sheared_diffusion_{component}"
+    return fn
+
+
+_SHEARED_DIFFUSION = {"xx": _sheared_diffusion("xx"), "xy": _sheared_diffusion("xy")}
+
+
 MODELS: dict = {}
 
 
@@ -317,6 +369,21 @@ for _m in (
              "the floor's peak speed x = V/sqrt(g d): scripts/vibrated_bed.py writes "
              "vibrated_bed_rise.csv; alpha = 2 in 1D, 1.3 - 1.5 published for 2D beds]",
              ("c", "alpha"), (1.0, 1.0), _power_law, "V/sqrt(g d)", "y", False),
+    FitModel("sheared_diffusion_xx",
+             "D_xx/(d sqrt(psi)) = t_xx/zeta - c gamma t_xy/zeta^2, c = c0 + c1 nu + c2 nu^2   "
+             "[c = 1: the one-rate relaxation model, jaxdem.theory.sheared_self_diffusion; "
+             "x = gamma d/sqrt(psi); columns: the kinetic temperatures t_ab = <c_a c_b> (psi) "
+             "and zeta = t_yy/D_yy (sqrt(psi)/d) of each state, taken as exact; "
+             "scripts/shear_flow.py writes shear_flow_fit_d_xx.csv]",
+             ("c0", "c1", "c2"), (1.0, 0.0, 0.0), _SHEARED_DIFFUSION["xx"], "gamma d/sqrt(psi)",
+             "D_xx/(d sqrt(psi))", True, (1.0, 0.0, 0.0), ("t_xx", "t_yy", "t_xy", "zeta")),
+    FitModel("sheared_diffusion_xy",
+             "D_xy/(d sqrt(psi)) = t_xy/zeta - c gamma t_yy/(2 zeta^2), c = c0 + c1 nu + c2 nu^2   "
+             "[c = 1: the one-rate relaxation model; c = 0: D_xy = t_xy/zeta, no streaming "
+             "coupling; x = gamma d/sqrt(psi); columns as sheared_diffusion_xx; "
+             "scripts/shear_flow.py writes shear_flow_fit_d_xy.csv]",
+             ("c0", "c1", "c2"), (1.0, 0.0, 0.0), _SHEARED_DIFFUSION["xy"], "gamma d/sqrt(psi)",
+             "D_xy/(d sqrt(psi))", True, (1.0, 0.0, 0.0), ("t_xx", "t_yy", "t_xy", "zeta")),
 ):
     register_model(_m)
 del _m
@@ -352,8 +419,30 @@ def _as_1d(name, value):
     return arr
 
 
-def _check_data(model, x, y, yerr, nu):
-    """Host-side checks; returns float64 NumPy arrays (x, y, yerr, nu)."""
+def _check_columns(model, x, columns):
+    """The model's own columns as {name: float64 array of x's shape} (None if it has none)."""
+    if not model.columns:
+        return None
+    columns = {} if columns is None else columns
+    missing = [name for name in model.columns if name not in columns]
+    if missing:
+        raise ValueError(f"columns: model {model.name!r} needs the column(s) "
+                         f"{', '.join(missing)} of every point (beside x,y,yerr)")
+    out = {}
+    for name in model.columns:
+        value = columns[name]
+        if np.ndim(value) == 0:
+            value = np.full(x.shape, value, dtype=np.float64)
+        arr = _as_1d(name, value)
+        if arr.shape != x.shape:
+            raise ValueError(f"{name}: shape {arr.shape} does not match x {x.shape}")
+        out[name] = arr
+    return out
+
+
+def _check_data(model, x, y, yerr, nu, columns=None):
+    """Host-side checks; returns float64 NumPy arrays (x, y, yerr, nu) and the
+    model's columns ({name: array}, None for a model without columns)."""
     model = get_model(model)
     x = _as_1d("x", x)
     y = _as_1d("y", y)
@@ -394,14 +483,21 @@ def _check_data(model, x, y, yerr, nu):
     if x.size - n_par < 1:
         raise ValueError(f"x: {x.size} data point(s) for the {n_par} parameter(s) of model "
                          f"{model.name!r} leave dof = {x.size - n_par}; need at least {n_par + 1} points")
-    f0 = np.asarray(model.fn(jnp.asarray(model.initial), jnp.asarray(x), jnp.asarray(nu_arr)))
+    cols = _check_columns(model, x, columns)
+    f0 = np.asarray(model.evaluate(jnp.asarray(model.initial), jnp.asarray(x),
+                                   _device_aux(nu_arr, cols)))
     if f0.shape != x.shape:
         raise ValueError(f"model: {model.name!r} returned shape {f0.shape} for x of shape {x.shape}")
     bad = np.flatnonzero(~np.isfinite(f0))
     if bad.size:
         raise ValueError(f"x: model {model.name!r} is not finite at its initial parameters for "
                          f"x = {x[bad[0]]!r} (index {bad[0]}); outside the model's domain?")
-    return model, x, y, yerr, nu_arr
+    return model, x, y, yerr, nu_arr, cols
+
+
+def _device_aux(nu, cols):
+    """The solver's (nu, columns) as JAX arrays."""
+    return (jnp.asarray(nu), None if cols is None else {k: jnp.asarray(v) for k, v in cols.items()})
 
 
 def _check_tol(tol, max_steps):
@@ -414,7 +510,7 @@ def _check_tol(tol, max_steps):
 # --------------------------------------------------------------------------- solver
 
 
-def _solve_one(fn, p0, x, nu, y, yerr, tol, max_steps):
+def _solve_one(fn, p0, x, aux, y, yerr, tol, max_steps):
     """L-BFGS on a diagonally preconditioned chi^2; pure JAX, vmappable.
 
     Returns (params, chi2, gn_decrement, steps, status) with a :class:`Status`
@@ -422,7 +518,7 @@ def _solve_one(fn, p0, x, nu, y, yerr, tol, max_steps):
     NON_FINITE (chi^2 or parameters), merged with :func:`merge_status`.
     """
     def residuals_p(p):
-        return (y - fn(p, x, nu)) / yerr
+        return (y - fn(p, x, aux)) / yerr
 
     # Jacobi preconditioning: z = (p - p0) / scale with scale_i = 1/|dr/dp_i| at
     # p0, so one unit of z is roughly one standard error and the Hessian of the
@@ -488,19 +584,20 @@ def _solve_one(fn, p0, x, nu, y, yerr, tol, max_steps):
     return p0 + scale * z, value, dec, steps, status
 
 
-def _padded(x, nu, y, yerr):
+def _padded(x, aux, y, yerr):
     """The data padded to a bucket of 8, 16, 32, ... points so that data sets of
     different sizes share one compiled solver per model (the first compile of a model
     is ~2 s).  Padding repeats the first point with yerr = inf: its residual and
-    Jacobian row are exactly 0, so chi^2, the steps and the covariance are unchanged."""
+    Jacobian row are exactly 0, so chi^2, the steps and the covariance are unchanged.
+    ``aux`` is (nu, columns or None), padded alike."""
     n = x.shape[-1]
     size = max(8, 1 << (n - 1).bit_length())
     if size == n:
-        return x, nu, y, yerr
+        return x, aux, y, yerr
     pad = lambda a, fill: np.concatenate(
         [a, np.broadcast_to(fill, a.shape[:-1] + (size - n,))], axis=-1)
-    return (pad(x, x[..., :1]), pad(nu, nu[..., :1]), pad(y, y[..., :1]),
-            pad(yerr, np.inf))
+    aux = jax.tree_util.tree_map(lambda a: pad(a, a[..., :1]), aux)
+    return pad(x, x[..., :1]), aux, pad(y, y[..., :1]), pad(yerr, np.inf)
 
 
 _solve = jax.jit(_solve_one, static_argnums=(0,))
@@ -536,6 +633,7 @@ class FitResult:
     y: np.ndarray
     yerr: np.ndarray
     nu: np.ndarray
+    columns: Optional[dict] = None   # the model's own columns, {name: array}
 
     @property
     def values(self) -> dict:
@@ -548,9 +646,9 @@ class FitResult:
         with np.errstate(invalid="ignore", divide="ignore"):
             return self.covariance / np.outer(d, d)
 
-    def predict(self, x, nu=None) -> np.ndarray:
-        """The fitted curve at ``x`` (``nu`` as in :func:`fit`)."""
-        return np.asarray(self.model(self.params, x, nu))
+    def predict(self, x, nu=None, columns=None) -> np.ndarray:
+        """The fitted curve at ``x`` (``nu`` and ``columns`` as in :func:`fit`)."""
+        return np.asarray(self.model(self.params, x, nu, columns))
 
     def to_dict(self) -> dict:
         """JSON-ready summary; keys are a contract (later versions add, never rename)."""
@@ -572,12 +670,13 @@ class FitResult:
             "gn_decrement": float(self.gn_decrement),
             "x_name": self.model.x_name,
             "y_name": self.model.y_name,
+            "columns": list(self.model.columns),
         }
 
 
-def _covariance(model, params, x, nu, yerr):
+def _covariance(model, params, x, aux, yerr):
     """(J^T W J)^-1 via the SVD of the column-normalised weighted Jacobian; inf if singular."""
-    jac = np.asarray(jax.jacfwd(lambda p: model.fn(p, x, nu) / yerr)(jnp.asarray(params)))
+    jac = np.asarray(jax.jacfwd(lambda p: model.evaluate(p, x, aux) / yerr)(jnp.asarray(params)))
     col = np.sqrt(np.sum(jac**2, axis=0))
     n_par = jac.shape[1]
     if not (np.all(np.isfinite(jac)) and np.all(col > 0)):
@@ -595,13 +694,14 @@ def _p_value(chi2, dof):
     return float(jax.scipy.special.gammaincc(dof / 2.0, chi2 / 2.0))
 
 
-def fit(model, x, y, yerr, nu=None, *, initial=None, tol: float = DEFAULT_TOL,
+def fit(model, x, y, yerr, nu=None, *, columns=None, initial=None, tol: float = DEFAULT_TOL,
         max_steps: int = DEFAULT_MAX_STEPS, scale_covariance: bool = False) -> FitResult:
     """Weighted least-squares fit of ``model`` (a :class:`FitModel` or a name in :data:`MODELS`).
 
     Minimises chi^2 = sum(((y - fn(params, x, nu))/yerr)^2) from ``initial``
     (default ``model.initial``).  ``nu`` defaults to ``x`` for models whose x is
     nu; scalars broadcast; any solid fraction used must lie in (0, 1).
+    ``columns`` ({name: array or scalar}) holds the model's own ``columns``.
 
     Optimiser: ``optax.lbfgs`` with its default zoom (strong-Wolfe) linesearch,
     run inside one jitted ``lax.while_loop`` on parameters rescaled by the
@@ -629,19 +729,22 @@ def fit(model, x, y, yerr, nu=None, *, initial=None, tol: float = DEFAULT_TOL,
     ``scale_covariance=True`` multiplies by chi^2/dof).
     """
     _check_tol(tol, max_steps)
-    model, x, y, yerr, nu = _check_data(model, x, y, yerr, nu)
+    model, x, y, yerr, nu, cols = _check_data(model, x, y, yerr, nu, columns)
     p0 = np.asarray(model.initial if initial is None else initial, dtype=np.float64)
     if p0.shape != (len(model.param_names),) or not np.all(np.isfinite(p0)):
         raise ValueError(f"initial: need {len(model.param_names)} finite values "
                          f"({', '.join(model.param_names)}), got {p0.tolist()}")
-    xj, nuj, yj, ej = (jnp.asarray(a) for a in _padded(x, nu, y, yerr))
-    params, chi2, dec, steps, status = _solve(model.fn, jnp.asarray(p0), xj, nuj, yj, ej,
+    xp, auxp, yp, ep = _padded(x, (nu, cols), y, yerr)
+    xj, yj, ej = (jnp.asarray(a) for a in (xp, yp, ep))
+    auxj = _device_aux(*auxp)
+    params, chi2, dec, steps, status = _solve(model.evaluate, jnp.asarray(p0), xj, auxj, yj, ej,
                                               float(tol), int(max_steps))
     params = np.asarray(params, dtype=np.float64)
     chi2 = float(chi2)
-    grad = jax.grad(lambda p: jnp.sum(((yj - model.fn(p, xj, nuj)) / ej) ** 2))(jnp.asarray(params))
+    grad = jax.grad(lambda p: jnp.sum(((yj - model.evaluate(p, xj, auxj)) / ej) ** 2))(
+        jnp.asarray(params))
     dof = x.size - params.size
-    cov = _covariance(model, params, xj, nuj, ej)
+    cov = _covariance(model, params, xj, auxj, ej)
     if scale_covariance:
         cov = cov * (chi2 / dof)
     status = int(status)
@@ -650,7 +753,7 @@ def fit(model, x, y, yerr, nu=None, *, initial=None, tol: float = DEFAULT_TOL,
         covariance_scaled=bool(scale_covariance), chi2=chi2, dof=int(dof),
         chi2_per_dof=chi2 / dof, p_value=_p_value(chi2, dof), converged=status == Status.OK,
         status=DESCRIPTIONS[Status(status)], steps=int(steps), n_points=int(x.size), gn_decrement=float(dec),
-        grad_norm=float(jnp.linalg.norm(grad)), x=x, y=y, yerr=yerr, nu=nu)
+        grad_norm=float(jnp.linalg.norm(grad)), x=x, y=y, yerr=yerr, nu=nu, columns=cols)
 
 
 @dataclasses.dataclass
@@ -665,9 +768,10 @@ class BatchFitResult:
     dof: int
 
 
-def fit_batch(model, x, ys, yerr, nu=None, *, initial=None, tol: float = DEFAULT_TOL,
-              max_steps: int = DEFAULT_MAX_STEPS) -> BatchFitResult:
-    """Fit many data sets ``ys`` (shape (B, n_points)) sharing x, yerr and nu, in one ``vmap``.
+def fit_batch(model, x, ys, yerr, nu=None, *, columns=None, initial=None,
+              tol: float = DEFAULT_TOL, max_steps: int = DEFAULT_MAX_STEPS) -> BatchFitResult:
+    """Fit many data sets ``ys`` (shape (B, n_points)) sharing x, yerr, nu and the
+    model's columns, in one ``vmap``.
 
     Same optimiser and tolerance as :func:`fit`; no covariances (use :func:`fit`
     on the data set of interest).
@@ -679,16 +783,17 @@ def fit_batch(model, x, ys, yerr, nu=None, *, initial=None, tol: float = DEFAULT
     bad = np.argwhere(~np.isfinite(ys))
     if bad.size:
         raise ValueError(f"ys: contains NaN/inf at index {tuple(int(i) for i in bad[0])}")
-    model, x, _, yerr, nu = _check_data(model, x, ys[0], yerr, nu)
+    model, x, _, yerr, nu, cols = _check_data(model, x, ys[0], yerr, nu, columns)
     if ys.shape[1] != x.size:
         raise ValueError(f"ys: {ys.shape[1]} points per data set, x has {x.size}")
     p0 = np.asarray(model.initial if initial is None else initial, dtype=np.float64)
     if p0.shape != (len(model.param_names),) or not np.all(np.isfinite(p0)):
         raise ValueError(f"initial: need {len(model.param_names)} finite values, got {p0.tolist()}")
-    xp, nup, ysp, yerrp = _padded(x, nu, ys, yerr)
-    params, chi2, _, steps, status = _solve_batch(model.fn, jnp.asarray(p0), jnp.asarray(xp),
-                                                  jnp.asarray(nup), jnp.asarray(ysp),
-                                                  jnp.asarray(yerrp), float(tol), int(max_steps))
+    xp, auxp, ysp, yerrp = _padded(x, (nu, cols), ys, yerr)
+    params, chi2, _, steps, status = _solve_batch(model.evaluate, jnp.asarray(p0),
+                                                  jnp.asarray(xp), _device_aux(*auxp),
+                                                  jnp.asarray(ysp), jnp.asarray(yerrp),
+                                                  float(tol), int(max_steps))
     return BatchFitResult(model=model, params=np.asarray(params), chi2=np.asarray(chi2),
                           converged=np.asarray(status) == Status.OK, steps=np.asarray(steps),
                           dof=int(x.size - p0.size))
@@ -710,7 +815,7 @@ class BootstrapResult:
         return self.std / self.fit.sem
 
 
-def bootstrap(model, x, y_replicas, nu=None, *, n_boot: int = 200, seed: int = 0,
+def bootstrap(model, x, y_replicas, nu=None, *, columns=None, n_boot: int = 200, seed: int = 0,
               tol: float = DEFAULT_TOL, max_steps: int = DEFAULT_MAX_STEPS) -> BootstrapResult:
     """Bootstrap the parameter errors from R independent replicas ``y_replicas`` (shape (R, n_points)).
 
@@ -737,10 +842,11 @@ def bootstrap(model, x, y_replicas, nu=None, *, n_boot: int = 200, seed: int = 0
     if bad.size:
         raise ValueError(f"y_replicas: the replicas agree exactly at point {bad[0]} (zero spread), "
                          "so yerr = 0 there")
-    full = fit(model, x, y, yerr, nu, tol=tol, max_steps=max_steps)
+    full = fit(model, x, y, yerr, nu, columns=columns, tol=tol, max_steps=max_steps)
     idx = np.asarray(jax.random.randint(jax.random.PRNGKey(seed), (n_boot, r), 0, r))
     ys = y_replicas[idx].mean(axis=1)
-    batch = fit_batch(full.model, full.x, ys, full.yerr, nu, tol=tol, max_steps=max_steps)
+    batch = fit_batch(full.model, full.x, ys, full.yerr, nu, columns=columns, tol=tol,
+                      max_steps=max_steps)
     good = batch.params[batch.converged]
     if good.shape[0] < 2:
         mean = std = np.full(full.params.shape, np.nan)
@@ -752,11 +858,13 @@ def bootstrap(model, x, y_replicas, nu=None, *, n_boot: int = 200, seed: int = 0
 # --------------------------------------------------------------------------- CSV + CLI
 
 
-def read_fit_csv(path) -> dict:
-    """Read a CSV with header columns ``x,y,yerr`` and optional ``nu`` (others ignored).
+def read_fit_csv(path, columns=()) -> dict:
+    """Read a CSV with header columns ``x,y,yerr``, optional ``nu`` and the ``columns``
+    a model needs (others ignored).
 
     Blank lines and lines starting with ``#`` are skipped.  Returns
-    ``{"x", "y", "yerr", "nu"}`` as float64 arrays, ``nu`` None when absent.
+    ``{"x", "y", "yerr", "nu", "columns"}``: float64 arrays, ``nu`` None when absent,
+    ``columns`` a {name: array} dict of the ``columns`` asked for.
     """
     try:
         # utf-8-sig: a header written by a spreadsheet may start with a byte-order mark
@@ -772,10 +880,11 @@ def read_fit_csv(path) -> dict:
         raise ValueError(f"input: {str(path)!r} is empty (need a header x,y,yerr[,nu])")
     rows = list(csv.reader([ln for _, ln in lines]))
     header = [h.strip().lower() for h in rows[0]]
-    for name in ("x", "y", "yerr"):
+    extra = [c for c in columns if c not in _DATA_COLUMNS]
+    for name in ("x", "y", "yerr", *extra):
         if name not in header:
             raise ValueError(f"input: {str(path)!r} has no column {name!r} (header: {','.join(header)})")
-    cols = ["x", "y", "yerr"] + (["nu"] if "nu" in header else [])
+    cols = ["x", "y", "yerr"] + (["nu"] if "nu" in header else []) + extra
     where = {c: header.index(c) for c in cols}
     data = {c: [] for c in cols}
     for (lineno, _), row in zip(lines[1:], rows[1:]):
@@ -789,8 +898,9 @@ def read_fit_csv(path) -> dict:
                 raise ValueError(f"input: {str(path)}:{lineno}: column {c!r} is not a number: {cell!r}") from None
     if not data["x"]:
         raise ValueError(f"input: {str(path)!r} has a header but no data rows")
-    out = {c: np.asarray(v, dtype=np.float64) for c, v in data.items()}
+    out = {c: np.asarray(data[c], dtype=np.float64) for c in _DATA_COLUMNS if c in data}
     out.setdefault("nu", None)
+    out["columns"] = {c: np.asarray(data[c], dtype=np.float64) for c in extra}
     return out
 
 
@@ -822,16 +932,22 @@ def plot_fit(result: FitResult, path):
     ax.errorbar(result.x, result.y, yerr=result.yerr, fmt="o", ms=4, capsize=2, color="k", label="data")
     nu_const = result.nu[0] if np.all(result.nu == result.nu[0]) or np.all(np.isnan(result.nu)) else None
     log_x = m.x_name == "BiFo" and result.x.min() > 0
-    if m.x_name == "nu" or nu_const is not None or not m.uses_nu:
+    columns = None
+    if m.columns:   # the curve needs each point's own columns: drawn at the data points only
+        order = np.argsort(result.x)
+        grid, grid_nu = result.x[order], result.nu[order]
+        columns = {name: v[order] for name, v in result.columns.items()}
+    elif m.x_name == "nu" or nu_const is not None or not m.uses_nu:
         lo, hi = float(result.x.min()), float(result.x.max())
         grid = np.geomspace(lo, hi, 200) if log_x else np.linspace(lo, hi, 200)
         grid_nu = None if m.x_name == "nu" else np.full(grid.shape, nu_const if nu_const is not None else np.nan)
     else:  # nu varies from point to point and x is not nu: draw at the data points only
         order = np.argsort(result.x)
         grid, grid_nu = result.x[order], result.nu[order]
-    ax.plot(grid, np.asarray(m(result.params, grid, grid_nu)), "-", color="C0", label="fit")
+    ax.plot(grid, np.asarray(m(result.params, grid, grid_nu, columns)), "-", color="C0",
+            label="fit")
     if m.theory_params is not None:
-        ax.plot(grid, np.asarray(m(m.theory_params, grid, grid_nu)), "--", color="C1",
+        ax.plot(grid, np.asarray(m(m.theory_params, grid, grid_nu, columns)), "--", color="C1",
                 label="kinetic theory (uncorrected)")
     if log_x:
         ax.set_xscale("log")
@@ -854,18 +970,21 @@ def fit_command(args) -> int:
         if args.json:
             out.write(_dumps({"models": [{"name": m.name, "formula": m.formula,
                                           "params": list(m.param_names), "x": m.x_name,
-                                          "y": m.y_name} for m in models]}) + "\n")
+                                          "y": m.y_name, "columns": list(m.columns)}
+                                         for m in models]}) + "\n")
         else:
             for m in models:
                 out.write(f"{m.name}\n    {m.formula}\n")
+                if m.columns:
+                    out.write(f"    columns: {', '.join(m.columns)}\n")
         return 0
     if not args.input:
         raise ValueError("input: --input FILE.csv is required (or --list-models)")
     if not args.model:
         raise ValueError(f"model: --model NAME is required; available: {', '.join(MODELS)}")
     model = get_model(args.model)
-    data = read_fit_csv(args.input)
-    result = fit(model, data["x"], data["y"], data["yerr"], data["nu"])
+    data = read_fit_csv(args.input, model.columns)
+    result = fit(model, data["x"], data["y"], data["yerr"], data["nu"], columns=data["columns"])
     summary = result.to_dict()
     summary["input"] = str(args.input)
     if args.out:
@@ -890,7 +1009,9 @@ def fit_command(args) -> int:
 def add_fit_subcommand(subparsers):
     """Add ``fit`` to an argparse ``subparsers`` object; returns the new parser."""
     p = subparsers.add_parser("fit", help="fit a corrected kinetic-theory formula to CSV data (x,y,yerr[,nu])")
-    p.add_argument("--input", metavar="FILE.csv", help="CSV with header x,y,yerr and optional nu")
+    p.add_argument("--input", metavar="FILE.csv",
+                   help="CSV with header x,y,yerr, optional nu, and the columns the model "
+                        "names (--list-models)")
     p.add_argument("--model", metavar="NAME", help="model name (see --list-models)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--out", metavar="DIR", help="directory for fit.json and fit.png")

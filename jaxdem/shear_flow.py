@@ -29,7 +29,10 @@ What is measured and against what:
   negative off-diagonal parts (Campbell 1997; Savage & Dai 1993).  Beside D, the
   kinetic temperatures t_ab = <c_a c_b> (the kinetic stress over n) and the
   relaxation model's D_xx and D_xy (:func:`jaxdem.theory.sheared_self_diffusion`,
-  zeta = t_yy / D_yy fixed by the measured D_yy), replica by replica.
+  zeta = t_yy / D_yy fixed by the measured D_yy), replica by replica; and
+  (:func:`diffusion_fits`) the CSVs for ``jaxdem fit --model
+  sheared_diffusion_xx|xy``, which fit the model's streaming coupling scaled by
+  c(nu), with the fits themselves.
 
 ``--only steady|tensors`` runs a part of the study alone (``steady``: the steady
 states and the NEMD viscosity, which share a table).
@@ -37,19 +40,21 @@ states and the NEMD viscosity, which share a table).
 
 from __future__ import annotations
 
+import csv
 import math
+import os
 
 import numpy as np
 
-from . import theory
+from . import fit, theory
 from .driver import simulate
 from .gas_transport import transport_cell
 from .outputs import pyplot, save_figure, study_arguments, write_study_table
 from .scene import Scene
 from .stats import mean_sem
 
-__all__ = ["steady_cell", "nemd_cell", "tensor_cell", "diffusion_model", "main", "STEADY_COLUMNS",
-           "NEMD_COLUMNS", "TENSOR_COLUMNS", "PARTS"]
+__all__ = ["steady_cell", "nemd_cell", "tensor_cell", "diffusion_model", "diffusion_fits", "main",
+           "STEADY_COLUMNS", "NEMD_COLUMNS", "TENSOR_COLUMNS", "FIT_COLUMNS", "PARTS"]
 
 STEADY_COLUMNS = ["n", "nu", "e", "replicas", "collisions", "temperature_ratio",
                   "temperature_ratio_sem", "temperature_ratio_theory", "shear_rate",
@@ -156,6 +161,45 @@ def diffusion_model(result) -> dict:
     values = {"t_xx": t_xx, "t_yy": t_yy, "t_xy": t_xy, "zeta": zeta, "d_xx_model": d_xx,
               "d_xy_model": d_xy, "d_xx_gap": pr["D_xx"] - d_xx, "d_xy_gap": pr["D_xy"] - d_xy}
     return {name: mean_sem(v, result.healthy) for name, v in values.items()}
+
+
+#: Columns of the CSVs ``jaxdem fit --model sheared_diffusion_xx|xy`` reads.
+FIT_COLUMNS = ["x", "y", "yerr", "nu", "t_xx", "t_yy", "t_xy", "zeta"]
+
+
+def diffusion_fits(out, states) -> list:
+    """``shear_flow_fit_d_xx.csv`` and ``shear_flow_fit_d_xy.csv`` (one row per
+    state: x = gamma d/sqrt(psi), y = D, yerr = its sem over replicas, nu and the
+    kinetic temperatures and zeta the models read, taken as exact), and, given more
+    states than parameters, the fits of ``sheared_diffusion_xx`` and ``_xy``
+    (:mod:`jaxdem.fit`) to them: the Markdown lines of their table."""
+    lines = ["## The streaming coupling fitted: c(nu) = c0 + c1 nu + c2 nu^2", "",
+             "D = the relaxation model with its coupling term scaled by c (c = 1: the model, "
+             "c = 0: D = T/zeta); columns taken as exact, yerr the sem of D "
+             "(`jaxdem fit --model sheared_diffusion_xx --input shear_flow_fit_d_xx.csv`).", "",
+             "| D | c0 | c1 | c2 | c at nu = 0.1, 0.3, 0.5 | chi2/dof |", "|---|---|---|---|---|---|"]
+    fitted = False
+    for component in ("xx", "xy"):
+        rows = [{"x": r["shear_rate"], "y": r[f"d_{component}"], "yerr": r[f"d_{component}_sem"],
+                 **{k: r[k] for k in FIT_COLUMNS[3:]}} for r in states]
+        os.makedirs(out, exist_ok=True)
+        with open(os.path.join(out, f"shear_flow_fit_d_{component}.csv"), "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=FIT_COLUMNS, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows(rows)
+        model = fit.get_model(f"sheared_diffusion_{component}")
+        if len(rows) <= len(model.param_names):
+            continue
+        col = lambda k: np.array([r[k] for r in rows], np.float64)
+        result = fit.fit(model, col("x"), col("y"), col("yerr"), col("nu"),
+                         columns={k: col(k) for k in FIT_COLUMNS[4:]})
+        p, e = result.params, result.sem
+        c_at = ", ".join(f"{p[0] + p[1] * nu + p[2] * nu * nu:.2f}" for nu in (0.1, 0.3, 0.5))
+        lines.append(f"| D_{component} | {p[0]:.3f} ± {e[0]:.2g} | {p[1]:.3f} ± {e[1]:.2g} | "
+                     f"{p[2]:.3f} ± {e[2]:.2g} | {c_at} | "
+                     f"{result.chi2:.2f}/{result.dof} |")
+        fitted = True
+    return lines if fitted else []
 
 
 def _errorbars(ax, x, rows, series, scale=None):
@@ -347,7 +391,8 @@ def _tensors(args, tensor_plan):
             f"{r['d_xx_gap'] / r['d_xx_gap_sem']:+.1f} | "
             f"{r['d_xy']:.4f} ± {r['d_xy_sem']:.2g} | {r['d_xy_model']:.4f} | "
             f"{r['d_xy_gap'] / r['d_xy_gap_sem']:+.1f} |")
+    fit_lines = diffusion_fits(args.out, list(states.values()))
     tensor_text = write_study_table(args.out, "shear_flow_tensors", tensors, TENSOR_COLUMNS,
-                                    tensor_lines + [""] + model_lines)
+                                    tensor_lines + [""] + model_lines + [""] + fit_lines)
     _plot_tensors(tensors, args.out)
     print(tensor_text)

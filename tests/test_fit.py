@@ -407,3 +407,108 @@ def test_gamma_flight_model_contains_eq22_and_the_exponential_limit():
                                2.0 * (1 - (1 + b[2:] / 2) ** -2) / b[2:], rtol=1e-12)
     g = jax.grad(lambda q: model((q, 1.0), jnp.asarray(2.0)))(0.0)
     assert np.isfinite(float(g))
+
+
+# ---- models that read columns of their own: the D tensor of a sheared gas
+
+
+def _sheared_states(n=7):
+    """Plausible sheared states (nu, gamma d/sqrt(psi), t_xx, t_yy, t_xy, zeta)."""
+    nu = np.linspace(0.05, 0.55, n)
+    cols = {"t_xx": 1.1 - 0.15 * nu, "t_yy": 0.9 + 0.15 * nu, "t_xy": -0.3 + 0.15 * nu,
+            "zeta": 0.4 + 20.0 * nu**2}
+    return nu, 0.15 + nu, cols
+
+
+def sheared_d_np(component, c, gamma, t_xx, t_yy, t_xy, zeta):
+    """The relaxation model's D_xx or D_xy with its coupling scaled by c, written out:
+    D = sym(M^-1 T), M^-1 = I/zeta - A/zeta^2 with A_xy = gamma."""
+    minv = np.zeros(gamma.shape + (2, 2))
+    minv[..., 0, 0] = minv[..., 1, 1] = 1.0 / zeta
+    minv[..., 0, 1] = -c * gamma / zeta**2
+    tt = np.stack([np.stack([t_xx, t_xy], -1), np.stack([t_xy, t_yy], -1)], -2)
+    d = minv @ tt
+    d = 0.5 * (d + np.swapaxes(d, -1, -2))
+    return d[..., 0, 0] if component == "xx" else d[..., 0, 1]
+
+
+@pytest.mark.parametrize("component", ["xx", "xy"])
+def test_sheared_diffusion_models_read_their_columns_and_recover_c(component):
+    """c = 1 is the relaxation model (theory.sheared_self_diffusion); data made with a
+    known c(nu) by the matrix formula above give back c0, c1, c2 within 3 sem, and
+    noise-free data give them to the solver's tolerance; the gradient through the
+    columns' model matches finite differences."""
+    name = f"sheared_diffusion_{component}"
+    m = F.get_model(name)
+    assert m.columns == ("t_xx", "t_yy", "t_xy", "zeta") and m.uses_nu
+    nu, gamma, cols = _sheared_states()
+    d_xx, _, d_xy = theory.sheared_self_diffusion(cols["t_xx"], cols["t_yy"], cols["t_xy"],
+                                                  gamma, cols["zeta"])
+    np.testing.assert_allclose(np.asarray(m(m.theory_params, gamma, nu, cols)),
+                               np.asarray(d_xx if component == "xx" else d_xy), rtol=1e-14)
+    truth = np.array([0.3, 1.5, -3.0])
+    c = truth[0] + truth[1] * nu + truth[2] * nu**2
+    y_true = sheared_d_np(component, c, gamma, **cols)
+    np.testing.assert_allclose(np.asarray(m(truth, gamma, nu, cols)), y_true, rtol=1e-13)
+    exact = F.fit(name, gamma, y_true, 1e-3 * np.abs(y_true), nu, columns=cols)
+    assert exact.converged
+    np.testing.assert_allclose(exact.params, truth, rtol=1e-6, atol=1e-6)
+    yerr = 0.01 * np.abs(y_true)
+    y = y_true + yerr * np.random.default_rng(5).standard_normal(y_true.size)
+    res = F.fit(name, gamma, y, yerr, nu, columns=cols)
+    assert res.converged and res.columns.keys() == set(m.columns)
+    assert np.all(np.abs(res.params - truth) < 3.0 * res.sem), (res.params, res.sem)
+    np.testing.assert_allclose(res.predict(gamma, nu, cols),
+                               sheared_d_np(component, res.params[0] + res.params[1] * nu
+                                            + res.params[2] * nu**2, gamma, **cols), rtol=1e-12)
+    jcols = {k: jnp.asarray(v) for k, v in cols.items()}
+    model = lambda q: m.fn(jnp.asarray(q), jnp.asarray(gamma), jnp.asarray(nu), jcols)
+    p = truth * 1.2 + 0.1
+    np.testing.assert_allclose(np.asarray(jax.jacfwd(model)(jnp.asarray(p))),
+                               _central_fd(model, p), rtol=1e-6, atol=1e-10)
+    boot = F.bootstrap(name, gamma, y_true + 0.01 * np.abs(y_true) * np.random.default_rng(
+        6).standard_normal((16, y_true.size)), nu, columns=cols, n_boot=50)
+    assert np.all(np.isfinite(boot.std)) and boot.converged.mean() > 0.9
+
+
+def test_columns_are_checked_before_fitting_and_read_from_the_csv(tmp_path, capsys):
+    nu, gamma, cols = _sheared_states()
+    name = "sheared_diffusion_xy"
+    y = sheared_d_np("xy", 0.5, gamma, **cols)
+    yerr = 0.01 * np.abs(y)
+    with pytest.raises(ValueError, match=r"^columns: model 'sheared_diffusion_xy' needs the "
+                                         r"column\(s\) t_xx, zeta"):
+        F.fit(name, gamma, y, yerr, nu, columns={"t_yy": cols["t_yy"], "t_xy": cols["t_xy"]})
+    bad = dict(cols, zeta=np.where(nu > 0.3, np.nan, cols["zeta"]))
+    with pytest.raises(ValueError, match="^zeta: contains NaN/inf at index 4"):
+        F.fit(name, gamma, y, yerr, nu, columns=bad)
+    with pytest.raises(ValueError, match="^t_xx: shape"):
+        F.fit(name, gamma, y, yerr, nu, columns=dict(cols, t_xx=cols["t_xx"][:3]))
+    with pytest.raises(ValueError, match="^columns: model 'sheared_diffusion_xy' needs the columns"):
+        F.get_model(name)((1.0, 0.0, 0.0), gamma, nu)
+    with pytest.raises(ValueError, match="^columns: model 'bad' names column 'nu'"):
+        F.FitModel("bad", "y = c", ("c",), (1.0,), lambda p, x, nu, c: p[0] + 0 * x,
+                   columns=("nu",))
+    path = tmp_path / "d_xy.csv"
+    names = ["x", "y", "yerr", "nu", "t_xx", "t_yy", "t_xy", "zeta"]
+    table = np.stack([gamma, y, yerr, nu] + [cols[k] for k in names[4:]], axis=1)
+    path.write_text(",".join(names) + "\n"
+                    + "\n".join(",".join(repr(float(v)) for v in row) for row in table) + "\n")
+    data = F.read_fit_csv(path, F.get_model(name).columns)
+    np.testing.assert_array_equal(data["columns"]["zeta"], cols["zeta"])
+    assert F.read_fit_csv(path)["columns"] == {}
+    assert _cli(["fit", "--input", str(path), "--model", name, "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["columns"] == ["t_xx", "t_yy", "t_xy", "zeta"] and summary["converged"]
+    direct = F.fit(name, gamma, y, yerr, nu, columns=cols)
+    np.testing.assert_allclose([summary["params"][k]["value"] for k in ("c0", "c1", "c2")],
+                               direct.params, rtol=1e-12)
+    assert abs(direct.params[0] - 0.5) < 1e-6 and np.all(np.abs(direct.params[1:]) < 1e-5)
+    (tmp_path / "short.csv").write_text("x,y,yerr,nu,t_xx\n1,2,3,0.1,1\n")
+    with pytest.raises(ValueError, match="^input: .* no column 't_yy'"):
+        _cli(["fit", "--input", str(tmp_path / "short.csv"), "--model", name])
+    out = tmp_path / "out"
+    assert _cli(["fit", "--input", str(path), "--model", name, "--out", str(out)]) == 0
+    assert (out / "fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert _cli(["fit", "--list-models"]) == 0
+    assert "columns: t_xx, t_yy, t_xy, zeta" in capsys.readouterr().out

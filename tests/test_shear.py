@@ -318,8 +318,23 @@ def test_shear_flow_study_quick_mode_writes_its_tables(tmp_path):
     alone = tmp_path / "alone"
     assert shear_flow.main(["--quick", "--out", str(alone), "--only", "tensors"]) == 0
     assert sorted(p.name for p in alone.iterdir()) == [
-        "shear_flow_tensors.csv", "shear_flow_tensors.md", "shear_flow_tensors.png"]
+        "shear_flow_fit_d_xx.csv", "shear_flow_fit_d_xy.csv", "shear_flow_tensors.csv",
+        "shear_flow_tensors.md", "shear_flow_tensors.png"]
     assert (alone / "shear_flow_tensors.csv").read_text().splitlines() == tensors
+    # the CSVs jaxdem fit reads: one row per state, the model's columns beside x,y,yerr,nu
+    from jaxdem import fit
+
+    for c in ("xx", "xy"):
+        data = fit.read_fit_csv(alone / f"shear_flow_fit_d_{c}.csv",
+                                fit.get_model(f"sheared_diffusion_{c}").columns)
+        assert data["y"] == pytest.approx([float(row[f"d_{c}"])])
+        assert data["x"] == pytest.approx([float(row["shear_rate"])])
+        assert data["columns"]["zeta"] == pytest.approx([float(row["zeta"])])
+        # at c = 1 the fit model is the relaxation model of the state's mean columns
+        # (the table's model is averaged replica by replica: equal to second order)
+        model = fit.get_model(f"sheared_diffusion_{c}")
+        assert float(model(model.theory_params, data["x"], data["nu"], data["columns"])[0]) \
+            == pytest.approx(float(row[f"d_{c}_model"]), rel=0.02)
 
 
 def test_non_affine_displacement_is_the_integral_of_the_peculiar_velocity():
