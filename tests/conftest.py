@@ -17,6 +17,23 @@ programs released after each test module.
   so after a module the programs are let go once the process holds more than
   ``MAPS_TO_RELEASE`` maps (not always: the next modules would compile again what
   they share, minutes over a session).
+* The suite is bound by XLA:CPU's compiles (about 70 % of its time, measured with a
+  ``jax.monitoring`` listener), so its programs are compiled with XLA:CPU's loop
+  emitters (``xla_cpu_use_fusion_emitters=false``): 35-45 % faster to compile, the
+  same arithmetic to round-off, 0-25 % slower to run (measured side by side, README
+  Performance).  Users' programs keep XLA's defaults, and so do the tests marked
+  ``default_codegen``: those that assert two differently compiled programs agree
+  bit for bit (layouts, rounds against one event per iteration), a property of the
+  compiled code itself.  Processes a test starts compile with the defaults (the
+  two-device sharding check, the distributed run, the command line), except where
+  the test hands them ``fast_compile_env`` (the quick reproduction, the notebook, the
+  interrupted run: their results do not depend on the codegen).
+  ``JAXDEM_TEST_CODEGEN=default`` compiles the whole suite with the defaults.  The override rides on jax's compile options per program
+  (``env_option_overrides``, part of the persistent cache's key).  The mode is
+  tagged by ``jax_pgle_profiling_runs``, which keys jax's own jit caches (and is
+  unused while profile-guided latency estimation is off, as it is here), so no
+  program compiled one way is reused the other way (``jax_optimization_level``,
+  the obvious tag, does not key them: measured).
 """
 import gc
 import os
@@ -35,6 +52,73 @@ if "JAXDEM_COMPILE_CACHE" not in os.environ or os.environ.get(_OWN_CACHE) not in
     os.environ[_OWN_CACHE] = _worker
 
 jax.config.update("jax_enable_x64", True)
+
+#: ``jax_pgle_profiling_runs`` while the suite compiles with the loop emitters (a
+#: value that keys jax's jit caches and changes nothing while PGLE is off).
+FAST_COMPILE_TAG = 1_000_003
+DEFAULT_TAG = jax.config.jax_pgle_profiling_runs
+#: The XLA option the fast-compiling mode sets (see the module docstring).
+FAST_COMPILE_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+def _install_fast_compile() -> bool:
+    """Wrap jax's compile options so that programs compiled while
+    ``jax_pgle_profiling_runs`` is FAST_COMPILE_TAG get FAST_COMPILE_OPTIONS; False
+    (the suite then compiles with the defaults, slower) where this jax lacks the hook."""
+    try:
+        from jax._src import compiler
+        from jax._src import config as jax_config
+        original = compiler.get_compile_options
+        tag = jax_config.pgle_profiling_runs
+    except (ImportError, AttributeError):
+        return False
+    if jax.config.jax_enable_pgle:
+        return False
+
+    def get_compile_options(*args, env_options_overrides=None, **kwargs):
+        if tag.value == FAST_COMPILE_TAG:
+            env_options_overrides = {**FAST_COMPILE_OPTIONS, **(env_options_overrides or {})}
+        return original(*args, env_options_overrides=env_options_overrides, **kwargs)
+
+    compiler.get_compile_options = get_compile_options
+    return True
+
+
+FAST_COMPILE = (os.environ.get("JAXDEM_TEST_CODEGEN", "fast") != "default"
+                and _install_fast_compile())
+if FAST_COMPILE:
+    jax.config.update("jax_pgle_profiling_runs", FAST_COMPILE_TAG)
+
+
+@pytest.fixture
+def fast_compile_env() -> dict:
+    """The environment for a process a test starts whose checks do not depend on the
+    codegen: XLA:CPU's loop emitters through ``XLA_FLAGS`` in the fast mode (unless
+    the caller's ``XLA_FLAGS`` names them), the environment as it is otherwise."""
+    env = dict(os.environ)
+    flags = env.get("XLA_FLAGS", "")
+    if FAST_COMPILE and "xla_cpu_use_fusion_emitters" not in flags:
+        env["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
+    return env
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "default_codegen: compile this test's programs with XLA's default "
+                   "emitters (it asserts two compiled programs agree bit for bit)")
+
+
+@pytest.fixture(autouse=True)
+def _codegen(request):
+    """XLA's default emitters for the test's programs where it is marked ``default_codegen``."""
+    if not (FAST_COMPILE and request.node.get_closest_marker("default_codegen")):
+        yield
+        return
+    jax.config.update("jax_pgle_profiling_runs", DEFAULT_TAG)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_pgle_profiling_runs", FAST_COMPILE_TAG)
 
 
 #: Memory maps of this process above which a finished module's programs are released.

@@ -218,6 +218,7 @@ def test_sheared_cells_take_the_all_pairs_collisions():
                                atol=1e-12)
 
 
+@pytest.mark.default_codegen
 def test_batched_cells_equal_replicas_run_one_by_one():
     scene = jd.Scene(120, 0.5, neighbours="cells", diameters="binary:1,1.4,0.5")
     state, _ = jd.initial_ensemble(scene, 3, seed=4)

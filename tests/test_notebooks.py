@@ -21,7 +21,7 @@ def test_notebook_is_committed_without_outputs():
             assert cell.get("execution_count") is None, f"cell {i} has an execution count"
 
 
-def test_explore_notebook_runs_at_smoke_size(monkeypatch):
+def test_explore_notebook_runs_at_smoke_size(monkeypatch, fast_compile_env):
     nbformat = pytest.importorskip("nbformat", reason="needs nbformat (dev dependency)")
     nbclient = pytest.importorskip("nbclient", reason="needs nbclient (dev dependency)")
     pytest.importorskip("ipykernel", reason="needs ipykernel (dev dependency: the python3 kernel)")
@@ -29,6 +29,8 @@ def test_explore_notebook_runs_at_smoke_size(monkeypatch):
 
     nb = nbformat.read(str(NOTEBOOK), as_version=4)
     monkeypatch.setenv("JAXDEM_NOTEBOOK_SMOKE", "1")
+    if "XLA_FLAGS" in fast_compile_env:              # the kernel compiles as the suite does
+        monkeypatch.setenv("XLA_FLAGS", fast_compile_env["XLA_FLAGS"])
     monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel uses its inline backend
     client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
                                      resources={"metadata": {"path": str(NOTEBOOK.parent)}})

@@ -12,10 +12,11 @@ OUTPUTS = ["fig2_mean_free_path", "fig3_msd", "fig4_diffusion", "fig5_conductivi
            "fig6_flight_time"]
 
 
-def test_quick_reproduction_writes_finite_figures_and_tables(tmp_path):
+def test_quick_reproduction_writes_finite_figures_and_tables(tmp_path, fast_compile_env):
     proc = subprocess.run(
         [sys.executable, os.path.join(ROOT, "scripts", "reproduce_hunt1997.py"), "--quick",
-         "--out", str(tmp_path)], capture_output=True, text=True, timeout=900)
+         "--out", str(tmp_path)], capture_output=True, text=True, timeout=900,
+        env=fast_compile_env)
     assert proc.returncode == 0, proc.stderr[-2000:]
     for name in OUTPUTS:
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000

@@ -38,6 +38,7 @@ def _assert_same_run(a, ta, b, tb):
                                    rtol=1e-12, err_msg=name)
 
 
+@pytest.mark.default_codegen
 @pytest.mark.parametrize("n,nu,lanes", [(2048, 0.6, 32), (1024, 0.15, 16)],
                          ids=["dense", "dilute-escapes"])
 def test_rounds_take_the_sequential_collisions_bit_for_bit(n, nu, lanes):
@@ -81,6 +82,7 @@ def test_rounds_match_the_numpy_oracle():
     np.testing.assert_allclose(np.asarray(out.velocity), ref["vel"], atol=1e-9)
 
 
+@pytest.mark.default_codegen
 def test_rounds_stop_where_the_sequential_engine_stops():
     """The collisions asked for, an event budget that runs out (EVENT_BUDGET at the
     same event), and an overlap in the start (OVERLAP at the same event)."""
@@ -105,6 +107,7 @@ def test_rounds_stop_where_the_sequential_engine_stops():
     assert int(ta.events) == int(tb.events)
 
 
+@pytest.mark.default_codegen
 def test_batched_replicas_run_one_after_the_other():
     scene = jd.Scene(1024, 0.5, neighbours="cells", parallel_events=16)
     states, _ = jd.initial_ensemble(scene, 2, seed=4)

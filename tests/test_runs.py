@@ -304,12 +304,13 @@ def test_resume_refuses_another_scene_and_junk(tmp_path):
         jd.simulate(resume=junk)
 
 
-def test_sigint_writes_a_checkpoint_and_a_partial_summary_then_resume_completes(tmp_path):
+def test_sigint_writes_a_checkpoint_and_a_partial_summary_then_resume_completes(
+        tmp_path, fast_compile_env):
     """A real SIGINT to a real run; the resumed run equals the run done in one go."""
     out, whole = tmp_path / "run", tmp_path / "whole"
     args = ["--n", "32", "--nu", "0.5", "--replicas", "8", "--collisions", "6000",
             "--equilibrate", "20", "--chunk-seconds", "0.02", "--json"]
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env = dict(fast_compile_env, PYTHONUNBUFFERED="1")     # all three compile alike
     cmd = [sys.executable, "-m", "jaxdem.cli", "simulate"] + args
     proc = subprocess.Popen(cmd + ["--out", str(out), "--progress"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)

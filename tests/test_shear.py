@@ -95,6 +95,7 @@ def test_a_sheared_sequence_matches_the_oracle_in_a_dense_box():
         assert t == pytest.approx(ref["times"][i], rel=1e-8)
 
 
+@pytest.mark.default_codegen
 def test_batched_sheared_replicas_equal_replicas_run_one_by_one():
     scene = jd.Scene(50, 0.05, shear_rate=0.7, restitution=0.9)
     state, _ = initial_ensemble(scene, 4, seed=2)

@@ -133,6 +133,7 @@ def _assert_layouts_agree(batched, tb, ones, exact):
         np.testing.assert_array_equal(np.asarray(t.walls)[:2], np.asarray(tb.walls[r])[:2])
 
 
+@pytest.mark.default_codegen
 def test_batched_channel_replicas_equal_replicas_run_one_by_one():
     scene = jd.Scene(30, 0.2, walls="moving:1.0", wall_restitution=0.9, restitution=0.9)
     batched, tb, ones = batched_and_one_by_one(scene, 4, 300)
@@ -343,6 +344,7 @@ def test_the_falling_contact_time_has_the_closed_forms():
     np.testing.assert_allclose(ours[hit], theirs[hit], rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.default_codegen
 @pytest.mark.parametrize("walls", ["moving:1.0", "bumpy"])
 def test_batched_falling_replicas_equal_replicas_run_one_by_one(walls):
     """Flat sliding walls: bit for bit.  Bumps under gravity: to round-off (1e-10
@@ -574,6 +576,7 @@ def test_cli_runs_thermal_walls_and_a_bed(tmp_path):
                      "--out", str(tmp_path / "bad")]) == 2
 
 
+@pytest.mark.default_codegen
 def test_batched_bumpy_channels_equal_replicas_run_one_by_one():
     """Bumpy walls, elastic smooth (bit for bit) and rough inelastic with a wall
     roughness (to round-off: the bump law's tangential products, along a normal
