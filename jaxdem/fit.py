@@ -286,7 +286,14 @@ def _sheared_diffusion(component):
     return fn
 
 
-_SHEARED_DIFFUSION = {"xx": _sheared_diffusion("xx"), "xy": _sheared_diffusion("xy")}
+#: The formulas of the two sheared-diffusion models (the rest of them is shared).
+_SHEARED_DIFFUSION_FORMULAS = {
+    "xx": "D_xx/(d sqrt(psi)) = t_xx/zeta - c gamma t_xy/zeta^2, c = c0 + c1 nu + c2 nu^2   "
+          "[c = 1: the one-rate relaxation model, jaxdem.theory.sheared_self_diffusion; ",
+    "xy": "D_xy/(d sqrt(psi)) = t_xy/zeta - c gamma t_yy/(2 zeta^2), c = c0 + c1 nu + c2 nu^2   "
+          "[c = 1: the one-rate relaxation model; c = 0: D_xy = t_xy/zeta, no streaming "
+          "coupling; ",
+}
 
 
 MODELS: dict = {}
@@ -369,21 +376,13 @@ for _m in (
              "the floor's peak speed x = V/sqrt(g d): scripts/vibrated_bed.py writes "
              "vibrated_bed_rise.csv; alpha = 2 in 1D, 1.3 - 1.5 published for 2D beds]",
              ("c", "alpha"), (1.0, 1.0), _power_law, "V/sqrt(g d)", "y", False),
-    FitModel("sheared_diffusion_xx",
-             "D_xx/(d sqrt(psi)) = t_xx/zeta - c gamma t_xy/zeta^2, c = c0 + c1 nu + c2 nu^2   "
-             "[c = 1: the one-rate relaxation model, jaxdem.theory.sheared_self_diffusion; "
-             "x = gamma d/sqrt(psi); columns: the kinetic temperatures t_ab = <c_a c_b> (psi) "
-             "and zeta = t_yy/D_yy (sqrt(psi)/d) of each state, taken as exact; "
-             "scripts/shear_flow.py writes shear_flow_fit_d_xx.csv]",
-             ("c0", "c1", "c2"), (1.0, 0.0, 0.0), _SHEARED_DIFFUSION["xx"], "gamma d/sqrt(psi)",
-             "D_xx/(d sqrt(psi))", True, (1.0, 0.0, 0.0), ("t_xx", "t_yy", "t_xy", "zeta")),
-    FitModel("sheared_diffusion_xy",
-             "D_xy/(d sqrt(psi)) = t_xy/zeta - c gamma t_yy/(2 zeta^2), c = c0 + c1 nu + c2 nu^2   "
-             "[c = 1: the one-rate relaxation model; c = 0: D_xy = t_xy/zeta, no streaming "
-             "coupling; x = gamma d/sqrt(psi); columns as sheared_diffusion_xx; "
-             "scripts/shear_flow.py writes shear_flow_fit_d_xy.csv]",
-             ("c0", "c1", "c2"), (1.0, 0.0, 0.0), _SHEARED_DIFFUSION["xy"], "gamma d/sqrt(psi)",
-             "D_xy/(d sqrt(psi))", True, (1.0, 0.0, 0.0), ("t_xx", "t_yy", "t_xy", "zeta")),
+    *(FitModel(f"sheared_diffusion_{ab}",
+               formula + "x = gamma d/sqrt(psi); columns: the kinetic temperatures t_ab = "
+               "<c_a c_b> (psi) and zeta = t_yy/D_yy (sqrt(psi)/d) of each state, taken as "
+               f"exact; scripts/shear_flow.py writes shear_flow_fit_d_{ab}.csv]",
+               ("c0", "c1", "c2"), (1.0, 0.0, 0.0), _sheared_diffusion(ab), "gamma d/sqrt(psi)",
+               f"D_{ab}/(d sqrt(psi))", True, (1.0, 0.0, 0.0), ("t_xx", "t_yy", "t_xy", "zeta"))
+      for ab, formula in _SHEARED_DIFFUSION_FORMULAS.items()),
 ):
     register_model(_m)
 del _m
