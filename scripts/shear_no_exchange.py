@@ -1,0 +1,49 @@
+"""Hunt's k tensor with no heat exchange (sigma = inf) in inelastic steady shear,
+against nu times the non-affine self-diffusion tensor (the README's open check).
+
+With sigma = inf a disk's deviation is minus its non-affine displacement (d phi/dt =
+-G c_a), so k_xx = nu D_xx, k_yy = nu D_yy and (k_xy + k_yx)/2 = nu D_xy are expected;
+BiFo = 0.01 is run beside it.  Prints each component's k, nu D, their ratio and the
+gap in units of the two sems added in quadrature (an over-estimate of the gap's sem:
+both come from the same replicas).
+
+    python scripts/shear_no_exchange.py NU N COLLISIONS_PER_PARTICLE   (e = 0.9)
+"""
+import math
+import sys
+
+import jaxdem as jd
+from jaxdem import theory
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    nu, n, collisions = float(argv[0]), int(argv[1]), int(argv[2])
+    e = 0.9
+    gamma = 1.0 / math.sqrt(float(theory.steady_shear_temperature(nu, e)))
+    scene = jd.Scene(n, nu, restitution=e, shear_rate=gamma, diffusion=True,
+                     diffusion_lags=81, sigma=(math.inf,), bifo=(0.01,), gradient_axis="both")
+    summary = jd.simulate(scene, replicas=16, collisions_per_particle=collisions,
+                          equilibrate=60.0, seed=1, progress=False).summary()
+    d, entries = summary["diffusion"], summary["conductivity"]
+    along_y = [c for c in entries if c["axis"] == "y"]
+    along_x = [c for c in entries if c["axis"] == "x"]
+    for ey, ex in zip(along_y, along_x):
+        label = "sigma = inf" if ey["bifo"] == 0 else f"BiFo = {ey['bifo']:g}"
+        k = {**{c: ey["components"][c] for c in ("yy", "xy")},
+             **{c: ex["components"][c] for c in ("xx", "yx")}}
+        rows = [(c, k[c]["mean"], k[c]["sem"]) for c in ("xx", "yy")]
+        rows.append(("xy (sym)", 0.5 * (k["xy"]["mean"] + k["yx"]["mean"]),
+                     0.5 * math.hypot(k["xy"]["sem"], k["yx"]["sem"])))
+        for name, value, sem in rows:
+            c = name[:2]
+            want, want_sem = nu * d[c]["mean"], nu * d[c]["sem"]
+            print(f"nu = {nu}, N = {n}, {label}: k_{name} = {value:.4f} +- {sem:.4f}, "
+                  f"nu D = {want:.4f} +- {want_sem:.4f}, ratio {value / want:.3f}, "
+                  f"gap {(value - want) / math.hypot(sem, want_sem):+.1f} sem")
+    print("status:", summary["status"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
