@@ -111,10 +111,13 @@ def nemd_cell(n, nu, gamma, replicas=16, collisions=300, equilibrate=20.0, seed=
 
 
 def tensor_cell(n, nu, e, bifos=(0.01, 0.1, 1.0, 10.0), replicas=16, collisions=300,
-                equilibrate=60.0, seed=0, lags=81):
+                equilibrate=60.0, seed=0, lags=321):
     """D and k tensors of one inelastic steady shear state: one run carries the MSD and
     every BiFo channel along both axes (the thermal state is passive).  One row per BiFo;
-    the D columns repeat on each.  D in d sqrt(psi), k in rho c d sqrt(psi)."""
+    the D columns repeat on each.  D in d sqrt(psi), k in rho c d sqrt(psi).  ``lags``:
+    the MSD's lag grid, t_c/8 apart; the default 321 fits D over 10-40 t_c as the
+    scenes at rest do (81 lags, 2.5-10 t_c, gave D 18 % low at nu = 0.5, where the
+    sheared MSD is not yet linear)."""
     start = 1.0 / math.sqrt(float(theory.steady_shear_temperature(nu, e)))
     scene = Scene(n, nu, restitution=e, shear_rate=start, diffusion=True, diffusion_lags=lags,
                   bifo=tuple(bifos), gradient_axis="both")

@@ -22,7 +22,7 @@ def main(argv=None):
     e = 0.9
     gamma = 1.0 / math.sqrt(float(theory.steady_shear_temperature(nu, e)))
     scene = jd.Scene(n, nu, restitution=e, shear_rate=gamma, diffusion=True,
-                     diffusion_lags=81, sigma=(math.inf,), bifo=(0.01,), gradient_axis="both")
+                     diffusion_lags=321, sigma=(math.inf,), bifo=(0.01,), gradient_axis="both")
     summary = jd.simulate(scene, replicas=16, collisions_per_particle=collisions,
                           equilibrate=60.0, seed=1, progress=False).summary()
     d, entries = summary["diffusion"], summary["conductivity"]

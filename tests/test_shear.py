@@ -529,3 +529,31 @@ def test_profiles_of_a_sheared_cell_show_the_imposed_streaming(tmp_path):
     assert rows[0].startswith("y,solid_fraction,solid_fraction_sem") and len(rows) == 5
     summary = json.loads((out / "summary.json").read_text())
     assert max(abs(v) for v in summary["profiles"]["velocity_x"]["mean"]) < 0.5
+
+
+def test_heat_with_no_exchange_is_a_tracer_under_shear():
+    """sigma = inf: a disk's deviation is minus its non-affine displacement (d phi/dt
+    = -G c_a), so Hunt's k tensor is nu times the D tensor of the MSD, component by
+    component: k_xx = nu D_xx, k_yy = nu D_yy, (k_xy + k_yx)/2 = nu D_xy (two observers,
+    the thermal channels along both axes and the non-affine MSD; within 3.5 sem)."""
+    from jaxdem import theory
+
+    nu, e = 0.2, 0.9
+    gamma = 1.0 / math.sqrt(float(theory.steady_shear_temperature(nu, e)))
+    scene = jd.Scene(64, nu, restitution=e, shear_rate=gamma, diffusion=True,
+                     sigma=(math.inf,), gradient_axis="both")
+    s = jd.simulate(scene, replicas=16, collisions_per_particle=200, equilibrate=30.0,
+                    seed=3, progress=False).summary()
+    assert s["status"] == {"ok": 16}
+    d = s["diffusion"]
+    along_y, along_x = s["conductivity"]
+    assert (along_y["axis"], along_x["axis"]) == ("y", "x")
+    k = {**{c: along_y["components"][c] for c in ("yy", "xy")},
+         **{c: along_x["components"][c] for c in ("xx", "yx")}}
+    pairs = [(k["xx"]["mean"], k["xx"]["sem"], "xx"), (k["yy"]["mean"], k["yy"]["sem"], "yy"),
+             (0.5 * (k["xy"]["mean"] + k["yx"]["mean"]),
+              0.5 * math.hypot(k["xy"]["sem"], k["yx"]["sem"]), "xy")]
+    for value, sem, c in pairs:
+        want, want_sem = nu * d[c]["mean"], nu * d[c]["sem"]
+        assert abs(value - want) < 3.5 * math.hypot(sem, want_sem), (c, value, want)
+    assert d["xx"]["mean"] > d["yy"]["mean"] and d["xy"]["mean"] < 0
