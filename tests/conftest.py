@@ -19,7 +19,7 @@ programs released after each test module.
   they share, minutes over a session).
 * The suite is bound by XLA:CPU's compiles (about 70 % of its time, measured with a
   ``jax.monitoring`` listener), so its programs are compiled with XLA:CPU's loop
-  emitters (``xla_cpu_use_fusion_emitters=false``): 35-45 % faster to compile, the
+  emitters (``xla_cpu_use_fusion_emitters=false``): 25-50 % faster to compile, the
   same arithmetic to round-off, 0-25 % slower to run (measured side by side, README
   Performance).  Users' programs keep XLA's defaults, and so do the tests marked
   ``default_codegen``: those that assert two differently compiled programs agree
