@@ -422,8 +422,7 @@ def _check_columns(model, x, columns):
     """The model's own columns as {name: float64 array of x's shape} (None if it has none)."""
     if not model.columns:
         return None
-    columns = {} if columns is None else columns
-    missing = [name for name in model.columns if name not in columns]
+    missing = [name for name in model.columns if name not in (columns or {})]
     if missing:
         raise ValueError(f"columns: model {model.name!r} needs the column(s) "
                          f"{', '.join(missing)} of every point (beside x,y,yerr)")

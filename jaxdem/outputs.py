@@ -26,7 +26,8 @@ import shutil
 import uuid
 
 __all__ = ["OutputError", "check_output_dir", "write_set", "verify_set", "atomic_write",
-           "RUN_FILES", "write_study_table", "study_arguments", "save_figure", "pyplot"]
+           "RUN_FILES", "write_csv", "write_study_table", "study_arguments", "save_figure",
+           "pyplot"]
 
 #: Every file a run may write into its output directory (an earlier run's files
 #: that the new set does not contain are removed with ``force``).
@@ -156,17 +157,22 @@ def atomic_write(path, data: bytes):
         raise OutputError(f"out: cannot write {path!r} ({exc.strerror or exc})") from None
 
 
+def write_csv(out, name, rows, columns):
+    """``rows`` (dicts) under ``columns`` (other keys left out) as ``out/name``."""
+    import csv
+
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, name), "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
 def write_study_table(out, stem, rows, columns, lines) -> str:
     """A study's results: ``stem.csv`` (``rows`` under ``columns``, other keys left
     out) and ``stem.md`` (the Markdown ``lines``) in folder ``out``; returns the
     Markdown text."""
-    import csv
-
-    os.makedirs(out, exist_ok=True)
-    with open(os.path.join(out, f"{stem}.csv"), "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(out, f"{stem}.csv", rows, columns)
     text = "\n".join(lines) + "\n"
     with open(os.path.join(out, f"{stem}.md"), "w") as fh:
         fh.write(text)

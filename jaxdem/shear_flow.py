@@ -40,16 +40,14 @@ states and the NEMD viscosity, which share a table).
 
 from __future__ import annotations
 
-import csv
 import math
-import os
 
 import numpy as np
 
 from . import fit, theory
 from .driver import simulate
 from .gas_transport import transport_cell
-from .outputs import pyplot, save_figure, study_arguments, write_study_table
+from .outputs import pyplot, save_figure, study_arguments, write_csv, write_study_table
 from .scene import Scene
 from .stats import mean_sem
 
@@ -185,11 +183,7 @@ def diffusion_fits(out, states) -> list:
     for component in ("xx", "xy"):
         rows = [{"x": r["shear_rate"], "y": r[f"d_{component}"], "yerr": r[f"d_{component}_sem"],
                  **{k: r[k] for k in FIT_COLUMNS[3:]}} for r in states]
-        os.makedirs(out, exist_ok=True)
-        with open(os.path.join(out, f"shear_flow_fit_d_{component}.csv"), "w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=FIT_COLUMNS, extrasaction="ignore")
-            writer.writeheader()
-            writer.writerows(rows)
+        write_csv(out, f"shear_flow_fit_d_{component}.csv", rows, FIT_COLUMNS)
         model = fit.get_model(f"sheared_diffusion_{component}")
         if len(rows) <= len(model.param_names):
             continue

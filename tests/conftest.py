@@ -17,8 +17,9 @@ programs released after each test module.
   so after a module the programs are let go once the process holds more than
   ``MAPS_TO_RELEASE`` maps (not always: the next modules would compile again what
   they share, minutes over a session).
-* The suite is bound by XLA:CPU's compiles (about 70 % of its time, measured with a
-  ``jax.monitoring`` listener), so its programs are compiled with XLA:CPU's loop
+* The suite is bound by XLA:CPU's compiles (backend compile about 70 % of its time,
+  84 % with tracing and lowering, measured with a ``jax.monitoring`` listener), so
+  its programs are compiled with XLA:CPU's loop
   emitters (``xla_cpu_use_fusion_emitters=false``): 25-50 % faster to compile, the
   same arithmetic to round-off, 0-25 % slower to run (measured side by side, README
   Performance).  Users' programs keep XLA's defaults, and so do the tests marked
@@ -28,8 +29,9 @@ programs released after each test module.
   two-device sharding check, the distributed run, the command line), except where
   the test hands them ``fast_compile_env`` (the quick reproduction, the notebook, the
   interrupted run: their results do not depend on the codegen).
-  ``JAXDEM_TEST_CODEGEN=default`` compiles the whole suite with the defaults.  The override rides on jax's compile options per program
-  (``env_option_overrides``, part of the persistent cache's key).  The mode is
+  ``JAXDEM_TEST_CODEGEN=default`` compiles the whole suite with the defaults.  The
+  override rides on jax's compile options per program (``env_option_overrides``,
+  part of the persistent cache's key).  The mode is
   tagged by ``jax_pgle_profiling_runs``, which keys jax's own jit caches (and is
   unused while profile-guided latency estimation is off, as it is here), so no
   program compiled one way is reused the other way (``jax_optimization_level``,
@@ -97,8 +99,10 @@ def fast_compile_env() -> dict:
     the caller's ``XLA_FLAGS`` names them), the environment as it is otherwise."""
     env = dict(os.environ)
     flags = env.get("XLA_FLAGS", "")
-    if FAST_COMPILE and "xla_cpu_use_fusion_emitters" not in flags:
-        env["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
+    if FAST_COMPILE:
+        extra = [f"--{name}={str(value).lower()}" for name, value in FAST_COMPILE_OPTIONS.items()
+                 if name not in flags]
+        env["XLA_FLAGS"] = " ".join([flags] + extra).strip()
     return env
 
 

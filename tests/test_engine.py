@@ -302,10 +302,10 @@ def test_restitution_laws_match_the_oracle_collision_by_collision(n, nu, law):
     """Constant e, e = 1 below a threshold impact speed, and the TC model: from the
     engine's state at each collision the oracle, taught the same law independently,
     predicts the same pair, interval and velocities; the energy the law reports lost
-    is the energy that is gone.  The TC model's contact time is a few % of a mean
-    free time, so that e = 1 is taken in ~10 % of the collisions (in the dilute box,
-    where a flight lasts ~15 d/sqrt(psi), t_c = 3; t_c = 0.05 there left it to one
-    lucky recollision in 150)."""
+    is the energy that is gone.  The TC model's contact time is a sizeable fraction
+    of a mean free time, so that e = 1 is taken in many of the 150 collisions (in the
+    dilute box, where a flight lasts ~15 d/sqrt(psi), t_c = 3; t_c = 0.05 there left
+    it to one lucky recollision)."""
     kw = {"constant": dict(restitution=0.7),
           "threshold": dict(restitution=0.6, restitution_threshold=0.8),
           "tc": dict(restitution=0.5, tc=0.05 if nu > 0.1 else 3.0)}[law]
