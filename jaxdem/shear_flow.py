@@ -51,13 +51,16 @@ from .outputs import pyplot, save_figure, study_arguments, write_csv, write_stud
 from .scene import Scene
 from .stats import mean_sem
 
-__all__ = ["steady_cell", "nemd_cell", "tensor_cell", "diffusion_model", "diffusion_fits", "main",
+__all__ = ["steady_cell", "nemd_cell", "tensor_cell", "diffusion_model", "diffusion_fits",
+           "gaussian_steady_state", "main",
            "STEADY_COLUMNS", "NEMD_COLUMNS", "TENSOR_COLUMNS", "FIT_COLUMNS", "PARTS"]
 
 STEADY_COLUMNS = ["n", "nu", "e", "replicas", "collisions", "temperature_ratio",
                   "temperature_ratio_sem", "temperature_ratio_theory", "shear_rate",
                   "shear_rate_sem", "viscosity", "viscosity_sem", "viscosity_enskog", "p_xx",
-                  "p_xx_sem", "p_yy", "p_yy_sem", "p_xy", "p_xy_sem", "n1", "n1_sem", "status"]
+                  "p_xx_sem", "p_yy", "p_yy_sem", "p_xy", "p_xy_sem", "n1", "n1_sem", "status",
+                  "temperature_ratio_gaussian", "shear_rate_gaussian", "viscosity_gaussian",
+                  "p_xx_gaussian", "p_yy_gaussian", "p_xy_gaussian", "n1_gaussian"]
 NEMD_COLUMNS = ["n", "nu", "shear_rate", "shear_rate_sem", "replicas", "collisions",
                 "viscosity", "viscosity_sem", "viscosity_helfand", "viscosity_helfand_sem",
                 "viscosity_enskog", "temperature", "status"]
@@ -67,7 +70,13 @@ TENSOR_COLUMNS = ["n", "nu", "e", "bifo", "replicas", "collisions", "shear_rate"
                   "k_xx", "k_xx_sem", "k_yy", "k_yy_sem", "k_xy", "k_xy_sem", "k_yx", "k_yx_sem",
                   "k_eq15", "status", "t_xx", "t_xx_sem", "t_yy", "t_yy_sem", "t_xy", "t_xy_sem",
                   "zeta", "zeta_sem", "d_xx_model", "d_xx_model_sem", "d_xy_model",
-                  "d_xy_model_sem", "d_xx_gap", "d_xx_gap_sem", "d_xy_gap", "d_xy_gap_sem"]
+                  "d_xy_model_sem", "d_xx_gap", "d_xx_gap_sem", "d_xy_gap", "d_xy_gap_sem",
+                  "t_xx_gaussian", "t_yy_gaussian", "t_xy_gaussian",
+                  "d_xx_gaussian", "d_xx_gaussian_sem", "d_yy_gaussian", "d_yy_gaussian_sem",
+                  "d_xy_gaussian", "d_xy_gaussian_sem", "gaussian_scale", "gaussian_scale_sem",
+                  "d_xx_gaussian_scaled", "d_xx_gaussian_scaled_sem", "d_xy_gaussian_scaled",
+                  "d_xy_gaussian_scaled_sem", "d_xx_gaussian_gap", "d_xx_gaussian_gap_sem",
+                  "d_xy_gaussian_gap", "d_xy_gaussian_gap_sem"]
 #: The study's parts (``--only``): the steady states with the NEMD viscosity (one
 #: table, shear_flow.{csv,md,png} and shear_flow_nemd.csv), and the tensors.
 PARTS = ("steady", "tensors")
@@ -92,7 +101,22 @@ def steady_cell(n, nu, e, replicas=16, collisions=300, equilibrate=60.0, seed=0)
                        ("p_xx", stress["xx"]), ("p_yy", stress["yy"]), ("p_xy", stress["xy"]),
                        ("n1", stress["n1"])):
         row[key], row[f"{key}_sem"] = value["mean"], value["sem"]
-    return row
+    return dict(row, **gaussian_steady_state(nu, e))
+
+
+def gaussian_steady_state(nu, e) -> dict:
+    """The Enskog theory of steady shear with a sheared Maxwellian
+    (:func:`jaxdem.theory.enskog_steady_shear`) as the study's ``*_gaussian`` columns
+    (stresses in m psi/d^2, eta in m sqrt(psi)/d, the kinetic temperatures in psi)."""
+    state = theory.enskog_steady_shear(nu, e)
+    p_xx, p_yy, p_xy = (float(v) for v in state.stress)
+    t_xx, t_yy, t_xy = (float(v) for v in state.kinetic)
+    return {"temperature_ratio_gaussian": float(state.psi_over_shear2),
+            "shear_rate_gaussian": float(state.shear_rate),
+            "viscosity_gaussian": float(state.viscosity), "p_xx_gaussian": p_xx,
+            "p_yy_gaussian": p_yy, "p_xy_gaussian": p_xy,
+            "n1_gaussian": float(state.normal_stress_difference), "t_xx_gaussian": t_xx,
+            "t_yy_gaussian": t_yy, "t_xy_gaussian": t_xy}
 
 
 def nemd_cell(n, nu, gamma, replicas=16, collisions=300, equilibrate=20.0, seed=0):
@@ -123,9 +147,11 @@ def tensor_cell(n, nu, e, bifos=(0.01, 0.1, 1.0, 10.0), replicas=16, collisions=
                       equilibrate=equilibrate, seed=seed, progress=False)
     summary = result.summary()
     d, shear = summary["diffusion"], summary["shear"]
+    gaussian = gaussian_steady_state(nu, e)
     base = {"n": n, "nu": nu, "e": e, "replicas": replicas, "collisions": collisions,
             "shear_rate": shear["shear_rate"]["mean"], "shear_rate_sem": shear["shear_rate"]["sem"],
-            "d_enskog": d["theory"], "status": _status(summary)}
+            "d_enskog": d["theory"], "status": _status(summary),
+            **{k: gaussian[k] for k in ("t_xx_gaussian", "t_yy_gaussian", "t_xy_gaussian")}}
     for name in ("xx", "yy", "xy"):
         base[f"d_{name}"], base[f"d_{name}_sem"] = d[name]["mean"], d[name]["sem"]
     for name, q in diffusion_model(result).items():
@@ -149,18 +175,33 @@ def diffusion_model(result) -> dict:
     t_ab = <c_a c_b> (the kinetic stress over n = 4 nu / pi, in psi), zeta =
     t_yy / D_yy (sqrt(psi)/d), and the model's D_xx and D_xy at the replica's
     gamma d/sqrt(psi) (d sqrt(psi)), and the gaps D - model of each replica (their sem
-    holds the correlation of D with its own prediction); each ``{mean, sem, n}`` over
-    healthy replicas."""
+    holds the correlation of D with its own prediction); beside it the Enskog theory of a
+    sheared Maxwellian (:func:`jaxdem.theory.enskog_sheared_diffusion`) at the replica's
+    t_ab and gamma: with no free parameter (``d_*_gaussian``), and with its rate tensor
+    scaled by the c that gives the measured D_yy (``gaussian_scale``,
+    :func:`jaxdem.theory.enskog_relaxation_scale`; ``d_*_gaussian_scaled`` and the gaps);
+    each ``{mean, sem, n}`` over healthy replicas."""
     pr, scene = result.per_replica, result.scene
     density = 4.0 * scene.solid_fraction / math.pi
     t_xx = pr["kinetic_stress_xx"] / density
     t_yy = pr["kinetic_stress_yy"] / density
     t_xy = 0.5 * (pr["kinetic_stress_xy"] + pr["kinetic_stress_yx"]) / density
     zeta = t_yy / pr["D_yy"]
+    gamma = pr["shear_rate"]
     d_xx, _, d_xy = (np.asarray(q) for q in theory.sheared_self_diffusion(
-        t_xx, t_yy, t_xy, pr["shear_rate"], zeta))
+        t_xx, t_yy, t_xy, gamma, zeta))
+    nu, e = scene.solid_fraction, scene.restitution
+    kinetic = (t_xx, t_yy, t_xy, gamma, nu, e)
+    g_xx, g_yy, g_xy = (np.asarray(q) for q in theory.enskog_sheared_diffusion(*kinetic))
+    scale = np.asarray(theory.enskog_relaxation_scale(pr["D_yy"], *kinetic))
+    s_xx, _, s_xy = (np.asarray(q) for q in theory.enskog_sheared_diffusion(
+        *kinetic, relaxation_scale=scale))
     values = {"t_xx": t_xx, "t_yy": t_yy, "t_xy": t_xy, "zeta": zeta, "d_xx_model": d_xx,
-              "d_xy_model": d_xy, "d_xx_gap": pr["D_xx"] - d_xx, "d_xy_gap": pr["D_xy"] - d_xy}
+              "d_xy_model": d_xy, "d_xx_gap": pr["D_xx"] - d_xx, "d_xy_gap": pr["D_xy"] - d_xy,
+              "d_xx_gaussian": g_xx, "d_yy_gaussian": g_yy, "d_xy_gaussian": g_xy,
+              "gaussian_scale": scale, "d_xx_gaussian_scaled": s_xx,
+              "d_xy_gaussian_scaled": s_xy, "d_xx_gaussian_gap": pr["D_xx"] - s_xx,
+              "d_xy_gaussian_gap": pr["D_xy"] - s_xy}
     return {name: mean_sem(v, result.healthy) for name, v in values.items()}
 
 
@@ -263,6 +304,8 @@ def _plot(steady, nemd, out):
                     label=f"jaxdem, e = {group}")
         ax.plot([r["nu"] for r in sel], [r["temperature_ratio_theory"] for r in sel], "k--",
                 lw=0.8, label="closure (Enskog eta, Haff loss)")
+        ax.plot([r["nu"] for r in sel], [r["temperature_ratio_gaussian"] for r in sel], "k:",
+                lw=1.0, label="Enskog, sheared Maxwellian")
     fixed_nu = sorted((r for r in steady if r["nu"] == steady[-1]["nu"]), key=lambda r: r["e"])
     ax.set_yscale("log")
     ax.set_xlabel("nu")
@@ -324,6 +367,14 @@ def _steady_and_nemd(args, steady_plan, nemd_plan, helfand):
              "| N | nu | e | psi/(gamma d)^2 | closure | ratio | gamma d/sqrt(psi) | eta | "
              "eta_Enskog | P_xx | P_yy | P_xy | N1 |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    gaussian_lines = [
+        "## Against the Enskog theory of a sheared Maxwellian", "",
+        "jaxdem.theory.enskog_steady_shear: the Enskog equation's balances of <c c> for an "
+        "anisotropic Gaussian, g0 from Henderson's equation of state; no free parameter. "
+        "Each measured value over the theory's.", "",
+        "| N | nu | e | psi/(gamma d)^2 | theory | ratio | gamma d/sqrt(psi) | theory | "
+        "eta | theory | ratio | P_xx - P_yy | theory |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in steady:
         lines.append(
             f"| {r['n']} | {r['nu']} | {r['e']} | {r['temperature_ratio']:.4g} ± "
@@ -332,6 +383,14 @@ def _steady_and_nemd(args, steady_plan, nemd_plan, helfand):
             f"{r['shear_rate']:.3f} | {r['viscosity']:.4f} ± {r['viscosity_sem']:.2g} | "
             f"{r['viscosity_enskog']:.4f} | {r['p_xx']:.4f} | {r['p_yy']:.4f} | "
             f"{r['p_xy']:.4f} | {r['n1']:.4f} ± {r['n1_sem']:.2g} |")
+        gaussian_lines.append(
+            f"| {r['n']} | {r['nu']} | {r['e']} | {r['temperature_ratio']:.4g} ± "
+            f"{r['temperature_ratio_sem']:.2g} | {r['temperature_ratio_gaussian']:.4g} | "
+            f"{r['temperature_ratio'] / r['temperature_ratio_gaussian']:.3f} | "
+            f"{r['shear_rate']:.3f} | {r['shear_rate_gaussian']:.3f} | "
+            f"{r['viscosity']:.4f} ± {r['viscosity_sem']:.2g} | {r['viscosity_gaussian']:.4f} | "
+            f"{r['viscosity'] / r['viscosity_gaussian']:.3f} | "
+            f"{r['n1']:.4f} ± {r['n1_sem']:.2g} | {r['n1_gaussian']:.4f} |")
     nemd_lines = ["## NEMD viscosity of elastic disks (isokinetic)", "",
                   "| N | nu | gamma d/sqrt(psi) | eta (NEMD) | eta (Einstein-Helfand) | "
                   "(NEMD - EH)/sem | eta_Enskog |", "|---|---|---|---|---|---|---|"]
@@ -344,7 +403,7 @@ def _steady_and_nemd(args, steady_plan, nemd_plan, helfand):
             f"{(r['viscosity'] - r['viscosity_helfand']) / sem:+.1f} | "
             f"{r['viscosity_enskog']:.4f} |")
     text = write_study_table(args.out, "shear_flow", steady, STEADY_COLUMNS,
-                             lines + [""] + nemd_lines)
+                             lines + [""] + gaussian_lines + [""] + nemd_lines)
     write_study_table(args.out, "shear_flow_nemd", nemd, NEMD_COLUMNS, nemd_lines)
     _plot(steady, nemd, args.out)
     print(text)
@@ -388,8 +447,31 @@ def _tensors(args, tensor_plan):
             f"{r['d_xx_gap'] / r['d_xx_gap_sem']:+.1f} | "
             f"{r['d_xy']:.4f} ± {r['d_xy_sem']:.2g} | {r['d_xy_model']:.4f} | "
             f"{r['d_xy_gap'] / r['d_xy_gap_sem']:+.1f} |")
+    gaussian_lines = [
+        "## The D tensor against the Enskog theory of a sheared Maxwellian", "",
+        "jaxdem.theory.enskog_sheared_diffusion: D = sym((N + A)^-1 T) with N the Enskog "
+        "collision integral of a tracer in the sheared Maxwellian of the measured t_ab; "
+        "'theory': no free parameter; c: the factor on N that gives the measured D_yy "
+        "(jaxdem.theory.enskog_relaxation_scale), 'scaled': D_xx and D_xy at that c, the gaps "
+        "replica by replica. T_gauss: the kinetic temperatures of enskog_steady_shear.", "",
+        "| N | nu | e | t_xx | T_gauss xx | t_xy | T_gauss xy | D_yy | theory | c | D_xx | "
+        "theory | scaled | (D - scaled)/sem | D_xy | theory | scaled | (D - scaled)/sem |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in states.values():
+        gaussian_lines.append(
+            f"| {r['n']} | {r['nu']} | {r['e']} | {r['t_xx']:.4f} | {r['t_xx_gaussian']:.4f} | "
+            f"{r['t_xy']:.4f} | {r['t_xy_gaussian']:.4f} | "
+            f"{r['d_yy']:.4f} ± {r['d_yy_sem']:.2g} | {r['d_yy_gaussian']:.4f} | "
+            f"{r['gaussian_scale']:.3f} ± {r['gaussian_scale_sem']:.2g} | "
+            f"{r['d_xx']:.4f} ± {r['d_xx_sem']:.2g} | {r['d_xx_gaussian']:.4f} | "
+            f"{r['d_xx_gaussian_scaled']:.4f} | "
+            f"{r['d_xx_gaussian_gap'] / r['d_xx_gaussian_gap_sem']:+.1f} | "
+            f"{r['d_xy']:.4f} ± {r['d_xy_sem']:.2g} | {r['d_xy_gaussian']:.4f} | "
+            f"{r['d_xy_gaussian_scaled']:.4f} | "
+            f"{r['d_xy_gaussian_gap'] / r['d_xy_gaussian_gap_sem']:+.1f} |")
     fit_lines = diffusion_fits(args.out, list(states.values()))
     tensor_text = write_study_table(args.out, "shear_flow_tensors", tensors, TENSOR_COLUMNS,
-                                    tensor_lines + [""] + model_lines + [""] + fit_lines)
+                                    tensor_lines + [""] + model_lines + [""] + gaussian_lines
+                                    + [""] + fit_lines)
     _plot_tensors(tensors, args.out)
     print(tensor_text)

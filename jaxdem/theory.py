@@ -15,7 +15,11 @@ printed form disagrees with the derivation, the docstring says so.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import jax
 import jax.numpy as jnp
+import jax.scipy.special  # noqa: F401  (erfc)
 
 __all__ = [
     "contact_value_henderson",
@@ -24,6 +28,12 @@ __all__ = [
     "haff_time",
     "steady_shear_temperature",
     "sheared_self_diffusion",
+    "ShearMoments",
+    "enskog_shear_moments",
+    "SteadyShear",
+    "enskog_steady_shear",
+    "enskog_sheared_diffusion",
+    "enskog_relaxation_scale",
     "msd_per_collision_cooling",
     "contact_value_virial",
     "contact_value",
@@ -522,6 +532,249 @@ def sheared_self_diffusion(kinetic_xx, kinetic_yy, kinetic_xy, shear_rate, relax
     d_xx = jnp.asarray(kinetic_xx) / zeta - gamma * jnp.asarray(kinetic_xy) / zeta**2
     d_xy = jnp.asarray(kinetic_xy) / zeta - 0.5 * gamma * jnp.asarray(kinetic_yy) / zeta**2
     return d_xx, d_yy, d_xy
+
+
+
+# --- Enskog theory of simple shear with a sheared Maxwellian -----------------------------
+#
+# The velocity distribution of a sheared granular gas is taken as the anisotropic
+# Maxwellian f(c) = n N(c; 0, T), T = <c c^T> the kinetic temperature tensor (per unit
+# mass): the Gaussian closure of Jenkins & Richman (1988) for plane shear of disks and
+# the lowest moment method of Garzo (2002) for tracer diffusion.  The collision integrals
+# of the Enskog equation for it are exact one-dimensional integrals over the contact
+# angle, written below; everything else follows from them.
+
+
+class ShearMoments(NamedTuple):
+    """Enskog collision integrals of a sheared Maxwellian, per unit area and time
+    (d = m = 1), each a (..., 3) array of the components (xx, yy, xy).
+
+    ``production``: Lambda = rate of change of sum_i c_i c_i^T by collisions;
+    ``collisional_stress``: P^c, the momentum carried across a line by collisions;
+    ``dissipation``: the kinetic energy lost per unit area and time (a (...) array);
+    ``tracer_relaxation``: N, the rate tensor of a tracer's mean peculiar velocity,
+    d<c>/dt = -N <c> by collisions (per tracer, not per area)."""
+
+    production: jnp.ndarray
+    collisional_stress: jnp.ndarray
+    dissipation: jnp.ndarray
+    tracer_relaxation: jnp.ndarray
+
+
+def _truncated_normal_moments(beta):
+    """K_n(beta) = E[(u - beta)^n ; u > beta] of a standard normal u, n = 1, 2, 3.
+
+    K_0 = Q(beta) (the upper tail), K_1 = phi - beta Q, and integrating by parts
+    (u phi = -phi') K_n = (n - 1) K_(n-2) - beta K_(n-1)."""
+    phi = jnp.exp(-0.5 * beta**2) / jnp.sqrt(2.0 * jnp.pi)
+    tail = 0.5 * jax.scipy.special.erfc(beta / jnp.sqrt(2.0))
+    k1 = phi - beta * tail
+    k2 = tail - beta * k1
+    k3 = 2.0 * k1 - beta * k2
+    return k1, k2, k3
+
+
+def enskog_shear_moments(kinetic_xx, kinetic_yy, kinetic_xy, shear_rate, nu, e,
+                         g0=None, points: int = 64, contact_shift: bool = True):
+    """Enskog collision integrals of smooth disks (restitution e) whose peculiar
+    velocities are Gaussian with covariance T = [[t_xx, t_xy], [t_xy, t_yy]], in simple
+    shear u_x = gamma y; see :class:`ShearMoments`.  Units d = m = 1.
+
+    Derivation.  Two disks in contact with unit normal k (from the first to the second,
+    at angle theta) have peculiar velocities c1, c2 ~ N(0, T), independent (Enskog:
+    molecular chaos times the contact value g0).  The second sits sigma k higher in the
+    shear, so its lab velocity exceeds the first's by gamma k_y x: the normal approach
+    speed is w = (c1 - c2).k - gamma k_x k_y, and they collide at rate density
+    (1/2) n^2 g0 Theta(w) w d theta (the 1/2 counts each pair once).  A collision
+    changes c1 by -(1 + e)/2 w k and c2 by the opposite, so
+
+        Delta(c1 c1^T + c2 c2^T) = -(1 + e)/2 w (k g^T + g k^T) + (1 + e)^2/2 w^2 k k^T,
+
+    with g = c1 - c2 ~ N(0, 2T) (the centre of mass drops out).  For fixed k, z = g.k is
+    normal with variance s^2 = 2 k.T k, and E[g | z] = 2 T k z / s^2; with beta = gamma
+    k_x k_y / s and K_n of :func:`_truncated_normal_moments`,
+
+        E[Theta(w) w^2 g] = 4 s K_1 T k,   E[Theta(w) w^2] = s^2 K_2,   E[Theta(w) w^3] = s^3 K_3.
+
+    Hence, integrating theta over the circle,
+
+        Lambda = (1/2) n^2 g0 INT [-2 (1 + e) s K_1 (k (Tk)^T + (Tk) k^T)
+                                   + (1 + e)^2/2 s^3 K_3 k k^T],
+        P^c    = (1/2) n^2 g0 (1 + e)/2 INT s^2 K_2 k k^T     (momentum (1+e)/2 w k moved by k),
+        loss   = (1/2) n^2 g0 (1 - e^2)/4 INT s^3 K_3          (reduced mass 1/2).
+
+    A tracer whose first-order distribution is f_1 = N(c; 0, T) c.T^-1 j (mean velocity j)
+    loses momentum at -(1 + e)/2 n g0 INT k E[Theta w^2 c1.T^-1 j] = -N j, and since
+    E[Theta w^2 (g/2).T^-1 j] = 2 s K_1 (k.j),
+
+        N = (1 + e)/2 n g0 INT 2 s K_1 k k^T.
+
+    Checks (tests/test_theory.py): isotropic T gives Haff's cooling rate (1 - e^2)/2
+    omega and the hard-disk pressure n t (1 + 2 nu g0 (1 + e)/2); the energy identity
+    tr Lambda / 2 = -gamma P^c_xy - loss; a Monte Carlo of the collision integrals;
+    and at small gamma the shear viscosity is Gass's Enskog value.  The integrand has
+    period pi in theta, so the trapezoid rule over ``points`` nodes on [0, pi) converges
+    exponentially (64 nodes: 1e-14 at gamma <= 2).  ``contact_shift=False`` drops the
+    partner's streaming velocity (w = g.k): the dilute (Boltzmann) integrals times g0."""
+    nu = jnp.asarray(nu, dtype=float)
+    e = jnp.asarray(e, dtype=float)
+    g0 = contact_value_henderson(nu) if g0 is None else jnp.asarray(g0, dtype=float)
+    density = 4.0 * nu / jnp.pi
+    t_xx, t_yy, t_xy, gamma = (jnp.asarray(v, dtype=float)[..., None]
+                               for v in (kinetic_xx, kinetic_yy, kinetic_xy, shear_rate))
+    theta = jnp.pi * jnp.arange(points) / points
+    k_x, k_y = jnp.cos(theta), jnp.sin(theta)
+    tk_x = t_xx * k_x + t_xy * k_y
+    tk_y = t_xy * k_x + t_yy * k_y
+    s = jnp.sqrt(2.0 * (k_x * tk_x + k_y * tk_y))
+    shift = gamma * k_x * k_y if contact_shift else 0.0 * gamma
+    k1, k2, k3 = _truncated_normal_moments(shift / s)
+    kk = jnp.stack([k_x * k_x, k_y * k_y, k_x * k_y], axis=-1)
+    k_tk = jnp.stack([2.0 * k_x * tk_x, 2.0 * k_y * tk_y, k_x * tk_y + k_y * tk_x], axis=-1)
+    weight = 2.0 * jnp.pi / points  # INT over the circle = 2 x the half circle
+    half = 0.5 * density**2 * g0 * weight
+    restitution = e[..., None]  # against the theta axis
+
+    def integrate(values):
+        return jnp.sum(values, axis=-2)
+
+    production = half[..., None] * integrate(
+        -2.0 * (1.0 + restitution[..., None]) * (s * k1)[..., None] * k_tk
+        + 0.5 * (1.0 + restitution[..., None]) ** 2 * (s**3 * k3)[..., None] * kk)
+    collisional = (half * 0.5 * (1.0 + e))[..., None] * integrate(
+        (s**2 * k2)[..., None] * kk)
+    loss = half * 0.25 * (1.0 - e**2) * jnp.sum(s**3 * k3, axis=-1)
+    tracer = (0.5 * (1.0 + e) * density * g0 * weight)[..., None] * integrate(
+        (2.0 * s * k1)[..., None] * kk)
+    return ShearMoments(production, collisional, loss, tracer)
+
+
+class SteadyShear(NamedTuple):
+    """Steady simple shear of inelastic disks in the Enskog theory with a sheared
+    Maxwellian, at psi = (t_xx + t_yy)/2 = 1 and d = m = 1 (so ``shear_rate`` is
+    gamma d / sqrt(psi) and ``psi_over_shear2`` is psi/(gamma d)^2).  ``kinetic``: T as
+    (t_xx, t_yy, t_xy); ``stress``: kinetic plus collisional, (P_xx, P_yy, P_xy) in
+    m psi / d^2; ``viscosity`` = -P_xy/gamma in m sqrt(psi)/d; ``normal_stress_difference``
+    N1 = P_xx - P_yy; ``residual``: the largest |balance| left by the Newton iteration."""
+
+    shear_rate: jnp.ndarray
+    psi_over_shear2: jnp.ndarray
+    kinetic: jnp.ndarray
+    stress: jnp.ndarray
+    viscosity: jnp.ndarray
+    normal_stress_difference: jnp.ndarray
+    residual: jnp.ndarray
+
+
+def _shear_balance(unknowns, nu, e, g0, points):
+    """The three second-moment balances of homogeneous steady shear, over n^2 g0.
+
+    In the frame moving with the flow the peculiar velocity streams as dc/dt = -A c
+    (A_xy = gamma), so d(n T)/dt = -(A nT + nT A^T) + Lambda: xx: Lambda_xx = 2 gamma n
+    t_xy; yy: Lambda_yy = 0; xy: Lambda_xy = gamma n t_yy.  Unknowns (gamma, a, t_xy)
+    with t_xx = 1 + a, t_yy = 1 - a."""
+    gamma, a, t_xy = unknowns
+    moments = enskog_shear_moments(1.0 + a, 1.0 - a, t_xy, gamma, nu, e, g0, points)
+    density = 4.0 * nu / jnp.pi
+    lam = moments.production
+    balance = jnp.stack([lam[0] - 2.0 * gamma * density * t_xy,
+                         lam[1],
+                         lam[2] - gamma * density * (1.0 - a)])
+    return balance / (density**2 * g0)
+
+
+def enskog_steady_shear(nu, e, g0=None, points: int = 64, iterations: int = 30) -> SteadyShear:
+    """Steady simple shear of smooth inelastic disks (0 < e < 1) at solid fraction nu,
+    in the Enskog theory with a sheared Maxwellian (:func:`enskog_shear_moments`): the
+    kinetic-theory reference for Psi/(gamma d)^2, the stresses, the normal stress
+    difference and the kinetic temperatures that the simulation measures.
+
+    Derivation: hard disks have no time scale, so at psi = 1 the three balances of
+    :func:`_shear_balance` fix gamma d/sqrt(psi) and the two shape parameters of T.
+    Newton's method from the isotropic closure (:func:`steady_shear_temperature`)
+    solves them (``iterations`` fixed steps, so the function jit-s and vmap-s;
+    ``residual`` says how well).  In the e -> 1 limit the Gaussian closure is Grad's
+    13-moment (first Sonine) level, whose Enskog viscosity is Gass's
+    (:func:`enskog_viscosity`, checked by a test); at finite e it keeps the whole
+    nonlinear dependence of a Gaussian on the shear (shear thinning, normal stress
+    differences) that the closure leaves out, but not the non-Gaussian parts of the
+    distribution (its fourth cumulant), nor the anisotropy of the pair correlation
+    under shear (g0 is the equilibrium contact value)."""
+    nu = jnp.asarray(nu, dtype=float)
+    e = jnp.asarray(e, dtype=float)
+    g0 = contact_value_henderson(nu) if g0 is None else jnp.asarray(g0, dtype=float)
+
+    def solve(nu, e, g0):
+        balance = lambda x: _shear_balance(x, nu, e, g0, points)  # noqa: E731
+        start = jnp.stack([1.0 / jnp.sqrt(steady_shear_temperature(nu, e, g0)), 0.0, -0.1])
+
+        def newton(_, x):
+            return x - jnp.linalg.solve(jax.jacfwd(balance)(x), balance(x))
+
+        x = jax.lax.fori_loop(0, iterations, newton, start)
+        return x, jnp.max(jnp.abs(balance(x)))
+
+    shape = jnp.broadcast_shapes(nu.shape, e.shape, g0.shape)
+    flat = [jnp.broadcast_to(v, shape).reshape(-1) for v in (nu, e, g0)]
+    x, residual = jax.vmap(solve)(*flat)
+    gamma, a, t_xy = (x[:, i].reshape(shape) for i in range(3))
+    kinetic = jnp.stack([1.0 + a, 1.0 - a, t_xy], axis=-1)
+    moments = enskog_shear_moments(1.0 + a, 1.0 - a, t_xy, gamma, nu, e, g0, points)
+    stress = 4.0 * nu[..., None] / jnp.pi * kinetic + moments.collisional_stress
+    return SteadyShear(gamma, 1.0 / gamma**2, kinetic, stress, -stress[..., 2] / gamma,
+                       stress[..., 0] - stress[..., 1], residual.reshape(shape))
+
+
+def enskog_sheared_diffusion(kinetic_xx, kinetic_yy, kinetic_xy, shear_rate, nu, e,
+                             g0=None, relaxation_scale=1.0, points: int = 64,
+                             contact_shift: bool = True):
+    """(D_xx, D_yy, D_xy) of a disk in simple shear from the Enskog collision integral
+    of a sheared Maxwellian (a Garzo-2002-type first-order theory), in d sqrt(psi) when
+    T is in psi; D from the non-affine displacement as :func:`sheared_self_diffusion`.
+
+    Derivation: to first order in a tracer gradient the tracer flux j obeys
+    dj/dt = -(N + A) j - T grad n_t (streaming A as in :func:`sheared_self_diffusion`,
+    collisions N of :func:`enskog_shear_moments`), so in the steady state j = -D grad n_t
+    with D = (N + A)^-1 T, whose symmetric part the MSD measures.  This is the
+    relaxation model with its scalar zeta replaced by the collision operator's own rate
+    tensor: anisotropic (from T) and shifted by the partner's streaming velocity at
+    contact (gamma k_y, the Enskog part, which the dilute theory of Garzo 2002 does not
+    have).  At rest N = (1 + e)/2 omega and D = 2/(1 + e) times Enskog's
+    :func:`self_diffusion`.  ``relaxation_scale`` multiplies N (1: the theory; the D_yy
+    that Enskog's g0 misses at finite density is then a measured correction factor, see
+    :func:`enskog_relaxation_scale`); ``contact_shift`` as in :func:`enskog_shear_moments`."""
+    moments = enskog_shear_moments(kinetic_xx, kinetic_yy, kinetic_xy, shear_rate, nu, e,
+                                   g0, points, contact_shift)
+    scale = jnp.asarray(relaxation_scale, dtype=float)
+    n_xx, n_yy, n_xy = (scale * moments.tracer_relaxation[..., i] for i in range(3))
+    gamma = jnp.asarray(shear_rate, dtype=float)
+    t_xx, t_yy, t_xy = (jnp.asarray(v, dtype=float) for v in (kinetic_xx, kinetic_yy, kinetic_xy))
+    # M = N + A = [[n_xx, n_xy + gamma], [n_xy, n_yy]]; D = sym(M^-1 T)
+    det = n_xx * n_yy - n_xy * (n_xy + gamma)
+    inv = ((n_yy, -(n_xy + gamma)), (-n_xy, n_xx))
+    m_t = [[(inv[i][0] * (t_xx, t_xy)[j] + inv[i][1] * (t_xy, t_yy)[j]) / det for j in range(2)]
+           for i in range(2)]
+    return m_t[0][0], m_t[1][1], 0.5 * (m_t[0][1] + m_t[1][0])
+
+
+def enskog_relaxation_scale(diffusion_yy, kinetic_xx, kinetic_yy, kinetic_xy, shear_rate, nu, e,
+                            g0=None, points: int = 64, contact_shift: bool = True):
+    """The ``relaxation_scale`` c of :func:`enskog_sheared_diffusion` at which its D_yy is
+    ``diffusion_yy`` (a measured one): the correction factor of the Enskog rate tensor.
+
+    Derivation: with M = c N + A, D_yy = (M^-1 T)_yy = c (n_xx t_yy - n_xy t_xy) / det M
+    and det M = c^2 (n_xx n_yy - n_xy^2) - c gamma n_xy, so D_yy is 1/(linear in c):
+
+        c = [(n_xx t_yy - n_xy t_xy) / D_yy + gamma n_xy] / (n_xx n_yy - n_xy^2).
+
+    At rest c = D_Enskog-inelastic / D, the familiar ratio."""
+    n_xx, n_yy, n_xy = (enskog_shear_moments(kinetic_xx, kinetic_yy, kinetic_xy, shear_rate, nu,
+                                             e, g0, points, contact_shift).tracer_relaxation[..., i]
+                        for i in range(3))
+    t_yy, t_xy = jnp.asarray(kinetic_yy, dtype=float), jnp.asarray(kinetic_xy, dtype=float)
+    drive = n_xx * t_yy - n_xy * t_xy
+    return ((drive / jnp.asarray(diffusion_yy, dtype=float)
+             + jnp.asarray(shear_rate, dtype=float) * n_xy) / (n_xx * n_yy - n_xy**2))
 
 
 def _enskog(nu, psi, g0, dilute, dilute_factor, linear, quadratic):

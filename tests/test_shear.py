@@ -173,7 +173,9 @@ def test_steady_shear_temperature_approaches_kinetic_theory_as_e_goes_to_1():
     elastic-transport closure (theory.steady_shear_temperature: Enskog eta over
     n kappa omega), exact as e -> 1: at e = 0.98 within 3 sem + 3 %; at e = 0.9
     the reduced shear rate is larger and the gas shear-thins (eta below Enskog's),
-    so psi/(gamma d)^2 falls below the closure, as Burnett-order theory says."""
+    so psi/(gamma d)^2 falls below the closure, as Burnett-order theory says, and
+    the Enskog theory with a sheared Maxwellian (theory.enskog_steady_shear), which
+    keeps that nonlinearity, holds within 3 sem + 2 % (psi/(gamma d)^2 and eta)."""
     nu = 0.3
     near = float(jd.theory.steady_shear_temperature(nu, 0.98))
     s = _steady(0.98, nu, 1.0 / math.sqrt(near)).summary()     # started near its steady state
@@ -185,6 +187,12 @@ def test_steady_shear_temperature_approaches_kinetic_theory_as_e_goes_to_1():
     ratio = s["shear"]["temperature_ratio"]
     assert ratio["mean"] < far - 3 * ratio["sem"], (ratio, far)
     assert s["viscosity"]["mean"] < s["shear"]["theory"]["viscosity_enskog"]
+    # the Enskog theory of a sheared Maxwellian carries that shear thinning (the closure
+    # is 19 % off here, 7 sem): within 3 sem + 2 %
+    gaussian = jd.theory.enskog_steady_shear(nu, 0.9)
+    assert abs(ratio["mean"] - float(gaussian.psi_over_shear2)) < 3 * ratio["sem"] + 0.02 * far
+    eta = s["viscosity"]
+    assert abs(eta["mean"] - float(gaussian.viscosity)) < 3 * eta["sem"] + 0.02 * eta["mean"]
     assert s["stress"]["xy"]["mean"] < -20 * s["stress"]["xy"]["sem"]      # momentum flows down
     assert s["stress"]["n1"]["mean"] > 3 * s["stress"]["n1"]["sem"]        # P_xx > P_yy
 

@@ -177,3 +177,166 @@ def test_sheared_self_diffusion_is_exact_for_randomising_collisions():
             1 + 2 * gamma**2 / omega**2, 1.0, -gamma / omega, gamma, omega)]
         flights = [1 / omega + 3 * gamma**2 / omega**3, 1 / omega, -1.5 * gamma / omega**2]
         assert model == pytest.approx(flights, rel=1e-13)
+
+
+# --- Enskog theory of simple shear with a sheared Maxwellian ----------------------------
+
+_SHEARED_T = (1.2, 0.8, -0.3)     # an anisotropic kinetic temperature tensor (xx, yy, xy)
+
+
+def test_sheared_maxwellian_moments_at_rest_are_haff_and_the_equation_of_state():
+    """Isotropic T = t I, no shear: the loss is Haff's (1 - e^2)/2 omega n t per area
+    (2D energy per area n t, so each diagonal production is -loss), the collisional
+    stress is the hard-disk virial n t 2 nu g0 with the momentum (1 + e)/2 of an
+    inelastic collision, the tracer rate is (1 + e)/2 omega, and D = 2/(1 + e) D_Enskog."""
+    for nu, e, t in ((0.05, 1.0, 1.0), (0.3, 0.8, 2.0), (0.6, 0.5, 0.5)):
+        m = theory.enskog_shear_moments(t, t, 0.0, 0.0, nu, e)
+        n = 4 * nu / math.pi
+        omega = float(theory.collision_frequency(nu, t))
+        g0 = float(theory.contact_value_henderson(nu))
+        loss = (1 - e**2) / 2 * omega * n * t
+        np.testing.assert_allclose(m.dissipation, loss, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(m.production, [-loss, -loss, 0.0], rtol=1e-12,
+                                   atol=1e-14)
+        np.testing.assert_allclose(m.collisional_stress,
+                                   [n * t * 2 * nu * g0 * (1 + e) / 2] * 2 + [0.0],
+                                   rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(m.tracer_relaxation, [(1 + e) / 2 * omega] * 2 + [0.0],
+                                   rtol=1e-12, atol=1e-14)
+        d = theory.enskog_sheared_diffusion(t, t, 0.0, 0.0, nu, e)
+        d_enskog = float(theory.self_diffusion(nu)) * math.sqrt(t)
+        np.testing.assert_allclose(d, [2 / (1 + e) * d_enskog] * 2 + [0.0], rtol=1e-12,
+                                   atol=1e-14)
+
+
+def test_sheared_maxwellian_moments_against_monte_carlo():
+    """The closed-form angle integrals against a direct Monte Carlo of the Enskog
+    collision integral: disk pairs drawn from N(0, T), a uniform contact angle, the
+    partner's lab velocity shifted by the streaming gamma k_y, collide if approaching,
+    and each collision's change of c c^T, its momentum moved by sigma k, and a tracer's
+    momentum loss weighted by its first-order distribution c.T^-1 j; within 4 standard
+    errors of the sampling."""
+    rng = np.random.default_rng(7)
+    nu, e, gamma, samples = 0.3, 0.7, 0.8, 400_000
+    t = np.array([[_SHEARED_T[0], _SHEARED_T[2]], [_SHEARED_T[2], _SHEARED_T[1]]])
+    chol = np.linalg.cholesky(t)
+    c1 = rng.normal(size=(samples, 2)) @ chol.T
+    c2 = rng.normal(size=(samples, 2)) @ chol.T
+    angle = rng.uniform(0, 2 * np.pi, samples)
+    k = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    w = np.sum((c1 - c2) * k, axis=1) - gamma * k[:, 0] * k[:, 1]
+    w = np.where(w > 0, w, 0.0)                     # Theta(w) w: zero for receding pairs
+    kick = -(1 + e) / 2 * w[:, None] * k            # change of c1; c2 gets the opposite
+    n = 4 * nu / math.pi
+    g0 = float(theory.contact_value_henderson(nu))
+    rate = 0.5 * n * n * g0 * 2 * np.pi              # pairs per area per time, per w
+    outer = lambda a, b: np.stack([a[:, 0] * b[:, 0], a[:, 1] * b[:, 1], a[:, 0] * b[:, 1]], 1)
+    change = (outer(c1 + kick, c1 + kick) - outer(c1, c1)
+              + outer(c2 - kick, c2 - kick) - outer(c2, c2))
+    j = np.array([0.3, -0.5])
+    weight = c1 @ np.linalg.solve(t, j)
+    samples_of = {
+        "production": rate * w[:, None] * change,
+        "collisional_stress": rate * w[:, None] * outer(k, -kick),
+        "dissipation": rate * w * (1 - e**2) / 4 * w**2,
+        "tracer": n * g0 * 2 * np.pi * w[:, None] * kick * weight[:, None],
+    }
+    m = theory.enskog_shear_moments(*_SHEARED_T, gamma, nu, e)
+    tracer = np.asarray(m.tracer_relaxation)
+    expected = {"production": m.production, "collisional_stress": m.collisional_stress,
+                "dissipation": m.dissipation,
+                "tracer": -np.array([[tracer[0], tracer[2]], [tracer[2], tracer[1]]]) @ j}
+    for name, draws in samples_of.items():
+        mean = draws.mean(axis=0)
+        sem = draws.std(axis=0) / math.sqrt(samples)
+        assert np.all(np.abs(mean - np.asarray(expected[name])) < 4 * sem), (name, mean,
+                                                                             expected[name], sem)
+
+
+def test_sheared_moments_obey_the_energy_balance():
+    """The kinetic energy collisions change (tr Lambda / 2) is the collisional shear
+    work -gamma P^c_xy minus the dissipation, for any T and gamma: the identity that
+    makes the steady state's shear heating balance its loss."""
+    for gamma, e, nu in ((0.0, 0.9, 0.3), (0.7, 0.8, 0.3), (2.0, 0.5, 0.6), (-1.0, 1.0, 0.1)):
+        m = theory.enskog_shear_moments(*_SHEARED_T, gamma, nu, e)
+        lhs = 0.5 * (m.production[0] + m.production[1])
+        rhs = -gamma * m.collisional_stress[2] - m.dissipation
+        assert float(lhs) == pytest.approx(float(rhs), rel=1e-12, abs=1e-14)
+
+
+def test_gaussian_enskog_viscosity_is_gass():
+    """Elastic disks at small gamma: solving the xy balance Lambda_xy = gamma n t_yy
+    for t_xy at T = I + O(gamma), eta = -(n t_xy + P^c_xy)/gamma is Gass's (1971)
+    Enskog viscosity of disks (theory.enskog_viscosity, written from its closed form),
+    kinetic, kinetic-collisional and collisional parts together."""
+    gamma = 1e-5
+    for nu in (0.01, 0.3, 0.6):
+        n = 4 * nu / math.pi
+        balance = lambda t_xy: (theory.enskog_shear_moments(1.0, 1.0, t_xy, gamma, nu, 1.0)
+                                .production[2] - gamma * n)
+        t_xy = -balance(0.0) / jax.grad(balance)(0.0)          # the balance is linear in t_xy
+        m = theory.enskog_shear_moments(1.0, 1.0, t_xy, gamma, nu, 1.0)
+        eta = -(n * t_xy + m.collisional_stress[2]) / gamma
+        assert float(eta) == pytest.approx(float(theory.enskog_viscosity(nu)), rel=1e-6)
+
+
+def test_steady_shear_dilute_limit_is_grads():
+    """nu -> 0, e -> 1: the Gaussian closure is linear in the anisotropy there, so the
+    steady state is Grad's 13-moment solution of the Boltzmann equation for disks
+    (Santos, Garzo & Dufty 2004 in d = 2): with nu_0 = p/eta_0 = 2 sqrt(pi) n, the
+    cooling rate zeta* = (1 - e^2)/2 and the stress relaxation rate beta = (1 + e)(7 -
+    3e)/8 (both over nu_0), P_yy/p = 1 - zeta*/beta and (gamma/nu_0)^2 = zeta* beta^2 /
+    (beta - zeta*).  At e = 0.999 the terms the Gaussian keeps beyond Grad's are of
+    relative size 1e-3; the balances close to 1e-12."""
+    nu, e = 1e-6, 0.999
+    state = theory.enskog_steady_shear(nu, e)
+    assert float(state.residual) < 1e-12
+    n = 4 * nu / math.pi
+    nu0 = 2 * math.sqrt(math.pi) * n
+    zeta, beta = (1 - e**2) / 2, (1 + e) * (7 - 3 * e) / 8
+    assert float(state.shear_rate) / nu0 == pytest.approx(
+        math.sqrt(zeta * beta**2 / (beta - zeta)), rel=3e-3)
+    assert float(state.stress[1] / n) == pytest.approx(1 - zeta / beta, rel=3e-4)
+    assert float(state.kinetic[0] + state.kinetic[1]) == pytest.approx(2.0, rel=1e-14)
+
+
+def test_steady_shear_state_balances_heating_and_loss():
+    """At every (nu, e) the solved state closes its three balances, its shear heating
+    -gamma P_xy equals the dissipation, psi/(gamma d)^2 approaches the closure as e ->
+    1 (1 % at e = 0.999), and it is jit- and vmap-able over arrays of states."""
+    nu = np.array([0.05, 0.3, 0.6, 0.3, 0.3])
+    e = np.array([0.9, 0.9, 0.9, 0.5, 0.999])
+    state = jax.jit(theory.enskog_steady_shear)(nu, e)
+    assert np.all(np.asarray(state.residual) < 1e-11)
+    m = theory.enskog_shear_moments(*np.moveaxis(np.asarray(state.kinetic), -1, 0),
+                                    state.shear_rate, nu, e)
+    np.testing.assert_allclose(-state.shear_rate * state.stress[:, 2], m.dissipation, rtol=1e-10)
+    np.testing.assert_allclose(state.viscosity * state.shear_rate**2, m.dissipation, rtol=1e-10)
+    closure = theory.steady_shear_temperature(nu, e)
+    assert float(state.psi_over_shear2[-1] / closure[-1]) == pytest.approx(1.0, abs=0.01)
+    assert np.all(np.asarray(state.normal_stress_difference) > 0)       # P_xx > P_yy
+    assert np.all(np.asarray(state.kinetic[:, 2]) < 0)                  # t_xy < 0
+
+
+def test_enskog_sheared_diffusion_reduces_to_the_relaxation_model():
+    """With an isotropic T and no contact shift the rate tensor is a scalar zeta and
+    (N + A)^-1 T is the relaxation model (theory.sheared_self_diffusion) at any gamma;
+    relaxation_scale c multiplies zeta; enskog_relaxation_scale inverts D_yy exactly;
+    and in general D is the symmetric part of (N + A)^-1 T (numpy's solve)."""
+    nu, e, gamma = 0.3, 0.8, 0.9
+    zeta = float(theory.enskog_shear_moments(1.0, 1.0, 0.0, gamma, nu, e,
+                                             contact_shift=False).tracer_relaxation[0])
+    for c in (1.0, 0.7):
+        got = theory.enskog_sheared_diffusion(1.0, 1.0, 0.0, gamma, nu, e, relaxation_scale=c,
+                                              contact_shift=False)
+        want = theory.sheared_self_diffusion(1.0, 1.0, 0.0, gamma, c * zeta)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
+    tensor = theory.enskog_shear_moments(*_SHEARED_T, gamma, nu, e).tracer_relaxation
+    rate = np.array([[tensor[0], tensor[2]], [tensor[2], tensor[1]]]) * 0.8
+    t = np.array([[_SHEARED_T[0], _SHEARED_T[2]], [_SHEARED_T[2], _SHEARED_T[1]]])
+    full = np.linalg.solve(rate + np.array([[0.0, gamma], [0.0, 0.0]]), t)
+    sym = 0.5 * (full + full.T)
+    got = theory.enskog_sheared_diffusion(*_SHEARED_T, gamma, nu, e, relaxation_scale=0.8)
+    np.testing.assert_allclose(got, [sym[0, 0], sym[1, 1], sym[0, 1]], rtol=1e-12)
+    scale = theory.enskog_relaxation_scale(sym[1, 1], *_SHEARED_T, gamma, nu, e)
+    assert float(scale) == pytest.approx(0.8, rel=1e-12)
