@@ -35,6 +35,13 @@ all reduce to the uncorrected theory of Hunt (1997) at ``theory_params``:
   scaled by c(nu) = c0 + c1 nu + c2 nu^2 (c = 1: the model); they read each
   state's kinetic temperatures t_xx, t_yy, t_xy and rate zeta from columns of
   their own (``FitModel.columns``), and need nu.
+* ``shear_temperature_gaussian``: as ``shear_temperature``, against the Enskog
+  theory of a sheared Maxwellian (:func:`jaxdem.theory.enskog_steady_shear`).
+* ``sheared_diffusion_gaussian_xx``, ``_yy``, ``_xy``: the D tensor against the
+  Enskog theory of a sheared Maxwellian
+  (:func:`jaxdem.theory.enskog_sheared_diffusion`) with its rate tensor scaled by
+  c(nu) = c0 + c1 nu + c2 nu^2 (c = 1: the theory; the D_yy correction factor is
+  Hunt's kind of correction, D/D_theory = 1/c); columns t_xx, t_yy, t_xy and e.
 
 Covariance convention: ``covariance`` is (J^T W J)^-1 at the minimum, J the
 Jacobian of the model, W = diag(1/yerr^2): the errors are taken as absolute
@@ -269,6 +276,12 @@ def _shear_temperature(p, x, nu):
     return theory.steady_shear_temperature(nu, x) * (1.0 + p[0] * loss + p[1] * loss**2)
 
 
+def _shear_temperature_gaussian(p, x, nu):
+    loss = 1.0 - x**2
+    return (theory.enskog_steady_shear(nu, x).psi_over_shear2
+            * (1.0 + p[0] * loss + p[1] * loss**2))
+
+
 def _power_law(p, x, nu):
     return p[0] * x ** p[1]
 
@@ -294,6 +307,20 @@ _SHEARED_DIFFUSION_FORMULAS = {
           "[c = 1: the one-rate relaxation model; c = 0: D_xy = t_xy/zeta, no streaming "
           "coupling; ",
 }
+
+
+def _gaussian_sheared_diffusion(component):
+    """D_xx, D_yy or D_xy of the Enskog theory of a sheared Maxwellian
+    (:func:`jaxdem.theory.enskog_sheared_diffusion`) with its collision rate tensor
+    scaled by c(nu) = c0 + c1 nu + c2 nu^2."""
+    index = {"xx": 0, "yy": 1, "xy": 2}[component]
+
+    def fn(p, x, nu, cols):
+        c = p[0] + p[1] * nu + p[2] * nu**2
+        return theory.enskog_sheared_diffusion(cols["t_xx"], cols["t_yy"], cols["t_xy"], x, nu,
+                                               cols["e"], relaxation_scale=c)[index]
+    fn.__name__ = f"_gaussian_sheared_diffusion_{component}"
+    return fn
 
 
 MODELS: dict = {}
@@ -371,6 +398,13 @@ for _m in (
              "shear, jaxdem simulate --shear-rate]",
              ("c1", "c2"), (0.0, 0.0), _shear_temperature, "e", "psi/(gamma d)^2", True,
              (0.0, 0.0)),
+    FitModel("shear_temperature_gaussian",
+             "psi/(gamma d)^2 = [Enskog theory of a sheared Maxwellian](nu, e) (1 + c1 (1 - e^2) "
+             "+ c2 (1 - e^2)^2)   [c = 0: jaxdem.theory.enskog_steady_shear, no free "
+             "parameter; x = e; smooth disks in steady simple shear, jaxdem simulate "
+             "--shear-rate]",
+             ("c1", "c2"), (0.0, 0.0), _shear_temperature_gaussian, "e", "psi/(gamma d)^2", True,
+             (0.0, 0.0)),
     FitModel("power_law",
              "y = c x^alpha   [a vibrated bed's rise (h_cm - h_rest)/d or psi/(g d) against "
              "the floor's peak speed x = V/sqrt(g d): scripts/vibrated_bed.py writes "
@@ -383,6 +417,17 @@ for _m in (
                ("c0", "c1", "c2"), (1.0, 0.0, 0.0), _sheared_diffusion(ab), "gamma d/sqrt(psi)",
                f"D_{ab}/(d sqrt(psi))", True, (1.0, 0.0, 0.0), ("t_xx", "t_yy", "t_xy", "zeta"))
       for ab, formula in _SHEARED_DIFFUSION_FORMULAS.items()),
+    *(FitModel(f"sheared_diffusion_gaussian_{ab}",
+               f"D_{ab}/(d sqrt(psi)) = sym((c N + A)^-1 T)_{ab}, c = c0 + c1 nu + c2 nu^2, N the "
+               "Enskog rate tensor of a tracer in the sheared Maxwellian of T, A_xy = gamma   "
+               "[c = 1: jaxdem.theory.enskog_sheared_diffusion, no free parameter; x = gamma "
+               "d/sqrt(psi); columns: the kinetic temperatures t_ab = <c_a c_b> (psi) and the "
+               "restitution e of each state, taken as exact; scripts/shear_flow.py writes "
+               f"shear_flow_fit_d_{ab}.csv]",
+               ("c0", "c1", "c2"), (1.0, 0.0, 0.0), _gaussian_sheared_diffusion(ab),
+               "gamma d/sqrt(psi)", f"D_{ab}/(d sqrt(psi))", True, (1.0, 0.0, 0.0),
+               ("t_xx", "t_yy", "t_xy", "e"))
+      for ab in ("xx", "yy", "xy")),
 ):
     register_model(_m)
 del _m

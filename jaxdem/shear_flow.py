@@ -206,37 +206,46 @@ def diffusion_model(result) -> dict:
 
 
 #: Columns of the CSVs ``jaxdem fit --model sheared_diffusion_xx|xy`` reads.
-FIT_COLUMNS = ["x", "y", "yerr", "nu", "t_xx", "t_yy", "t_xy", "zeta"]
+FIT_COLUMNS = ["x", "y", "yerr", "nu", "t_xx", "t_yy", "t_xy", "zeta", "e"]
 
 
 def diffusion_fits(out, states) -> list:
-    """``shear_flow_fit_d_xx.csv`` and ``shear_flow_fit_d_xy.csv`` (one row per
-    state: x = gamma d/sqrt(psi), y = D, yerr = its sem over replicas, nu and the
-    kinetic temperatures and zeta the models read, taken as exact), and, given more
-    states than parameters, the fits of ``sheared_diffusion_xx`` and ``_xy``
-    (:mod:`jaxdem.fit`) to them: the Markdown lines of their table."""
-    lines = ["## The streaming coupling fitted: c(nu) = c0 + c1 nu + c2 nu^2", "",
-             "D = the relaxation model with its coupling term scaled by c (c = 1: the model, "
-             "c = 0: D = T/zeta); columns taken as exact, yerr the sem of D "
-             "(`jaxdem fit --model sheared_diffusion_xx --input shear_flow_fit_d_xx.csv`).", "",
-             "| D | c0 | c1 | c2 | c at nu = 0.1, 0.3, 0.5 | chi2/dof |", "|---|---|---|---|---|---|"]
+    """``shear_flow_fit_d_xx.csv``, ``_d_yy.csv`` and ``_d_xy.csv`` (one row per state:
+    x = gamma d/sqrt(psi), y = D, yerr = its sem over replicas, and nu, the kinetic
+    temperatures, zeta and e that the models read, taken as exact), and, given more
+    states than parameters, the fits (:mod:`jaxdem.fit`) of the relaxation model's
+    coupling (``sheared_diffusion_xx``, ``_xy``) and of the Enskog rate tensor's factor
+    (``sheared_diffusion_gaussian_xx``, ``_yy``, ``_xy``) to them: the Markdown lines of
+    their table."""
+    lines = ["## Correction factors fitted: c(nu) = c0 + c1 nu + c2 nu^2", "",
+             "relaxation: the relaxation model with its coupling term scaled by c (c = 1: the "
+             "model, c = 0: D = T/zeta); Enskog-Gaussian: the Enskog rate tensor N scaled by c "
+             "(c = 1: the theory). Columns taken as exact, yerr the sem of D "
+             "(`jaxdem fit --model sheared_diffusion_gaussian_yy --input "
+             "shear_flow_fit_d_yy.csv`).", "",
+             "| model | D | c0 | c1 | c2 | c at nu = 0.1, 0.3, 0.5 | chi2/dof |",
+             "|---|---|---|---|---|---|---|"]
     fitted = False
-    for component in ("xx", "xy"):
+    for component in ("xx", "yy", "xy"):
         rows = [{"x": r["shear_rate"], "y": r[f"d_{component}"], "yerr": r[f"d_{component}_sem"],
                  **{k: r[k] for k in FIT_COLUMNS[3:]}} for r in states]
         write_csv(out, f"shear_flow_fit_d_{component}.csv", rows, FIT_COLUMNS)
-        model = fit.get_model(f"sheared_diffusion_{component}")
-        if len(rows) <= len(model.param_names):
-            continue
-        col = lambda k: np.array([r[k] for r in rows], np.float64)
-        result = fit.fit(model, col("x"), col("y"), col("yerr"), col("nu"),
-                         columns={k: col(k) for k in FIT_COLUMNS[4:]})
-        p, e = result.params, result.sem
-        c_at = ", ".join(f"{p[0] + p[1] * nu + p[2] * nu * nu:.2f}" for nu in (0.1, 0.3, 0.5))
-        lines.append(f"| D_{component} | {p[0]:.3f} ± {e[0]:.2g} | {p[1]:.3f} ± {e[1]:.2g} | "
-                     f"{p[2]:.3f} ± {e[2]:.2g} | {c_at} | "
-                     f"{result.chi2:.2f}/{result.dof} |")
-        fitted = True
+        col = lambda k: np.array([r[k] for r in rows], np.float64)  # noqa: E731
+        for label, name in (("relaxation", f"sheared_diffusion_{component}"),
+                            ("Enskog-Gaussian", f"sheared_diffusion_gaussian_{component}")):
+            if name not in fit.MODELS:
+                continue                        # the relaxation model has no D_yy of its own
+            model = fit.get_model(name)
+            if len(rows) <= len(model.param_names):
+                continue
+            result = fit.fit(model, col("x"), col("y"), col("yerr"), col("nu"),
+                             columns={k: col(k) for k in model.columns})
+            p, e = result.params, result.sem
+            c_at = ", ".join(f"{p[0] + p[1] * nu + p[2] * nu * nu:.2f}" for nu in (0.1, 0.3, 0.5))
+            lines.append(f"| {label} | D_{component} | {p[0]:.3f} ± {e[0]:.2g} | "
+                         f"{p[1]:.3f} ± {e[1]:.2g} | {p[2]:.3f} ± {e[2]:.2g} | {c_at} | "
+                         f"{result.chi2:.2f}/{result.dof} |")
+            fitted = True
     return lines if fitted else []
 
 

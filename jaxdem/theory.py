@@ -15,6 +15,7 @@ printed form disagrees with the derivation, the docstring says so.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -683,6 +684,23 @@ def _shear_balance(unknowns, nu, e, g0, points):
     return balance / (density**2 * g0)
 
 
+@functools.partial(jax.jit, static_argnames=("points", "iterations"))
+def _solve_steady_shear(nu, e, g0, points, iterations):
+    """Newton's method on :func:`_shear_balance` for each of the flat arrays' states:
+    the unknowns (gamma, a, t_xy) and the largest balance left."""
+    def solve(nu, e, g0):
+        balance = lambda x: _shear_balance(x, nu, e, g0, points)  # noqa: E731
+        start = jnp.stack([1.0 / jnp.sqrt(steady_shear_temperature(nu, e, g0)), 0.0, -0.1])
+
+        def newton(_, x):
+            return x - jnp.linalg.solve(jax.jacfwd(balance)(x), balance(x))
+
+        x = jax.lax.fori_loop(0, iterations, newton, start)
+        return x, jnp.max(jnp.abs(balance(x)))
+
+    return jax.vmap(solve)(nu, e, g0)
+
+
 def enskog_steady_shear(nu, e, g0=None, points: int = 64, iterations: int = 30) -> SteadyShear:
     """Steady simple shear of smooth inelastic disks (0 < e < 1) at solid fraction nu,
     in the Enskog theory with a sheared Maxwellian (:func:`enskog_shear_moments`): the
@@ -703,20 +721,9 @@ def enskog_steady_shear(nu, e, g0=None, points: int = 64, iterations: int = 30) 
     nu = jnp.asarray(nu, dtype=float)
     e = jnp.asarray(e, dtype=float)
     g0 = contact_value_henderson(nu) if g0 is None else jnp.asarray(g0, dtype=float)
-
-    def solve(nu, e, g0):
-        balance = lambda x: _shear_balance(x, nu, e, g0, points)  # noqa: E731
-        start = jnp.stack([1.0 / jnp.sqrt(steady_shear_temperature(nu, e, g0)), 0.0, -0.1])
-
-        def newton(_, x):
-            return x - jnp.linalg.solve(jax.jacfwd(balance)(x), balance(x))
-
-        x = jax.lax.fori_loop(0, iterations, newton, start)
-        return x, jnp.max(jnp.abs(balance(x)))
-
     shape = jnp.broadcast_shapes(nu.shape, e.shape, g0.shape)
     flat = [jnp.broadcast_to(v, shape).reshape(-1) for v in (nu, e, g0)]
-    x, residual = jax.vmap(solve)(*flat)
+    x, residual = _solve_steady_shear(*flat, points=points, iterations=iterations)
     gamma, a, t_xy = (x[:, i].reshape(shape) for i in range(3))
     kinetic = jnp.stack([1.0 + a, 1.0 - a, t_xy], axis=-1)
     moments = enskog_shear_moments(1.0 + a, 1.0 - a, t_xy, gamma, nu, e, g0, points)

@@ -512,3 +512,51 @@ def test_columns_are_checked_before_fitting_and_read_from_the_csv(tmp_path, caps
     assert (out / "fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert _cli(["fit", "--list-models"]) == 0
     assert "columns: t_xx, t_yy, t_xy, zeta" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("component", ["yy", "xy"])
+def test_gaussian_sheared_diffusion_models_recover_the_rate_factor(component):
+    """c = 1 is theory.enskog_sheared_diffusion at each state's t_ab, gamma, nu and e
+    (columns); data made with a known c(nu) by numpy's solve of (c N + A) D = T (N
+    from theory.enskog_shear_moments) give c0, c1, c2 back to the solver's tolerance."""
+    name = f"sheared_diffusion_gaussian_{component}"
+    m = F.get_model(name)
+    assert m.columns == ("t_xx", "t_yy", "t_xy", "e") and m.uses_nu
+    nu, gamma, cols = _sheared_states()
+    cols = {k: cols[k] for k in ("t_xx", "t_yy", "t_xy")}
+    cols["e"] = np.linspace(0.95, 0.6, nu.size)
+    index = {"yy": 1, "xy": 2}[component]
+    theory_d = theory.enskog_sheared_diffusion(cols["t_xx"], cols["t_yy"], cols["t_xy"], gamma,
+                                               nu, cols["e"])[index]
+    np.testing.assert_allclose(np.asarray(m(m.theory_params, gamma, nu, cols)),
+                               np.asarray(theory_d), rtol=1e-14)
+    truth = np.array([0.9, 0.4, -1.2])
+    c = truth[0] + truth[1] * nu + truth[2] * nu**2
+    rates = np.asarray(theory.enskog_shear_moments(cols["t_xx"], cols["t_yy"], cols["t_xy"],
+                                                   gamma, nu, cols["e"]).tracer_relaxation)
+    y_true = []
+    for i in range(nu.size):
+        n_xx, n_yy, n_xy = c[i] * rates[i]
+        t = np.array([[cols["t_xx"][i], cols["t_xy"][i]], [cols["t_xy"][i], cols["t_yy"][i]]])
+        d = np.linalg.solve(np.array([[n_xx, n_xy + gamma[i]], [n_xy, n_yy]]), t)
+        y_true.append((0.5 * (d + d.T))[(1, 1) if component == "yy" else (0, 1)])
+    y_true = np.array(y_true)
+    np.testing.assert_allclose(np.asarray(m(truth, gamma, nu, cols)), y_true, rtol=1e-12)
+    if component == "yy":        # one fit round trip (the machinery is the other models')
+        exact = F.fit(name, gamma, y_true, 1e-3 * np.abs(y_true), nu, columns=cols)
+        assert exact.converged
+        np.testing.assert_allclose(exact.params, truth, rtol=1e-6, atol=1e-6)
+
+
+def test_shear_temperature_gaussian_model():
+    """c = 0 is theory.enskog_steady_shear's psi/(gamma d)^2 and c scales it by the
+    formula written out (the fit itself is the other models': a round trip here costs
+    20 s of compiling the Newton solve into the fit's programs)."""
+    m = F.get_model("shear_temperature_gaussian")
+    e = np.array([0.6, 0.7, 0.8, 0.9, 0.95, 0.98])
+    nu = np.full(e.shape, 0.3)
+    base = np.asarray(theory.enskog_steady_shear(nu, e).psi_over_shear2)
+    np.testing.assert_allclose(np.asarray(m(m.theory_params, e, nu)), base, rtol=1e-14)
+    loss = 1 - e**2
+    np.testing.assert_allclose(np.asarray(m((0.2, -0.1), e, nu)),
+                               base * (1 + 0.2 * loss - 0.1 * loss**2), rtol=1e-13)

@@ -323,11 +323,20 @@ def test_shear_flow_study_quick_mode_writes_its_tables(tmp_path):
         assert float(row[f"d_{c}_gap"]) == pytest.approx(
             float(row[f"d_{c}"]) - float(row[f"d_{c}_model"]), abs=1e-12)
     assert "relaxation model" in (tmp_path / "shear_flow_tensors.md").read_text()
+    # the Enskog theory of a sheared Maxwellian beside it: scaled to the measured D_yy
+    # replica by replica, its D_yy is the measured one
+    assert float(row["gaussian_scale"]) > 0 and float(row["d_xy_gaussian"]) < 0
+    assert float(row["t_xy_gaussian"]) < 0
+    steady = dict(zip(rows[0].split(","), rows[1].split(",")))
+    theory_state = jd.theory.enskog_steady_shear(float(steady["nu"]), float(steady["e"]))
+    assert float(steady["temperature_ratio_gaussian"]) == pytest.approx(
+        float(theory_state.psi_over_shear2), rel=1e-12)
     # one part alone writes its own tables and leaves the others'
     alone = tmp_path / "alone"
     assert shear_flow.main(["--quick", "--out", str(alone), "--only", "tensors"]) == 0
     assert sorted(p.name for p in alone.iterdir()) == [
-        "shear_flow_fit_d_xx.csv", "shear_flow_fit_d_xy.csv", "shear_flow_tensors.csv",
+        "shear_flow_fit_d_xx.csv", "shear_flow_fit_d_xy.csv", "shear_flow_fit_d_yy.csv",
+        "shear_flow_tensors.csv",
         "shear_flow_tensors.md", "shear_flow_tensors.png"]
     assert (alone / "shear_flow_tensors.csv").read_text().splitlines() == tensors
     # the CSVs jaxdem fit reads: one row per state, the model's columns beside x,y,yerr,nu
