@@ -340,3 +340,14 @@ def test_enskog_sheared_diffusion_reduces_to_the_relaxation_model():
     np.testing.assert_allclose(got, [sym[0, 0], sym[1, 1], sym[0, 1]], rtol=1e-12)
     scale = theory.enskog_relaxation_scale(sym[1, 1], *_SHEARED_T, gamma, nu, e)
     assert float(scale) == pytest.approx(0.8, rel=1e-12)
+
+
+def test_sheared_moments_angle_quadrature_has_converged():
+    """The trapezoid rule over the contact angle is exponentially convergent for the
+    smooth periodic integrands: 32, 64 and 512 nodes agree to 1e-13 at strong shear."""
+    for gamma in (0.5, 3.0):
+        fine = theory.enskog_shear_moments(*_SHEARED_T, gamma, 0.5, 0.6, points=512)
+        for points in (32, 64):
+            coarse = theory.enskog_shear_moments(*_SHEARED_T, gamma, 0.5, 0.6, points=points)
+            for a, b in zip(coarse, fine):
+                np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
