@@ -35,8 +35,10 @@ all reduce to the uncorrected theory of Hunt (1997) at ``theory_params``:
   scaled by c(nu) = c0 + c1 nu + c2 nu^2 (c = 1: the model); they read each
   state's kinetic temperatures t_xx, t_yy, t_xy and rate zeta from columns of
   their own (``FitModel.columns``), and need nu.
-* ``shear_temperature_gaussian``: as ``shear_temperature``, against the Enskog
-  theory of a sheared Maxwellian (:func:`jaxdem.theory.enskog_steady_shear`).
+* ``shear_temperature_gaussian``: psi/(gamma d)^2 against e at the given nu, the
+  Enskog theory of a sheared Maxwellian (:func:`jaxdem.theory.enskog_steady_shear`)
+  x (c0 + c1 (1 - e^2) + c2 (1 - e^2)^2); unlike the closure it is not exact as
+  e -> 1 in a simulation (c0 = eta/eta_Enskog of the elastic gas there).
 * ``sheared_diffusion_gaussian_xx``, ``_yy``, ``_xy``: the D tensor against the
   Enskog theory of a sheared Maxwellian
   (:func:`jaxdem.theory.enskog_sheared_diffusion`) with its rate tensor scaled by
@@ -279,7 +281,7 @@ def _shear_temperature(p, x, nu):
 def _shear_temperature_gaussian(p, x, nu):
     loss = 1.0 - x**2
     return (theory.enskog_steady_shear(nu, x).psi_over_shear2
-            * (1.0 + p[0] * loss + p[1] * loss**2))
+            * (p[0] + p[1] * loss + p[2] * loss**2))
 
 
 def _power_law(p, x, nu):
@@ -399,12 +401,13 @@ for _m in (
              ("c1", "c2"), (0.0, 0.0), _shear_temperature, "e", "psi/(gamma d)^2", True,
              (0.0, 0.0)),
     FitModel("shear_temperature_gaussian",
-             "psi/(gamma d)^2 = [Enskog theory of a sheared Maxwellian](nu, e) (1 + c1 (1 - e^2) "
-             "+ c2 (1 - e^2)^2)   [c = 0: jaxdem.theory.enskog_steady_shear, no free "
-             "parameter; x = e; smooth disks in steady simple shear, jaxdem simulate "
-             "--shear-rate]",
-             ("c1", "c2"), (0.0, 0.0), _shear_temperature_gaussian, "e", "psi/(gamma d)^2", True,
-             (0.0, 0.0)),
+             "psi/(gamma d)^2 = [Enskog theory of a sheared Maxwellian](nu, e) (c0 + c1 (1 - e^2) "
+             "+ c2 (1 - e^2)^2)   [c = (1, 0, 0): jaxdem.theory.enskog_steady_shear, no free "
+             "parameter; c0, the e -> 1 limit, is the ratio of the gas's viscosity to "
+             "Enskog's (ring collisions, the 2D tail); x = e; smooth disks in steady simple "
+             "shear, jaxdem simulate --shear-rate]",
+             ("c0", "c1", "c2"), (1.0, 0.0, 0.0), _shear_temperature_gaussian, "e",
+             "psi/(gamma d)^2", True, (1.0, 0.0, 0.0)),
     FitModel("power_law",
              "y = c x^alpha   [a vibrated bed's rise (h_cm - h_rest)/d or psi/(g d) against "
              "the floor's peak speed x = V/sqrt(g d): scripts/vibrated_bed.py writes "

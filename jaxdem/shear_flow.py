@@ -12,8 +12,11 @@ What is measured and against what:
   fixed nu.  The reference is the elastic-transport closure
   (:func:`jaxdem.theory.steady_shear_temperature`), exact as e -> 1; the
   departures at smaller e (shear thinning, normal stress differences) are what
-  the study measures, and ``jaxdem fit shear_temperature`` fits them.  Each
-  run starts at the closure's gamma so that the transient is short.
+  the study measures, and ``jaxdem fit shear_temperature`` fits them.  Beside it
+  (``*_gaussian`` columns, :func:`gaussian_steady_state`) the Enskog theory of a
+  sheared Maxwellian (:func:`jaxdem.theory.enskog_steady_shear`), which carries
+  them with no free parameter.  Each run starts at the closure's gamma so that the
+  transient is short.
 * **NEMD viscosity** of elastic disks held at their psi by the isokinetic
   thermostat, against gamma d/sqrt(psi), beside the equilibrium
   Einstein-Helfand value of the same N and nu (:mod:`jaxdem.gas_transport`):
@@ -32,7 +35,9 @@ What is measured and against what:
   zeta = t_yy / D_yy fixed by the measured D_yy), replica by replica; and
   (:func:`diffusion_fits`) the CSVs for ``jaxdem fit --model
   sheared_diffusion_xx|xy``, which fit the model's streaming coupling scaled by
-  c(nu), with the fits themselves.
+  c(nu), with the fits themselves; and the same D against the Enskog theory of a
+  sheared Maxwellian (:func:`jaxdem.theory.enskog_sheared_diffusion`), with no free
+  parameter and with its rate tensor scaled to the measured D_yy.
 
 ``--only steady|tensors`` runs a part of the study alone (``steady``: the steady
 states and the NEMD viscosity, which share a table).

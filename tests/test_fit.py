@@ -549,7 +549,7 @@ def test_gaussian_sheared_diffusion_models_recover_the_rate_factor(component):
 
 
 def test_shear_temperature_gaussian_model():
-    """c = 0 is theory.enskog_steady_shear's psi/(gamma d)^2 and c scales it by the
+    """c = (1, 0, 0) is theory.enskog_steady_shear's psi/(gamma d)^2 and c scales it by the
     formula written out (the fit itself is the other models': a round trip here costs
     20 s of compiling the Newton solve into the fit's programs)."""
     m = F.get_model("shear_temperature_gaussian")
@@ -558,5 +558,5 @@ def test_shear_temperature_gaussian_model():
     base = np.asarray(theory.enskog_steady_shear(nu, e).psi_over_shear2)
     np.testing.assert_allclose(np.asarray(m(m.theory_params, e, nu)), base, rtol=1e-14)
     loss = 1 - e**2
-    np.testing.assert_allclose(np.asarray(m((0.2, -0.1), e, nu)),
-                               base * (1 + 0.2 * loss - 0.1 * loss**2), rtol=1e-13)
+    np.testing.assert_allclose(np.asarray(m((1.03, 0.2, -0.1), e, nu)),
+                               base * (1.03 + 0.2 * loss - 0.1 * loss**2), rtol=1e-13)
