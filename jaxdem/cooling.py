@@ -239,8 +239,9 @@ def _plots(rows, clusters, out):
             speed = np.hypot(vel[:, 0], vel[:, 1])
             ax.scatter(pos[:, 0], pos[:, 1], s=(72 * 4 / L) ** 2 * 0.6, c=speed / speed.mean(),
                        cmap="viridis", vmin=0, vmax=2.5)
-            ax.quiver(pos[:, 0], pos[:, 1], vel[:, 0], vel[:, 1], speed, cmap="viridis",
-                      width=0.002)
+            if c["n"] <= 4096:        # beyond that the arrows hide the clusters
+                ax.quiver(pos[:, 0], pos[:, 1], vel[:, 0], vel[:, 1], speed, cmap="viridis",
+                          width=0.002)
             ax.set_xlim(0, L)
             ax.set_ylim(0, L)
             ax.set_aspect("equal")
@@ -261,7 +262,8 @@ def main(argv=None):
                 for e in (0.99, 0.95, 0.9, 0.8, 0.7, 0.6)]
         plan += [dict(n=64, nu=nu, e=0.9, replicas=64, collisions=150) for nu in (0.1, 0.2)]
         cluster_plan = [dict(n=64, nu=0.1, e=0.9, replicas=8, collisions=300),
-                        dict(n=4096, nu=0.1, e=0.9, replicas=2, collisions=300)]
+                        dict(n=4096, nu=0.1, e=0.9, replicas=2, collisions=300),
+                        dict(n=16384, nu=0.1, e=0.9, replicas=2, collisions=300)]
         rough_plan = [dict(n=64, nu=0.05, e=e, beta=beta, replicas=64, collisions=100,
                            spin_ratio=0.0)
                       for e in (0.9, 0.7) for beta in (-0.5, 0.0, 0.5, 1.0)]

@@ -667,14 +667,23 @@ class SteadyShear(NamedTuple):
     residual: jnp.ndarray
 
 
+def _shear_state(unknowns):
+    """(gamma, a, t_xy) of the solver's unknowns z = (ln gamma, p, q): gamma =
+    exp(z0), a = tanh p, t_xy = sech(p) tanh q, so that every iterate is a shear rate
+    > 0 and a positive-definite T = [[1 + a, t_xy], [t_xy, 1 - a]] (det T = sech^2 p
+    sech^2 q), however far a Newton step goes."""
+    log_gamma, p, q = unknowns
+    return jnp.exp(log_gamma), jnp.tanh(p), jnp.tanh(q) / jnp.cosh(p)
+
+
 def _shear_balance(unknowns, nu, e, g0, points):
     """The three second-moment balances of homogeneous steady shear, over n^2 g0.
 
     In the frame moving with the flow the peculiar velocity streams as dc/dt = -A c
     (A_xy = gamma), so d(n T)/dt = -(A nT + nT A^T) + Lambda: xx: Lambda_xx = 2 gamma n
-    t_xy; yy: Lambda_yy = 0; xy: Lambda_xy = gamma n t_yy.  Unknowns (gamma, a, t_xy)
-    with t_xx = 1 + a, t_yy = 1 - a."""
-    gamma, a, t_xy = unknowns
+    t_xy; yy: Lambda_yy = 0; xy: Lambda_xy = gamma n t_yy.  The state is
+    (gamma, a, t_xy) of :func:`_shear_state`, with t_xx = 1 + a, t_yy = 1 - a."""
+    gamma, a, t_xy = _shear_state(unknowns)
     moments = enskog_shear_moments(1.0 + a, 1.0 - a, t_xy, gamma, nu, e, g0, points)
     density = 4.0 * nu / jnp.pi
     lam = moments.production
@@ -684,24 +693,32 @@ def _shear_balance(unknowns, nu, e, g0, points):
     return balance / (density**2 * g0)
 
 
+#: The largest Newton step of the steady-shear solve in any of its unknowns
+#: (ln gamma, p, q): a damped start far from the root, full steps near it.
+_NEWTON_STEP = 0.5
+
+
 @functools.partial(jax.jit, static_argnames=("points", "iterations"))
 def _solve_steady_shear(nu, e, g0, points, iterations):
-    """Newton's method on :func:`_shear_balance` for each of the flat arrays' states:
-    the unknowns (gamma, a, t_xy) and the largest balance left."""
+    """Newton's method on :func:`_shear_balance` for each of the flat arrays' states,
+    from the closure's gamma and an isotropic T, its steps capped at
+    :data:`_NEWTON_STEP`: the state (gamma, a, t_xy) and the largest balance left."""
     def solve(nu, e, g0):
-        balance = lambda x: _shear_balance(x, nu, e, g0, points)  # noqa: E731
-        start = jnp.stack([1.0 / jnp.sqrt(steady_shear_temperature(nu, e, g0)), 0.0, -0.1])
+        balance = lambda z: _shear_balance(z, nu, e, g0, points)  # noqa: E731
+        start = jnp.stack([-0.5 * jnp.log(steady_shear_temperature(nu, e, g0)), 0.0,
+                           jnp.arctanh(-0.1)])
 
-        def newton(_, x):
-            return x - jnp.linalg.solve(jax.jacfwd(balance)(x), balance(x))
+        def newton(_, z):
+            step = jnp.linalg.solve(jax.jacfwd(balance)(z), balance(z))
+            return z - step * jnp.minimum(1.0, _NEWTON_STEP / jnp.max(jnp.abs(step)))
 
-        x = jax.lax.fori_loop(0, iterations, newton, start)
-        return x, jnp.max(jnp.abs(balance(x)))
+        z = jax.lax.fori_loop(0, iterations, newton, start)
+        return jnp.stack(_shear_state(z)), jnp.max(jnp.abs(balance(z)))
 
     return jax.vmap(solve)(nu, e, g0)
 
 
-def enskog_steady_shear(nu, e, g0=None, points: int = 64, iterations: int = 30) -> SteadyShear:
+def enskog_steady_shear(nu, e, g0=None, points: int = 64, iterations: int = 40) -> SteadyShear:
     """Steady simple shear of smooth inelastic disks (0 < e < 1) at solid fraction nu,
     in the Enskog theory with a sheared Maxwellian (:func:`enskog_shear_moments`): the
     kinetic-theory reference for Psi/(gamma d)^2, the stresses, the normal stress
@@ -710,8 +727,10 @@ def enskog_steady_shear(nu, e, g0=None, points: int = 64, iterations: int = 30) 
     Derivation: hard disks have no time scale, so at psi = 1 the three balances of
     :func:`_shear_balance` fix gamma d/sqrt(psi) and the two shape parameters of T.
     Newton's method from the isotropic closure (:func:`steady_shear_temperature`)
-    solves them (``iterations`` fixed steps, so the function jit-s and vmap-s;
-    ``residual`` says how well).  In the e -> 1 limit the Gaussian closure is Grad's
+    solves them, in unknowns that keep every iterate a positive-definite T
+    (:func:`_shear_state`) and with capped steps (``iterations`` fixed steps, so the
+    function jit-s and vmap-s; ``residual`` says how well: below 1e-11 on nu =
+    0.01-0.7 x e = 0.02-0.999, tested).  In the e -> 1 limit the Gaussian closure is Grad's
     13-moment (first Sonine) level, whose Enskog viscosity is Gass's
     (:func:`enskog_viscosity`, checked by a test); at finite e it keeps the whole
     nonlinear dependence of a Gaussian on the shear (shear thinning, normal stress
@@ -739,10 +758,13 @@ def enskog_sheared_diffusion(kinetic_xx, kinetic_yy, kinetic_xy, shear_rate, nu,
     of a sheared Maxwellian (a Garzo-2002-type first-order theory), in d sqrt(psi) when
     T is in psi; D from the non-affine displacement as :func:`sheared_self_diffusion`.
 
-    Derivation: to first order in a tracer gradient the tracer flux j obeys
-    dj/dt = -(N + A) j - T grad n_t (streaming A as in :func:`sheared_self_diffusion`,
-    collisions N of :func:`enskog_shear_moments`), so in the steady state j = -D grad n_t
-    with D = (N + A)^-1 T, whose symmetric part the MSD measures.  This is the
+    Derivation: a tagged disk's mean peculiar velocity, given its velocity at time 0,
+    streams as dc/dt = -A c (A as in :func:`sheared_self_diffusion`) and, in the
+    moment closure of a first-order distribution N(c; 0, T) c.T^-1 j, is relaxed by
+    collisions as dj/dt = -N j (:func:`enskog_shear_moments`).  So the velocity
+    autocorrelation obeys dC/dt = -(N + A) C with C(0) = T, its integral is
+    (N + A)^-1 T, and the MSD of the non-affine displacement (whose rate is c
+    exactly) grows as 2 t times its symmetric part.  This is the
     relaxation model with its scalar zeta replaced by the collision operator's own rate
     tensor: anisotropic (from T) and shifted by the partner's streaming velocity at
     contact (gamma k_y, the Enskog part, which the dilute theory of Garzo 2002 does not

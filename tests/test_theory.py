@@ -213,9 +213,10 @@ def test_sheared_maxwellian_moments_against_monte_carlo():
     """The closed-form angle integrals against a direct Monte Carlo of the Enskog
     collision integral: disk pairs drawn from N(0, T), a uniform contact angle, the
     partner's lab velocity shifted by the streaming gamma k_y, collide if approaching,
-    and each collision's change of c c^T, its momentum moved by sigma k, and a tracer's
-    momentum loss weighted by its first-order distribution c.T^-1 j; within 4 standard
-    errors of the sampling."""
+    and each collision's change of c c^T, its momentum moved by sigma k, the lab-frame
+    kinetic energy it loses, and a tracer's momentum loss weighted by its first-order
+    distribution c.T^-1 j (j along x and along y: all of N); within 4 standard errors
+    of the sampling."""
     rng = np.random.default_rng(7)
     nu, e, gamma, samples = 0.3, 0.7, 0.8, 400_000
     t = np.array([[_SHEARED_T[0], _SHEARED_T[2]], [_SHEARED_T[2], _SHEARED_T[1]]])
@@ -224,7 +225,8 @@ def test_sheared_maxwellian_moments_against_monte_carlo():
     c2 = rng.normal(size=(samples, 2)) @ chol.T
     angle = rng.uniform(0, 2 * np.pi, samples)
     k = np.stack([np.cos(angle), np.sin(angle)], axis=1)
-    w = np.sum((c1 - c2) * k, axis=1) - gamma * k[:, 0] * k[:, 1]
+    v2 = c2 + np.stack([gamma * k[:, 1], np.zeros(samples)], axis=1)   # partner, lab frame
+    w = np.sum((c1 - v2) * k, axis=1)
     w = np.where(w > 0, w, 0.0)                     # Theta(w) w: zero for receding pairs
     kick = -(1 + e) / 2 * w[:, None] * k            # change of c1; c2 gets the opposite
     n = 4 * nu / math.pi
@@ -233,19 +235,23 @@ def test_sheared_maxwellian_moments_against_monte_carlo():
     outer = lambda a, b: np.stack([a[:, 0] * b[:, 0], a[:, 1] * b[:, 1], a[:, 0] * b[:, 1]], 1)
     change = (outer(c1 + kick, c1 + kick) - outer(c1, c1)
               + outer(c2 - kick, c2 - kick) - outer(c2, c2))
-    j = np.array([0.3, -0.5])
-    weight = c1 @ np.linalg.solve(t, j)
+    energy = lambda a, b: 0.5 * (np.sum(a * a, axis=1) + np.sum(b * b, axis=1))
+    lost = energy(c1, v2) - energy(c1 + kick, v2 - kick)          # lab-frame kinetic energy
+    # the tracer's momentum loss for its first-order distribution c.T^-1 j, for j = x, y
+    # (both columns of N): E[kick (T^-1 c1)^T]
+    weight = c1 @ np.linalg.inv(t)
     samples_of = {
         "production": rate * w[:, None] * change,
         "collisional_stress": rate * w[:, None] * outer(k, -kick),
-        "dissipation": rate * w * (1 - e**2) / 4 * w**2,
-        "tracer": n * g0 * 2 * np.pi * w[:, None] * kick * weight[:, None],
+        "dissipation": rate * w * lost,
+        "tracer_x": n * g0 * 2 * np.pi * w[:, None] * kick * weight[:, :1],
+        "tracer_y": n * g0 * 2 * np.pi * w[:, None] * kick * weight[:, 1:],
     }
     m = theory.enskog_shear_moments(*_SHEARED_T, gamma, nu, e)
     tracer = np.asarray(m.tracer_relaxation)
+    rates = np.array([[tracer[0], tracer[2]], [tracer[2], tracer[1]]])
     expected = {"production": m.production, "collisional_stress": m.collisional_stress,
-                "dissipation": m.dissipation,
-                "tracer": -np.array([[tracer[0], tracer[2]], [tracer[2], tracer[1]]]) @ j}
+                "dissipation": m.dissipation, "tracer_x": -rates[:, 0], "tracer_y": -rates[:, 1]}
     for name, draws in samples_of.items():
         mean = draws.mean(axis=0)
         sem = draws.std(axis=0) / math.sqrt(samples)
@@ -287,7 +293,8 @@ def test_steady_shear_dilute_limit_is_grads():
     cooling rate zeta* = (1 - e^2)/2 and the stress relaxation rate beta = (1 + e)(7 -
     3e)/8 (both over nu_0), P_yy/p = 1 - zeta*/beta and (gamma/nu_0)^2 = zeta* beta^2 /
     (beta - zeta*).  At e = 0.999 the terms the Gaussian keeps beyond Grad's are of
-    relative size 1e-3; the balances close to 1e-12."""
+    relative size 1e-4; the balances close to 1e-12.  Both rates are also checked at
+    every e from the production linear in the anisotropy."""
     nu, e = 1e-6, 0.999
     state = theory.enskog_steady_shear(nu, e)
     assert float(state.residual) < 1e-12
@@ -295,19 +302,34 @@ def test_steady_shear_dilute_limit_is_grads():
     nu0 = 2 * math.sqrt(math.pi) * n
     zeta, beta = (1 - e**2) / 2, (1 + e) * (7 - 3 * e) / 8
     assert float(state.shear_rate) / nu0 == pytest.approx(
-        math.sqrt(zeta * beta**2 / (beta - zeta)), rel=3e-3)
-    assert float(state.stress[1] / n) == pytest.approx(1 - zeta / beta, rel=3e-4)
+        math.sqrt(zeta * beta**2 / (beta - zeta)), rel=3e-4)
+    assert float(1 - state.stress[1] / n) == pytest.approx(zeta / beta, rel=0.01)
     assert float(state.kinetic[0] + state.kinetic[1]) == pytest.approx(2.0, rel=1e-14)
+    # and the two rates at every e: the production of a Boltzmann gas (g0 = 1) linear
+    # in the anisotropy, Lambda = -nu_0 (beta Pi + zeta* p I) with Pi = n (T - I)
+    for e in (0.1, 0.5, 0.8, 1.0):
+        zeta, beta = (1 - e**2) / 2, (1 + e) * (7 - 3 * e) / 8
+        prod = lambda t_xy: theory.enskog_shear_moments(1.0, 1.0, t_xy, 0.0, nu, e,
+                                                        g0=1.0).production
+        assert float(prod(0.0)[0]) == pytest.approx(-nu0 * zeta * n, rel=1e-10,
+                                                    abs=1e-10 * nu0 * n)
+        assert float(jax.jacfwd(prod)(0.0)[2]) == pytest.approx(-nu0 * beta * n, rel=1e-10)
 
 
 def test_steady_shear_state_balances_heating_and_loss():
     """At every (nu, e) the solved state closes its three balances, its shear heating
     -gamma P_xy equals the dissipation, psi/(gamma d)^2 approaches the closure as e ->
-    1 (1 % at e = 0.999), and it is jit- and vmap-able over arrays of states."""
+    1 (1 % at e = 0.999), and it is jit- and vmap-able over arrays of states; the
+    Newton solve converges on nu = 0.01-0.7 x e = 0.02-0.999."""
     nu = np.array([0.05, 0.3, 0.6, 0.3, 0.3])
     e = np.array([0.9, 0.9, 0.9, 0.5, 0.999])
     state = jax.jit(theory.enskog_steady_shear)(nu, e)
     assert np.all(np.asarray(state.residual) < 1e-11)
+    # the solver converges over the whole range, strongly inelastic dense states too
+    grid_nu, grid_e = np.meshgrid([0.01, 0.15, 0.3, 0.45, 0.7], [0.02, 0.1, 0.3, 0.7, 0.999])
+    grid = theory.enskog_steady_shear(grid_nu, grid_e)
+    assert np.all(np.asarray(grid.residual) < 1e-11), grid.residual
+    assert np.all(np.asarray(grid.shear_rate) > 0)
     m = theory.enskog_shear_moments(*np.moveaxis(np.asarray(state.kinetic), -1, 0),
                                     state.shear_rate, nu, e)
     np.testing.assert_allclose(-state.shear_rate * state.stress[:, 2], m.dissipation, rtol=1e-10)
