@@ -6,6 +6,7 @@ Usage::
     python scripts/profile_engine.py --n 64 --nu 0.6 --replicas 64 --hlo out/ # + HLO text
     python scripts/profile_engine.py --n 65536 --replicas 1 --neighbours cells \
         --parallel-events 64                                  # per round of parallel events
+    python scripts/profile_engine.py --n 64 --nu 0.3 --walls bumpy --gravity 0.05 # a channel
     python scripts/profile_engine.py --plain ...                               # vmap of the
                                                         # single-replica loop, for comparison
 
@@ -77,12 +78,16 @@ def main(argv=None):
                     help="profile jax.vmap of the single-replica loop instead")
     ap.add_argument("--tuned", action="store_true",
                     help="compile with engine.compiler_options() (512-bit vectors on CPU)")
+    ap.add_argument("--walls", default="none", help="Scene(walls=...): flat, bumpy, vibrated:A:F")
+    ap.add_argument("--gravity", type=float, default=0.0, help="Scene(gravity=...), with walls")
+    ap.add_argument("--restitution", type=float, default=1.0)
     ap.add_argument("--top", type=int, default=30)
     ap.add_argument("--hlo", help="directory for the HLO texts")
     args = ap.parse_args(argv)
 
     scene = jd.Scene(args.n, args.nu, dtype=args.dtype, bifo=tuple(args.bifo), horizons=args.horizons,
-                     neighbours=args.neighbours, parallel_events=args.parallel_events)
+                     neighbours=args.neighbours, parallel_events=args.parallel_events,
+                     walls=args.walls, gravity=args.gravity, restitution=args.restitution)
     state, _ = initial_ensemble(scene, args.replicas, seed=0)
     chunk = jd.run_chunk(scene, fast_batching=not args.plain)
     fn = jax.jit(jax.vmap(chunk, in_axes=(0, None, None)),
