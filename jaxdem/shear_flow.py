@@ -57,7 +57,7 @@ from .scene import Scene
 from .stats import mean_sem
 
 __all__ = ["steady_cell", "nemd_cell", "tensor_cell", "diffusion_model", "diffusion_fits",
-           "gaussian_steady_state", "main",
+           "gaussian_steady_state", "temperature_fits", "TEMPERATURE_FIT_COLUMNS", "main",
            "STEADY_COLUMNS", "NEMD_COLUMNS", "TENSOR_COLUMNS", "FIT_COLUMNS", "PARTS"]
 
 STEADY_COLUMNS = ["n", "nu", "e", "replicas", "collisions", "temperature_ratio",
@@ -208,6 +208,42 @@ def diffusion_model(result) -> dict:
               "d_xy_gaussian_scaled": s_xy, "d_xx_gaussian_gap": pr["D_xx"] - s_xx,
               "d_xy_gaussian_gap": pr["D_xy"] - s_xy}
     return {name: mean_sem(v, result.healthy) for name, v in values.items()}
+
+
+#: Columns of the CSV ``jaxdem fit --model shear_temperature|shear_temperature_gaussian``
+#: reads (x = e at one nu, y = psi/(gamma d)^2, yerr its sem over replicas).
+TEMPERATURE_FIT_COLUMNS = ["x", "y", "yerr", "nu"]
+
+
+def temperature_fits(out, steady) -> list:
+    """``shear_flow_fit_temperature.csv``: psi/(gamma d)^2 against e of the steady
+    states at the solid fraction with the most restitutions (x = e, y, yerr, nu), and,
+    given more of them than parameters, the fits of the closure's correction
+    (``shear_temperature``) and of the Enskog theory's (``shear_temperature_gaussian``)
+    to them: the Markdown lines of their table."""
+    by_nu = {}
+    for r in steady:
+        by_nu.setdefault(r["nu"], []).append(r)
+    rows = sorted(max(by_nu.values(), key=len), key=lambda r: r["e"])
+    data = [{"x": r["e"], "y": r["temperature_ratio"], "yerr": r["temperature_ratio_sem"],
+             "nu": r["nu"]} for r in rows]
+    write_csv(out, "shear_flow_fit_temperature.csv", data, TEMPERATURE_FIT_COLUMNS)
+    lines = [f"## psi/(gamma d)^2 against e at nu = {rows[0]['nu']}: correction factors", "",
+             "`jaxdem fit --model shear_temperature_gaussian --input "
+             "shear_flow_fit_temperature.csv`", "",
+             "| model | parameters | chi2/dof |", "|---|---|---|"]
+    col = lambda k: np.array([d[k] for d in data], np.float64)  # noqa: E731
+    fitted = False
+    for name in ("shear_temperature", "shear_temperature_gaussian"):
+        model = fit.get_model(name)
+        if len(data) <= len(model.param_names):
+            continue
+        result = fit.fit(model, col("x"), col("y"), col("yerr"), col("nu"))
+        params = ", ".join(f"{n} = {p:.3f} ± {e:.2g}" for n, p, e in
+                           zip(model.param_names, result.params, result.sem))
+        lines.append(f"| {name} | {params} | {result.chi2:.1f}/{result.dof} |")
+        fitted = True
+    return lines if fitted else []
 
 
 #: Columns of the CSVs ``jaxdem fit --model sheared_diffusion_xx|xy`` reads.
@@ -416,8 +452,10 @@ def _steady_and_nemd(args, steady_plan, nemd_plan, helfand):
             f"{r['viscosity_helfand_sem']:.2g} | "
             f"{(r['viscosity'] - r['viscosity_helfand']) / sem:+.1f} | "
             f"{r['viscosity_enskog']:.4f} |")
+    fit_lines = temperature_fits(args.out, steady)
     text = write_study_table(args.out, "shear_flow", steady, STEADY_COLUMNS,
-                             lines + [""] + gaussian_lines + [""] + nemd_lines)
+                             lines + [""] + gaussian_lines + [""] + fit_lines + [""]
+                             + nemd_lines)
     write_study_table(args.out, "shear_flow_nemd", nemd, NEMD_COLUMNS, nemd_lines)
     _plot(steady, nemd, args.out)
     print(text)

@@ -316,6 +316,9 @@ def test_shear_flow_study_quick_mode_writes_its_tables(tmp_path):
         assert (tmp_path / name).stat().st_size > 0
     rows = (tmp_path / "shear_flow.csv").read_text().splitlines()
     assert len(rows) == 3 and "nan" not in rows[1]
+    # the CSV the shear-temperature fit models read: x = e, y = psi/(gamma d)^2
+    fit_rows = (tmp_path / "shear_flow_fit_temperature.csv").read_text().splitlines()
+    assert fit_rows[0].split(",") == shear_flow.TEMPERATURE_FIT_COLUMNS and len(fit_rows) == 2
     tensors = (tmp_path / "shear_flow_tensors.csv").read_text().splitlines()
     assert tensors[0].split(",") == shear_flow.TENSOR_COLUMNS and len(tensors) == 3
     assert "nan" not in tensors[1]
