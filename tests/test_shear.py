@@ -305,6 +305,7 @@ def test_cli_shear_run_writes_the_contract_keys(tmp_path):
     assert gaussian["temperature_ratio"] == pytest.approx(
         float(jd.theory.enskog_steady_shear(0.3, 0.9).psi_over_shear2), rel=1e-12)
     assert set(gaussian["stress"]) == set(gaussian["kinetic_temperature"]) == {"xx", "yy", "xy"}
+    assert gaussian["residual"] < 1e-11
 
 
 def test_shear_flow_study_quick_mode_writes_its_tables(tmp_path):
