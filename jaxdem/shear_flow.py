@@ -113,15 +113,12 @@ def gaussian_steady_state(nu, e) -> dict:
     """The Enskog theory of steady shear with a sheared Maxwellian
     (:func:`jaxdem.theory.enskog_steady_shear`) as the study's ``*_gaussian`` columns
     (stresses in m psi/d^2, eta in m sqrt(psi)/d, the kinetic temperatures in psi)."""
-    state = theory.enskog_steady_shear(nu, e)
-    p_xx, p_yy, p_xy = (float(v) for v in state.stress)
-    t_xx, t_yy, t_xy = (float(v) for v in state.kinetic)
-    return {"temperature_ratio_gaussian": float(state.psi_over_shear2),
-            "shear_rate_gaussian": float(state.shear_rate),
-            "viscosity_gaussian": float(state.viscosity), "p_xx_gaussian": p_xx,
-            "p_yy_gaussian": p_yy, "p_xy_gaussian": p_xy,
-            "n1_gaussian": float(state.normal_stress_difference), "t_xx_gaussian": t_xx,
-            "t_yy_gaussian": t_yy, "t_xy_gaussian": t_xy}
+    state = theory.enskog_steady_shear(nu, e).as_dict()
+    row = {f"{k}_gaussian": state[k] for k in ("temperature_ratio", "shear_rate", "viscosity",
+                                                "n1")}
+    row.update({f"p_{c}_gaussian": v for c, v in state["stress"].items()})
+    row.update({f"t_{c}_gaussian": v for c, v in state["kinetic_temperature"].items()})
+    return row
 
 
 def nemd_cell(n, nu, gamma, replicas=16, collisions=300, equilibrate=20.0, seed=0):

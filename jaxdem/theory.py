@@ -666,6 +666,18 @@ class SteadyShear(NamedTuple):
     normal_stress_difference: jnp.ndarray
     residual: jnp.ndarray
 
+    def as_dict(self) -> dict:
+        """One state (scalar nu, e) as Python floats, the layout of the summary's
+        ``shear.theory.gaussian``: temperature_ratio, shear_rate, viscosity,
+        stress {xx, yy, xy}, n1, kinetic_temperature {xx, yy, xy}, residual."""
+        components = ("xx", "yy", "xy")
+        return {"temperature_ratio": float(self.psi_over_shear2),
+                "shear_rate": float(self.shear_rate), "viscosity": float(self.viscosity),
+                "stress": {c: float(v) for c, v in zip(components, self.stress)},
+                "n1": float(self.normal_stress_difference),
+                "kinetic_temperature": {c: float(v) for c, v in zip(components, self.kinetic)},
+                "residual": float(self.residual)}
+
 
 def _shear_state(unknowns):
     """(gamma, a, t_xy) of the solver's unknowns z = (ln gamma, p, q): gamma =

@@ -307,24 +307,9 @@ class Stress(Observer):
                     theory.steady_shear_temperature(nu, scene.restitution))
                 if (not scene.sized and scene.restitution_threshold is None
                         and scene.tc is None):
-                    shear["theory"]["gaussian"] = _gaussian_theory(nu, scene.restitution)
+                    # the Enskog theory of a sheared Maxwellian (smooth identical disks
+                    # of one restitution), with its Newton solve's residual
+                    shear["theory"]["gaussian"] = theory.enskog_steady_shear(
+                        nu, scene.restitution).as_dict()
             summary["shear"] = shear
         return summary
-
-
-def _gaussian_theory(nu, e) -> dict:
-    """``shear.theory.gaussian``: the steady state of the Enskog theory with a sheared
-    Maxwellian (:func:`jaxdem.theory.enskog_steady_shear`; smooth identical disks of
-    one restitution): psi/(gamma d)^2, gamma d/sqrt(psi), eta (m sqrt(psi)/d), the
-    stresses and N1 (m psi/d^2), the kinetic temperatures <c_a c_b> (psi), and the
-    largest balance the Newton solve left (``residual``; ~1e-15 where it converged)."""
-    from .. import theory
-
-    state = theory.enskog_steady_shear(nu, e)
-    components = ("xx", "yy", "xy")
-    return {"temperature_ratio": float(state.psi_over_shear2),
-            "shear_rate": float(state.shear_rate), "viscosity": float(state.viscosity),
-            "stress": {c: float(v) for c, v in zip(components, state.stress)},
-            "n1": float(state.normal_stress_difference),
-            "kinetic_temperature": {c: float(v) for c, v in zip(components, state.kinetic)},
-            "residual": float(state.residual)}
