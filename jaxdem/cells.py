@@ -64,27 +64,45 @@ with a larger capacity and reruns the chunk from its saved state.
 
 Under shear
 -----------
-The grid stays fixed in the lab; the copies of the box above and below slide by
-delta(t) = delta_0 + gamma L t.  Positions wrap only at clock resets, so a disk
-above y = L is binned, and escapes, as its image in the cell (x - delta, y - L,
-moving at u_x - gamma L; :func:`image_in_cell`).  Across the sliding boundary a
-top-row cell cx (cells of width w, rho = (2e + D)/w < 1) can meet the bottom-row
-cells j of the copy above, whose images sit at x + delta: from the grown cells,
-|x_a - x_b - delta| <= D needs j in [cx - 1 - rho - delta/w, cx + 1 + rho - delta/w],
-an interval of length 2 + 2 rho < 4 (a bottom-row cell: + delta/w, the copy below).
-A boundary row takes ``SHEAR_COLUMNS`` = K >= 4 cells there, the window
-[j0, j0 + K), placed at the row's time so that the interval, which slides at
-gamma L/w cells per unit time, leaves it as late as possible; the row then
-*expires* (a horizon with partner = self, like an escape) when it would
-(:func:`crossing_window`).  Interior rows take their 3 x 3 cells (padded to the same
-length by repeating a cell).  Exactness is (i)-(iv) above with "escape" read as
-"escape or expiry": a pair across the boundary not in a's row cannot touch before
-a's window expires; and with at least 2K + 2 cells per side every candidate of a
-row is less than L/2 away along x, so the row's minimum image is the contact's.
-Cost: the grid does not stream, so a disk at height y crosses cells at its
-streaming speed gamma |y - L/2| as well: about gamma t_c P / 2 extra escapes per
-collision (P cells per side), and the windows expire at 4 gamma t_c per collision.
-A grid that moves with the flow (sheared cells) would remove the first; not built.
+The copies of the box above and below slide by delta(t) = delta_0 + gamma L t
+(positions wrap only at clock resets, so a disk above y = L is binned, and
+escapes, as its image in the cell: (x - delta, y - L, moving at u_x - gamma L;
+:func:`image_in_cell`).  The grid moves with the flow, strip by strip: the row of
+cells cy (a horizontal strip of height w) is shifted along x by
+o_cy = (cy - c0) delta / P (P cells per side, c0 = P // 2) and slides with it at
+(cy - c0) gamma w, close to the streaming velocity gamma (y - L/2) of its disks,
+so a disk crosses cells at its peculiar speed plus at most gamma w, not at its
+streaming speed (:func:`strip_frame`: its x and u_x relative to its strip).  Two
+neighbouring strips are offset by delta / P and slide at gamma w relative to each
+other, and so are the top strip and the bottom one of the copy above: that
+copy's strip 0 sits at delta + o_0 = (P - c0) delta / P, the offset of a strip P,
+so a disk there has the label its own strip gives it.  Every row therefore sees
+its two neighbour strips as a sliding boundary: a cell cx meets, in the strip
+above (sigma = 1) or below (sigma = -1), the cells j with |x_a - x_b| <= D from
+the grown cells, j in [cx - 1 - rho - sigma delta/L, cx + 1 + rho - sigma
+delta/L] (rho = (2e + D)/w < 1), an interval of length 2 + 2 rho < 4 that slides
+at -sigma gamma cells per unit time.  A row takes its own strip's 3 cells and
+``SHEAR_COLUMNS`` = K >= 4 cells in each neighbour strip, the window [j0, j0 + K)
+placed at the row's time so that the interval leaves it as late as possible; the
+row then *expires* (a horizon with partner = self, like an escape) when either
+window would (:func:`crossing_window`), about (K - 2 - 2 rho) / gamma after it,
+a few collision times at the steady shear rates.  Exactness is (i)-(iv) above
+with "escape" read as "escape or expiry" and a cell as a strip's cell: two disks
+in contact are in the same strip or in neighbouring ones (the grown strips of
+(ii)); in the same strip the 3 cells around one hold the other, across strips
+the window does until it expires; and with at least 2K + 2 cells per side every
+candidate of a row is less than L/2 away along x, so the row's minimum image is
+the contact's.  The labels: cell cx of strip cy holds x - o_cy in [cx w, (cx + 1)
+w) (mod L).  When a clock reset wraps delta by k L, o_cy jumps by -(cy - c0) k w,
+a whole number of cells, so the strips stay where they are and only their labels
+move: :func:`roll_strips` relabels the member table and the slots (no row
+changes).  Cost: about one expiry per disk per (K - 2 - 2 rho) / gamma, and the
+escapes of an unsheared grid plus those of a drift of at most gamma w.
+
+Before 2026-12-24 the grid stayed fixed in the lab, and a disk crossed cells at its
+streaming speed too (14 events per collision at N = 16 384, gamma = 0.45; README,
+Performance): checkpoints written then hold lab labels, which a resumed run refuses
+(:data:`SHEARED_GRID`).
 
 Units: lengths in d.
 """
@@ -103,8 +121,9 @@ import numpy as np
 __all__ = ["CellGrid", "CellGeometry", "SKIN", "SKIN_RANGE", "skin_for", "mean_free_path",
            "ESCAPE_FRACTION",
            "MIN_PER_SIDE",
-           "SHEAR_COLUMNS", "min_per_side",
-           "cell_geometry", "cell_of", "image_in_cell", "crossing_window", "neighbour_slots",
+           "SHEAR_COLUMNS", "SHEARED_GRID", "min_per_side",
+           "cell_geometry", "cell_of", "image_in_cell", "strip_frame", "crossing_window",
+           "roll_strips", "relabel_slots", "neighbour_slots",
            "escape_time", "first_free", "bin_disks", "capacity_bound", "grid_for",
            "per_side_for"]
 
@@ -133,16 +152,20 @@ _PACKING = (math.sqrt(2.0), math.sqrt(6.0) - math.sqrt(2.0), 1.0, math.sqrt(2.0)
             0.348915, 0.341081, 1.0 / 3.0)
 
 
-#: Lees-Edwards: cells a row takes in the neighbour row across the sliding boundary
-#: (module docstring, "Under shear"); 4 would do at one instant, each more adds a
-#: cell width of slide before a boundary row expires.
+#: Lees-Edwards: cells a row takes in each neighbour strip (module docstring, "Under
+#: shear"); 4 would do at one instant, each more adds a cell width of slide (1/gamma
+#: of time) before the row expires.
 SHEAR_COLUMNS = 5
+
+#: The sheared grid's frame, recorded in checkpoints of sheared runs with cells: the
+#: strips that move with the flow (the labels of an older, lab-fixed grid differ).
+SHEARED_GRID = "sliding-strips"
 
 
 @dataclasses.dataclass(frozen=True)
 class CellGrid:
     """Static shape of a cell grid: ``per_side`` cells per axis, ``capacity`` slots each;
-    ``crossing`` columns in the neighbour row across a sliding boundary (3: no shear)."""
+    ``crossing`` columns a row takes in each neighbour strip under shear (3: no shear)."""
 
     per_side: int
     capacity: int
@@ -158,8 +181,8 @@ class CellGrid:
 
     @property
     def cells_per_row(self) -> int:
-        """Cells in one row: 3 x 3, or 3 + 3 + ``crossing`` under shear."""
-        return 6 + self.crossing
+        """Cells in one row: 3 x 3, or 3 + 2 ``crossing`` under shear."""
+        return 3 + 2 * self.crossing
 
     @property
     def candidates(self) -> int:
@@ -200,44 +223,79 @@ def cell_of(grid: CellGrid, cg: CellGeometry, x, y):
     return cy * n + cx
 
 
+def strip_frame(grid: CellGrid, cg: CellGeometry, x, y, vx, image_offset, shear_speed):
+    """Under shear: the x and u_x of a disk at (x, y) in the cell (:func:`image_in_cell`)
+    relative to its strip, which is shifted by (cy - c0) delta / P and slides at
+    (cy - c0) gamma L / P (module docstring, "Under shear"): what :func:`cell_of`,
+    :func:`bin_disks` and :func:`escape_time` take as x and v_x there."""
+    n = grid.per_side
+    cy = jnp.floor(y * cg.inv_width).astype(jnp.int32) % n      # as cell_of takes it
+    level = (cy - n // 2).astype(jnp.result_type(x)) / n
+    return x - level * image_offset, vx - level * shear_speed
+
+
 def crossing_window(grid: CellGrid, cg: CellGeometry, cell, image_offset, shear_speed):
-    """Under shear: the first column j0 of the ``crossing`` columns a boundary row takes
-    across the sliding boundary, whether the cell is in a boundary row, and the time
-    until the slide leaves that window (inf where none: interior rows, no shear).
-    Derivation in the module docstring ("Under shear")."""
+    """Under shear: the first columns j0 (2, *S) of the ``crossing`` columns a row takes
+    in the strip above and in the one below, and the time until the strips' slide
+    leaves either window, from delta (``image_offset``, at the row's time) and gamma L
+    (``shear_speed``).  Derivation in the module docstring ("Under shear")."""
     n, k = grid.per_side, grid.crossing
-    cx, cy = cell % n, cell // n
-    top = cy == n - 1
-    # the crossing row's images sit at x + sigma delta: sigma = +1 above the top row
-    # (row 0 one box up), -1 below the bottom row (row n - 1 one box down)
-    sigma = jnp.where(top, 1.0, -1.0)
+    cx = (cell % n).astype(jnp.result_type(image_offset, float))
     rho = (2.0 * cg.escape + cg.reach) * cg.inv_width
-    shift = sigma * image_offset * cg.inv_width
-    lo = cx.astype(shift.dtype) - 1.0 - rho - shift
-    hi = cx.astype(shift.dtype) + 1.0 + rho - shift
-    # the interval of columns moves at -sigma gamma L / w: put the window's far end
-    # where the interval leaves last
-    rate = -sigma * shear_speed * cg.inv_width
-    down = rate < 0
-    j0 = jnp.where(down, jnp.floor(hi) - (k - 1), jnp.ceil(lo))
-    slack = jnp.where(down, lo - (j0 - 1.0), (j0 + k) - hi)
-    speed = jnp.abs(rate)
-    crossing = (cy == 0) | top
-    expiry = jnp.where(crossing & (speed > 0),
-                       slack / jnp.where(speed > 0, speed, 1.0), jnp.inf)
-    return j0.astype(jnp.int32), crossing, expiry
+    # neighbouring strips are offset by delta / P = delta / L cells, sliding at gamma
+    box = cg.width * n
+    drift = image_offset / box
+    rate = shear_speed / box
+    j0s, expiries = [], []
+    for sigma in (1.0, -1.0):
+        shift = sigma * drift
+        lo, hi = cx - 1.0 - rho - shift, cx + 1.0 + rho - shift
+        # the interval of columns moves at -sigma gamma cells per unit time: put the
+        # window's far end where the interval leaves last
+        down = sigma * rate > 0
+        j0 = jnp.where(down, jnp.floor(hi) - (k - 1), jnp.ceil(lo))
+        slack = jnp.where(down, lo - (j0 - 1.0), (j0 + k) - hi)
+        speed = jnp.abs(rate)
+        j0s.append(j0.astype(jnp.int32))
+        expiries.append(jnp.where(speed > 0, slack / jnp.where(speed > 0, speed, 1.0),
+                                  jnp.inf))
+    return jnp.stack(j0s), jnp.minimum(*expiries)
+
+
+def roll_strips(grid: CellGrid, members, slot, wraps):
+    """Relabel a sheared grid after a clock reset wrapped delta by ``wraps`` L (*B)
+    ints): strip cy's cells keep their places, their labels move by (cy - c0) wraps
+    (module docstring).  ``members`` (cells * capacity, *B), ``slot`` (N, *B) of
+    one layout; returns both relabelled."""
+    n, cap = grid.per_side, grid.capacity
+    batch = jnp.shape(wraps)
+    wraps = wraps.astype(jnp.int32)
+    expand = (slice(None),) + (None,) * len(batch)
+    new = jnp.arange(grid.n_cells * cap, dtype=jnp.int32)[expand]   # the new slots
+    cell, local = new // cap, new % cap
+    cy, cx = cell // n, cell % n
+    source = (cy * n + (cx - (cy - n // 2) * wraps) % n) * cap + local
+    members = jnp.take_along_axis(members, jnp.broadcast_to(source, members.shape), axis=0)
+    return members, relabel_slots(grid, slot, wraps)
+
+
+def relabel_slots(grid: CellGrid, slot, wraps):
+    """The slots (M, *B) of :func:`roll_strips` alone (entries not yet written)."""
+    n, cap = grid.per_side, grid.capacity
+    cell, local = slot // cap, slot % cap
+    cy, cx = cell // n, cell % n
+    slot = (cy * n + (cx + (cy - n // 2) * wraps.astype(jnp.int32)[None]) % n) * cap + local
+    return slot.astype(jnp.int32)
 
 
 def neighbour_slots(grid: CellGrid, cell, window=None):
     """The member-table slots of the cells around ``cell`` (*S) -> (candidates, *S):
     the 3 x 3 cells.
 
-    Under shear (``grid.sheared``, ``window`` = (j0, crossing) of
-    :func:`crossing_window` when the row is taken): the own row's 3 cells, the
-    neighbour row on the side away from the sliding boundary (3), and on the other
-    side ``grid.crossing`` cells -- across the boundary, from column j0, for a
-    boundary row; else the usual 3, padded by repeats of the last one (the same
-    candidates twice leave the row's minimum as it is)."""
+    Under shear (``grid.sheared``, ``window`` the (2, *S) first columns of
+    :func:`crossing_window` when the row is taken): the own strip's 3 cells and
+    ``grid.crossing`` cells of the strip above and of the one below, from their
+    windows' first columns."""
     n, cap = grid.per_side, grid.capacity
     cx, cy = cell % n, cell // n
     expand = (slice(None),) + (None,) * jnp.ndim(cell)
@@ -249,17 +307,11 @@ def neighbour_slots(grid: CellGrid, cell, window=None):
         cells = ny[:, None] * n + nx[None, :]                   # (3, 3, *S)
         slots = cells[:, :, None] * cap + local[None, None]     # (3, 3, cap, *S)
         return slots.reshape((9 * cap,) + jnp.shape(cell))
-    j0, crossing = window
-    bottom = cy == 0
-    columns = (cx[None] + offsets) % n                          # (3, *S)
-    own = cy[None] * n + columns
-    far = ((cy + jnp.where(bottom, 1, -1)) % n)[None] * n + columns
+    own = cy[None] * n + (cx[None] + offsets) % n               # (3, *S)
     k = jnp.arange(grid.crossing, dtype=jnp.int32)[expand]
-    other_row = jnp.where(cy == n - 1, 0, jnp.where(bottom, n - 1, cy + 1))
-    other_columns = jnp.where(crossing[None], (j0[None] + k) % n,
-                              (cx[None] - 1 + jnp.minimum(k, 2)) % n)    # (K, *S)
-    other = other_row[None] * n + other_columns
-    cells = jnp.concatenate([own, far, other])                  # (6 + K, *S)
+    above = ((cy + 1) % n)[None] * n + (window[0][None] + k) % n    # (K, *S)
+    below = ((cy - 1) % n)[None] * n + (window[1][None] + k) % n
+    cells = jnp.concatenate([own, above, below])                # (3 + 2K, *S)
     slots = cells[:, None] * cap + local[None]
     return slots.reshape((grid.candidates,) + jnp.shape(cell))
 

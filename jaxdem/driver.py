@@ -171,10 +171,11 @@ def event_budget(n_collisions: int, scene: Scene) -> int:
     times 1 + that ratio per collision: generous for every box, and it still
     stops a replica stuck in zero-time events.  With cells a flight also escapes
     about lambda / (w/2) cells (w the cell width): that ratio is added too.  Under
-    shear the 2/P of the disks in the boundary rows see their crossing window slide
-    away every >= w/(gamma L) (a cell of slack, :func:`jaxdem.cells.crossing_window`):
-    2 N gamma expiries per unit time against N/(2 t_c) collisions, 4 gamma t_c per
-    collision, added four times over (gamma in sqrt(psi_0)/d: the steady psi moves)."""
+    shear every row's crossing windows slide away about (K - 2 - 2 rho)/gamma >~ 0.9 /
+    gamma after it is taken (:func:`jaxdem.cells.crossing_window`): <~ 1.1 N gamma
+    expiries per unit time against N/(2 t_c) collisions, 2.2 gamma t_c per
+    collision, allowed 64 x 16 gamma t_c (gamma in sqrt(psi_0)/d: the steady psi
+    moves)."""
     per_collision = _events_per_collision_allowed(scene.solid_fraction, scene.box_length)
     grid = scene.cell_grid
     if grid is not None:
@@ -441,8 +442,13 @@ class _Run:
 
     # -------------------------------------------------------------- checkpoints
     def meta(self):
-        return {"scene": self.scene.to_dict(), "settings": self.settings, "info": self.info,
+        meta = {"scene": self.scene.to_dict(), "settings": self.settings, "info": self.info,
                 "chunks_measured": len(self.tallies)}
+        grid = self.scene.cell_grid
+        if grid is not None and grid.sheared:
+            # the labels of the member table depend on the grid's frame (jaxdem.cells)
+            meta["sheared_grid"] = _cells.SHEARED_GRID
+        return meta
 
     def save_checkpoint(self):
         if self.checkpoint_path is None:
@@ -748,6 +754,12 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
         if scene is not None and scene != resumed_scene:
             raise ValueError("resume: the checkpoint holds another scene than the one given")
         scene = resumed_scene
+        grid = scene.cell_grid
+        if (grid is not None and grid.sheared
+                and ck.meta.get("sheared_grid") != _cells.SHEARED_GRID):
+            raise ValueError(f"resume: {resume!r} holds a sheared cell grid fixed in the lab "
+                             f"(jaxdem before 2026-12-24); this jaxdem's strips move with "
+                             f"the flow, so its tables do not fit: rerun the scene")
         settings = ck.meta["settings"]
         if ck.meta["info"].get("complete"):
             raise ValueError(f"resume: the run in {resume!r} is already complete")

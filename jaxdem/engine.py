@@ -449,10 +449,16 @@ def _first_entry_cells(grid, cg, boundary, position, velocity, g, members, k, ra
     contacts with the disks binned around it, its escape (a horizon with partner
     k) and, with walls, its wall contact; every collision count 0."""
     n = position.shape[0]
-    cell = _cells.cell_of(grid, cg, position[k, 0], position[k, 1])
+    x, vx = position[k, 0], velocity[k, 0]
+    if grid.sheared:
+        # a new start: positions are in the cell, so each disk is its own image there;
+        # its x and u_x are taken relative to its strip
+        x, vx = _cells.strip_frame(grid, cg, x, position[k, 1], vx, g.image_offset,
+                                   g.shear_speed)
+    cell = _cells.cell_of(grid, cg, x, position[k, 1])
     window = (_cells.crossing_window(grid, cg, cell, g.image_offset, g.shear_speed)
               if grid.sheared else None)
-    ids = members[_cells.neighbour_slots(grid, cell, None if window is None else window[:2])]
+    ids = members[_cells.neighbour_slots(grid, cell, None if window is None else window[0])]
     safe = jnp.minimum(ids, n - 1)
     delta = position[safe] - position[k]
     dvel = velocity[safe] - velocity[k]
@@ -460,11 +466,10 @@ def _first_entry_cells(grid, cg, boundary, position, velocity, g, members, k, ra
     s = events.row_contacts(boundary, g, delta[:, 0], delta[:, 1], dvel[:, 0], dvel[:, 1], 0.0,
                             contact_sq)
     t, i = events.argmin(jnp.where(ids < n, s, jnp.inf))
-    horizon = _cells.escape_time(cg, position[k, 0], position[k, 1], velocity[k, 0],
-                                 velocity[k, 1], g.walls[3] if boundary.gravity else None)
+    horizon = _cells.escape_time(cg, x, position[k, 1], vx, velocity[k, 1],
+                                 g.walls[3] if boundary.gravity else None)
     if window is not None:
-        # a new start: positions are in the cell, so each disk is its own image there
-        horizon = jnp.minimum(horizon, window[2])
+        horizon = jnp.minimum(horizon, window[1])
     t, collision = events.entry_with_row_horizon(t, horizon)
     return _with_disk_event(boundary, position, velocity, g, k, radius, t,
                             jnp.where(collision, ids[i], k), events.stamp_for(collision, 0))
@@ -502,7 +507,11 @@ def predict_all(position, velocity, box_length, overlap_tol_sq, boundary=PERIODI
             batch_size=max(1, min(n, 2**20 // n)))
     else:
         cg = _cells.cell_geometry(cells, box_length, reach)
-        members, slot, occupancy = _cells.bin_disks(cells, cg, position[:, 0], position[:, 1])
+        x = position[:, 0]
+        if cells.sheared:
+            x, _ = _cells.strip_frame(cells, cg, x, position[:, 1], velocity[:, 0],
+                                      g.image_offset, g.shear_speed)
+        members, slot, occupancy = _cells.bin_disks(cells, cg, x, position[:, 1])
         time, partner, stamp = jax.lax.map(
             lambda k: _first_entry_cells(cells, cg, boundary, position, velocity, g, members, k,
                                          radius), jnp.arange(n),
@@ -733,20 +742,23 @@ def _cell_entries(lay, grid, cg, boundary, g, g_reset, F, fields, members, nr, d
     else:
         y_now, vy_now = nr.y + nr.vy * clock[None], nr.vy
     if grid.sheared:
-        # binned as its image in the cell (positions wrap only at clock resets)
+        # binned as its image in the cell (positions wrap only at clock resets), in the
+        # frame of its strip of cells
         x_now, y_now, vx_now = _cells.image_in_cell(
             grid, cg, x_now, y_now, nr.vx, g_now.image_offset, g.shear_speed)
+        x_now, vx_now = _cells.strip_frame(grid, cg, x_now, y_now, vx_now,
+                                           g_now.image_offset, g.shear_speed)
     members, slot_new, cell_new, overflow = _rebin(lay, grid, cg, members, disks, old_slot,
                                                    x_now, y_now, active, n_disks)
     window = (_cells.crossing_window(grid, cg, cell_new, g_now.image_offset,
                                      g.shear_speed) if grid.sheared else None)
     smin, m = _cell_rows(lay, grid, cg, boundary, g_now, F, fields, members, nr, disks,
                          cell_new, clock, tol_sq, sized, n_disks,
-                         None if window is None else window[:2], disk_major)
+                         None if window is None else window[0], disk_major)
     horizon = _cells.escape_time(cg, x_now, y_now, vx_now, vy_now,
                                  g.walls[3] if walled and boundary.gravity else None)
     if window is not None:
-        horizon = jnp.minimum(horizon, window[2])
+        horizon = jnp.minimum(horizon, window[1])
     smin, collision = events.entry_with_row_horizon(smin, horizon)
     return members, slot_new, overflow, smin, jnp.where(collision, m, disks), collision
 
@@ -1052,6 +1064,16 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
             vx = boundary.crossing_velocity(g_now, vx, sy)
             extra = dict(extra, offset=boundary.advance_offset(
                 g._replace(image_offset=extra["offset"]), clock))
+            if grid is not None:
+                # the wrap of delta by k L moves the strips' labels, not the strips
+                wraps = jnp.floor(offset_now * g.inv_box).astype(jnp.int32)
+                members, slots = _cells.roll_strips(grid, extra["members"], I[_SLOT], wraps)
+                extra = dict(extra, members=members)
+                I = I.at[_SLOT].set(slots)
+                if deferred:        # the last event's entries, not yet written to I
+                    written_late = extra["pending"]
+                    extra = dict(extra, pending=written_late.at[_SLOT].set(
+                        _cells.relabel_slots(grid, written_late[_SLOT], wraps)))
         elif walled and boundary.gravity:
             y_now, vy_now = boundary.fall(g, F[1], F[3], clock[None])
             x, y, sx, sy = boundary.wrap(g, F[0] + F[2] * clock[None], y_now)

@@ -38,14 +38,20 @@ NEIGHBOURS = ("auto", "all-pairs", "cells")
 GRADIENT_AXES = ("y", "x", "both")
 
 #: ``neighbours="auto"`` takes cells from CELLS_MIN_DISKS max(1, lambda / CELLS_PATH)
-#: disks on (not under shear, where the grid fixed in the lab costs escapes at the
-#: streaming speed, README; at least 5 cells per side).  Measured crossover at
+#: disks on (SHEARED_CELLS_MIN_DISKS under shear; at least 5 cells per side, 12
+#: under shear).  Measured crossover at
 #: nu = 0.6 (``scripts/bench_cells.py``; README, Performance): one replica ties at
 #: N = 256 and wins 2.7x at 1024; 16 replicas lose 1.4x at 256 and win 2.3x at 1024.
 #: In dilute gases a flight escapes ~lambda / (w/2) cells (one event each), so the
 #: threshold grows with lambda beyond CELLS_PATH d (nu < 0.3): at nu = 0.001 and
 #: N = 1024 cells spent 64 events per collision (a stability case).
 CELLS_MIN_DISKS = 512
+#: Under shear a row is 13 cells (the own strip's 3 and 5 in each neighbour strip) and
+#: expires every >~ 1/gamma: measured at nu = 0.3, e = 0.9, gamma = 0.45 (the steady
+#: rate; ``scripts/bench_cells.py --shear-rate 0.45 --restitution 0.9 --nu 0.3``,
+#: one core), cells against all pairs: one replica 0.85x at N = 1024, 0.99x at 2048,
+#: 1.67x at 4096, 5.4x at 16 384; 16 replicas 0.78x at 1024, 3.4x at 4096.
+SHEARED_CELLS_MIN_DISKS = 2048
 #: The most lanes of a round of parallel events (``parallel_events``).
 MAX_PARALLEL_EVENTS = 1024
 CELLS_PATH = 0.5
@@ -265,10 +271,11 @@ class Scene:
       neighbours: how a row finds a disk's partners: "all-pairs" (all N disks),
         "cells" (the disks binned in the 3 x 3 cells of a grid around it,
         :mod:`jaxdem.cells`; the periodic box, a channel, or the sheared box
-        with 5 cells across the sliding boundary; at least 5 cells of d_max + s
+        whose strips of cells move with the flow; at least 5 cells of d_max + s
         per side (12 under shear), s the mean free path clipped to 0.1-0.5 d)
-        or "auto" (cells from CELLS_MIN_DISKS disks on, where the box allows
-        them; all pairs under shear).  The collisions are the same either way.
+        or "auto" (cells from CELLS_MIN_DISKS disks on, SHEARED_CELLS_MIN_DISKS
+        under shear, where the box allows them).  The collisions are the same
+        either way.
         Compiled in (the grid's shape is static).
       cell_capacity: slots per cell (>= 1); None: the packing bound of
         :func:`jaxdem.cells.capacity_bound`, which an OK replica never exceeds.
@@ -993,19 +1000,19 @@ class Scene:
     def cells(self) -> bool:
         """Whether the event loop searches partners in a cell grid
         (:mod:`jaxdem.cells`) rather than over all N disks: ``neighbours="cells"``,
-        or ``"auto"`` in a box not under shear with at least CELLS_MIN_DISKS disks
-        and 5 cells per side.  The collisions are the same either way."""
+        or ``"auto"`` with at least CELLS_MIN_DISKS disks (SHEARED_CELLS_MIN_DISKS
+        under shear, both more in dilute gases) and the cells per side the grid
+        needs.  The collisions are the same either way."""
         if self.neighbours != "auto":
             return self.neighbours == "cells"
-        from .cells import mean_free_path
+        from .cells import mean_free_path, min_per_side, per_side_for, skin_for
 
         path = mean_free_path(self.solid_fraction)
-        if self.shear_rate or self.n_disks < CELLS_MIN_DISKS * max(1.0, path / CELLS_PATH):
+        least = SHEARED_CELLS_MIN_DISKS if self.shear_rate else CELLS_MIN_DISKS
+        if self.n_disks < least * max(1.0, path / CELLS_PATH):
             return False
-        from .cells import MIN_PER_SIDE, per_side_for, skin_for
-
         return per_side_for(self.box_length, self.reach,
-                            skin_for(self.solid_fraction)) >= MIN_PER_SIDE
+                            skin_for(self.solid_fraction)) >= min_per_side(bool(self.shear_rate))
 
     @property
     def cell_grid(self):

@@ -129,8 +129,9 @@ def test_every_sheared_collision_matches_the_oracle(n, nu, gamma, kw):
     """Cells under Lees-Edwards shear: from the engine's state at each collision the
     NumPy oracle (all pairs, the sliding images) predicts the pair and interval the
     cell engine takes, and the same velocities, positions and offset after it; the
-    boundary rows' crossing windows slide away (expiry events) between collisions,
-    faster with a strong shear (and the other way round for gamma < 0)."""
+    strips of cells slide with the flow, and the rows' crossing windows slide away
+    (expiry events) between collisions, faster with a strong shear (and the other
+    way round for gamma < 0)."""
     scene = jd.Scene(n, nu, shear_rate=gamma, neighbours="cells", **kw)
     grid = scene.cell_grid
     assert grid.sheared and grid.per_side >= cells.min_per_side(True)
@@ -149,7 +150,7 @@ def test_every_sheared_collision_matches_the_oracle(n, nu, gamma, kw):
         assert float(state.image_offset) == pytest.approx(ref["image_offset"], abs=1e-9)
         assert int(state.status) == Status.OK
         events += int(tally.events)
-    assert events > 200               # escapes and expiries happened in between
+    assert events > 160               # escapes and expiries happened in between
 
 
 def test_a_sliding_image_is_met_through_the_crossing_window_expiries():
@@ -193,24 +194,39 @@ def test_thermostatted_shear_with_cells_is_the_all_pairs_run():
     assert psi[1] == pytest.approx(psi[0], rel=1e-9)
 
 
-def test_sheared_cells_take_the_all_pairs_collisions():
+@pytest.mark.parametrize("nu,gamma,e,chunk,wraps", [(0.4, 0.8, 0.85, 400, 0),
+                                                    (0.1, 1.0, 0.8, 150, 3)],
+                         ids=["dense", "dilute-wrapping"])
+def test_sheared_cells_take_the_all_pairs_collisions(nu, gamma, e, chunk, wraps):
     """Under shear, cells and all pairs take the same collisions from the same state,
-    over whole chunks of 400 collisions (both layouts: a batch of two replicas)."""
-    kw = dict(shear_rate=0.8, restitution=0.85)
-    paths = {p: jd.Scene(300, 0.4, neighbours=p, **kw) for p in ("all-pairs", "cells")}
+    over whole chunks (both layouts: a batch of two replicas; dilute chunks are
+    shorter, as the chaos of long flights separates round-off sooner).
+    Dilute, the images slide by several box lengths: clock resets wrap delta, and the
+    strips' labels move with it (:func:`jaxdem.cells.roll_strips`, including the
+    entries a large box writes one event late)."""
+    kw = dict(shear_rate=gamma, restitution=e)
+    paths = {p: jd.Scene(300, nu, neighbours=p, **kw) for p in ("all-pairs", "cells")}
     state, _ = jd.initial_ensemble(paths["cells"], 2, seed=6)
     plain, _ = jd.initial_ensemble(paths["all-pairs"], 2, seed=6)
     np.testing.assert_array_equal(np.asarray(state.position), np.asarray(plain.position))
     run = {p: jax.jit(jax.vmap(jd.run_chunk(s), in_axes=(0, None, None)))
            for p, s in paths.items()}
+    slid = 0.0
     for _ in range(3):
-        state, tc = run["cells"](state, 400, 100_000)
-        plain, ta = run["all-pairs"](plain, 400, 100_000)
+        state, tc = run["cells"](state, chunk, 100_000)
+        plain, ta = run["all-pairs"](plain, chunk, 100_000)
+        slid += np.asarray(tc.elapsed) * np.asarray(state.shear_speed) / state.box_length[0]
+        # the table and the slots agree: each disk sits once, in the slot it holds
+        members, slot = np.asarray(state.cell_members), np.asarray(state.cell_slot)
+        for r in range(2):
+            np.testing.assert_array_equal(members[r][slot[r]], np.arange(300))
+            assert np.sum(members[r] < 300) == 300
         np.testing.assert_array_equal(np.asarray(tc.last_pair), np.asarray(ta.last_pair))
         np.testing.assert_allclose(np.asarray(state.velocity), np.asarray(plain.velocity),
                                    atol=1e-8)
         np.testing.assert_allclose(np.asarray(tc.elapsed), np.asarray(ta.elapsed), rtol=1e-9)
     assert np.all(np.asarray(state.status) == Status.OK)
+    assert np.all(slid >= wraps)                 # delta wrapped that many times at least
     one, _ = jax.jit(jd.run_chunk(paths["cells"]))(
         jax.tree_util.tree_map(lambda x: x[1], state), 400, 100_000)
     again, _ = run["cells"](state, 400, 100_000)
@@ -258,6 +274,7 @@ def test_neighbours_option_and_auto_rule():
     assert not jd.Scene(1024, 0.6, neighbours="all-pairs").cells
     assert jd.Scene(1024, 0.6, walls="flat").cells
     assert not jd.Scene(1024, 0.6, shear_rate=0.5, restitution=0.9).cells
+    assert jd.Scene(4096, 0.3, shear_rate=0.45, restitution=0.9).cells   # strips: 1.7x
     assert jd.Scene(64, 0.6, neighbours="cells").cell_grid.per_side >= 5
     with pytest.raises(ValueError, match="neighbours must be one of"):
         jd.Scene(64, 0.6, neighbours="verlet")

@@ -292,6 +292,28 @@ def test_a_run_split_at_any_chunk_and_resumed_is_the_run_done_in_one_go(name, tm
         jd.simulate(resume=path)
 
 
+def test_a_sheared_cell_run_resumes_and_refuses_a_lab_fixed_grid(tmp_path):
+    """A sheared run with cells split at a chunk and resumed is the run done in one go
+    (the strips' labels ride in the state); a checkpoint without the grid's frame (an
+    older jaxdem's, whose lab-fixed labels would not fit) is refused in one line."""
+    scene = jd.Scene(150, 0.3, shear_rate=0.5, restitution=0.9, neighbours="cells")
+    kw = dict(replicas=2, collisions_per_particle=12, equilibrate=4, seed=1,
+              chunk_seconds=0.001, progress=False)
+    whole = jd.simulate(scene, **kw)
+    path = tmp_path / "ck.npz"
+    jd.simulate(scene, **kw, checkpoint=path, stop_after_chunks=2)
+    resumed = jd.simulate(resume=path)
+    assert _physics(resumed.summary()) == _physics(whole.summary())
+    arrays = dict(np.load(path))
+    meta = json.loads(arrays["meta"].tobytes())
+    assert meta.pop("sheared_grid") == jd.cells.SHEARED_GRID
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    old = tmp_path / "old.npz"
+    np.savez(old, **arrays)
+    with pytest.raises(ValueError, match="fixed in the lab"):
+        jd.simulate(resume=old)
+
+
 def test_resume_refuses_another_scene_and_junk(tmp_path):
     path = tmp_path / "ck.npz"
     jd.simulate(jd.Scene(16, 0.3), replicas=2, collisions_per_particle=20, checkpoint=path,
