@@ -328,20 +328,26 @@ def test_resume_refuses_another_scene_and_junk(tmp_path):
 
 def test_sigint_writes_a_checkpoint_and_a_partial_summary_then_resume_completes(
         tmp_path, fast_compile_env):
-    """A real SIGINT to a real run; the resumed run equals the run done in one go."""
+    """A real SIGINT to a real run; the resumed run equals the run done in one go.
+    The signal goes as soon as the measure phase's progress bar shows (a run sent it
+    a fixed time after its first output finished first on a fast host, and the
+    signal then hit the compiles after the run)."""
     out, whole = tmp_path / "run", tmp_path / "whole"
-    args = ["--n", "32", "--nu", "0.5", "--replicas", "8", "--collisions", "6000",
+    args = ["--n", "32", "--nu", "0.5", "--replicas", "8", "--collisions", "20000",
             "--equilibrate", "20", "--chunk-seconds", "0.02", "--json"]
     env = dict(fast_compile_env, PYTHONUNBUFFERED="1")     # all three compile alike
     cmd = [sys.executable, "-m", "jaxdem.cli", "simulate"] + args
     proc = subprocess.Popen(cmd + ["--out", str(out), "--progress"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)
-    deadline = time.time() + 120
-    while time.time() < deadline and not proc.stderr.read(1):      # the progress bar started
-        pass
-    time.sleep(0.3)
+    deadline, shown = time.time() + 120, ""
+    while time.time() < deadline and "measure [" not in shown:    # the measure phase began
+        char = proc.stderr.read(1)
+        if not char:
+            break
+        shown = shown[-16:] + char
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
+    assert "measure [" in shown, shown
     assert proc.returncode == 130, stderr[-2000:]
     assert "interrupted (SIGINT)" in stderr and "jaxdem resume" in stderr
     assert "Traceback" not in stderr
