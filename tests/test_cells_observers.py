@@ -28,9 +28,10 @@ def _numbers(tree, prefix=""):
     dict(bifo=(0.1, 1.0), slices=2, speed_bins=8, stress=True),
     dict(diffusion=True, transport=True, profiles=4, diffusion_lags=21),
     dict(restitution=0.9, cooling=True),
-    dict(walls="moving:2", restitution=0.9, profiles=4, bifo=(1.0,), wall_temperatures=(0.0, 1.0))],
+    dict(walls="moving:2", restitution=0.9, profiles=4, bifo=(1.0,), wall_temperatures=(0.0, 1.0)),
+    dict(shear_rate=0.6, restitution=0.85, diffusion=True, diffusion_lags=21, bifo=(1.0,))],
     ids=["thermal-slices-speeds-stress", "diffusion-transport-profiles", "cooling",
-         "couette-thermal-walls"])
+         "couette-thermal-walls", "sheared-diffusion-thermal"])
 def test_observers_agree_between_cells_and_all_pairs(kw):
     run = dict(replicas=2, collisions_per_particle=4, equilibrate=1, seed=2, progress=False)
     a = _numbers(jd.simulate(jd.Scene(300, 0.4, neighbours="all-pairs", **kw), **run).summary())
