@@ -1,7 +1,8 @@
 """Simple shear flow (Lees-Edwards): the steady state of inelastic disks and the NEMD
 viscosity of elastic ones, the study behind ``scripts/shear_flow.py``.
 
-Public: :func:`steady_cell`, :func:`nemd_cell`, :func:`tensor_cell`, :func:`main`.
+Public: :func:`steady_cell`, :func:`nemd_cell`, :func:`tensor_cell`, :func:`size_cell`,
+:func:`main`.
 
 What is measured and against what:
 
@@ -39,8 +40,18 @@ What is measured and against what:
   sheared Maxwellian (:func:`jaxdem.theory.enskog_sheared_diffusion`), with no free
   parameter and with its rate tensor scaled to the measured D_yy.
 
-``--only steady|tensors`` runs a part of the study alone (``steady``: the steady
-states and the NEMD viscosity, which share a table).
+* **Steady shear against box size** (:func:`size_cell`, N = 256 ... 16 384, the
+  large boxes on the cells that move with the flow): psi/(gamma d)^2 and eta
+  beside the homogeneous theory, and whether the uniform shear flow stays
+  uniform: the density index (variance over mean of bin counts) and the band
+  factor (S(k) of the density modes along the gradient, the ones the sliding
+  images leave periodic), each against the homogeneous fluid's S(0) from the
+  equation of state (:func:`homogeneous_density_index`).  Uniform shear flow of
+  inelastic disks is linearly unstable at long wavelengths (Savage 1992; Tan &
+  Goldhirsch 1997; Garzo 2006): large boxes cluster.
+
+``--only steady|tensors|sizes`` runs a part of the study alone (``steady``: the
+steady states and the NEMD viscosity, which share a table).
 """
 
 from __future__ import annotations
@@ -50,15 +61,18 @@ import math
 import numpy as np
 
 from . import fit, theory
-from .driver import simulate
+from .driver import batched, event_budget, simulate
+from .engine import Status, run_chunk
 from .gas_transport import transport_cell
 from .outputs import pyplot, save_figure, study_arguments, write_csv, write_study_table
 from .scene import Scene
 from .stats import mean_sem
 
-__all__ = ["steady_cell", "nemd_cell", "tensor_cell", "diffusion_model", "diffusion_fits",
-           "gaussian_steady_state", "temperature_fits", "TEMPERATURE_FIT_COLUMNS", "main",
-           "STEADY_COLUMNS", "NEMD_COLUMNS", "TENSOR_COLUMNS", "FIT_COLUMNS", "PARTS"]
+__all__ = ["steady_cell", "nemd_cell", "tensor_cell", "size_cell", "diffusion_model",
+           "diffusion_fits", "gaussian_steady_state", "temperature_fits", "density_index",
+           "band_factor", "homogeneous_density_index", "DENSITY_BIN",
+           "TEMPERATURE_FIT_COLUMNS", "main", "STEADY_COLUMNS", "NEMD_COLUMNS",
+           "TENSOR_COLUMNS", "SIZE_COLUMNS", "FIT_COLUMNS", "PARTS"]
 
 STEADY_COLUMNS = ["n", "nu", "e", "replicas", "collisions", "temperature_ratio",
                   "temperature_ratio_sem", "temperature_ratio_theory", "shear_rate",
@@ -82,9 +96,15 @@ TENSOR_COLUMNS = ["n", "nu", "e", "bifo", "replicas", "collisions", "shear_rate"
                   "d_xx_gaussian_scaled", "d_xx_gaussian_scaled_sem", "d_xy_gaussian_scaled",
                   "d_xy_gaussian_scaled_sem", "d_xx_gaussian_gap", "d_xx_gaussian_gap_sem",
                   "d_xy_gaussian_gap", "d_xy_gaussian_gap_sem"]
+SIZE_COLUMNS = ["n", "nu", "e", "replicas", "collisions", "box_length", "neighbours",
+                "temperature_ratio", "temperature_ratio_sem", "temperature_ratio_gaussian",
+                "shear_rate", "shear_rate_sem", "viscosity", "viscosity_sem", "n1", "n1_sem",
+                "density_bins", "density_index", "density_index_sem", "band_factor",
+                "band_factor_sem", "homogeneous_s0", "status"]
 #: The study's parts (``--only``): the steady states with the NEMD viscosity (one
-#: table, shear_flow.{csv,md,png} and shear_flow_nemd.csv), and the tensors.
-PARTS = ("steady", "tensors")
+#: table, shear_flow.{csv,md,png} and shear_flow_nemd.csv), the tensors, and the
+#: steady states against box size (shear_flow_sizes.{csv,md}, shear_clustering.png).
+PARTS = ("steady", "tensors", "sizes")
 
 
 def _status(summary):
@@ -107,6 +127,40 @@ def steady_cell(n, nu, e, replicas=16, collisions=300, equilibrate=60.0, seed=0)
                        ("n1", stress["n1"])):
         row[key], row[f"{key}_sem"] = value["mean"], value["sem"]
     return dict(row, **gaussian_steady_state(nu, e))
+
+
+def density_index(positions, box_length, bins):
+    """Variance over mean of the disk counts in ``bins`` x ``bins`` square bins of the
+    cell, per replica ((R, N, 2) positions in [0, L)).  For a homogeneous fluid and
+    bins much wider than its correlation length this is the structure factor
+    S(0) (:func:`homogeneous_density_index`); clusters raise it far above."""
+    pos = np.asarray(positions, np.float64)
+    cell = np.clip(np.floor(pos / box_length * bins).astype(int), 0, bins - 1)
+    flat = cell[..., 1] * bins + cell[..., 0]
+    counts = np.stack([np.bincount(f, minlength=bins * bins) for f in flat.reshape(
+        -1, flat.shape[-1])]).reshape(flat.shape[:-1] + (bins * bins,))
+    return np.var(counts, axis=-1) / np.mean(counts, axis=-1)
+
+
+def band_factor(positions, box_length, modes=3):
+    """S(k) = |sum_j exp(i k y_j)|^2 / N at k = 2 pi m / L along y (the velocity
+    gradient), averaged over m = 1 .. ``modes``, per replica: the density modes that
+    the Lees-Edwards images leave periodic (they do not depend on x).  ~S(0) in a
+    homogeneous fluid; bands along the flow raise it."""
+    y = np.asarray(positions, np.float64)[..., 1]
+    k = 2.0 * math.pi * np.arange(1, modes + 1) / box_length
+    amplitude = np.abs(np.sum(np.exp(1j * k[:, None, None] * y[None]), axis=-1)) ** 2
+    return np.mean(amplitude, axis=0) / y.shape[-1]
+
+
+def homogeneous_density_index(nu) -> float:
+    """S(0) = [d(nu Z)/d nu]^-1 of hard disks in equilibrium (Henderson's Z, the
+    compressibility route; m = d = 1): what :func:`density_index` and
+    :func:`band_factor` give in a homogeneous fluid (0.258 at nu = 0.3)."""
+    import jax
+
+    pressure = lambda v: v * theory.compressibility_factor(v)
+    return 1.0 / float(jax.grad(pressure)(float(nu)))
 
 
 def gaussian_steady_state(nu, e) -> dict:
@@ -132,6 +186,58 @@ def nemd_cell(n, nu, gamma, replicas=16, collisions=300, equilibrate=20.0, seed=
             "viscosity_sem": summary["viscosity"]["sem"],
             "viscosity_enskog": summary["shear"]["theory"]["viscosity_enskog"],
             "temperature": summary["granular_temperature"]["mean"], "status": _status(summary)}
+
+
+#: Width of :func:`size_cell`'s density bins (d): wide against the fluid's
+#: correlation length (a few d), narrow against the clusters of a large box.
+DENSITY_BIN = 12.0
+
+
+def size_cell(n, nu, e, replicas, collisions, equilibrate=60.0, snapshots=8, spacing=4.0,
+              seed=0):
+    """One inelastic steady-shear state at box size N: the steady row of
+    :func:`steady_cell` (psi/(gamma d)^2, eta, ...; ``neighbours="auto"``, so the
+    moving strips of cells from N = 2048 on) and its density structure, taken
+    ``snapshots`` times ``spacing`` collisions per particle apart after the
+    measurement (chunks of the public engine from the run's final state):
+    :func:`density_index` in bins of about :data:`DENSITY_BIN` and
+    :func:`band_factor`, each averaged per replica over the snapshots, then over the
+    healthy replicas (mean, sem), beside the homogeneous fluid's S(0).  Returns
+    (row, the last snapshot's positions of replica 0)."""
+    start = 1.0 / math.sqrt(float(theory.steady_shear_temperature(nu, e)))
+    scene = Scene(n, nu, restitution=e, shear_rate=start)
+    result = simulate(scene, replicas=replicas, collisions_per_particle=collisions,
+                      equilibrate=equilibrate, seed=seed, progress=False)
+    summary = result.summary()
+    shear = summary["shear"]
+    length = scene.box_length
+    bins = max(2, int(length // DENSITY_BIN))
+    step = int(round(spacing * n / 2.0))
+    chunk = batched(run_chunk(scene))
+    state = result.final_state
+    healthy = np.asarray(result.healthy, bool)
+    index, band = [], []
+    for _ in range(snapshots):
+        state, _ = chunk(state, np.int32(step), np.int32(event_budget(step, scene)))
+        healthy &= np.asarray(state.status) == Status.OK
+        positions = np.asarray(state.position)
+        index.append(density_index(positions, length, bins))
+        band.append(band_factor(positions, length))
+    index = mean_sem(np.mean(index, axis=0), healthy)
+    band = mean_sem(np.mean(band, axis=0), healthy)
+    row = {"n": n, "nu": nu, "e": e, "replicas": replicas, "collisions": collisions,
+           "box_length": length, "neighbours": "cells" if scene.cells else "all-pairs",
+           "temperature_ratio_gaussian": gaussian_steady_state(nu, e)[
+               "temperature_ratio_gaussian"],
+           "density_bins": bins, "density_index": index["mean"],
+           "density_index_sem": index["sem"], "band_factor": band["mean"],
+           "band_factor_sem": band["sem"], "homogeneous_s0": homogeneous_density_index(nu),
+           "status": _status(summary) if healthy.all() else "flagged after the run"}
+    for key, value in (("temperature_ratio", shear["temperature_ratio"]),
+                       ("shear_rate", shear["shear_rate"]), ("viscosity", summary["viscosity"]),
+                       ("n1", summary["stress"]["n1"])):
+        row[key], row[f"{key}_sem"] = value["mean"], value["sem"]
+    return row, np.asarray(state.position)[0]
 
 
 def tensor_cell(n, nu, e, bifos=(0.01, 0.1, 1.0, 10.0), replicas=16, collisions=300,
@@ -386,6 +492,8 @@ def main(argv=None):
         helfand = dict(n=64, nu=0.3, replicas=4, collisions=100, lags=41)
         tensor_plan = [dict(n=64, nu=0.3, e=0.9, bifos=(0.1, 10.0), replicas=4, collisions=30,
                             equilibrate=20.0, lags=21)]
+        size_plan = [dict(n=256, nu=0.3, e=0.7, replicas=2, collisions=10, equilibrate=10.0,
+                          snapshots=2, spacing=2.0)]
     else:
         steady_plan = ([dict(n=256, nu=nu, e=0.9, replicas=32, collisions=500)
                         for nu in (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)]
@@ -396,11 +504,69 @@ def main(argv=None):
         helfand = dict(n=256, nu=0.3, replicas=32, collisions=1000)
         tensor_plan = [dict(n=256, nu=nu, e=0.9, replicas=16, collisions=300)
                        for nu in (0.1, 0.2, 0.3, 0.4, 0.5)]
+        size_plan = [dict(n=n, nu=nu, e=e, replicas=r, collisions=200)
+                     for nu in (0.1, 0.3) for e in (0.9, 0.7)
+                     for n, r in ((256, 16), (1024, 8), (4096, 4), (16384, 2))]
     if "steady" in args.only:
         _steady_and_nemd(args, steady_plan, nemd_plan, helfand)
     if "tensors" in args.only:
         _tensors(args, tensor_plan)
+    if "sizes" in args.only:
+        _sizes(args, size_plan)
     return 0
+
+
+def _sizes(args, size_plan):
+    """The steady states against box size (shear_flow_sizes.{csv,md},
+    shear_clustering.png)."""
+    cells = [size_cell(**p) for p in size_plan]
+    rows = [row for row, _ in cells]
+    lines = [
+        "## Steady shear against box size: the homogeneous state and its structure", "",
+        "psi/(gamma d)^2 beside the Enskog-Gaussian theory (a homogeneous state); the density "
+        f"index: variance over mean of the disk counts in square bins of ~{DENSITY_BIN:g} d, "
+        "and the band factor: S(k) of the density modes along y (the gradient) with k = 2 pi "
+        "m/L, m = 1-3, each averaged over snapshots after the measurement; a homogeneous "
+        "fluid gives S(0) = [d(nu Z)/d nu]^-1 for both.", "",
+        "| N | L (d) | nu | e | path | psi/(gamma d)^2 | theory | ratio | eta | density index | "
+        "band factor | S(0) homogeneous |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['n']} | {r['box_length']:.1f} | {r['nu']} | {r['e']} | {r['neighbours']} | "
+            f"{r['temperature_ratio']:.4g} ± {r['temperature_ratio_sem']:.2g} | "
+            f"{r['temperature_ratio_gaussian']:.4g} | "
+            f"{r['temperature_ratio'] / r['temperature_ratio_gaussian']:.3f} | "
+            f"{r['viscosity']:.4f} ± {r['viscosity_sem']:.2g} | "
+            f"{r['density_index']:.3f} ± {r['density_index_sem']:.2g} | "
+            f"{r['band_factor']:.3f} ± {r['band_factor_sem']:.2g} | {r['homogeneous_s0']:.3f} |")
+    text = write_study_table(args.out, "shear_flow_sizes", rows, SIZE_COLUMNS, lines)
+    _plot_clusters(cells, args.out)
+    print(text)
+
+
+def _plot_clusters(cells, out):
+    """The largest box of each (nu, e): replica 0's disks at the last snapshot."""
+    largest = {}
+    for row, positions in cells:
+        key = (row["nu"], row["e"])
+        if key not in largest or row["n"] > largest[key][0]["n"]:
+            largest[key] = (row, positions)
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(largest), figsize=(4.5 * len(largest), 4.8), squeeze=False)
+    for ax, (row, positions) in zip(axes[0], sorted(largest.values(),
+                                                   key=lambda c: (c[0]["nu"], c[0]["e"]))):
+        ax.scatter(positions[:, 0], positions[:, 1], s=max(0.05, 2000.0 / row["n"]), c="k",
+                   lw=0)
+        ax.set_aspect("equal")
+        ax.set_xlim(0, row["box_length"])
+        ax.set_ylim(0, row["box_length"])
+        ax.set_title(f"N = {row['n']}, nu = {row['nu']}, e = {row['e']}\n"
+                     f"density index {row['density_index']:.2f} (homogeneous "
+                     f"{row['homogeneous_s0']:.2f})", fontsize=8)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    save_figure(fig, out, "shear_clustering.png", dpi=110)
 
 
 def _steady_and_nemd(args, steady_plan, nemd_plan, helfand):

@@ -339,6 +339,12 @@ def test_shear_flow_study_quick_mode_writes_its_tables(tmp_path):
     theory_state = jd.theory.enskog_steady_shear(float(steady["nu"]), float(steady["e"]))
     assert float(steady["temperature_ratio_gaussian"]) == pytest.approx(
         float(theory_state.psi_over_shear2), rel=1e-12)
+    sizes = (tmp_path / "shear_flow_sizes.csv").read_text().splitlines()
+    assert sizes[0].split(",") == shear_flow.SIZE_COLUMNS and len(sizes) == 2
+    size = dict(zip(sizes[0].split(","), sizes[1].split(",")))
+    assert float(size["density_index"]) > 0 and float(size["band_factor"]) > 0
+    assert (tmp_path / "shear_clustering.png").stat().st_size > 0
+
     # one part alone writes its own tables and leaves the others'
     alone = tmp_path / "alone"
     assert shear_flow.main(["--quick", "--out", str(alone), "--only", "tensors"]) == 0
@@ -361,6 +367,51 @@ def test_shear_flow_study_quick_mode_writes_its_tables(tmp_path):
         model = fit.get_model(f"sheared_diffusion_{c}")
         assert float(model(model.theory_params, data["x"], data["nu"], data["columns"])[0]) \
             == pytest.approx(float(row[f"d_{c}_model"]), rel=0.02)
+
+
+def test_density_measures_against_closed_forms():
+    """The structure measures of the size study on configurations whose values are
+    known: uniform random points (counts multinomial: E[var/mean] = 1 - 1/M over M
+    bins; E|sum exp(i k y)|^2 / N = 1), a lattice (0), a band (N/M and N); and the
+    homogeneous fluid's S(0) = [d(nu Z)/d nu]^-1 (Henderson's Z) against the virial
+    expansion at small nu (Z = 1 + 2 nu + O(nu^2): S(0) = 1 - 4 nu + O(nu^2)) and
+    against the hand derivative at nu = 0.3: d(nu Z)/d nu = (1 + 3 nu^2/8)/(1 - nu)^2
+    + 2 nu (1 + nu^2/8)/(1 - nu)^3 = 3.8786."""
+    from jaxdem import shear_flow
+
+    rng = np.random.default_rng(0)
+    L, n, bins = 40.0, 2000, 5
+    uniform = rng.uniform(0.0, L, (400, n, 2))
+    index = shear_flow.density_index(uniform, L, bins)
+    assert np.mean(index) == pytest.approx(1.0 - 1.0 / bins**2, abs=3 * np.std(index) / 20)
+    band = shear_flow.band_factor(uniform, L)
+    assert np.mean(band) == pytest.approx(1.0, abs=3 * np.std(band) / 20)
+    grid = (np.arange(bins) + 0.5) * L / bins
+    lattice = np.stack(np.meshgrid(grid, grid), -1).reshape(1, -1, 2)
+    assert shear_flow.density_index(lattice, L, bins)[0] == 0.0
+    half = uniform[:1].copy()
+    half[..., 1] = 0.25 * L                      # every disk on one line along the flow
+    assert shear_flow.band_factor(half, L)[0] == pytest.approx(n)
+    s0 = shear_flow.homogeneous_density_index
+    assert s0(1e-4) == pytest.approx(1.0 - 4e-4, abs=1e-6)
+    nu = 0.3
+    slope = (1 + 3 * nu**2 / 8) / (1 - nu)**2 + 2 * nu * (1 + nu**2 / 8) / (1 - nu)**3
+    assert s0(nu) == pytest.approx(1.0 / slope, rel=1e-12)
+
+
+def test_density_index_of_an_equilibrium_fluid_is_its_compressibility():
+    """Elastic disks at rest, nu = 0.3, N = 4096 (L = 104 d): the density index in
+    bins of ~12 d is S(0) of the equation of state up to the bins' edges (the pair
+    correlation cut at the bins' boundaries lowers it by ~10 % there: 0.21 and 0.24
+    measured against 0.258); a clustered state is several times larger."""
+    from jaxdem import shear_flow
+
+    scene = jd.Scene(4096, 0.3)
+    result = jd.simulate(scene, replicas=2, collisions_per_particle=4, equilibrate=20,
+                         seed=1, progress=False)
+    index = shear_flow.density_index(np.asarray(result.final_state.position),
+                                     scene.box_length, int(scene.box_length // 12))
+    assert np.mean(index) == pytest.approx(shear_flow.homogeneous_density_index(0.3), rel=0.2)
 
 
 def test_non_affine_displacement_is_the_integral_of_the_peculiar_velocity():
