@@ -553,7 +553,7 @@ def _plot_clusters(cells, out):
         if key not in largest or row["n"] > largest[key][0]["n"]:
             largest[key] = (row, positions)
     plt = pyplot()
-    fig, axes = plt.subplots(1, len(largest), figsize=(4.5 * len(largest), 4.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(largest), figsize=(4.5 * len(largest), 5.0), squeeze=False)
     for ax, (row, positions) in zip(axes[0], sorted(largest.values(),
                                                    key=lambda c: (c[0]["nu"], c[0]["e"]))):
         ax.scatter(positions[:, 0], positions[:, 1], s=max(0.05, 2000.0 / row["n"]), c="k",
@@ -561,9 +561,7 @@ def _plot_clusters(cells, out):
         ax.set_aspect("equal")
         ax.set_xlim(0, row["box_length"])
         ax.set_ylim(0, row["box_length"])
-        ax.set_title(f"N = {row['n']}, nu = {row['nu']}, e = {row['e']}\n"
-                     f"density index {row['density_index']:.2f} (homogeneous "
-                     f"{row['homogeneous_s0']:.2f})", fontsize=8)
+        ax.set_title(f"N = {row['n']}, nu = {row['nu']}, e = {row['e']}", fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])
     save_figure(fig, out, "shear_clustering.png", dpi=110)
