@@ -61,7 +61,7 @@ import math
 import numpy as np
 
 from . import fit, theory
-from .driver import batched, event_budget, simulate
+from .driver import batched, event_budget, resolve_devices, simulate
 from .engine import Status, run_chunk
 from .gas_transport import transport_cell
 from .outputs import pyplot, save_figure, study_arguments, write_csv, write_study_table
@@ -213,7 +213,7 @@ def size_cell(n, nu, e, replicas, collisions, equilibrate=60.0, snapshots=8, spa
     length = scene.box_length
     bins = max(2, int(length // DENSITY_BIN))
     step = int(round(spacing * n / 2.0))
-    chunk = batched(run_chunk(scene))
+    chunk = batched(run_chunk(scene), resolve_devices(None, replicas))   # as simulate splits
     state = result.final_state
     healthy = np.asarray(result.healthy, bool)
     index, band = [], []
