@@ -43,6 +43,10 @@ SCENES = {
              slices=10), 256, 150),
     "diffusion, N=64 nu=0.3 R=64": (dict(n_disks=64, solid_fraction=0.3, diffusion=True), 64, 300),
     "single replica, N=86 nu=0.68": (dict(n_disks=86, solid_fraction=0.68), 1, 6000),
+    # the large sheared box on cells (the strips that move with the flow, 2026-12-24)
+    "sheared cells, N=4096 nu=0.3 e=0.9 R=1": (
+        dict(n_disks=4096, solid_fraction=0.3, restitution=0.9, shear_rate=0.45,
+             neighbours="cells"), 1, 8),
 }
 
 RUN = """
