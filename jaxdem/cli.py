@@ -438,7 +438,9 @@ def _parser():
                           "boxes; cheaper rows); auto: row when (L/2 - 1) >= 8 lambda")
     sim.add_argument("--neighbours", choices=NEIGHBOURS, default="auto",
                      help="partner search: all pairs (O(N) per event) or a cell grid (O(1); "
-                          "periodic box at rest); auto: cells from N = 512 on")
+                          "the periodic box, channels, and the sheared box, whose strips of "
+                          "cells move with the flow); auto: cells from N = 512 on (2048 "
+                          "under shear; more in dilute gases)")
     sim.add_argument("--parallel-events", type=int, default=0, metavar="K",
                      help="rounds of up to K events at once in one replica (the same "
                           "collisions; cells, periodic box, elastic disks, dynamics only)")
