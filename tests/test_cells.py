@@ -339,3 +339,54 @@ def test_one_large_replica_with_the_blocked_queue_takes_the_oracle_collisions():
             assert tuple(np.asarray(tally.last_pair)) == tuple(ref["pairs"][0])
             assert float(tally.elapsed) == pytest.approx(ref["times"][0], rel=1e-9, abs=1e-12)
     assert int(one.status) == Status.OK
+
+
+def test_sheared_windows_hold_every_partner_until_they_expire():
+    """The strips' geometry (jaxdem.cells, "Under shear") sampled directly, apart from
+    the engine: disk a anywhere in its grown cell, b anywhere in a grown cell of the
+    same or a neighbouring strip, at any time t before a's row expires, with the
+    strips shifted by their offsets at t.  Whenever the two can touch (the
+    Lees-Edwards minimum image of b - a, taken with the images' offset at t, is
+    within D), b's cell is one of the cells a's row took at t = 0."""
+    from jaxdem.space import LEES_EDWARDS
+
+    rng = np.random.default_rng(5)
+    n, m = 12, 200_000
+    grid = cells.CellGrid(n, 4, cells.SHEAR_COLUMNS)
+    width, reach = 1.3, 1.0
+    box = n * width
+    cg = cells.cell_geometry(grid, box, reach)
+    e = float(cg.escape)
+    offset0 = rng.uniform(0.0, box, m)
+    speed = rng.uniform(-3.0, 3.0, m) * box            # gamma L, either sense
+    cy_a, cx_a = rng.integers(0, n, m), rng.integers(0, n, m)
+    j0, expiry = (np.asarray(v) for v in cells.crossing_window(
+        grid, cg, cy_a * n + cx_a, offset0, speed))
+    slots = np.asarray(cells.neighbour_slots(grid, cy_a * n + cx_a, j0)) // grid.capacity
+    t = rng.uniform(0.0, 1.0, m) * np.minimum(expiry, 10.0)
+    offset = offset0 + speed * t
+    side = rng.integers(-1, 2, m)                     # b's strip: below, a's own, above
+    cy_b = (cy_a + side) % n
+    near = np.where(side == 0, cx_a, np.where(side > 0, j0[0], j0[1]))
+    cx_b = (near + rng.integers(-3, grid.crossing + 3, m)) % n
+
+    def lab(cy, cx):                # a point of the grown cell, in the lab at time t
+        x = (cx + rng.uniform(-e / width, 1 + e / width, m)) * width
+        y = (cy + rng.uniform(-e / width, 1 + e / width, m)) * width
+        # the strip's shift at t, as the engine bins with it (strip_frame: x - shift)
+        centre = (cy + 0.5) * width
+        shift = -np.asarray(cells.strip_frame(grid, cg, 0.0 * x, centre, 0.0 * x, offset,
+                                              speed)[0])
+        return x + shift, y
+
+    xa, ya = lab(cy_a, cx_a)
+    xb, yb = lab(cy_b, cx_b)
+    g = LEES_EDWARDS.geometry(box, reach, offset, speed)
+    dx, dy = (np.asarray(v) for v in LEES_EDWARDS.minimum_image(g, xb - xa, yb - ya))
+    touch = np.hypot(dx, dy) <= reach
+    taken = np.any(slots == (cy_b * n + cx_b)[None], axis=0)
+    assert touch.sum() > 10_000 and (~touch).sum() > 10_000
+    assert np.all(taken[touch]), np.flatnonzero(touch & ~taken)[:5]
+    # the windows are not wider than they must be: some pairs outside them could touch
+    # only later, and the cells just outside are reached by the samples
+    assert np.any(~taken & (side != 0))
