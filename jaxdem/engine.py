@@ -1066,14 +1066,25 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
                 g._replace(image_offset=extra["offset"]), clock))
             if grid is not None:
                 # the wrap of delta by k L moves the strips' labels, not the strips
+                # (once per 1/gamma of time, against a reset every N/16 events: a real
+                # branch, not a relabelling by zero at every reset)
                 wraps = jnp.floor(offset_now * g.inv_box).astype(jnp.int32)
-                members, slots = _cells.roll_strips(grid, extra["members"], I[_SLOT], wraps)
+
+                def relabel(tables):
+                    members, slots, written_late = tables
+                    members, slots = _cells.roll_strips(grid, members, slots, wraps)
+                    if written_late is not None:    # the last event's entries, not in I yet
+                        written_late = written_late.at[_SLOT].set(
+                            _cells.relabel_slots(grid, written_late[_SLOT], wraps))
+                    return members, slots, written_late
+
+                members, slots, written_late = jax.lax.cond(
+                    jnp.any(wraps != 0), relabel, lambda tables: tables,
+                    (extra["members"], I[_SLOT], extra["pending"] if deferred else None))
                 extra = dict(extra, members=members)
                 I = I.at[_SLOT].set(slots)
-                if deferred:        # the last event's entries, not yet written to I
-                    written_late = extra["pending"]
-                    extra = dict(extra, pending=written_late.at[_SLOT].set(
-                        _cells.relabel_slots(grid, written_late[_SLOT], wraps)))
+                if deferred:
+                    extra = dict(extra, pending=written_late)
         elif walled and boundary.gravity:
             y_now, vy_now = boundary.fall(g, F[1], F[3], clock[None])
             x, y, sx, sy = boundary.wrap(g, F[0] + F[2] * clock[None], y_now)
