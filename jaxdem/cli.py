@@ -443,7 +443,9 @@ def _parser():
                           "under shear; more in dilute gases)")
     sim.add_argument("--parallel-events", type=int, default=0, metavar="K",
                      help="rounds of up to K events at once in one replica (the same "
-                          "collisions; cells, periodic box, elastic disks, dynamics only)")
+                          "collisions; cells, periodic box at rest, any collision law, "
+                          "observers of chunks of collisions: not diffusion, transport or "
+                          "profiles)")
     sim.add_argument("--cell-capacity", type=int, default=None, metavar="C",
                      help="disks per cell of the grid (default: the most an OK replica can "
                           "hold; a smaller one that overflows is grown and the chunk rerun)")

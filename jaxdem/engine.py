@@ -677,7 +677,10 @@ def _cell_rows(lay, grid, cg, boundary, g, F, fields, members, nr, disks, cell, 
     ids = lay.gather_one(members, lay.index(slots.reshape((2 * m_slots,) + batch)))
     present = ids < n_disks
     if disk_major is not None:
-        G = jnp.moveaxis(disk_major[jnp.minimum(ids, n_disks - 1)][..., :4], -1, 0)
+        line = disk_major[jnp.minimum(ids, n_disks - 1)]
+        G = jnp.moveaxis(line[..., :4], -1, 0)
+        if sized:
+            G = jnp.concatenate([G, line[..., fields.index("radius")][None]])
     else:
         source = jnp.concatenate([F[:4], F[fields.index("radius")][None]]) if sized else F[:4]
         G = lay.gather(source, lay.index(jnp.minimum(ids, n_disks - 1)))

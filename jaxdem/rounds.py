@@ -5,20 +5,36 @@ Contract
 ``run(cfg, state, n_collisions, max_events) -> (state, ChunkTally)`` is the chunk of
 one replica (the same inputs, outputs and semantics as the one-replica event loop of
 :mod:`jaxdem.engine`) for a scene with ``Scene(parallel_events=K)``: a periodic box
-of identical elastic smooth disks searched in a cell grid (:mod:`jaxdem.cells`),
-with the dynamics observers (flights, virial).  Each iteration of its
-``lax.while_loop`` (a *round*) takes up to K pending events of the replica at once,
-as K lanes of one vector computation, and commits the ones that provably come next
-in the sequential order.  It takes **exactly the collisions of the sequential
-engine, in the same order, bit for bit** (positions, velocities, event times,
+at rest searched in a cell grid (:mod:`jaxdem.cells`), with any collision law
+(restitution, the TC model, roughness, disks of their own sizes and masses) and
+the observers of chunks of collisions (flights, virial, dissipation, thermal
+channels, stress, speed bins).  Each iteration of its ``lax.while_loop`` (a
+*round*) takes up to K pending events of the replica at once, as K lanes of one
+vector computation, and commits the ones that provably come next in the
+sequential order.  It takes **exactly the collisions of the sequential engine, in
+the same order, bit for bit** (positions, velocities, spins, event times,
 collision counts; only sums over events, such as the flight lengths, are summed in
 another order), checked in ``tests/test_rounds.py`` against the sequential cells
-engine and the NumPy oracle.  ``EngineConfig`` decides it: nothing else changes.
+engine and the NumPy oracle.  The exception is disks of their own sizes and
+masses: there the two programs round some collisions' mass arithmetic differently
+in the last bit (XLA fuses and contracts multiply-adds per program), so their
+runs are the same collisions until the gas's chaos has grown such an ulp (first
+seen after ~700 collisions at N = 1024).  ``EngineConfig`` decides it: nothing
+else changes.
 
 The physics is the engine's, called on K lanes: the pair update
 (``engine._kicked_rows``), the collision law, the cell rows, escapes and stamps
 (``engine._cell_entries``, ``engine._new_stamps``), the observers' ``on_event``.
 This module only chooses the lanes, proves them independent, and moves data.
+
+Observers.  One that only adds per-event terms to its accumulators
+(``Observer.lanes``: flights, virial) runs on the K lanes at once, its lanes summed
+at the end of the chunk.  Every other one has a carry of its own (a time integral
+since its last event, per-disk thermal states, bins) and is called once per
+committed event, in the sequential order, with the one-replica engine's context
+(``_fold_events``), so its state and tallies are the sequential engine's.  An
+observer that flags the replica (the inelastic collapse) ends the round after that
+event, where the sequential engine stops.
 
 A round
 -------
@@ -124,10 +140,34 @@ def _around(cell, per_side):
                       for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
 
 
+def _fold_events(observers, ctx_one, ev, count, acc, carries):
+    """The ``observers``' ``on_event`` for the first ``count`` lanes of the round's
+    events ``ev`` (lanes last, in the sequential order), one event at a time as the
+    one-replica engine calls them (``ctx_one``); stops after an event that flags the
+    replica.  Returns (acc, carries, events taken)."""
+    def more(loop):
+        i, acc, _ = loop
+        return (i < count) & (acc["status"] == Status.OK)
+
+    def one(loop):
+        i, acc, carries = loop
+        e = jax.tree_util.tree_map(lambda x: x[..., i], ev)
+        acc = dict(acc)
+        out = []
+        for observer, carry_o in zip(observers, carries):
+            acc, carry_o = observer.on_event(ctx_one, e, acc, carry_o)
+            out.append(carry_o)
+        return i + 1, acc, tuple(out)
+
+    taken, acc, carries = jax.lax.while_loop(more, one, (jnp.zeros((), jnp.int32), acc,
+                                                         carries))
+    return acc, carries, taken
+
+
 def run(cfg, state, n_collisions, max_events):
     """The chunk of one replica in rounds of ``cfg.parallel_events`` lanes."""
     from .engine import (ChunkTally, Event, LoopContext, REBASE_EVERY, EVENTS_PER_RESET_DISKS,
-                         _COUNT, _PARTNER, _SLOT, _STAMP, _cell_entries, _kicked_rows,
+                         Shift, _COUNT, _PARTNER, _SLOT, _STAMP, _cell_entries, _kicked_rows,
                          _new_stamps)
 
     width = cfg.parallel_events            # events a round processes at most
@@ -136,12 +176,19 @@ def run(cfg, state, n_collisions, max_events):
     dtype = state.position.dtype
     n = state.position.shape[0]
     cap, per_side = grid.capacity, grid.per_side
-    fields = disk_fields(False, False)
-    g = boundary.geometry(state.box_length.astype(dtype), 1.0)
+    fields = disk_fields(law.rotates, law.sized)
+    width_f = len(fields)                  # F's columns in use (<= 8: 5, spin, radius, 1/m)
+    g = boundary.geometry(state.box_length.astype(dtype), 2.0 * jnp.max(state.radius).astype(
+        dtype) if law.sized else 1.0)
     cg = _cells.cell_geometry(grid, g.box_length, g.reach)
     tol_sq = state.overlap_tol_sq.astype(dtype)
-    observers = cfg.observers
+    # Observers that only sum per-event terms run on the round's lanes; the others
+    # (a carry of their own: thermal channels, stress, dissipation, ...) once per
+    # committed event, in the sequential order, as in the one-replica engine (ctx_one).
+    observers = tuple(o for o in cfg.observers if o.lanes)
+    folded = tuple(o for o in cfg.observers if not o.lanes)
     ctx = LoopContext(SINGLE, boundary, dtype, (width,), n, g, g)
+    ctx_one = LoopContext(SINGLE, boundary, dtype, (), n, g, g)
     block = lanes_block(n, lanes)
     blocks = -(-n // block)
     picked = min(lanes, blocks)                  # KB: blocks gathered per round
@@ -150,9 +197,13 @@ def run(cfg, state, n_collisions, max_events):
     # The disks as (N, 8) rows, padded to one 64-byte cache line each: a row of
     # candidates reads 72 scattered disks, and (C, N) arrays would cost 4 lines each
     # (the rows' kernel is bound by these misses: 25 ns per candidate at N = 65 536).
-    F = jnp.stack([state.position[:, 0], state.position[:, 1], state.velocity[:, 0],
-                   state.velocity[:, 1], -state.flight_age]
-                  + [jnp.zeros_like(state.flight_age)] * 3, axis=1)
+    columns = [state.position[:, 0], state.position[:, 1], state.velocity[:, 0],
+               state.velocity[:, 1], -state.flight_age]
+    if law.rotates:
+        columns.append(state.angular_velocity.astype(dtype))
+    if law.sized:
+        columns += [state.radius.astype(dtype), state.inv_mass.astype(dtype)]
+    F = jnp.stack(columns + [jnp.zeros_like(state.flight_age)] * (8 - width_f), axis=1)
     ET = jnp.concatenate([state.event_time, jnp.full(blocks * block - n, jnp.inf, dtype)])
     I = jnp.stack([state.event_partner, state.event_stamp, state.collision_count,
                    state.cell_slot])
@@ -163,12 +214,21 @@ def run(cfg, state, n_collisions, max_events):
         for name in observer.int_fields:
             lane_acc[name] = jnp.zeros(width, jnp.int32)
     obs = tuple(o.init(ctx, state) for o in observers)
+    start = {}
+    for observer in folded:
+        start.update(observer.initial_fields(ctx_one, state))
+    one_acc = {name: start.get(name, jnp.zeros((), dtype)).astype(dtype)
+               for o in folded for name in o.float_fields}
+    one_acc.update({name: start.get(name, jnp.zeros((), jnp.int32)).astype(jnp.int32)
+                    for o in folded for name in o.int_fields})
+    obs_one = tuple(o.init(ctx_one, state) for o in folded)
     finite = jnp.isfinite(state.event_time)
     mean_entry = (jnp.sum(jnp.where(finite, state.event_time, 0.0))
                   / jnp.maximum(jnp.sum(finite), 1))
     zero, izero = jnp.zeros((), dtype), jnp.zeros((), jnp.int32)
     carry = dict(F=F, ET=ET, I=I, members=state.cell_members,
                  Bm=jnp.min(ET.reshape(blocks, block), axis=1), lanes=lane_acc, obs=obs,
+                 one_acc=one_acc, obs_one=obs_one,
                  map_w=jnp.zeros(grid.n_cells, jnp.int64),     # int64: the marks grow
                  map_n=jnp.zeros(grid.n_cells, jnp.int64),     # with the rounds
                  clock=zero, elapsed=zero, min_sq=jnp.full((), jnp.inf, dtype),
@@ -215,7 +275,7 @@ def run(cfg, state, n_collisions, max_events):
         gk = I[:, ks]
         p = gk[_PARTNER]
         pair = jnp.stack([ks, p])                                            # (2, K)
-        old = jnp.moveaxis(F[pair][..., :5], -1, 0)                          # (5, 2, K)
+        old = jnp.moveaxis(F[pair][..., :width_f], -1, 0)                    # (C, 2, K)
         old_i = I[:, pair]                                                   # (4, 2, K)
         contact = filled & events.is_contact(gk[_STAMP], old_i[_COUNT][1])
         # the event of every lane, as the sequential engine takes it (its functions)
@@ -226,8 +286,10 @@ def run(cfg, state, n_collisions, max_events):
         rx, ry, _, _ = boundary.image(boundary.at_clock(g, when),
                                       (o.x[1] - o.x[0]) + dvx_pair * when,
                                       (o.y[1] - o.y[0]) + dvy_pair * when, dvx_pair, dvy_pair)
-        kick, record = law.collide(rx, ry, o, contact, None, None)
-        new, jx, jy = _kicked_rows(law, o, kick, kick.jx, kick.jy, sign_w, None, contact, clock)
+        kick, record = law.collide(rx, ry, o, contact, state.law,
+                                   (clock - o.flight_start) if law.needs_age else None)
+        new, jx, jy = _kicked_rows(law, o, kick, kick.jx, kick.jy, sign_w,
+                                   kick.spin if law.rotates else None, contact, clock)
         new, clock = jax.lax.optimization_barrier((new, clock))
         nr = rows(new, fields)
         # step 2: which lanes are independent.  A lane writes its disks' bin cells and
@@ -289,7 +351,7 @@ def run(cfg, state, n_collisions, max_events):
                    new=nr, record=record, age=age,
                    closed=valid & jnp.isfinite(age), speed=jnp.sqrt(o.vx ** 2 + o.vy ** 2),
                    rx=rx, ry=ry)
-        F = F.at[at, :5].set(jnp.moveaxis(new, 0, -1))
+        F = F.at[at, :width_f].set(jnp.moveaxis(new, 0, -1))
         acc = dict(c["lanes"])
         obs = c["obs"]
         new_obs = []
@@ -298,12 +360,14 @@ def run(cfg, state, n_collisions, max_events):
             new_obs.append(carry_o)
         members, slot_new, overflow, smin, m, collision = _cell_entries(
             SINGLE, grid, cg, boundary, g, g, None, fields, members, nr, pair,
-            jnp.where(use[None], old_i[_SLOT], _OOB), clock, use, tol_sq, False, n, F)
+            jnp.where(use[None], old_i[_SLOT], _OOB), clock, use, tol_sq, law.sized, n, F)
         stamp_new = _new_stamps(SINGLE, I, m, ks, p, cnt_new, collision)
         own_t = smin + clock[None]
         row_min = jnp.minimum(smin[0], smin[1])
         overlap = row_min < 0
         finite = jnp.isfinite(t) & jnp.isfinite(jx) & jnp.isfinite(jy)
+        if law.rotates:
+            finite = finite & jnp.isfinite(nr.spin[0]) & jnp.isfinite(nr.spin[1])
         lane_status = merge_status(jnp.zeros(width, jnp.int32), use & overlap, Status.OVERLAP)
         lane_status = merge_status(lane_status, use & ~finite & ~jnp.isposinf(t),
                                    Status.NON_FINITE)
@@ -318,10 +382,19 @@ def run(cfg, state, n_collisions, max_events):
         precedes = earlier & ((first[:, None] <= t[None]) | flagged[:, None])
         preceded = use & jnp.any(precedes, axis=0)
         cut = jnp.min(jnp.where(preceded, slots, width))
+        one_acc, obs_one = c["one_acc"], c["obs_one"]
+        if folded:
+            # the observers with a carry, once per event in the round's (the sequential)
+            # order; one that flags the replica (an inelastic collapse) ends the round
+            # after that event, where the sequential engine stops
+            one_acc, obs_one, cut = _fold_events(
+                folded, ctx_one, ev, jnp.sum(use & (slots < cut), dtype=jnp.int32),
+                dict(one_acc, status=c["status"]), obs_one)
+            fold_status = one_acc.pop("status")
         commit = use & (slots < cut)
         undo = use & ~commit
         back = jnp.where(undo[None], pair, _OOB)
-        F = F.at[back, :5].set(jnp.moveaxis(old, 0, -1))
+        F = F.at[back, :width_f].set(jnp.moveaxis(old, 0, -1))
         members = members.at[jnp.where(undo[None], slot_new, _OOB)].set(n)
         members = members.at[jnp.where(undo[None], old_i[_SLOT], _OOB)].set(pair)
         at_c = jnp.where(commit[None], pair, _OOB)
@@ -342,6 +415,8 @@ def run(cfg, state, n_collisions, max_events):
         status = jnp.where(jnp.any(commit & flagged),
                            jnp.sum(jnp.where(commit & flagged, lane_status, 0), dtype=jnp.int32),
                            c["status"])
+        if folded:        # an observer's flag comes first at its event, as in the engine
+            status = jnp.where(fold_status != Status.OK, fold_status, status)
         status = merge_status(status, jnp.isnan(t_min), Status.NON_FINITE)
         # Delta: about K/2 entries below tau next time; shrink fast where nothing came
         grow = jnp.clip(0.5 * lanes / jnp.maximum(taken, 1).astype(dtype), 0.5, 2.0)
@@ -349,7 +424,8 @@ def run(cfg, state, n_collisions, max_events):
         min_sq = jnp.minimum(c["min_sq"], jnp.min(jnp.where(
             commit, jnp.minimum(jnp.where(valid, record.dist_sq, jnp.inf),
                                 jnp.where(overlap, row_min + 2.0, jnp.inf)), jnp.inf)))
-        return dict(c, F=F, ET=ET, I=I, members=members, Bm=Bm, map_w=map_w, map_n=map_n, lanes=acc, obs=tuple(new_obs),
+        return dict(c, F=F, ET=ET, I=I, members=members, Bm=Bm, map_w=map_w, map_n=map_n,
+                    lanes=acc, obs=tuple(new_obs), one_acc=one_acc, obs_one=obs_one,
                     clock=clock_new, elapsed=c["elapsed"] + (clock_new - c["clock"]),
                     min_sq=min_sq, delta=delta, status=status.astype(jnp.int32),
                     collisions=c["collisions"] + jnp.sum(commit & valid, dtype=jnp.int32),
@@ -361,11 +437,16 @@ def run(cfg, state, n_collisions, max_events):
         """The sequential engine's clock reset (periodic box), at the same event count."""
         clock = c["clock"]
         F = c["F"]
-        x, y, _, _ = boundary.wrap(g, F[:, 0] + F[:, 2] * clock, F[:, 1] + F[:, 3] * clock)
+        x, y, sx, sy = boundary.wrap(g, F[:, 0] + F[:, 2] * clock, F[:, 1] + F[:, 3] * clock)
+        obs_one = c["obs_one"]
+        if folded:
+            shift = Shift(clock, sx, sy, rows(F[:, :width_f].T, fields))
+            obs_one = tuple(o.on_rebase(ctx_one, carry_o, shift)
+                            for o, carry_o in zip(folded, obs_one))
         F = jnp.concatenate([jnp.stack([x, y, F[:, 2], F[:, 3], F[:, 4] - clock], axis=1),
                              F[:, 5:]], axis=1)
         return dict(c, F=F, ET=c["ET"] - clock, Bm=c["Bm"] - clock, clock=jnp.zeros_like(clock),
-                    next_reset=c["next_reset"] + reset_every)
+                    next_reset=c["next_reset"] + reset_every, obs_one=obs_one)
 
     def segment(c):
         c = jax.lax.while_loop(lambda c: pending(c) & (c["events"] < c["next_reset"]),
@@ -374,18 +455,23 @@ def run(cfg, state, n_collisions, max_events):
 
     c = jax.lax.while_loop(pending, segment, carry)
     status = merge_status(c["status"], c["collisions"] < n_collisions, Status.EVENT_BUDGET)
-    F = c["F"][:, :5].T
+    F = c["F"][:, :width_f].T
     status = merge_status(status, ~jnp.all(jnp.isfinite(F[:4])), Status.NON_FINITE)
     acc = {"clock": c["clock"], "elapsed": c["elapsed"], "collisions": c["collisions"],
            "events": c["events"], "status": status,
-           **{name: jnp.sum(v) for name, v in c["lanes"].items()}}
+           **{name: jnp.sum(v) for name, v in c["lanes"].items()}, **c["one_acc"]}
     view = rows(F, fields)
     state_fields, tally_fields = {}, {}
-    for observer, carry_o in zip(observers, c["obs"]):
-        s_part, t_part = observer.finish(ctx, carry_o, acc, view)
+    for observer, carry_o, context in (list(zip(observers, c["obs"], [ctx] * len(observers)))
+                                       + list(zip(folded, c["obs_one"],
+                                                  [ctx_one] * len(folded)))):
+        s_part, t_part = observer.finish(context, carry_o, acc, view)
         state_fields.update(s_part)
         tally_fields.update(t_part)
     I = c["I"]
+    if law.rotates:
+        state_fields["angular_velocity"] = F[fields.index("spin")].astype(
+            state.angular_velocity.dtype)
     out = state._replace(
         position=jnp.stack([F[0], F[1]], axis=-1), velocity=jnp.stack([F[2], F[3]], axis=-1),
         event_time=c["ET"][:n], event_partner=I[_PARTNER], event_stamp=I[_STAMP],

@@ -290,9 +290,12 @@ class Scene:
       parallel_events: K >= 2 lanes per round (:mod:`jaxdem.rounds`): each loop
         iteration takes up to K pending events of one replica at once and commits
         those that provably come next (the same collisions, bit for bit, as one
-        event per iteration, 0, the default).  The periodic box of identical elastic
-        smooth disks with cells and the dynamics observers only; pays from a few
-        thousand disks on (``scripts/bench_cells.py --parallel-events``).
+        event per iteration, 0, the default).  The periodic box at rest with cells:
+        any collision law (restitution, roughness, sizes and masses) and every
+        observer of chunks of collisions (thermal channels, stress, speed bins,
+        dissipation, cooling); not yet under shear, with walls, or in sampled
+        chunks (diffusion, transport, profiles).  Pays from a few thousand disks on
+        (``scripts/bench_cells.py --parallel-events``).
     """
 
     n_disks: int
@@ -513,14 +516,9 @@ class Scene:
         if self.shear_rate or self.walled:
             raise ValueError("parallel_events runs the periodic box at rest only (not under "
                              "shear, not with walls) yet")
-        if self.dissipative or self.rough or self.sized:
-            raise ValueError("parallel_events runs identical elastic smooth disks only yet "
-                             "(restitution = 1, no roughness, one diameter and mass)")
-        if (self.thermal or self.diffusion or self.speed_bins or self.stress or self.transport
-                or self.profiles or self.cooling):
-            raise ValueError("parallel_events carries the dynamics observers only yet (no "
-                             "thermal channels, diffusion, speed bins, stress, transport, "
-                             "profiles or cooling)")
+        if self.sampled:
+            raise ValueError("parallel_events runs chunks of collisions only, not the "
+                             "sampled chunks of diffusion, transport or profiles, yet")
 
     def _check_gradient_axis(self):
         axis = self.gradient_axis

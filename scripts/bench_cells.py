@@ -7,6 +7,7 @@ collision against N, both paths side by side in one run (``neighbours``).
     python scripts/bench_cells.py --c-code /tmp/edmd/mdhdd         # with the C code
     python scripts/bench_cells.py --shear-rate 0.5 --restitution 0.9 --nu 0.3  # sheared
     python scripts/bench_cells.py --ns 16384,65536 --paths cells --parallel-events 16,32,64
+    python scripts/bench_cells.py --ns 65536 --paths cells --parallel-events 32 --bifo 1.0
 
 ``--parallel-events K1,K2`` adds cells in rounds of K parallel events (``jaxdem.rounds``;
 the same collisions) with their events per round.
@@ -100,6 +101,8 @@ def main(argv=None):
     parser.add_argument("--shear-rate", type=float, default=0.0,
                         help="Lees-Edwards shear (sqrt(psi_0)/d); give --restitution < 1")
     parser.add_argument("--restitution", type=float, default=1.0)
+    parser.add_argument("--bifo", default="",
+                        help="comma-separated Biot-Fourier numbers: Hunt's thermal channels")
     parser.add_argument("--parallel-events", default="",
                         help="comma-separated lanes K: also cells in rounds of K parallel events")
     parser.add_argument("--c-code", default=None, metavar="BINARY",
@@ -110,8 +113,10 @@ def main(argv=None):
     paths = args.paths.split(",")
     devices = jd.driver.resolve_devices(args.devices, args.replicas)
     print(f"# machine: {machine_description()}")
-    drive = dict(shear_rate=args.shear_rate, restitution=args.restitution)
+    drive = dict(shear_rate=args.shear_rate, restitution=args.restitution,
+                 bifo=tuple(float(v) for v in args.bifo.split(",") if v))
     print(f"# nu = {args.nu}, shear rate {args.shear_rate}, e = {args.restitution}, "
+          f"thermal channels BiFo = {drive['bifo'] or 'none'}, "
           f"R = {args.replicas}, float64, devices = "
           f"{len(devices) if devices else 1}; timed after a warm-up run")
     print(f"{'N':>6s} {'path':>9s} {'skin':>5s} {'grid':>10s} {'coll/s':>10s} {'ns/coll':>8s} "

@@ -39,6 +39,8 @@ SCENES = {
     "binary mixture": dict(n_disks=64, solid_fraction=0.5, diameters="binary:1,1.4,0.5"),
     "profiles": dict(n_disks=64, solid_fraction=0.3, profiles=8),
     "cells, N=1024 nu=0.6": dict(n_disks=1024, solid_fraction=0.6, neighbours="cells"),
+    "rounds, N=2048 nu=0.6, K=32": dict(n_disks=2048, solid_fraction=0.6, neighbours="cells",
+                                        parallel_events=32),
     "flat walls, gravity 0.2": dict(n_disks=64, solid_fraction=0.3, walls="flat", gravity=0.2),
     "bumpy walls": dict(n_disks=64, solid_fraction=0.3, walls="bumpy"),
     "bumpy walls, gravity 0.05": dict(n_disks=64, solid_fraction=0.3, walls="bumpy",

@@ -132,13 +132,138 @@ def test_simulate_runs_rounds_and_reports_them():
     assert abs(z["mean"] - theory) <= 4.0 * z["sem"] + 0.02 * theory
 
 
+def _leaves(tree):
+    return {jax.tree_util.keystr(path): np.asarray(leaf)
+            for path, leaf in jax.tree_util.tree_leaves_with_path(tree)}
+
+
+#: Tally fields that are sums over events, which the rounds add in another order.
+_SUMS = ("elapsed", "flight_length", "virial", "min_separation_sq")
+
+
+@pytest.mark.default_codegen
+@pytest.mark.parametrize("kw", [
+    dict(restitution=0.9),
+    dict(restitution=0.8, roughness=0.5),
+    dict(restitution=0.9, tc=1e-3),
+    dict(bifo=(0.5, 2.0), slices=4, stress=True, speed_bins=10),
+    dict(bifo=(1.0,), nusselt=(2.0, 0.5), contact_conductance=(0.5, 1.0)),
+    dict(bifo=(1.0,), gradient_axis="both"),
+], ids=["restitution", "rough", "tc-model", "thermal-stress-speeds", "nusselt-contact",
+        "gradient-both"])
+def test_rounds_carry_granular_laws_and_every_observer_of_chunks(kw):
+    """Granular laws and the observers with a carry of their own (dissipation,
+    thermal channels, stress, speed bins): two chunks of rounds take the sequential
+    engine's collisions bit for bit (every position, velocity, spin, entry, count
+    and slot), and every observer's state and tally equals the sequential one's
+    (the observers with a carry run once per committed event in the sequential
+    order; the lanes' sums differ in the last bits, as the dynamics tests allow)."""
+    n = 1024
+    sequential = jd.Scene(n, 0.5, neighbours="cells", **kw)
+    parallel = jd.Scene(n, 0.5, neighbours="cells", parallel_events=16, **kw)
+    states, _ = jd.initial_ensemble(sequential, 1, seed=2)
+    one, rounds = jax.jit(jd.run_chunk(sequential)), jax.jit(jd.run_chunk(parallel))
+    a, _ = one(jax.tree_util.tree_map(lambda x: x[0], states), 2 * n, 200 * n)
+    b = a
+    for _ in range(2):
+        a, ta = one(a, 2 * n, 100 * n)
+        b, tb = rounds(b, 2 * n, 100 * n)
+        assert int(a.status) == int(b.status) == Status.OK
+        assert int(tb.events) > 3 * int(tb.rounds)
+        sa, sb = _leaves(a), _leaves(b)
+        assert sa.keys() == sb.keys()
+        for name in sa:
+            if name.startswith((".thermal", ".kinetic_energy", ".rotational_energy")):
+                np.testing.assert_allclose(sb[name], sa[name], rtol=1e-13, atol=1e-300,
+                                           err_msg=name)
+            else:
+                np.testing.assert_array_equal(sb[name], sa[name], err_msg=name)
+        la, lb = _leaves(ta._replace(rounds=None)), _leaves(tb._replace(rounds=None))
+        assert la.keys() == lb.keys()
+        for name in la:
+            if name in ("." + f for f in ("collisions", "events", "flights", "last_pair")):
+                np.testing.assert_array_equal(lb[name], la[name], err_msg=name)
+            else:
+                np.testing.assert_allclose(lb[name], la[name], rtol=1e-12, atol=1e-300,
+                                           err_msg=name)
+    if "slices" in kw:
+        assert np.all(np.asarray(ta.thermal.slices) != 0)
+
+
+def test_rounds_of_disks_of_their_own_sizes_take_the_same_collisions():
+    """A binary mixture with restitution 0.9: the same collisions as the sequential
+    engine (every disk's count, the last pair), positions and velocities within
+    1e-12.  Not bit for bit: the two programs round the mass arithmetic of some
+    collisions differently in the last bit (XLA fuses and contracts it per
+    program), and the gas's chaos grows such an ulp by ~e per collision per disk, so
+    the check is a short run of N/2 collisions from a melted state."""
+    n, kw = 1024, dict(diameters="binary:1,1.4,0.5", restitution=0.9)
+    sequential = jd.Scene(n, 0.5, neighbours="cells", **kw)
+    parallel = jd.Scene(n, 0.5, neighbours="cells", parallel_events=16, **kw)
+    states, _ = jd.initial_ensemble(sequential, 1, seed=2)
+    one, rounds = jax.jit(jd.run_chunk(sequential)), jax.jit(jd.run_chunk(parallel))
+    start, _ = one(jax.tree_util.tree_map(lambda x: x[0], states), 2 * n, 200 * n)
+    a, ta = one(start, n // 2, 100 * n)
+    b, tb = rounds(start, n // 2, 100 * n)
+    assert int(a.status) == int(b.status) == Status.OK and int(tb.events) > 3 * int(tb.rounds)
+    np.testing.assert_array_equal(np.asarray(b.collision_count), np.asarray(a.collision_count))
+    np.testing.assert_array_equal(np.asarray(tb.last_pair), np.asarray(ta.last_pair))
+    assert int(ta.events) == int(tb.events)
+    for name in ("position", "velocity", "event_time"):
+        np.testing.assert_allclose(np.asarray(getattr(b, name)), np.asarray(getattr(a, name)),
+                                   rtol=0, atol=1e-12, err_msg=name)
+    assert float(tb.energy_lost) == pytest.approx(float(ta.energy_lost), rel=1e-12)
+
+
+@pytest.mark.default_codegen
+def test_an_inelastic_collapse_ends_the_round_at_its_event():
+    """Three disks on a line in a box of resting disks, e = 0.05 (they collapse,
+    McNamara & Young 1992): the dissipation observer flags INELASTIC_COLLAPSE in
+    the rounds at the same event as in the sequential engine, with the same state."""
+    n, L = 256, 40.0
+    nu = n * np.pi / (4 * L * L)
+    kw = dict(restitution=0.05, neighbours="cells")
+    sequential, parallel = jd.Scene(n, nu, **kw), jd.Scene(n, nu, parallel_events=8, **kw)
+    side = np.arange(16) * 2.5 + 0.5               # a lattice of resting disks 2.5 apart
+    pos = np.stack(np.meshgrid(side, side), -1).reshape(-1, 2).copy()
+    pos[:3] = [[10.0, 21.75], [12.0, 21.75], [14.0, 21.75]]   # 1.25 from two rows
+    vel = np.zeros((n, 2))
+    vel[0], vel[2] = [1.0, 0.0], [-1.0, 0.0]
+    # a gas below it (it reaches the line only after the collapse): its entries are
+    # pending in every round, and must stay untaken after the flagged event
+    below = pos[:, 1] < 15.0
+    vel[below] = np.random.default_rng(7).normal(0.0, 1.0, (int(below.sum()), 2))
+    state = jd.init_state(sequential, pos, vel)
+    state = state._replace(kinetic_energy=jax.numpy.asarray(1.0, jax.numpy.float64))
+    a, ta = jax.jit(jd.run_chunk(sequential))(state, 100_000, 1_000_000)
+    b, tb = jax.jit(jd.run_chunk(parallel))(state, 100_000, 1_000_000)
+    assert int(a.status) == int(b.status) == Status.INELASTIC_COLLAPSE
+    assert int(ta.events) == int(tb.events) < 10_000
+    for name in ("position", "velocity", "collision_count"):
+        np.testing.assert_array_equal(np.asarray(getattr(b, name)), np.asarray(getattr(a, name)),
+                                      err_msg=name)
+
+
+def test_simulate_runs_a_cooling_gas_in_rounds():
+    """The homogeneous cooling state through ``simulate`` (the driver's time series
+    per chunk): rounds give the sequential engine's psi(tau) and a2(tau)."""
+    kw = dict(restitution=0.9, cooling=True, neighbours="cells")
+    out = [jd.simulate(jd.Scene(1024, 0.4, parallel_events=k, **kw), replicas=1,
+                       collisions_per_particle=3.0, equilibrate=0.0, seed=3,
+                       progress=False).summary()["cooling"] for k in (0, 16)]
+    assert out[0]["tau"] == out[1]["tau"]
+    for name in ("psi", "a2", "collision_rate"):
+        np.testing.assert_allclose(out[1][name], out[0][name], rtol=1e-12, err_msg=name)
+    assert out[1]["psi"][-1] < 0.8 * out[1]["psi"][0]      # it did cool (Haff: 0.75)
+
+
 @pytest.mark.parametrize("kw,match", [
     (dict(parallel_events=1), r"parallel_events must be 0 or in \[2, 1024\], got 1"),
     (dict(parallel_events=-3), "parallel_events must be an integer >= 0"),
     (dict(parallel_events=2.5), "parallel_events must be an integer >= 0"),
     (dict(parallel_events=8, neighbours="all-pairs"), "parallel_events needs a cell grid"),
-    (dict(parallel_events=8, neighbours="cells", restitution=0.9), "elastic smooth"),
-    (dict(parallel_events=8, neighbours="cells", bifo=(1.0,)), "dynamics observers only"),
+    (dict(parallel_events=8, neighbours="cells", diffusion=True), "sampled chunks"),
+    (dict(parallel_events=8, neighbours="cells", profiles=8), "sampled chunks"),
     (dict(parallel_events=8, neighbours="cells", shear_rate=0.5, restitution=0.9),
      "not under shear"),
 ])

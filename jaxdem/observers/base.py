@@ -9,6 +9,11 @@ class Observer:
     """Base of the observers: no accumulators, no carry, every hook a no-op."""
 
     name = "observer"
+    #: True where ``on_event`` only adds per-event terms to its own accumulators (no
+    #: carry, no other reads of ``acc``): :mod:`jaxdem.rounds` then calls it on a
+    #: round's K events at once, as K lanes, and sums the lanes.  Every other observer
+    #: is called there once per committed event, in the sequential order.
+    lanes: bool = False
     float_fields: tuple = ()
     int_fields: tuple = ()
     targets: tuple = ()

@@ -54,6 +54,7 @@ def peculiar_path(u0, u1, c, tau):
 @dataclasses.dataclass(frozen=True)
 class Flights(Observer):
     name: str = "flights"
+    lanes: bool = True
     float_fields: tuple = ("flight_length",)
     int_fields: tuple = ("flights",)
     targets: tuple = ("mean_free_path", "collision_frequency")

@@ -27,6 +27,7 @@ __all__ = ["Virial"]
 @dataclasses.dataclass(frozen=True)
 class Virial(Observer):
     name: str = "virial"
+    lanes: bool = True
     float_fields: tuple = ("virial",)
     int_fields: tuple = ()
     targets: tuple = ("pressure",)
