@@ -45,7 +45,6 @@ import signal
 import threading
 import time
 import uuid
-import warnings
 
 import jax
 import numpy as np
@@ -119,18 +118,6 @@ def compile_ensemble(scene: Scene, state: EngineState, sampled: bool = False, de
     fn = run_sampled(scene) if sampled else run_chunk(scene)
     fn = batched(fn, devices).lower(state, np.int32(1), np.int32(1)).compile()
     return fn, time.perf_counter() - t0
-
-
-#: Why bumps under gravity run their replicas on one device: the replica-sharded
-#: program (``jax.shard_map`` over CPU host devices, jax 0.10.2) computed some of their
-#: quartic bump contacts wrong, deterministically, where the same chunk batched on one
-#: device (and one replica alone) computed them right; the wrong entries came late, so
-#: a disk passed into a bump (2 of 16 replicas of a dilute column flagged OVERLAP,
-#: measured).  Any change to the compiled program (a debug callback) made it right
-#: again, which points at the compiler rather than at the arithmetic.
-SINGLE_DEVICE_REASON = ("bumps under gravity run their replicas on one device: the "
-                        "replica-sharded program computed some bump contacts wrong "
-                        "(jaxdem.driver.SINGLE_DEVICE_REASON)")
 
 
 def resolve_devices(devices, replicas: int | None = None):
@@ -803,9 +790,6 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
         block = _distributed.replica_block(settings["replicas"])
     local_replicas = settings["replicas"] if block is None else block.stop - block.start
     devices = resolve_devices(devices, local_replicas)
-    if devices is not None and scene.bumpy and scene.gravity:
-        devices = None
-        warnings.warn(SINGLE_DEVICE_REASON, RuntimeWarning, stacklevel=2)
 
     state, vel0 = initial_ensemble(scene, settings["replicas"], settings["seed"],
                                    None if ck is not None else positions)

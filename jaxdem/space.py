@@ -367,7 +367,7 @@ def falling_contact_time(px, py, ux, uy, accel, reach, limit):
     s1 = jnp.where(real, jnp.clip((-uy - root) / accel, 0.0, limit), limit)
     s2 = jnp.where(real, jnp.clip((-uy + root) / accel, 0.0, limit), limit)
     stacked = _stacked((c1, c2, c3, c4), limit)
-    return first_falling_root(f, slope, lambda t: slope(t, stacked), s1, s2, limit)
+    return first_falling_root(f, lambda t: slope(t, stacked), s1, s2, limit)
 
 
 def _stacked(params, limit):
@@ -376,12 +376,11 @@ def _stacked(params, limit):
     return tuple(jnp.expand_dims(jnp.broadcast_to(q, jnp.shape(limit)), -1) for q in params)
 
 
-def first_falling_root(f, slope, slope_stacked, s1, s2, limit):
+def first_falling_root(f, slope_stacked, s1, s2, limit):
     """First time t in [0, ``limit``] at which a smooth f falls through zero, or inf,
-    given f, its derivative ``slope`` and the zeros 0 <= s1 <= s2 <= limit of f''
+    given f, its derivative ``slope_stacked`` (for times with a trailing axis of 3:
+    the three pieces bisected at once) and the zeros 0 <= s1 <= s2 <= limit of f''
     (at most two in [0, limit]; a missing one given as ``limit``), elementwise.
-    ``slope_stacked`` is ``slope`` for times with a trailing axis of 3 (the three
-    pieces bisected at once).
 
     f' is monotone on each of [0, s1], [s1, s2], [s2, limit], so has at most one
     root there (a stationary point of f, found by bisecting f' where it changes
@@ -393,7 +392,19 @@ def first_falling_root(f, slope, slope_stacked, s1, s2, limit):
     2^-64 of the piece's length past the root.  f(0) <= 0 with f'(0) < 0 (falling
     now): 0.  f(0) <= 0 with f'(0) > 0 (a contact just resolved, f(0) a
     round-off either side of 0) starts on a rising piece, so that contact is not
-    found again while a later return is."""
+    found again while a later return is.
+
+    Every sign of f' that decides a piece comes from the one evaluation that cut
+    the pieces (f' at the ends of [0, s1], [s1, s2], [s2, limit], and at a
+    stationary point the side the bisection kept, which is at_right's by
+    construction), never from a second evaluation of f' at the same time.  At a
+    stationary point f' is zero up to round-off, and two evaluations of it need not
+    round alike: XLA contracts multiply-adds into FMAs per program, so the same
+    polynomial rounds differently in two fusions or two compiled programs.  A
+    second evaluation read as rising made the piece after a maximum of f (a disk
+    coming down onto a bump after rising from it) hold no contact, and the disk
+    fell into the bump: replicas flagged OVERLAP in the replica-sharded program
+    only (README, walls)."""
     # f' is monotone on each of [0, s1], [s1, s2], [s2, limit] (stacked on a last axis,
     # one bisection for the three): a stationary point inside where it changes sign
     left = jnp.stack([jnp.zeros_like(limit), s1, s2], axis=-1)
@@ -406,7 +417,11 @@ def first_falling_root(f, slope, slope_stacked, s1, s2, limit):
     for i, end in enumerate((s1, s2, limit)):
         points += [stationary[..., i], end]
     values = [f(t) for t in points]
-    slopes = [slope(t) for t in points]
+    # f' at each sub-piece's left end: a piece's own left end, and past its
+    # stationary point the sign of its right end (the bisection kept that side)
+    slopes = []
+    for i in range(3):
+        slopes += [at_left[..., i], at_right[..., i]]
     found = jnp.zeros(jnp.shape(limit), bool)
     lo, hi = points[-1], points[-1]
     # walk the pieces backwards so that the first bracket wins; a piece that starts
@@ -457,7 +472,7 @@ def vibrating_floor_time(height, v, accel, amplitude, omega, phase, limit):
     s1 = jnp.where(real, jnp.clip(jnp.minimum(z1, z2), 0.0, limit), limit)
     s2 = jnp.where(real, jnp.clip(jnp.maximum(z1, z2), 0.0, limit), limit)
     stacked = _stacked((v, accel, amplitude, omega, phase), limit)
-    return first_falling_root(f, slope, lambda t: slope(t, stacked), s1, s2, limit)
+    return first_falling_root(f, lambda t: slope(t, stacked), s1, s2, limit)
 
 
 @dataclasses.dataclass(frozen=True)

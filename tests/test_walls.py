@@ -3,11 +3,11 @@ oracle (taught the walls independently), event by event; the exact momentum,
 energy and virial balances of a chunk; batched replicas; the contact theorem;
 bad input."""
 
-import contextlib
 import json
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -344,6 +344,31 @@ def test_the_falling_contact_time_has_the_closed_forms():
     np.testing.assert_allclose(ours[hit], theirs[hit], rtol=1e-10, atol=1e-12)
 
 
+def test_the_first_falling_root_reads_each_slope_once():
+    """A rise, a maximum, then the fall to contact (a disk coming back down onto a
+    bump): f = c0 + c1 t - t^2 / 2, root c1 + sqrt(c1^2 + 2 c0).  f' is handed to
+    first_falling_root with a round-off of its own, 1e-9 of either sign picked by
+    the last bit of t, so near the maximum (where f' ~ 0) its sign is noise.  Every
+    root is found to 1e-12: the pieces' signs come from the one evaluation of f'
+    that cut them.  (The old logic read f' at the maximum a second time; given a
+    second f' that rounds otherwise, as another compiled program's FMAs do, it
+    found 293 of these 2000 roots, and in the replica-sharded program disks fell
+    into bumps.)"""
+    from jaxdem.space import first_falling_root
+
+    rng = np.random.default_rng(11)
+    c0, c1 = rng.uniform(0.1, 1.0, 2000), rng.uniform(0.5, 2.0, 2000)
+
+    def noisy_slope(t):
+        bit = jax.lax.bitcast_convert_type(t, jnp.int64) & 1
+        return (c1[..., None] - t) + jnp.where(bit == 1, 1e-9, -1e-9)
+
+    f = lambda t: c0 + (c1 - 0.5 * t) * t
+    limit = jnp.full(c0.shape, 10.0)
+    t = np.asarray(jax.jit(lambda: first_falling_root(f, noisy_slope, limit, limit, limit))())
+    np.testing.assert_allclose(t, c1 + np.sqrt(c1 * c1 + 2.0 * c0), rtol=1e-12)
+
+
 @pytest.mark.default_codegen
 @pytest.mark.parametrize("walls", ["moving:1.0", "bumpy"])
 def test_batched_falling_replicas_equal_replicas_run_one_by_one(walls):
@@ -414,12 +439,13 @@ def test_a_dilute_column_is_barometric(walls):
     profile is flat (within 4 sem + 3 %).  Over bumps the column is the same: its
     floor's shape does not enter the equilibrium above it."""
     scene = jd.Scene(32, 0.005, walls=walls, gravity=0.028, profiles=16)
-    one_device = walls == "bumpy" and len(jax.local_devices()) > 1
-    with (pytest.warns(RuntimeWarning, match="one device") if one_device
-          else contextlib.nullcontext()):
-        # (bumps under gravity are not sharded: jaxdem.driver.SINGLE_DEVICE_REASON)
-        result = jd.simulate(scene, replicas=16, collisions_per_particle=300,
-                             equilibrate=300, seed=3)
+    # the replicas split over every local device (two in CI).  With 64 halvings for
+    # the stationary points, this column at seed 3 flagged 2 replicas OVERLAP on two
+    # devices while the falling contacts' pieces were decided from a second
+    # evaluation of f' (jaxdem.space.first_falling_root); bumps under gravity then
+    # ran on one device only
+    result = jd.simulate(scene, replicas=16, collisions_per_particle=300,
+                         equilibrate=300, seed=3)
     pr = result.per_replica
     assert np.all(np.asarray(result.final_state.status) == Status.OK)
     n = scene.n_disks
