@@ -443,7 +443,7 @@ def _parser():
                           "under shear; more in dilute gases)")
     sim.add_argument("--parallel-events", type=int, default=0, metavar="K",
                      help="rounds of up to K events at once in one replica (the same "
-                          "collisions; cells, periodic box at rest, any collision law, "
+                          "collisions; cells, periodic box at rest or sheared, any law, "
                           "observers of chunks of collisions: not diffusion, transport or "
                           "profiles)")
     sim.add_argument("--cell-capacity", type=int, default=None, metavar="C",

@@ -4,8 +4,9 @@ Contract
 --------
 ``run(cfg, state, n_collisions, max_events) -> (state, ChunkTally)`` is the chunk of
 one replica (the same inputs, outputs and semantics as the one-replica event loop of
-:mod:`jaxdem.engine`) for a scene with ``Scene(parallel_events=K)``: a periodic box
-at rest searched in a cell grid (:mod:`jaxdem.cells`), with any collision law
+:mod:`jaxdem.engine`) for a scene with ``Scene(parallel_events=K)``: a periodic box,
+at rest or under Lees-Edwards shear, searched in a cell grid (:mod:`jaxdem.cells`;
+under shear the strips that move with the flow), with any collision law
 (restitution, the TC model, roughness, disks of their own sizes and masses) and
 the observers of chunks of collisions (flights, virial, dissipation, thermal
 channels, stress, speed bins).  Each iteration of its ``lax.while_loop`` (a
@@ -15,12 +16,14 @@ sequential order.  It takes **exactly the collisions of the sequential engine, i
 the same order, bit for bit** (positions, velocities, spins, event times,
 collision counts; only sums over events, such as the flight lengths, are summed in
 another order), checked in ``tests/test_rounds.py`` against the sequential cells
-engine and the NumPy oracle.  The exception is disks of their own sizes and
-masses: there the two programs round some collisions' mass arithmetic differently
-in the last bit (XLA fuses and contracts multiply-adds per program), so their
-runs are the same collisions until the gas's chaos has grown such an ulp (first
-seen after ~700 collisions at N = 1024).  ``EngineConfig`` decides it: nothing
-else changes.
+engine and the NumPy oracle.  The exceptions are disks of their own sizes and
+masses, and shear: there the two programs round some collisions' arithmetic (the
+masses, the sliding images) differently in the last bit (XLA:CPU fuses and
+contracts multiply-adds into FMAs per program), so their runs are the same
+collisions until the gas's chaos has grown such an ulp (first seen after ~700
+collisions of a mixture at N = 1024; under shear positions are 1e-12 apart after
+2N collisions at N = 2048, with the same events).  ``EngineConfig`` decides it:
+nothing else changes.
 
 The physics is the engine's, called on K lanes: the pair update
 (``engine._kicked_rows``), the collision law, the cell rows, escapes and stamps
@@ -78,6 +81,15 @@ A round
    (then Delta shrinks).  The processed lanes after the cut are
    undone: their disks' old rows and member slots are written back (nobody else
    touched them: step 2) and their entries are never written.
+Under shear a row reads its own strip's 3 cells and a window of
+``cells.SHEAR_COLUMNS`` cells in each neighbour strip, which is not a symmetric
+block, so the second map holds what each lane *reads* (not its new cells): lane j
+conflicts with an earlier lane that writes a cell j reads or writes, or reads a
+cell j writes.  Lanes bin and read exactly as ``engine._cell_entries`` does (the
+image in the cell, in its strip's frame); the clock reset is the engine's sheared
+one (the sliding images' wrap, the crossing velocity, the offset, and the strips'
+relabelling where delta wrapped).
+
 4. The committed lanes' entries and block minima are written; the clock is the
    last committed event's time.  Clock resets come at the same event counts as in
    the sequential engine (the limits in step 2 stop a round there), so positions
@@ -180,6 +192,10 @@ def run(cfg, state, n_collisions, max_events):
     width_f = len(fields)                  # F's columns in use (<= 8: 5, spin, radius, 1/m)
     g = boundary.geometry(state.box_length.astype(dtype), 2.0 * jnp.max(state.radius).astype(
         dtype) if law.sized else 1.0)
+    sheared = boundary.shears
+    if sheared:
+        # the images' offset at the last clock reset rides in the carry ("offset")
+        g = g._replace(shear_speed=state.shear_speed.astype(dtype))
     cg = _cells.cell_geometry(grid, g.box_length, g.reach)
     tol_sq = state.overlap_tol_sq.astype(dtype)
     # Observers that only sum per-event terms run on the round's lanes; the others
@@ -231,6 +247,7 @@ def run(cfg, state, n_collisions, max_events):
                  one_acc=one_acc, obs_one=obs_one,
                  map_w=jnp.zeros(grid.n_cells, jnp.int64),     # int64: the marks grow
                  map_n=jnp.zeros(grid.n_cells, jnp.int64),     # with the rounds
+                 **(dict(offset=state.image_offset.astype(dtype)) if sheared else {}),
                  clock=zero, elapsed=zero, min_sq=jnp.full((), jnp.inf, dtype),
                  delta=(0.5 * lanes / n) * mean_entry.astype(dtype),
                  status=state.status, collisions=izero, events=izero, rounds=izero,
@@ -282,11 +299,16 @@ def run(cfg, state, n_collisions, max_events):
         o = rows(old, fields)
         clock = jnp.where(filled, t, 0.0)
         when = jnp.where(contact, clock, 0.0)
+        g_reset = g._replace(image_offset=c["offset"]) if sheared else g
         dvx_pair, dvy_pair = o.vx[1] - o.vx[0], o.vy[1] - o.vy[0]
-        rx, ry, _, _ = boundary.image(boundary.at_clock(g, when),
-                                      (o.x[1] - o.x[0]) + dvx_pair * when,
-                                      (o.y[1] - o.y[0]) + dvy_pair * when, dvx_pair, dvy_pair)
-        kick, record = law.collide(rx, ry, o, contact, state.law,
+        rx, ry, dvx_image, _ = boundary.image(boundary.at_clock(g_reset, when),
+                                              (o.x[1] - o.x[0]) + dvx_pair * when,
+                                              (o.y[1] - o.y[0]) + dvy_pair * when, dvx_pair,
+                                              dvy_pair)
+        o_law = o
+        if sheared:     # the law sees the velocity of p's image in contact (as the engine)
+            o_law = o._replace(vx=jnp.stack([o.vx[0], o.vx[0] + dvx_image]))
+        kick, record = law.collide(rx, ry, o_law, contact, state.law,
                                    (clock - o.flight_start) if law.needs_age else None)
         new, jx, jy = _kicked_rows(law, o, kick, kick.jx, kick.jy, sign_w,
                                    kick.spin if law.rotates else None, contact, clock)
@@ -294,9 +316,24 @@ def run(cfg, state, n_collisions, max_events):
         nr = rows(new, fields)
         # step 2: which lanes are independent.  A lane writes its disks' bin cells and
         # new cells (and the disks), and reads the cells within one of its new cells.
-        new_cell = _cells.cell_of(grid, cg, nr.x + nr.vx * clock[None],
-                                  nr.y + nr.vy * clock[None])               # (2, K)
+        x_now, y_now = nr.x + nr.vx * clock[None], nr.y + nr.vy * clock[None]
+        if sheared:
+            # binned as _cell_entries bins them (the image in the cell, in its strip's
+            # frame); a row reads its own strip's 3 cells and a window in each
+            # neighbour strip (cells.neighbour_slots)
+            g_now = boundary.at_clock(g_reset, clock[None])
+            x_now, y_now, vx_now = _cells.image_in_cell(grid, cg, x_now, y_now, nr.vx,
+                                                        g_now.image_offset, g.shear_speed)
+            x_now, _ = _cells.strip_frame(grid, cg, x_now, y_now, vx_now, g_now.image_offset,
+                                          g.shear_speed)
+        new_cell = _cells.cell_of(grid, cg, x_now, y_now)                  # (2, K)
         writes = jnp.concatenate([old_i[_SLOT] // cap, new_cell])           # (4, K)
+        if sheared:
+            window = _cells.crossing_window(grid, cg, new_cell, g_now.image_offset,
+                                            g.shear_speed)[0]
+            reads = _cells.neighbour_slots(grid, new_cell, window).reshape(
+                (-1, cap) + new_cell.shape)[:, 0] // cap                    # (13, 2, K)
+            reads = reads.reshape((-1,) + new_cell.shape[1:])               # (26, K)
         shared = functools.reduce(jnp.logical_or, [pair[a][:, None] == pair[b][None]
                                                    for a in range(2) for b in range(2)])
         # A lane whose disk's entry an earlier lane rewrites is no event at all (the
@@ -321,10 +358,19 @@ def run(cfg, state, n_collisions, max_events):
         mark = (c["rounds"].astype(jnp.int64) + 1) * (lanes + 1) - place
         map_w = c["map_w"].at[jnp.where(lane[None], writes, _OOB)].max(
             jnp.broadcast_to(mark, writes.shape))
-        map_n = c["map_n"].at[jnp.where(lane[None], new_cell, _OOB)].max(
-            jnp.broadcast_to(mark, new_cell.shape))
-        seen = jnp.maximum(jnp.max(map_w[_around(new_cell, per_side)], axis=(0, 1)),
-                           jnp.max(map_n[_around(writes, per_side)], axis=(0, 1)))
+        if sheared:
+            # the read sets are not the symmetric 3 x 3 blocks: a map of what each lane
+            # reads beside the map of what it writes; an earlier lane conflicts if it
+            # writes a cell this one reads or writes, or reads a cell this one writes
+            map_n = c["map_n"].at[jnp.where(lane[None], reads, _OOB)].max(
+                jnp.broadcast_to(mark, reads.shape))
+            seen = jnp.maximum(jnp.max(map_w[jnp.concatenate([reads, writes])], axis=0),
+                               jnp.max(map_n[writes], axis=0))
+        else:
+            map_n = c["map_n"].at[jnp.where(lane[None], new_cell, _OOB)].max(
+                jnp.broadcast_to(mark, new_cell.shape))
+            seen = jnp.maximum(jnp.max(map_w[_around(new_cell, per_side)], axis=(0, 1)),
+                               jnp.max(map_n[_around(writes, per_side)], axis=(0, 1)))
         near = (seen > mark) | jnp.any(ahead & shared, axis=0)
         blocked = lane & ((rewritten & ~superseded) | near
                           | ~(t < t_drop) | (order >= room)
@@ -359,7 +405,7 @@ def run(cfg, state, n_collisions, max_events):
             acc, carry_o = observer.on_event(ctx, ev, acc, carry_o)
             new_obs.append(carry_o)
         members, slot_new, overflow, smin, m, collision = _cell_entries(
-            SINGLE, grid, cg, boundary, g, g, None, fields, members, nr, pair,
+            SINGLE, grid, cg, boundary, g, g_reset, None, fields, members, nr, pair,
             jnp.where(use[None], old_i[_SLOT], _OOB), clock, use, tol_sq, law.sized, n, F)
         stamp_new = _new_stamps(SINGLE, I, m, ks, p, cnt_new, collision)
         own_t = smin + clock[None]
@@ -437,16 +483,34 @@ def run(cfg, state, n_collisions, max_events):
         """The sequential engine's clock reset (periodic box), at the same event count."""
         clock = c["clock"]
         F = c["F"]
-        x, y, sx, sy = boundary.wrap(g, F[:, 0] + F[:, 2] * clock, F[:, 1] + F[:, 3] * clock)
+        vx, offset_now, more = F[:, 2], None, {}
+        if sheared:
+            # the engine's sheared reset: wrapped through the sliding images (a disk
+            # crossing the top or bottom gains -/+ gamma L in u_x), the offset advanced,
+            # and where delta wrapped by k L the strips' labels moved (cells.roll_strips)
+            g_then = g._replace(image_offset=c["offset"])
+            g_now = boundary.at_clock(g_then, clock)
+            offset_now = g_now.image_offset
+            x, y, sx, sy = boundary.wrap(g_now, F[:, 0] + F[:, 2] * clock,
+                                         F[:, 1] + F[:, 3] * clock)
+            vx = boundary.crossing_velocity(g_now, vx, sy)
+            wraps = jnp.floor(offset_now * g.inv_box).astype(jnp.int32)
+            members, slots = jax.lax.cond(
+                wraps != 0, lambda t: _cells.roll_strips(grid, t[0], t[1], wraps),
+                lambda t: t, (c["members"], c["I"][_SLOT]))
+            more = dict(offset=boundary.advance_offset(g_then, clock), members=members,
+                        I=c["I"].at[_SLOT].set(slots))
+        else:
+            x, y, sx, sy = boundary.wrap(g, F[:, 0] + F[:, 2] * clock, F[:, 1] + F[:, 3] * clock)
         obs_one = c["obs_one"]
         if folded:
-            shift = Shift(clock, sx, sy, rows(F[:, :width_f].T, fields))
+            shift = Shift(clock, sx, sy, rows(F[:, :width_f].T, fields), offset_now)
             obs_one = tuple(o.on_rebase(ctx_one, carry_o, shift)
                             for o, carry_o in zip(folded, obs_one))
-        F = jnp.concatenate([jnp.stack([x, y, F[:, 2], F[:, 3], F[:, 4] - clock], axis=1),
+        F = jnp.concatenate([jnp.stack([x, y, vx, F[:, 3], F[:, 4] - clock], axis=1),
                              F[:, 5:]], axis=1)
         return dict(c, F=F, ET=c["ET"] - clock, Bm=c["Bm"] - clock, clock=jnp.zeros_like(clock),
-                    next_reset=c["next_reset"] + reset_every, obs_one=obs_one)
+                    next_reset=c["next_reset"] + reset_every, obs_one=obs_one, **more)
 
     def segment(c):
         c = jax.lax.while_loop(lambda c: pending(c) & (c["events"] < c["next_reset"]),
@@ -456,7 +520,10 @@ def run(cfg, state, n_collisions, max_events):
     c = jax.lax.while_loop(pending, segment, carry)
     status = merge_status(c["status"], c["collisions"] < n_collisions, Status.EVENT_BUDGET)
     F = c["F"][:, :width_f].T
-    status = merge_status(status, ~jnp.all(jnp.isfinite(F[:4])), Status.NON_FINITE)
+    finite = jnp.all(jnp.isfinite(F[:4]))
+    if law.rotates:
+        finite = finite & jnp.all(jnp.isfinite(F[fields.index("spin")]))
+    status = merge_status(status, ~finite, Status.NON_FINITE)
     acc = {"clock": c["clock"], "elapsed": c["elapsed"], "collisions": c["collisions"],
            "events": c["events"], "status": status,
            **{name: jnp.sum(v) for name, v in c["lanes"].items()}, **c["one_acc"]}
@@ -472,6 +539,8 @@ def run(cfg, state, n_collisions, max_events):
     if law.rotates:
         state_fields["angular_velocity"] = F[fields.index("spin")].astype(
             state.angular_velocity.dtype)
+    if sheared:
+        state_fields["image_offset"] = c["offset"].astype(state.image_offset.dtype)
     out = state._replace(
         position=jnp.stack([F[0], F[1]], axis=-1), velocity=jnp.stack([F[2], F[3]], axis=-1),
         event_time=c["ET"][:n], event_partner=I[_PARTNER], event_stamp=I[_STAMP],

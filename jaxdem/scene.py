@@ -290,11 +290,11 @@ class Scene:
       parallel_events: K >= 2 lanes per round (:mod:`jaxdem.rounds`): each loop
         iteration takes up to K pending events of one replica at once and commits
         those that provably come next (the same collisions, bit for bit, as one
-        event per iteration, 0, the default).  The periodic box at rest with cells:
-        any collision law (restitution, roughness, sizes and masses) and every
-        observer of chunks of collisions (thermal channels, stress, speed bins,
-        dissipation, cooling); not yet under shear, with walls, or in sampled
-        chunks (diffusion, transport, profiles).  Pays from a few thousand disks on
+        event per iteration, 0, the default).  The periodic box with cells (at
+        rest or under shear): any collision law (restitution, roughness, sizes
+        and masses) and every observer of chunks of collisions (thermal channels, stress, speed bins,
+        dissipation, cooling); not yet with walls or in sampled chunks
+        (diffusion, transport, profiles).  Pays from a few thousand disks on
         (``scripts/bench_cells.py --parallel-events``).
     """
 
@@ -513,9 +513,9 @@ class Scene:
         if not self.cells:
             raise ValueError("parallel_events needs a cell grid: neighbours='cells' (the "
                              "independence of events is decided by their cells)")
-        if self.shear_rate or self.walled:
-            raise ValueError("parallel_events runs the periodic box at rest only (not under "
-                             "shear, not with walls) yet")
+        if self.walled:
+            raise ValueError("parallel_events runs periodic boxes only (at rest or under "
+                             "Lees-Edwards shear), not channels with walls, yet")
         if self.sampled:
             raise ValueError("parallel_events runs chunks of collisions only, not the "
                              "sampled chunks of diffusion, transport or profiles, yet")

@@ -244,6 +244,48 @@ def test_an_inelastic_collapse_ends_the_round_at_its_event():
                                       err_msg=name)
 
 
+@pytest.mark.parametrize("n,nu,gamma,e,chunk,wraps", [(2048, 0.3, 0.45, 0.9, 2048, 0),
+                                                      (300, 0.1, 1.0, 0.8, 150, 3)],
+                         ids=["dense", "dilute-wrapping"])
+def test_rounds_under_shear_take_the_sequential_collisions(n, nu, gamma, e, chunk, wraps):
+    """Lees-Edwards shear (the cells that move with the flow, stress and dissipation
+    observed): over three chunks, rounds take the sequential engine's events (the
+    same count, every disk's collision count, the last pair), the member table holds
+    each disk once in its own slot, and positions, velocities and the stress agree
+    to round-off.  Not bit for bit: XLA contracts the sliding images' multiply-adds
+    into FMAs differently in the two programs (the first ulp apart at the 20th
+    event of the dense box), and chaos grows it (1e-12 after 2N collisions there).
+    Dilute, delta wraps the box several times, so the strips' labels move at clock
+    resets in the rounds too (cells.roll_strips)."""
+    kw = dict(shear_rate=gamma, restitution=e, stress=True, neighbours="cells")
+    sequential = jd.Scene(n, nu, **kw)
+    parallel = jd.Scene(n, nu, parallel_events=16, **kw)
+    states, _ = jd.initial_ensemble(sequential, 1, seed=6)
+    one, rounds = jax.jit(jd.run_chunk(sequential)), jax.jit(jd.run_chunk(parallel))
+    a = b = jax.tree_util.tree_map(lambda x: x[0], states)
+    slid, taken = 0.0, 0.0
+    for _ in range(3):
+        a, ta = one(a, chunk, 100_000)
+        b, tb = rounds(b, chunk, 100_000)
+        assert int(a.status) == int(b.status) == Status.OK
+        assert int(ta.events) == int(tb.events)
+        np.testing.assert_array_equal(np.asarray(b.collision_count),
+                                      np.asarray(a.collision_count))
+        np.testing.assert_array_equal(np.asarray(tb.last_pair), np.asarray(ta.last_pair))
+        members, slot = np.asarray(b.cell_members), np.asarray(b.cell_slot)
+        np.testing.assert_array_equal(members[slot], np.arange(n))
+        assert np.sum(members < n) == n
+        for name in ("position", "velocity", "image_offset"):
+            np.testing.assert_allclose(np.asarray(getattr(b, name)), np.asarray(getattr(a, name)),
+                                       rtol=0, atol=1e-8, err_msg=name)
+        np.testing.assert_allclose(np.asarray(tb.stress_collisional),
+                                   np.asarray(ta.stress_collisional), rtol=1e-8)
+        slid += float(tb.elapsed) * float(b.shear_speed) / float(b.box_length)
+        taken += int(tb.events) / int(tb.rounds) / 3
+    assert slid >= wraps
+    assert taken > (5.0 if n > 1000 else 1.5)
+
+
 def test_simulate_runs_a_cooling_gas_in_rounds():
     """The homogeneous cooling state through ``simulate`` (the driver's time series
     per chunk): rounds give the sequential engine's psi(tau) and a2(tau)."""
@@ -264,8 +306,7 @@ def test_simulate_runs_a_cooling_gas_in_rounds():
     (dict(parallel_events=8, neighbours="all-pairs"), "parallel_events needs a cell grid"),
     (dict(parallel_events=8, neighbours="cells", diffusion=True), "sampled chunks"),
     (dict(parallel_events=8, neighbours="cells", profiles=8), "sampled chunks"),
-    (dict(parallel_events=8, neighbours="cells", shear_rate=0.5, restitution=0.9),
-     "not under shear"),
+    (dict(parallel_events=8, neighbours="cells", walls="flat"), "not channels with walls"),
 ])
 def test_bad_parallel_events_are_refused_before_compiling(kw, match):
     with pytest.raises(ValueError, match=match):
