@@ -193,7 +193,7 @@ __all__ = [
     "pair_prediction",
     "compiler_options",
     "REBASE_EVERY",
-    "SAMPLED_BLOCK",
+    "SAMPLED_BLOCK", "LARGE_SAMPLED_MIN_DISKS",
 ]
 
 pair_prediction = events.pair_prediction
@@ -219,6 +219,11 @@ VBOUND_EVERY = 4
 #: the sample: blocks of 4 waste fewer idle events than 16 (N = 64, nu = 0.3,
 #: 64 replicas, one core: 0.78 s against 0.90 s with 4 origins; 2 is no better).
 SAMPLED_BLOCK = 4
+#: One replica of at least this many disks resets its clock in sample intervals as
+#: in chunks (every N / EVENTS_PER_RESET_DISKS events), its blocks ending at the
+#: sample time.  Measured on one core (cells, nu = 0.3, one replica, diffusion):
+#: see the README's performance section.
+LARGE_SAMPLED_MIN_DISKS = 256
 
 _INT32_MAX = np.iinfo(np.int32).max
 
@@ -1127,8 +1132,20 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     # Large boxes reset the clock less often (a reset is O(N) work; between two of
     # them each disk still takes ~ 1/16 of a collision, so clocks stay small)
     block = SAMPLED_BLOCK if sampled else max(REBASE_EVERY, n_disks // EVENTS_PER_RESET_DISKS)
+    # One large replica in sample intervals: there is no tile to wait for, so the
+    # clock resets as often as in chunks of collisions (every N/16 events, not every
+    # SAMPLED_BLOCK: a reset is O(N)), and a block ends at the sample time instead of
+    # idling through its remaining events (a while loop, not a fori_loop).
+    large_sampled = sampled and not lay.batched and n_disks >= LARGE_SAMPLED_MIN_DISKS
+    if large_sampled:
+        block = max(REBASE_EVERY, n_disks // EVENTS_PER_RESET_DISKS)
 
     def body(carry):
+        if large_sampled:
+            carry, _ = jax.lax.while_loop(lambda c: (c[1] < block) & pending(c[0]),
+                                          lambda c: (event(c[1], c[0]), c[1] + 1),
+                                          (carry, jnp.zeros((), jnp.int32)))
+            return rebase(carry)
         return rebase(jax.lax.fori_loop(0, block, event, carry))
 
     def pending(carry):

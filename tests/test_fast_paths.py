@@ -299,6 +299,29 @@ def test_sampled_batched_path_matches_vmapped_reference(scene):
     assert int(np.asarray(state.diffusion.sample).min()) == 18
 
 
+@pytest.mark.parametrize("kw", [dict(diffusion=True, diffusion_lags=17, diffusion_origins=4),
+                                dict(bifo=(1.0,), profiles=8)], ids=["diffusion", "profiles"])
+def test_one_large_sampled_replica_matches_the_batched_layout(kw):
+    """One replica of N >= LARGE_SAMPLED_MIN_DISKS in sample intervals resets its
+    clock every N/16 events and ends each block at the sample time (not every
+    SAMPLED_BLOCK events, idling): the same events, samples and sums as the same
+    replica in the batched layout, which keeps SAMPLED_BLOCK, to round-off (the
+    clock resets fall elsewhere), sample by sample from the batched state."""
+    n = 2 * jd.engine.LARGE_SAMPLED_MIN_DISKS
+    scene = jd.Scene(n, 0.3, neighbours="cells", **kw)
+    state, _ = initial_ensemble(scene, 2, seed=3)
+    batched = jax.jit(jax.vmap(jd.run_sampled(scene), in_axes=(0, None, None)))
+    one = jax.jit(jd.run_sampled(scene))
+    first = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)
+    for step in range(4):
+        a = first(batched(state, 3, 100_000))
+        b = one(first(state), 3, 100_000)
+        _compare_trees(a, b, 1e-9, f"step {step}: ")
+        assert int(b[1].events) > n // 16         # clock resets inside the intervals
+        state = batched(state, 3, 100_000)[0]
+    assert int(np.asarray(state.status)[0]) == Status.OK
+
+
 def test_speed_bins_batched_path_matches_vmapped_reference():
     scene = jd.Scene(24, 0.3, speed_bins=6)
     state, _ = initial_ensemble(scene, 5, seed=2)
