@@ -1136,14 +1136,21 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     # clock resets as often as in chunks of collisions (every N/16 events, not every
     # SAMPLED_BLOCK: a reset is O(N)), and a block ends at the sample time instead of
     # idling through its remaining events (a while loop, not a fori_loop).
-    large_sampled = sampled and not lay.batched and n_disks >= LARGE_SAMPLED_MIN_DISKS
+    large_sampled = (sampled and not lay.batched and n_disks >= LARGE_SAMPLED_MIN_DISKS
+                     and blocked)
     if large_sampled:
         block = max(REBASE_EVERY, n_disks // EVENTS_PER_RESET_DISKS)
 
     def body(carry):
         if large_sampled:
-            carry, _ = jax.lax.while_loop(lambda c: (c[1] < block) & pending(c[0]),
-                                          lambda c: (event(c[1], c[0]), c[1] + 1),
+            # the next entry from the queue's block minima (O(sqrt N) per event, not
+            # a reduction over N)
+            def more(c):
+                carry, i = c
+                return ((i < block) & active_of(carry[4], carry[6])
+                        & ~(jnp.min(carry[6]["queue"]) > carry[6]["deadline"]))
+
+            carry, _ = jax.lax.while_loop(more, lambda c: (event(c[1], c[0]), c[1] + 1),
                                           (carry, jnp.zeros((), jnp.int32)))
             return rebase(carry)
         return rebase(jax.lax.fori_loop(0, block, event, carry))
@@ -1258,6 +1265,9 @@ def _functions_for(cfg: EngineConfig) -> _Functions:
         return _loop(cfg, SINGLE, state, n_collisions, max_events)
 
     def sampled(state, n_samples, max_events_per_sample):
+        if cfg.parallel_events:
+            from . import rounds
+            return rounds.run(cfg, state, _INT32_MAX, max_events_per_sample, n_samples)
         return _loop(cfg, SINGLE, state, _INT32_MAX, max_events_per_sample, n_samples)
 
     # One replica in a batch runs the one-replica layout: the same loop without the
@@ -1281,6 +1291,8 @@ def _functions_for(cfg: EngineConfig) -> _Functions:
         limits = _per_replica(state.status.shape[0], max_events_per_sample)
         if state.status.shape[0] == 1:
             return one(lambda s, m: sampled(s, n_samples, m), state, *limits)
+        if cfg.parallel_events:
+            return jax.lax.map(lambda a: sampled(a[0], n_samples, a[1]), (state,) + limits)
         return run_in_tiles(lambda s, m: _loop(cfg, BATCHED, s, _INT32_MAX, m, n_samples),
                             state, *limits)
 
