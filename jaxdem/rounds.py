@@ -8,8 +8,9 @@ one replica (the same inputs, outputs and semantics as the one-replica event loo
 at rest or under Lees-Edwards shear, searched in a cell grid (:mod:`jaxdem.cells`;
 under shear the strips that move with the flow), with any collision law
 (restitution, the TC model, roughness, disks of their own sizes and masses) and
-the observers of chunks of collisions (flights, virial, dissipation, thermal
-channels, stress, speed bins).  Each iteration of its ``lax.while_loop`` (a
+every observer, in chunks of collisions or in sample intervals (flights, virial,
+dissipation, thermal channels, stress, speed bins; diffusion, transport,
+profiles).  Each iteration of its ``lax.while_loop`` (a
 *round*) takes up to K pending events of the replica at once, as K lanes of one
 vector computation, and commits the ones that provably come next in the
 sequential order.  It takes **exactly the collisions of the sequential engine, in
@@ -38,6 +39,13 @@ committed event, in the sequential order, with the one-replica engine's context
 (``_fold_events``), so its state and tallies are the sequential engine's.  An
 observer that flags the replica (the inelastic collapse) ends the round after that
 event, where the sequential engine stops.
+
+Sample intervals (``n_samples``, the engine's sampled chunk): an event after the
+sample time blocks its lane (it waits for the next interval), a round's limits
+stop at the engine's clock resets (every SAMPLED_BLOCK events in small boxes,
+N/16 in large ones, restarting at each sample), and at the sample time every disk
+is advanced to it and the observers take their samples (``at_sample``), as in
+the engine.
 
 A round
 -------
@@ -176,11 +184,13 @@ def _fold_events(observers, ctx_one, ev, count, acc, carries):
     return acc, carries, taken
 
 
-def run(cfg, state, n_collisions, max_events):
-    """The chunk of one replica in rounds of ``cfg.parallel_events`` lanes."""
+def run(cfg, state, n_collisions, max_events, n_samples=None):
+    """The chunk of one replica in rounds of ``cfg.parallel_events`` lanes (with
+    ``n_samples``: that many sample intervals, ``max_events`` events at most in each,
+    as the engine's sampled chunk)."""
     from .engine import (ChunkTally, Event, LoopContext, REBASE_EVERY, EVENTS_PER_RESET_DISKS,
-                         Shift, _COUNT, _PARTNER, _SLOT, _STAMP, _cell_entries, _kicked_rows,
-                         _new_stamps)
+                         LARGE_SAMPLED_MIN_DISKS, SAMPLED_BLOCK, Shift, _COUNT, _PARTNER,
+                         _SLOT, _STAMP, _cell_entries, _kicked_rows, _new_stamps)
 
     width = cfg.parallel_events            # events a round processes at most
     lanes = SELECTED_PER_EVENT * width     # entries it looks at
@@ -208,7 +218,11 @@ def run(cfg, state, n_collisions, max_events):
     block = lanes_block(n, lanes)
     blocks = -(-n // block)
     picked = min(lanes, blocks)                  # KB: blocks gathered per round
-    reset_every = max(REBASE_EVERY, n // EVENTS_PER_RESET_DISKS)
+    sampled = n_samples is not None
+    # clock resets at the engine's event counts (in sample intervals: its blocks,
+    # which restart at each sample)
+    reset_every = (SAMPLED_BLOCK if sampled and n < LARGE_SAMPLED_MIN_DISKS
+                   else max(REBASE_EVERY, n // EVENTS_PER_RESET_DISKS))
 
     # The disks as (N, 8) rows, padded to one 64-byte cache line each: a row of
     # candidates reads 72 scattered disks, and (C, N) arrays would cost 4 lines each
@@ -251,14 +265,21 @@ def run(cfg, state, n_collisions, max_events):
                  clock=zero, elapsed=zero, min_sq=jnp.full((), jnp.inf, dtype),
                  delta=(0.5 * lanes / n) * mean_entry.astype(dtype),
                  status=state.status, collisions=izero, events=izero, rounds=izero,
-                 pair_i=izero - 1, pair_j=izero - 1, next_reset=izero + reset_every)
+                 pair_i=izero - 1, pair_j=izero - 1, next_reset=izero + reset_every,
+                 **(dict(limit=izero + max_events, deadline=zero) if sampled else {}))
+    if sampled:
+        interval = next(s for s in (state.diffusion, state.transport, state.profiles)
+                        if s is not None).interval.astype(dtype)
     sign_w = jnp.array([1.0, -1.0], jnp.float64)[:, None]
     slots = jnp.arange(width, dtype=jnp.int32)
     earlier = slots[:, None] < slots[None]               # (s', s): s' comes first
 
     def pending(c):
-        return ((c["status"] == Status.OK) & (c["collisions"] < n_collisions)
-                & (c["events"] < max_events))
+        go = ((c["status"] == Status.OK) & (c["collisions"] < n_collisions)
+              & (c["events"] < (c["limit"] if sampled else max_events)))
+        if sampled:      # an entry before the sample time (a NaN one too: flagged)
+            go = go & ~(jnp.min(c["Bm"]) > c["deadline"])
+        return go
 
     def select(c):
         """The lanes: (disk, time, filled) (K,) and the earliest entry left out."""
@@ -347,7 +368,7 @@ def run(cfg, state, n_collisions, max_events):
         lane = filled & ~superseded
         ahead = before & lane[:, None]             # i is an event of the round before j
         order = jnp.sum(ahead, axis=0, dtype=jnp.int32)   # j's place among the events
-        room = jnp.minimum(max_events, c["next_reset"]) - c["events"]
+        room = jnp.minimum(c["limit"] if sampled else max_events, c["next_reset"]) - c["events"]
         collisions_before = jnp.sum(ahead & contact[:, None], axis=0, dtype=jnp.int32)
         # Conflicts through two maps of the grid (each cell: the earliest lane that
         # writes it, or whose new cell it is), read around each lane's new cells and
@@ -375,6 +396,8 @@ def run(cfg, state, n_collisions, max_events):
         blocked = lane & ((rewritten & ~superseded) | near
                           | ~(t < t_drop) | (order >= room)
                           | (c["collisions"] + collisions_before >= n_collisions))
+        if sampled:      # an event after the sample time waits for the next interval
+            blocked = blocked | (lane & (t > c["deadline"]))
         first_blocked = jnp.min(jnp.where(blocked, order, lanes))
         active = (lane & (order < first_blocked) & (order < width)
                   & (c["status"] == Status.OK))
@@ -509,6 +532,8 @@ def run(cfg, state, n_collisions, max_events):
                             for o, carry_o in zip(folded, obs_one))
         F = jnp.concatenate([jnp.stack([x, y, vx, F[:, 3], F[:, 4] - clock], axis=1),
                              F[:, 5:]], axis=1)
+        if sampled:
+            more["deadline"] = c["deadline"] - clock
         return dict(c, F=F, ET=c["ET"] - clock, Bm=c["Bm"] - clock, clock=jnp.zeros_like(clock),
                     next_reset=c["next_reset"] + reset_every, obs_one=obs_one, **more)
 
@@ -517,8 +542,28 @@ def run(cfg, state, n_collisions, max_events):
                                one_round, c)
         return rebase(c)
 
-    c = jax.lax.while_loop(pending, segment, carry)
-    status = merge_status(c["status"], c["collisions"] < n_collisions, Status.EVENT_BUDGET)
+    if not sampled:
+        c = jax.lax.while_loop(pending, segment, carry)
+        status = merge_status(c["status"], c["collisions"] < n_collisions, Status.EVENT_BUDGET)
+    else:
+        def one_sample(_, c):
+            # the engine's sample interval: the events before the sample time, then
+            # every disk advanced to it exactly and the observers' samples
+            c = dict(c, limit=c["events"] + max_events, deadline=interval,
+                     next_reset=c["events"] + reset_every)
+            c = jax.lax.while_loop(pending, segment, c)
+            reached = jnp.min(c["Bm"]) > c["deadline"]
+            status = merge_status(c["status"], ~reached, Status.EVENT_BUDGET)
+            ok = status == Status.OK
+            clock = jnp.where(ok, c["deadline"], c["clock"])
+            c = rebase(dict(c, status=status, clock=clock,
+                            elapsed=c["elapsed"] + (clock - c["clock"])))
+            view = rows(c["F"][:, :width_f].T, fields)
+            return dict(c, obs_one=tuple(o.at_sample(ctx_one, carry_o, view, ok)
+                                         for o, carry_o in zip(folded, c["obs_one"])))
+
+        c = jax.lax.fori_loop(0, n_samples, one_sample, carry)
+        status = c["status"]
     F = c["F"][:, :width_f].T
     finite = jnp.all(jnp.isfinite(F[:4]))
     if law.rotates:

@@ -292,9 +292,8 @@ class Scene:
         those that provably come next (the same collisions, bit for bit, as one
         event per iteration, 0, the default).  The periodic box with cells (at
         rest or under shear): any collision law (restitution, roughness, sizes
-        and masses) and every observer of chunks of collisions (thermal channels, stress, speed bins,
-        dissipation, cooling); not yet with walls or in sampled chunks
-        (diffusion, transport, profiles).  Pays from a few thousand disks on
+        and masses) and every observer (thermal channels, stress, speed bins,
+        dissipation, cooling, diffusion, transport, profiles); not yet with walls.  Pays from a few thousand disks on
         (``scripts/bench_cells.py --parallel-events``).
     """
 
@@ -516,10 +515,6 @@ class Scene:
         if self.walled:
             raise ValueError("parallel_events runs periodic boxes only (at rest or under "
                              "Lees-Edwards shear), not channels with walls, yet")
-        if self.sampled:
-            raise ValueError("parallel_events runs chunks of collisions only, not the "
-                             "sampled chunks of diffusion, transport or profiles, yet")
-
     def _check_gradient_axis(self):
         axis = self.gradient_axis
         if not isinstance(axis, str) or axis not in GRADIENT_AXES:

@@ -286,6 +286,47 @@ def test_rounds_under_shear_take_the_sequential_collisions(n, nu, gamma, e, chun
     assert taken > (5.0 if n > 1000 else 1.5)
 
 
+@pytest.mark.default_codegen
+@pytest.mark.parametrize("n,kw", [
+    (1024, dict(diffusion=True, diffusion_lags=21, diffusion_origins=4)),
+    (200, dict(diffusion=True, diffusion_lags=21, diffusion_origins=4)),
+    (1024, dict(bifo=(1.0,), profiles=8, stress=True)),
+    (1024, dict(transport=True)),
+], ids=["diffusion", "diffusion-small", "thermal-profiles", "transport"])
+def test_rounds_in_sample_intervals_take_the_sequential_events(n, kw):
+    """Sampled chunks (diffusion's correlator, thermal and solid-fraction profiles,
+    the Green-Kubo/Helfand moments): three calls of five sample intervals each, the
+    events before each sample time in rounds (none past it), every disk advanced to
+    the sample exactly, the observers' samples.  Every position, velocity, entry,
+    count, slot and observer state equals the sequential engine's bit for bit (the
+    transport moments to 1e-13: FMAs), and so does every tally but the lanes' sums.
+    N = 200 resets the clock every SAMPLED_BLOCK events, N = 1024 every N/16 (both
+    as the engine does)."""
+    sequential = jd.Scene(n, 0.4, neighbours="cells", **kw)
+    parallel = jd.Scene(n, 0.4, neighbours="cells", parallel_events=16, **kw)
+    states, _ = jd.initial_ensemble(sequential, 1, seed=2)
+    one, rounds = jax.jit(jd.run_sampled(sequential)), jax.jit(jd.run_sampled(parallel))
+    a = b = jax.tree_util.tree_map(lambda x: x[0], states)
+    for _ in range(3):
+        a, ta = one(a, 5, 100_000)
+        b, tb = rounds(b, 5, 100_000)
+        assert int(a.status) == int(b.status) == Status.OK
+        assert int(tb.events) > 1.5 * int(tb.rounds)
+        sa, sb = _leaves(a), _leaves(b)
+        for name in sa:
+            if name.startswith(".transport"):
+                np.testing.assert_allclose(sb[name], sa[name], rtol=1e-13, atol=1e-300,
+                                           err_msg=name)
+            else:
+                np.testing.assert_array_equal(sb[name], sa[name], err_msg=name)
+        la, lb = _leaves(ta._replace(rounds=None)), _leaves(tb._replace(rounds=None))
+        for name in la:
+            if name[1:] in _SUMS or name.startswith(".transport"):
+                np.testing.assert_allclose(lb[name], la[name], rtol=1e-12, err_msg=name)
+            else:
+                np.testing.assert_array_equal(lb[name], la[name], err_msg=name)
+
+
 def test_simulate_runs_a_cooling_gas_in_rounds():
     """The homogeneous cooling state through ``simulate`` (the driver's time series
     per chunk): rounds give the sequential engine's psi(tau) and a2(tau)."""
@@ -304,8 +345,6 @@ def test_simulate_runs_a_cooling_gas_in_rounds():
     (dict(parallel_events=-3), "parallel_events must be an integer >= 0"),
     (dict(parallel_events=2.5), "parallel_events must be an integer >= 0"),
     (dict(parallel_events=8, neighbours="all-pairs"), "parallel_events needs a cell grid"),
-    (dict(parallel_events=8, neighbours="cells", diffusion=True), "sampled chunks"),
-    (dict(parallel_events=8, neighbours="cells", profiles=8), "sampled chunks"),
     (dict(parallel_events=8, neighbours="cells", walls="flat"), "not channels with walls"),
 ])
 def test_bad_parallel_events_are_refused_before_compiling(kw, match):
