@@ -443,8 +443,7 @@ def _parser():
                           "under shear; more in dilute gases)")
     sim.add_argument("--parallel-events", type=int, default=0, metavar="K",
                      help="rounds of up to K events at once in one replica (the same "
-                          "collisions; cells, periodic box at rest or sheared, any law and "
-                          "observer; not with walls)")
+                          "collisions; any scene with cells)")
     sim.add_argument("--cell-capacity", type=int, default=None, metavar="C",
                      help="disks per cell of the grid (default: the most an OK replica can "
                           "hold; a smaller one that overflows is grown and the chunk rerun)")

@@ -4,9 +4,10 @@ Contract
 --------
 ``run(cfg, state, n_collisions, max_events) -> (state, ChunkTally)`` is the chunk of
 one replica (the same inputs, outputs and semantics as the one-replica event loop of
-:mod:`jaxdem.engine`) for a scene with ``Scene(parallel_events=K)``: a periodic box,
-at rest or under Lees-Edwards shear, searched in a cell grid (:mod:`jaxdem.cells`;
-under shear the strips that move with the flow), with any collision law
+:mod:`jaxdem.engine`) for a scene with ``Scene(parallel_events=K)``: any scene
+searched in a cell grid (:mod:`jaxdem.cells`): a periodic box at rest, under
+Lees-Edwards shear (the strips that move with the flow) or a channel between walls
+(flat, bumpy, moving, thermal walls, a vibrating floor, gravity), with any collision law
 (restitution, the TC model, roughness, disks of their own sizes and masses) and
 every observer, in chunks of collisions or in sample intervals (flights, virial,
 dissipation, thermal channels, stress, speed bins; diffusion, transport,
@@ -18,8 +19,8 @@ the same order, bit for bit** (positions, velocities, spins, event times,
 collision counts; only sums over events, such as the flight lengths, are summed in
 another order), checked in ``tests/test_rounds.py`` against the sequential cells
 engine and the NumPy oracle.  The exceptions are disks of their own sizes and
-masses, and shear: there the two programs round some collisions' arithmetic (the
-masses, the sliding images) differently in the last bit (XLA:CPU fuses and
+masses, shear and a vibrating floor: there the two programs round some events'
+arithmetic (the masses, the sliding images, the floor's sin and cos) differently in the last bit (XLA:CPU fuses and
 contracts multiply-adds into FMAs per program), so their runs are the same
 collisions until the gas's chaos has grown such an ulp (first seen after ~700
 collisions of a mixture at N = 1024; under shear positions are 1e-12 apart after
@@ -98,6 +99,12 @@ image in the cell, in its strip's frame); the clock reset is the engine's sheare
 one (the sliding images' wrap, the crossing velocity, the offset, and the strips'
 relabelling where delta wrapped).
 
+Between walls a wall contact is a lane of its own (disk k with itself as partner,
+like an escape: it writes k's cells and reads the cells around k), computed with
+the engine's wall law (``engine._wall_kick``) and each disk's wall time
+(``boundary.disk_event``) in its new entry; the clock reset follows the parabolas
+under gravity and advances sliding bumps and a vibrating floor, as the engine's.
+
 4. The committed lanes' entries and block minima are written; the clock is the
    last committed event's time.  Clock resets come at the same event counts as in
    the sequential engine (the limits in step 2 stop a round there), so positions
@@ -121,6 +128,7 @@ import jax.numpy as jnp
 from . import cells as _cells
 from . import events
 from .layout import SINGLE, disk_fields, rows
+from .space import DISK_HORIZON
 from .status import Status, merge_status
 
 __all__ = ["run", "lanes_block"]
@@ -190,7 +198,7 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
     as the engine's sampled chunk)."""
     from .engine import (ChunkTally, Event, LoopContext, REBASE_EVERY, EVENTS_PER_RESET_DISKS,
                          LARGE_SAMPLED_MIN_DISKS, SAMPLED_BLOCK, Shift, _COUNT, _PARTNER,
-                         _SLOT, _STAMP, _cell_entries, _kicked_rows, _new_stamps)
+                         _SLOT, _STAMP, _cell_entries, _kicked_rows, _new_stamps, _wall_kick)
 
     width = cfg.parallel_events            # events a round processes at most
     lanes = SELECTED_PER_EVENT * width     # entries it looks at
@@ -206,8 +214,17 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
     if sheared:
         # the images' offset at the last clock reset rides in the carry ("offset")
         g = g._replace(shear_speed=state.shear_speed.astype(dtype))
+    walled = boundary.disk_event_kinds > 0
+    sliding = walled and boundary.slides       # bump rows that move: their shifts ride along
+    vibrating = walled and boundary.vibrates   # a floor that moves: its phase rides along
+    falling = walled and boundary.gravity
+    if walled:
+        g = g._replace(walls=state.walls.astype(dtype))
+        # k's row and "p's" (k again) at a wall contact: only row 0 changes
+        row0 = jnp.array([True, False])[:, None]
     cg = _cells.cell_geometry(grid, g.box_length, g.reach)
     tol_sq = state.overlap_tol_sq.astype(dtype)
+    tol_length = 1.0 - jnp.sqrt(tol_sq)            # a wall overlap's tolerance, in d
     # Observers that only sum per-event terms run on the round's lanes; the others
     # (a carry of their own: thermal channels, stress, dissipation, ...) once per
     # committed event, in the sequential order, as in the one-replica engine (ctx_one).
@@ -262,6 +279,8 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
                  map_w=jnp.zeros(grid.n_cells, jnp.int64),     # int64: the marks grow
                  map_n=jnp.zeros(grid.n_cells, jnp.int64),     # with the rounds
                  **(dict(offset=state.image_offset.astype(dtype)) if sheared else {}),
+                 **(dict(bumps=state.bump_offset.astype(dtype)) if sliding else {}),
+                 **(dict(phase=state.wall_phase.astype(dtype)) if vibrating else {}),
                  clock=zero, elapsed=zero, min_sq=jnp.full((), jnp.inf, dtype),
                  delta=(0.5 * lanes / n) * mean_entry.astype(dtype),
                  status=state.status, collisions=izero, events=izero, rounds=izero,
@@ -321,6 +340,10 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
         clock = jnp.where(filled, t, 0.0)
         when = jnp.where(contact, clock, 0.0)
         g_reset = g._replace(image_offset=c["offset"]) if sheared else g
+        if sliding:
+            g_reset = g._replace(bump_offset=c["bumps"])
+        if vibrating:
+            g_reset = g_reset._replace(wall_phase=c["phase"])
         dvx_pair, dvy_pair = o.vx[1] - o.vx[0], o.vy[1] - o.vy[0]
         rx, ry, dvx_image, _ = boundary.image(boundary.at_clock(g_reset, when),
                                               (o.x[1] - o.x[0]) + dvx_pair * when,
@@ -331,13 +354,35 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
             o_law = o._replace(vx=jnp.stack([o.vx[0], o.vx[0] + dvx_image]))
         kick, record = law.collide(rx, ry, o_law, contact, state.law,
                                    (clock - o.flight_start) if law.needs_age else None)
-        new, jx, jy = _kicked_rows(law, o, kick, kick.jx, kick.jy, sign_w,
-                                   kick.spin if law.rotates else None, contact, clock)
+        jx_w, jy_w, sign, moved = kick.jx, kick.jy, sign_w, contact
+        spin_w = kick.spin if law.rotates else None
+        wall = changed = wall_contact = None
+        if walled:
+            # a wall contact of k rides on the pair update, as in the engine (both rows
+            # are k's; a bump horizon is a disk event that changes nothing)
+            stamp = gk[_STAMP]
+            wall_kind = events.BOUNDARY - stamp
+            wall = filled & events.is_boundary_event(stamp)
+            if boundary.horizons:
+                wall = wall & (wall_kind != DISK_HORIZON)
+            wall_kick, wall_contact = _wall_kick(boundary, boundary.at_clock(g_reset, clock),
+                                                 law, state.law, o, wall, wall_kind, clock)
+            mass_k = 1.0 if kick.inv_mass is None else 1.0 / o.inv_mass[0].astype(jnp.float64)
+            jx_w = jnp.where(wall, wall_kick.dvx[0] * mass_k, jx_w)
+            jy_w = jnp.where(wall, wall_kick.dvy[0] * mass_k, jy_w)
+            sign = jnp.where(wall[None], 1.0, sign_w)
+            moved = contact | wall
+            if law.rotates:
+                spin_w = spin_w + wall_kick.dspin
+            changed = jnp.where(wall[None], row0, contact[None])
+        new, jx, jy = _kicked_rows(law, o, kick, jx_w, jy_w, sign, spin_w, moved, clock)
         new, clock = jax.lax.optimization_barrier((new, clock))
         nr = rows(new, fields)
         # step 2: which lanes are independent.  A lane writes its disks' bin cells and
         # new cells (and the disks), and reads the cells within one of its new cells.
         x_now, y_now = nr.x + nr.vx * clock[None], nr.y + nr.vy * clock[None]
+        if falling:      # along its parabola, as _cell_entries bins it
+            y_now = boundary.fall(g, nr.y, nr.vy, clock[None])[0]
         if sheared:
             # binned as _cell_entries bins them (the image in the cell, in its strip's
             # frame); a row reads its own strip's 3 cells and a window in each
@@ -414,12 +459,18 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
         rx, ry, contact = take(rx), take(ry), take(contact)
         at = jnp.where(use[None], pair, _OOB)
         valid = use & contact
-        cnt_new = old_i[_COUNT] + valid.astype(jnp.int32)
+        vi = valid.astype(jnp.int32)
+        if walled:
+            wall, changed = take(wall) & use, take(changed) & use[None]
+            wall_contact = jax.tree_util.tree_map(take, wall_contact)
+            wall_contact = wall_contact._replace(hit=wall_contact.hit & use)
+        cnt_new = old_i[_COUNT] + (jnp.where(wall, 1, vi) if walled else vi)
         age = clock - o.flight_start
         ev = Event(k=ks, p=p, at=pair, active=use, valid=valid, clock=clock, old=o,
                    new=nr, record=record, age=age,
-                   closed=valid & jnp.isfinite(age), speed=jnp.sqrt(o.vx ** 2 + o.vy ** 2),
-                   rx=rx, ry=ry)
+                   closed=(changed if walled else valid) & jnp.isfinite(age),
+                   speed=jnp.sqrt(o.vx ** 2 + o.vy ** 2), rx=rx, ry=ry, changed=changed,
+                   wall=wall_contact)
         F = F.at[at, :width_f].set(jnp.moveaxis(new, 0, -1))
         acc = dict(c["lanes"])
         obs = c["obs"]
@@ -431,6 +482,15 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
             SINGLE, grid, cg, boundary, g, g_reset, None, fields, members, nr, pair,
             jnp.where(use[None], old_i[_SLOT], _OOB), clock, use, tol_sq, law.sized, n, F)
         stamp_new = _new_stamps(SINGLE, I, m, ks, p, cnt_new, collision)
+        if walled:
+            # each disk's entry: the earlier of its row and its own wall contact
+            tw, kind_new = boundary.disk_event(boundary.at_clock(g_reset, clock),
+                                               nr.x, nr.y, nr.vx, nr.vy, clock[None],
+                                               nr.radius if law.sized else 0.5, tol_length)
+            first = tw < smin
+            smin = jnp.where(first, tw, smin)
+            m = jnp.where(first, pair, m)
+            stamp_new = jnp.where(first, events.BOUNDARY - kind_new, stamp_new)
         own_t = smin + clock[None]
         row_min = jnp.minimum(smin[0], smin[1])
         overlap = row_min < 0
@@ -523,15 +583,22 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
                 lambda t: t, (c["members"], c["I"][_SLOT]))
             more = dict(offset=boundary.advance_offset(g_then, clock), members=members,
                         I=c["I"].at[_SLOT].set(slots))
+        elif falling:
+            y_fall, vy = boundary.fall(g, F[:, 1], F[:, 3], clock)
+            x, y, sx, sy = boundary.wrap(g, F[:, 0] + F[:, 2] * clock, y_fall)
         else:
             x, y, sx, sy = boundary.wrap(g, F[:, 0] + F[:, 2] * clock, F[:, 1] + F[:, 3] * clock)
+        if sliding:
+            more["bumps"] = boundary.advance_bumps(g._replace(bump_offset=c["bumps"]), clock)
+        if vibrating:
+            more["phase"] = boundary.advance_phase(g._replace(wall_phase=c["phase"]), clock)
         obs_one = c["obs_one"]
         if folded:
             shift = Shift(clock, sx, sy, rows(F[:, :width_f].T, fields), offset_now)
             obs_one = tuple(o.on_rebase(ctx_one, carry_o, shift)
                             for o, carry_o in zip(folded, obs_one))
-        F = jnp.concatenate([jnp.stack([x, y, vx, F[:, 3], F[:, 4] - clock], axis=1),
-                             F[:, 5:]], axis=1)
+        F = jnp.concatenate([jnp.stack([x, y, vx, vy if falling else F[:, 3],
+                                        F[:, 4] - clock], axis=1), F[:, 5:]], axis=1)
         if sampled:
             more["deadline"] = c["deadline"] - clock
         return dict(c, F=F, ET=c["ET"] - clock, Bm=c["Bm"] - clock, clock=jnp.zeros_like(clock),
@@ -586,6 +653,10 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
             state.angular_velocity.dtype)
     if sheared:
         state_fields["image_offset"] = c["offset"].astype(state.image_offset.dtype)
+    if sliding:
+        state_fields["bump_offset"] = c["bumps"].astype(state.bump_offset.dtype)
+    if vibrating:
+        state_fields["wall_phase"] = c["phase"].astype(state.wall_phase.dtype)
     out = state._replace(
         position=jnp.stack([F[0], F[1]], axis=-1), velocity=jnp.stack([F[2], F[3]], axis=-1),
         event_time=c["ET"][:n], event_partner=I[_PARTNER], event_stamp=I[_STAMP],

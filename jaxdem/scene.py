@@ -290,10 +290,8 @@ class Scene:
       parallel_events: K >= 2 lanes per round (:mod:`jaxdem.rounds`): each loop
         iteration takes up to K pending events of one replica at once and commits
         those that provably come next (the same collisions, bit for bit, as one
-        event per iteration, 0, the default).  The periodic box with cells (at
-        rest or under shear): any collision law (restitution, roughness, sizes
-        and masses) and every observer (thermal channels, stress, speed bins,
-        dissipation, cooling, diffusion, transport, profiles); not yet with walls.  Pays from a few thousand disks on
+        event per iteration, 0, the default).  Every scene with cells: periodic,
+        sheared or between walls, any collision law and every observer.  Pays from a few thousand disks on
         (``scripts/bench_cells.py --parallel-events``).
     """
 
@@ -512,9 +510,7 @@ class Scene:
         if not self.cells:
             raise ValueError("parallel_events needs a cell grid: neighbours='cells' (the "
                              "independence of events is decided by their cells)")
-        if self.walled:
-            raise ValueError("parallel_events runs periodic boxes only (at rest or under "
-                             "Lees-Edwards shear), not channels with walls, yet")
+
     def _check_gradient_axis(self):
         axis = self.gradient_axis
         if not isinstance(axis, str) or axis not in GRADIENT_AXES:

@@ -103,6 +103,8 @@ def main(argv=None):
     parser.add_argument("--restitution", type=float, default=1.0)
     parser.add_argument("--bifo", default="",
                         help="comma-separated Biot-Fourier numbers: Hunt's thermal channels")
+    parser.add_argument("--walls", default="none", help="a channel: flat, bumpy, moving:U, ...")
+    parser.add_argument("--gravity", type=float, default=0.0)
     parser.add_argument("--diffusion", action="store_true",
                         help="self-diffusion (sample intervals: MSD and VACF)")
     parser.add_argument("--parallel-events", default="",
@@ -117,9 +119,10 @@ def main(argv=None):
     print(f"# machine: {machine_description()}")
     drive = dict(shear_rate=args.shear_rate, restitution=args.restitution,
                  bifo=tuple(float(v) for v in args.bifo.split(",") if v),
-                 diffusion=args.diffusion)
+                 diffusion=args.diffusion, walls=args.walls, gravity=args.gravity)
     print(f"# nu = {args.nu}, shear rate {args.shear_rate}, e = {args.restitution}, "
           f"thermal channels BiFo = {drive['bifo'] or 'none'}, diffusion {args.diffusion}, "
+          f"walls {args.walls}, gravity {args.gravity}, "
           f"R = {args.replicas}, float64, devices = "
           f"{len(devices) if devices else 1}; timed after a warm-up run")
     print(f"{'N':>6s} {'path':>9s} {'skin':>5s} {'grid':>10s} {'coll/s':>10s} {'ns/coll':>8s} "

@@ -327,6 +327,48 @@ def test_rounds_in_sample_intervals_take_the_sequential_events(n, kw):
                 np.testing.assert_array_equal(lb[name], la[name], err_msg=name)
 
 
+@pytest.mark.default_codegen
+@pytest.mark.parametrize("kw,exact", [
+    (dict(walls="flat", gravity=0.2), True),
+    (dict(walls="bumpy", gravity=0.05, restitution=0.9), True),
+    (dict(walls="moving:1.0", restitution=0.9, stress=True), True),
+    (dict(walls="flat", wall_temperatures=(0.0, 1.0), bifo=(1.0,)), True),
+    (dict(walls="vibrated:0.5:0.1", gravity=0.05, restitution=0.9,
+          restitution_threshold=0.02), False),
+], ids=["flat-gravity", "bumps-gravity", "couette", "thermal-walls", "vibrated-floor"])
+def test_rounds_in_channels_take_the_sequential_collisions(kw, exact):
+    """Channels between walls (flat walls under gravity, bumps under gravity with
+    their quartic contacts, sliding walls, thermal walls, a vibrating floor): wall
+    contacts are lanes of their own (one disk, its own partner), and two chunks of
+    rounds take the sequential engine's events: the same event count, every disk's
+    collision count, the wall tallies.  Bit for bit but for the thermal walls'
+    exchange (1e-12) and the vibrating floor, whose sin/cos arithmetic rounds
+    otherwise in the two programs (positions 1e-13 apart after 4N collisions)."""
+    n = 1024
+    sequential = jd.Scene(n, 0.3, neighbours="cells", **kw)
+    parallel = jd.Scene(n, 0.3, neighbours="cells", parallel_events=16, **kw)
+    states, _ = jd.initial_ensemble(sequential, 1, seed=2)
+    one, rounds = jax.jit(jd.run_chunk(sequential)), jax.jit(jd.run_chunk(parallel))
+    a, _ = one(jax.tree_util.tree_map(lambda x: x[0], states), 2 * n, 200 * n)
+    b = a
+    for _ in range(2):
+        a, ta = one(a, 2 * n, 100 * n)
+        b, tb = rounds(b, 2 * n, 100 * n)
+        assert int(a.status) == int(b.status) == Status.OK
+        assert int(ta.events) == int(tb.events) > 3 * int(tb.rounds)
+        np.testing.assert_array_equal(np.asarray(b.collision_count),
+                                      np.asarray(a.collision_count))
+        np.testing.assert_allclose(np.asarray(tb.walls), np.asarray(ta.walls), rtol=1e-12)
+        sa, sb = _leaves(a), _leaves(b)
+        for name in sa:
+            if exact and not name.startswith(".thermal"):
+                np.testing.assert_array_equal(sb[name], sa[name], err_msg=name)
+            elif name.startswith((".position", ".velocity", ".thermal")):
+                np.testing.assert_allclose(sb[name], sa[name], rtol=0,
+                                           atol=1e-10 if not exact else 1e-12, err_msg=name)
+    assert np.asarray(tb.walls)[:2].sum() > 20             # wall contacts were taken
+
+
 def test_simulate_runs_a_cooling_gas_in_rounds():
     """The homogeneous cooling state through ``simulate`` (the driver's time series
     per chunk): rounds give the sequential engine's psi(tau) and a2(tau)."""
@@ -345,7 +387,6 @@ def test_simulate_runs_a_cooling_gas_in_rounds():
     (dict(parallel_events=-3), "parallel_events must be an integer >= 0"),
     (dict(parallel_events=2.5), "parallel_events must be an integer >= 0"),
     (dict(parallel_events=8, neighbours="all-pairs"), "parallel_events needs a cell grid"),
-    (dict(parallel_events=8, neighbours="cells", walls="flat"), "not channels with walls"),
 ])
 def test_bad_parallel_events_are_refused_before_compiling(kw, match):
     with pytest.raises(ValueError, match=match):

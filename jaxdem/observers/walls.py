@@ -45,6 +45,7 @@ FIELDS = ("contacts_bottom", "contacts_top", "px_bottom", "py_bottom", "px_top",
 @dataclasses.dataclass(frozen=True)
 class Walls(Observer):
     name: str = "walls"
+    lanes: bool = True
     float_fields: tuple = tuple(f"wall_{f}" for f in FIELDS)
 
     def on_event(self, ctx, ev, acc, carry):
