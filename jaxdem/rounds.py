@@ -56,8 +56,11 @@ A round
    its disk k, time t and rank (its position in the order (t, k) of the sequential
    engine's argmin: earliest time, then lowest disk).  Every entry that was not
    taken is either > tau or was dropped for lack of room; ``t_drop`` is the
-   earliest dropped one.  Delta adapts so that about K/2 entries fall below tau;
-   any Delta gives the same collisions.
+   earliest dropped one.  Both stages keep the first blocks and entries in disk
+   order, so every dropped entry belongs to a higher disk than every lane: a lane
+   with t_j = t_drop still precedes every dropped entry in (t, k) order.  Delta
+   adapts so that about K/2 entries fall below tau; any Delta gives the same
+   collisions.
 2. *Which lanes are events, and which are independent.*  Every lane's event is
    first computed as the sequential engine would take it now (the collision law,
    the pair's new rows, the cells its two disks are binned in next).  A lane whose
@@ -74,12 +77,13 @@ A round
    time.  (A disk binned in a cell is in every row that reads that cell, so the
    disks are covered by the cells.)  Two maps of the grid, written by the lanes in
    order, find these conflicts in O(K).  Lane j is *processed* if every earlier
-   event of the round is, none of them conflicts with it, t_j < t_drop, and the
+   event of the round is, none of them conflicts with it, t_j <= t_drop, and the
    chunk's limits (collisions asked for, event budget, next clock reset) leave
    room for it.
 3. *Order.*  All processed lanes are computed at once; each yields its two new
    entries.  The sequential engine, after the events of ranks < j, pops next the
-   earliest of: the untaken entries (> tau >= t_j, or >= t_drop > t_j), the lanes of
+   earliest of: the untaken entries (> tau >= t_j, or dropped: >= t_drop >= t_j and of
+   a higher disk where equal), the lanes of
    rank > j (later in (t, k) order), and the new entries of ranks < j.  So it pops
    lane j next iff every new entry of an earlier lane is > t_j (ties are cut:
    conservative), and what lane j reads is untouched by them (step 2), so it takes
@@ -439,7 +443,7 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
                                jnp.max(map_n[_around(writes, per_side)], axis=(0, 1)))
         near = (seen > mark) | jnp.any(ahead & shared, axis=0)
         blocked = lane & ((rewritten & ~superseded) | near
-                          | ~(t < t_drop) | (order >= room)
+                          | ~(t <= t_drop) | (order >= room)
                           | (c["collisions"] + collisions_before >= n_collisions))
         if sampled:      # an event after the sample time waits for the next interval
             blocked = blocked | (lane & (t > c["deadline"]))

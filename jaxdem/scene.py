@@ -290,8 +290,10 @@ class Scene:
       parallel_events: K >= 2 lanes per round (:mod:`jaxdem.rounds`): each loop
         iteration takes up to K pending events of one replica at once and commits
         those that provably come next (the same collisions, bit for bit, as one
-        event per iteration, 0, the default).  Every scene with cells: periodic,
-        sheared or between walls, any collision law and every observer.  Pays from a few thousand disks on
+        event per iteration, 0, the default; up to the last bit of some events'
+        arithmetic for disks of their own sizes, under shear and over a vibrating
+        floor).  Every scene with cells: periodic, sheared or between walls, any
+        collision law and every observer.  Pays from a few thousand disks on
         (``scripts/bench_cells.py --parallel-events``).
     """
 

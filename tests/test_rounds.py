@@ -64,6 +64,31 @@ def test_rounds_take_the_sequential_collisions_bit_for_bit(n, nu, lanes):
     assert taken / 2 > 3.0
 
 
+@pytest.mark.default_codegen
+def test_more_ties_at_the_earliest_time_than_lanes():
+    """103 disks hold a horizon (always safe to take early) at the earliest time, more
+    than the 2K = 32 entries a round selects: the sequential engine takes them in
+    disk order.  A round keeps the first selected entries in disk order and drops
+    the rest, so its lanes precede the dropped ties (a lane at t_drop may go; with
+    t < t_drop required, no lane could, and the rounds spun forever, as in a channel
+    of 65 536 disks with 118 wall contacts at t = 0)."""
+    n = 1024
+    sequential = jd.Scene(n, 0.5, neighbours="cells")
+    parallel = jd.Scene(n, 0.5, neighbours="cells", parallel_events=16)
+    one, rounds = jax.jit(jd.run_chunk(sequential)), jax.jit(jd.run_chunk(parallel))
+    states, _ = jd.initial_ensemble(sequential, 1, seed=2)
+    a, _ = one(jax.tree_util.tree_map(lambda x: x[0], states), 2 * n, 200 * n)
+    tie = np.arange(0, n, 10)
+    et, partner, stamp = (np.asarray(x).copy() for x in (a.event_time, a.event_partner,
+                                                         a.event_stamp))
+    et[tie], partner[tie], stamp[tie] = et.min(), tie, jd.events.HORIZON
+    a = a._replace(event_time=jax.numpy.asarray(et), event_partner=jax.numpy.asarray(partner),
+                   event_stamp=jax.numpy.asarray(stamp))
+    x, tx = one(a, n, 100 * n)
+    y, ty = rounds(a, n, 100 * n)
+    _assert_same_run(x, tx, y, ty)
+
+
 def test_rounds_match_the_numpy_oracle():
     """From a melted state, 100 collisions in one chunk of rounds against the
     all-pairs NumPy oracle: every disk's collision count, the last pair, the
