@@ -643,6 +643,46 @@ def _wall_kick(boundary, g, law, params, o, wall, kind, clock):
         rotational_change=rotational, y=y_now[0])
 
 
+def _wall_event(boundary, stamp, active):
+    """Whether a popped entry with ``stamp`` is a wall contact of its disk (a bump
+    horizon is a disk event too, but changes nothing: not a contact), and its kind."""
+    wall_kind = events.BOUNDARY - stamp
+    wall = active & events.is_boundary_event(stamp)
+    if boundary.horizons:
+        wall = wall & (wall_kind != DISK_HORIZON)
+    return wall, wall_kind
+
+
+def _with_wall_kick(boundary, g_now, law, params, o, kick, valid, wall, wall_kind, clock,
+                    sign_w, spin_w):
+    """A wall contact rides on the pair update (one code path, so every layout rounds
+    it alike): both rows are k's, each gains the wall's impulse.  Returns the
+    impulse (jx_w, jy_w), sign_w, spin_w, the rows that moved, which rows changed
+    (2, *B) and the :class:`WallContact`."""
+    wall_kick, wall_contact = _wall_kick(boundary, g_now, law, params, o, wall, wall_kind,
+                                         clock)
+    mass_k = 1.0 if kick.inv_mass is None else 1.0 / o.inv_mass[0].astype(jnp.float64)
+    jx_w = jnp.where(wall, wall_kick.dvx[0] * mass_k, kick.jx)
+    jy_w = jnp.where(wall, wall_kick.dvy[0] * mass_k, kick.jy)
+    sign_w = jnp.where(wall[None], 1.0, sign_w)
+    if law.rotates:
+        spin_w = spin_w + wall_kick.dspin
+    # k's row and "p's" (k again) at a wall contact: only row 0 changes
+    row0 = jnp.array([True, False]).reshape((2,) + (1,) * valid.ndim)
+    changed = jnp.where(wall[None], row0, valid[None])
+    return jx_w, jy_w, sign_w, spin_w, valid | wall, changed, wall_contact
+
+
+def _with_wall_entries(boundary, g_now, nr, clock, radius, tol_length, smin, m, stamp_new,
+                       disks):
+    """Each disk's new entry: the earlier of its row's and its own wall contact."""
+    tw, kind_new = boundary.disk_event(g_now, nr.x, nr.y, nr.vx, nr.vy, clock[None], radius,
+                                       tol_length)
+    first = tw < smin
+    return (jnp.where(first, tw, smin), jnp.where(first, disks, m),
+            jnp.where(first, events.BOUNDARY - kind_new, stamp_new))
+
+
 def _rebin(lay, grid, cg, members, disks, old_slot, x_now, y_now, active, n_disks):
     """Bin the event's two disks ``disks`` (2, *B) at their positions now
     (``x_now``, ``y_now``, (2, *B)): each leaves its slot ``old_slot`` and takes
@@ -821,8 +861,6 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     vibrating = walled and boundary.vibrates   # a floor that moves: its phase rides along
     if walled:
         g = g._replace(walls=to_loop(state.walls, nb).astype(dtype))
-        # k's row and "p's" (k again) at a wall contact: only row 0 changes
-        row0 = jnp.array([True, False]).reshape((2,) + (1,) * nb)
     ctx = LoopContext(lay, boundary, dtype, batch_shape, state.position.shape[-2], g, g)
     observers = cfg.observers
     floats = _Rows(_CORE_FLOATS + sum((o.float_fields for o in observers), ()) + ("min_sq",))
@@ -911,12 +949,8 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         cnt_old = old_i[_COUNT]
         valid = active & events.is_contact(stamp, cnt_old[1])
         if walled:
-            # a wall contact of k: its partner is k itself, both rows are k's (a bump
-            # horizon is a disk event too, but changes nothing: not a contact)
-            wall_kind = events.BOUNDARY - stamp
-            wall = active & events.is_boundary_event(stamp)
-            if boundary.horizons:
-                wall = wall & (wall_kind != DISK_HORIZON)
+            # a wall contact of k: its partner is k itself, both rows are k's
+            wall, wall_kind = _wall_event(boundary, stamp, active)
         clock_old = acc["clock"]
         clock = jnp.where(active, t, clock_old)
         g_reset = g._replace(image_offset=extra["offset"]) if boundary.shears else g
@@ -946,18 +980,9 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
         moved, spin_w = valid, kick.spin if law.rotates else None
         wall_contact, changed = None, None
         if walled:
-            # A wall contact rides on the pair update (one code path, so both layouts
-            # round it alike): both rows are k's, each gains the wall's impulse.
-            wall_kick, wall_contact = _wall_kick(boundary, boundary.at_clock(g_reset, clock),
-                                                 law, state.law, o, wall, wall_kind, clock)
-            mass_k = 1.0 if kick.inv_mass is None else 1.0 / o.inv_mass[0].astype(wide)
-            jx_w = jnp.where(wall, wall_kick.dvx[0] * mass_k, jx_w)
-            jy_w = jnp.where(wall, wall_kick.dvy[0] * mass_k, jy_w)
-            sign_w = jnp.where(wall[None], 1.0, sign_w)
-            moved = valid | wall
-            if law.rotates:
-                spin_w = spin_w + wall_kick.dspin
-            changed = jnp.where(wall[None], row0, valid[None])
+            jx_w, jy_w, sign_w, spin_w, moved, changed, wall_contact = _with_wall_kick(
+                boundary, boundary.at_clock(g_reset, clock), law, state.law, o, kick, valid,
+                wall, wall_kind, clock, sign_w, spin_w)
         new, jx, jy = _kicked_rows(law, o, kick, jx_w, jy_w, sign_w, spin_w, moved, clock)
         # Materialized: otherwise XLA fuses this per-replica arithmetic into the row
         # loop and repeats it for every particle slot (measured 4x slower rows).
@@ -1009,14 +1034,10 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
             extra = dict(extra, members=members)
         stamp_new = _new_stamps(lay, I, m, k, p, cnt_new, collision)
         if walled:
-            # each disk's entry: the earlier of its row and its own wall contact
-            tw, kind_new = boundary.disk_event(boundary.at_clock(g_reset, clock),
-                                               nr.x, nr.y, nr.vx, nr.vy, clock[None],
-                                               nr.radius if law.sized else 0.5, tol_length)
-            first = tw < smin
-            smin = jnp.where(first, tw, smin)
-            m = jnp.where(first, jnp.stack([k, p]), m)
-            stamp_new = jnp.where(first, events.BOUNDARY - kind_new, stamp_new)
+            smin, m, stamp_new = _with_wall_entries(
+                boundary, boundary.at_clock(g_reset, clock), nr, clock,
+                nr.radius if law.sized else 0.5, tol_length, smin, m, stamp_new,
+                jnp.stack([k, p]))
 
         row_min = jnp.minimum(smin[0], smin[1])
         overlap = row_min < 0

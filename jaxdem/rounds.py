@@ -132,7 +132,6 @@ import jax.numpy as jnp
 from . import cells as _cells
 from . import events
 from .layout import SINGLE, disk_fields, rows
-from .space import DISK_HORIZON
 from .status import Status, merge_status
 
 __all__ = ["run", "lanes_block"]
@@ -202,7 +201,8 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
     as the engine's sampled chunk)."""
     from .engine import (ChunkTally, Event, LoopContext, REBASE_EVERY, EVENTS_PER_RESET_DISKS,
                          LARGE_SAMPLED_MIN_DISKS, SAMPLED_BLOCK, Shift, _COUNT, _PARTNER,
-                         _SLOT, _STAMP, _cell_entries, _kicked_rows, _new_stamps, _wall_kick)
+                         _SLOT, _STAMP, _cell_entries, _kicked_rows, _new_stamps,
+                         _wall_event, _with_wall_entries, _with_wall_kick)
 
     width = cfg.parallel_events            # events a round processes at most
     lanes = SELECTED_PER_EVENT * width     # entries it looks at
@@ -224,8 +224,6 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
     falling = walled and boundary.gravity
     if walled:
         g = g._replace(walls=state.walls.astype(dtype))
-        # k's row and "p's" (k again) at a wall contact: only row 0 changes
-        row0 = jnp.array([True, False])[:, None]
     cg = _cells.cell_geometry(grid, g.box_length, g.reach)
     tol_sq = state.overlap_tol_sq.astype(dtype)
     tol_length = 1.0 - jnp.sqrt(tol_sq)            # a wall overlap's tolerance, in d
@@ -362,23 +360,11 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
         spin_w = kick.spin if law.rotates else None
         wall = changed = wall_contact = None
         if walled:
-            # a wall contact of k rides on the pair update, as in the engine (both rows
-            # are k's; a bump horizon is a disk event that changes nothing)
-            stamp = gk[_STAMP]
-            wall_kind = events.BOUNDARY - stamp
-            wall = filled & events.is_boundary_event(stamp)
-            if boundary.horizons:
-                wall = wall & (wall_kind != DISK_HORIZON)
-            wall_kick, wall_contact = _wall_kick(boundary, boundary.at_clock(g_reset, clock),
-                                                 law, state.law, o, wall, wall_kind, clock)
-            mass_k = 1.0 if kick.inv_mass is None else 1.0 / o.inv_mass[0].astype(jnp.float64)
-            jx_w = jnp.where(wall, wall_kick.dvx[0] * mass_k, jx_w)
-            jy_w = jnp.where(wall, wall_kick.dvy[0] * mass_k, jy_w)
-            sign = jnp.where(wall[None], 1.0, sign_w)
-            moved = contact | wall
-            if law.rotates:
-                spin_w = spin_w + wall_kick.dspin
-            changed = jnp.where(wall[None], row0, contact[None])
+            # a wall contact of k rides on the pair update, as in the engine
+            wall, wall_kind = _wall_event(boundary, gk[_STAMP], filled)
+            jx_w, jy_w, sign, spin_w, moved, changed, wall_contact = _with_wall_kick(
+                boundary, boundary.at_clock(g_reset, clock), law, state.law, o, kick, contact,
+                wall, wall_kind, clock, sign_w, spin_w)
         new, jx, jy = _kicked_rows(law, o, kick, jx_w, jy_w, sign, spin_w, moved, clock)
         new, clock = jax.lax.optimization_barrier((new, clock))
         nr = rows(new, fields)
@@ -487,14 +473,9 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
             jnp.where(use[None], old_i[_SLOT], _OOB), clock, use, tol_sq, law.sized, n, F)
         stamp_new = _new_stamps(SINGLE, I, m, ks, p, cnt_new, collision)
         if walled:
-            # each disk's entry: the earlier of its row and its own wall contact
-            tw, kind_new = boundary.disk_event(boundary.at_clock(g_reset, clock),
-                                               nr.x, nr.y, nr.vx, nr.vy, clock[None],
-                                               nr.radius if law.sized else 0.5, tol_length)
-            first = tw < smin
-            smin = jnp.where(first, tw, smin)
-            m = jnp.where(first, pair, m)
-            stamp_new = jnp.where(first, events.BOUNDARY - kind_new, stamp_new)
+            smin, m, stamp_new = _with_wall_entries(
+                boundary, boundary.at_clock(g_reset, clock), nr, clock,
+                nr.radius if law.sized else 0.5, tol_length, smin, m, stamp_new, pair)
         own_t = smin + clock[None]
         row_min = jnp.minimum(smin[0], smin[1])
         overlap = row_min < 0

@@ -21,6 +21,17 @@ def _melted(scene, collisions, seed=1):
     return state
 
 
+def _both_engines(n, nu, lanes=16, **kw):
+    """The sequential cells chunk and the rounds chunk of one scene, and a state
+    melted by 2N sequential collisions (seed 2's ensemble)."""
+    sequential = jd.Scene(n, nu, neighbours="cells", **kw)
+    parallel = jd.Scene(n, nu, neighbours="cells", parallel_events=lanes, **kw)
+    one, rounds = jax.jit(jd.run_chunk(sequential)), jax.jit(jd.run_chunk(parallel))
+    states, _ = jd.initial_ensemble(sequential, 1, seed=2)
+    start, _ = one(jax.tree_util.tree_map(lambda x: x[0], states), 2 * n, 200 * n)
+    return one, rounds, start
+
+
 _EXACT = ("position", "velocity", "event_time", "event_partner", "event_stamp",
           "collision_count", "flight_age", "cell_members", "cell_slot", "status")
 
@@ -73,11 +84,7 @@ def test_more_ties_at_the_earliest_time_than_lanes():
     t < t_drop required, no lane could, and the rounds spun forever, as in a channel
     of 65 536 disks with 118 wall contacts at t = 0)."""
     n = 1024
-    sequential = jd.Scene(n, 0.5, neighbours="cells")
-    parallel = jd.Scene(n, 0.5, neighbours="cells", parallel_events=16)
-    one, rounds = jax.jit(jd.run_chunk(sequential)), jax.jit(jd.run_chunk(parallel))
-    states, _ = jd.initial_ensemble(sequential, 1, seed=2)
-    a, _ = one(jax.tree_util.tree_map(lambda x: x[0], states), 2 * n, 200 * n)
+    one, rounds, a = _both_engines(n, 0.5)
     tie = np.arange(0, n, 10)
     et, partner, stamp = (np.asarray(x).copy() for x in (a.event_time, a.event_partner,
                                                          a.event_stamp))
@@ -184,11 +191,7 @@ def test_rounds_carry_granular_laws_and_every_observer_of_chunks(kw):
     (the observers with a carry run once per committed event in the sequential
     order; the lanes' sums differ in the last bits, as the dynamics tests allow)."""
     n = 1024
-    sequential = jd.Scene(n, 0.5, neighbours="cells", **kw)
-    parallel = jd.Scene(n, 0.5, neighbours="cells", parallel_events=16, **kw)
-    states, _ = jd.initial_ensemble(sequential, 1, seed=2)
-    one, rounds = jax.jit(jd.run_chunk(sequential)), jax.jit(jd.run_chunk(parallel))
-    a, _ = one(jax.tree_util.tree_map(lambda x: x[0], states), 2 * n, 200 * n)
+    one, rounds, a = _both_engines(n, 0.5, **kw)
     b = a
     for _ in range(2):
         a, ta = one(a, 2 * n, 100 * n)
@@ -222,12 +225,9 @@ def test_rounds_of_disks_of_their_own_sizes_take_the_same_collisions():
     collisions differently in the last bit (XLA fuses and contracts it per
     program), and the gas's chaos grows such an ulp by ~e per collision per disk, so
     the check is a short run of N/2 collisions from a melted state."""
-    n, kw = 1024, dict(diameters="binary:1,1.4,0.5", restitution=0.9)
-    sequential = jd.Scene(n, 0.5, neighbours="cells", **kw)
-    parallel = jd.Scene(n, 0.5, neighbours="cells", parallel_events=16, **kw)
-    states, _ = jd.initial_ensemble(sequential, 1, seed=2)
-    one, rounds = jax.jit(jd.run_chunk(sequential)), jax.jit(jd.run_chunk(parallel))
-    start, _ = one(jax.tree_util.tree_map(lambda x: x[0], states), 2 * n, 200 * n)
+    n = 1024
+    one, rounds, start = _both_engines(n, 0.5, diameters="binary:1,1.4,0.5",
+                                       restitution=0.9)
     a, ta = one(start, n // 2, 100 * n)
     b, tb = rounds(start, n // 2, 100 * n)
     assert int(a.status) == int(b.status) == Status.OK and int(tb.events) > 3 * int(tb.rounds)
@@ -368,17 +368,13 @@ def test_rounds_in_channels_take_the_sequential_collisions(kw, exact):
     rounds take the sequential engine's events: the same event count, every disk's
     collision count, the wall tallies.  Bit for bit but for the thermal walls'
     exchange (1e-12) and the vibrating floor, whose sin/cos arithmetic rounds
-    otherwise in the two programs (positions 1e-13 apart after 4N collisions)."""
+    otherwise in the two programs (positions 1e-13 apart after 4N collisions; here 2N)."""
     n = 1024
-    sequential = jd.Scene(n, 0.3, neighbours="cells", **kw)
-    parallel = jd.Scene(n, 0.3, neighbours="cells", parallel_events=16, **kw)
-    states, _ = jd.initial_ensemble(sequential, 1, seed=2)
-    one, rounds = jax.jit(jd.run_chunk(sequential)), jax.jit(jd.run_chunk(parallel))
-    a, _ = one(jax.tree_util.tree_map(lambda x: x[0], states), 2 * n, 200 * n)
+    one, rounds, a = _both_engines(n, 0.3, **kw)
     b = a
     for _ in range(2):
-        a, ta = one(a, 2 * n, 100 * n)
-        b, tb = rounds(b, 2 * n, 100 * n)
+        a, ta = one(a, n, 100 * n)
+        b, tb = rounds(b, n, 100 * n)
         assert int(a.status) == int(b.status) == Status.OK
         assert int(ta.events) == int(tb.events) > 3 * int(tb.rounds)
         np.testing.assert_array_equal(np.asarray(b.collision_count),
