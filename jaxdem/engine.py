@@ -1153,12 +1153,13 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
     # Large boxes reset the clock less often (a reset is O(N) work; between two of
     # them each disk still takes ~ 1/16 of a collision, so clocks stay small)
     block = SAMPLED_BLOCK if sampled else max(REBASE_EVERY, n_disks // EVENTS_PER_RESET_DISKS)
-    # One large replica in sample intervals: there is no tile to wait for, so the
-    # clock resets as often as in chunks of collisions (every N/16 events, not every
-    # SAMPLED_BLOCK: a reset is O(N)), and a block ends at the sample time instead of
-    # idling through its remaining events (a while loop, not a fori_loop).
-    large_sampled = (sampled and not lay.batched and n_disks >= LARGE_SAMPLED_MIN_DISKS
-                     and blocked)
+    # Large boxes in sample intervals (one replica, or a tile of them, with the
+    # blocked queue): the clock resets as often as in chunks of collisions (every
+    # N/16 events, not every SAMPLED_BLOCK: a reset is O(N)), and a block ends when
+    # every replica of the tile has reached its sample time instead of idling through
+    # its remaining events (a while loop, not a fori_loop; a tile waits for its
+    # slowest replica either way).
+    large_sampled = sampled and n_disks >= LARGE_SAMPLED_MIN_DISKS and blocked
     if large_sampled:
         block = max(REBASE_EVERY, n_disks // EVENTS_PER_RESET_DISKS)
 
@@ -1168,8 +1169,9 @@ def _loop(cfg: EngineConfig, lay: Layout, state: EngineState, n_collisions, max_
             # a reduction over N)
             def more(c):
                 carry, i = c
-                return ((i < block) & active_of(carry[4], carry[6])
-                        & ~(jnp.min(carry[6]["queue"]) > carry[6]["deadline"]))
+                return (i < block) & jnp.any(
+                    active_of(carry[4], carry[6])
+                    & ~(jnp.min(carry[6]["queue"], axis=0) > carry[6]["deadline"]))
 
             carry, _ = jax.lax.while_loop(more, lambda c: (event(c[1], c[0]), c[1] + 1),
                                           (carry, jnp.zeros((), jnp.int32)))

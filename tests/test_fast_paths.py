@@ -299,26 +299,36 @@ def test_sampled_batched_path_matches_vmapped_reference(scene):
     assert int(np.asarray(state.diffusion.sample).min()) == 18
 
 
-@pytest.mark.parametrize("kw", [dict(diffusion=True, diffusion_lags=17, diffusion_origins=4),
-                                dict(bifo=(1.0,), profiles=8)], ids=["diffusion", "profiles"])
-def test_one_large_sampled_replica_matches_the_batched_layout(kw):
-    """One replica of N >= LARGE_SAMPLED_MIN_DISKS in sample intervals resets its
-    clock every N/16 events and ends each block at the sample time (not every
-    SAMPLED_BLOCK events, idling): the same events, samples and sums as the same
-    replica in the batched layout, which keeps SAMPLED_BLOCK, to round-off (the
-    clock resets fall elsewhere), sample by sample from the batched state."""
-    n = 2 * jd.engine.LARGE_SAMPLED_MIN_DISKS
+@pytest.mark.parametrize("n,kw", [
+    (512, dict(diffusion=True, diffusion_lags=17, diffusion_origins=4)),
+    (512, dict(bifo=(1.0,), profiles=8)),
+    (1024, dict(diffusion=True, diffusion_lags=17, diffusion_origins=4))],
+    ids=["diffusion", "profiles", "diffusion-batched-large"])
+def test_one_large_sampled_replica_matches_the_batched_layout(n, kw):
+    """Large boxes in sample intervals (with the blocked queue: one replica from
+    LARGE_SAMPLED_MIN_DISKS, a tile of replicas from BATCHED_BLOCKED_MIN_DISKS) reset
+    their clock every N/16 events and end each block at the sample time (not every
+    SAMPLED_BLOCK events, idling): one replica takes the same events, samples and
+    sums as the same replica in a batch of two, to round-off (the clock resets fall
+    elsewhere), sample by sample from the batched state.  N = 512: the batch keeps
+    SAMPLED_BLOCK; N = 1024: both the new blocks."""
     scene = jd.Scene(n, 0.3, neighbours="cells", **kw)
     state, _ = initial_ensemble(scene, 2, seed=3)
     batched = jax.jit(jax.vmap(jd.run_sampled(scene), in_axes=(0, None, None)))
     one = jax.jit(jd.run_sampled(scene))
     first = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)
-    for step in range(4):
-        a = first(batched(state, 3, 100_000))
-        b = one(first(state), 3, 100_000)
-        _compare_trees(a, b, 1e-9, f"step {step}: ")
+    # the member tables may bin a disk at a cell's edge apart (positions an ulp
+    # apart): each must hold every disk once, in the slot it holds
+    binned = lambda out: (out[0]._replace(cell_members=None, cell_slot=None), out[1])
+    for step in range(3):
+        a = first(batched(state, 12, 100_000))
+        b = one(first(state), 12, 100_000)
+        _compare_trees(binned(a), binned(b), 1e-9, f"step {step}: ")
+        for out in (a[0], b[0]):
+            members, slot = np.asarray(out.cell_members), np.asarray(out.cell_slot)
+            np.testing.assert_array_equal(members[slot], np.arange(n))
         assert int(b[1].events) > n // 16         # clock resets inside the intervals
-        state = batched(state, 3, 100_000)[0]
+        state = batched(state, 12, 100_000)[0]
     assert int(np.asarray(state.status)[0]) == Status.OK
 
 
