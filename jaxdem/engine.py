@@ -774,6 +774,24 @@ def _kicked_rows(law, o, kick, jx_w, jy_w, sign_w, spin_w, moved, clock):
     return jnp.stack(new), jx, jy
 
 
+def _binned_motion(grid, cg, boundary, g, g_now, nr, clock):
+    """Where and how fast the disks of rows ``nr`` (x0 form) are at ``clock`` as a cell
+    grid bins them: along the parabola under gravity, and under shear as the image in
+    the cell (positions wrap only at clock resets) in the frame of its strip of cells
+    (``g_now``: the geometry at ``clock``).  Returns (x, y, v_x, v_y)."""
+    x_now, vx_now = nr.x + nr.vx * clock[None], nr.vx
+    if boundary.disk_event_kinds > 0 and boundary.gravity:
+        y_now, vy_now = boundary.fall(g, nr.y, nr.vy, clock[None])
+    else:
+        y_now, vy_now = nr.y + nr.vy * clock[None], nr.vy
+    if grid.sheared:
+        x_now, y_now, vx_now = _cells.image_in_cell(
+            grid, cg, x_now, y_now, nr.vx, g_now.image_offset, g.shear_speed)
+        x_now, vx_now = _cells.strip_frame(grid, cg, x_now, y_now, vx_now,
+                                           g_now.image_offset, g.shear_speed)
+    return x_now, y_now, vx_now, vy_now
+
+
 def _cell_entries(lay, grid, cg, boundary, g, g_reset, F, fields, members, nr, disks, old_slot,
                   clock, active, tol_sq, sized, n_disks, disk_major=None):
     """The new entries of an event's two disks ``disks`` (2, *B) in a cell grid: both
@@ -782,20 +800,8 @@ def _cell_entries(lay, grid, cg, boundary, g, g_reset, F, fields, members, nr, d
     (:mod:`jaxdem.cells`).  Returns (members, new slots, overflow (*B), row minimum
     from now (2, *B), partner, whether it is a contact)."""
     walled = boundary.disk_event_kinds > 0
-    x_now = nr.x + nr.vx * clock[None]
-    vx_now = nr.vx
     g_now = boundary.at_clock(g_reset, clock[None])
-    if walled and boundary.gravity:
-        y_now, vy_now = boundary.fall(g, nr.y, nr.vy, clock[None])
-    else:
-        y_now, vy_now = nr.y + nr.vy * clock[None], nr.vy
-    if grid.sheared:
-        # binned as its image in the cell (positions wrap only at clock resets), in the
-        # frame of its strip of cells
-        x_now, y_now, vx_now = _cells.image_in_cell(
-            grid, cg, x_now, y_now, nr.vx, g_now.image_offset, g.shear_speed)
-        x_now, vx_now = _cells.strip_frame(grid, cg, x_now, y_now, vx_now,
-                                           g_now.image_offset, g.shear_speed)
+    x_now, y_now, vx_now, vy_now = _binned_motion(grid, cg, boundary, g, g_now, nr, clock)
     members, slot_new, cell_new, overflow = _rebin(lay, grid, cg, members, disks, old_slot,
                                                    x_now, y_now, active, n_disks)
     window = (_cells.crossing_window(grid, cg, cell_new, g_now.image_offset,

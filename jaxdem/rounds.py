@@ -201,8 +201,8 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
     as the engine's sampled chunk)."""
     from .engine import (ChunkTally, Event, LoopContext, REBASE_EVERY, EVENTS_PER_RESET_DISKS,
                          LARGE_SAMPLED_MIN_DISKS, SAMPLED_BLOCK, Shift, _COUNT, _PARTNER,
-                         _SLOT, _STAMP, _cell_entries, _kicked_rows, _new_stamps,
-                         _wall_event, _with_wall_entries, _with_wall_kick)
+                         _SLOT, _STAMP, _binned_motion, _cell_entries, _kicked_rows,
+                         _new_stamps, _wall_event, _with_wall_entries, _with_wall_kick)
 
     width = cfg.parallel_events            # events a round processes at most
     lanes = SELECTED_PER_EVENT * width     # entries it looks at
@@ -370,18 +370,10 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
         nr = rows(new, fields)
         # step 2: which lanes are independent.  A lane writes its disks' bin cells and
         # new cells (and the disks), and reads the cells within one of its new cells.
-        x_now, y_now = nr.x + nr.vx * clock[None], nr.y + nr.vy * clock[None]
-        if falling:      # along its parabola, as _cell_entries bins it
-            y_now = boundary.fall(g, nr.y, nr.vy, clock[None])[0]
-        if sheared:
-            # binned as _cell_entries bins them (the image in the cell, in its strip's
-            # frame); a row reads its own strip's 3 cells and a window in each
-            # neighbour strip (cells.neighbour_slots)
-            g_now = boundary.at_clock(g_reset, clock[None])
-            x_now, y_now, vx_now = _cells.image_in_cell(grid, cg, x_now, y_now, nr.vx,
-                                                        g_now.image_offset, g.shear_speed)
-            x_now, _ = _cells.strip_frame(grid, cg, x_now, y_now, vx_now, g_now.image_offset,
-                                          g.shear_speed)
+        # binned as _cell_entries bins them; under shear a row reads its own strip's 3
+        # cells and a window in each neighbour strip (cells.neighbour_slots)
+        g_now = boundary.at_clock(g_reset, clock[None])
+        x_now, y_now, _, _ = _binned_motion(grid, cg, boundary, g, g_now, nr, clock)
         new_cell = _cells.cell_of(grid, cg, x_now, y_now)                  # (2, K)
         writes = jnp.concatenate([old_i[_SLOT] // cap, new_cell])           # (4, K)
         if sheared:

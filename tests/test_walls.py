@@ -350,10 +350,11 @@ def test_the_first_falling_root_reads_each_slope_once():
     first_falling_root with a round-off of its own, 1e-9 of either sign picked by
     the last bit of t, so near the maximum (where f' ~ 0) its sign is noise.  Every
     root is found to 1e-12: the pieces' signs come from the one evaluation of f'
-    that cut them.  (The old logic read f' at the maximum a second time; given a
-    second f' that rounds otherwise, as another compiled program's FMAs do, it
-    found 293 of these 2000 roots, and in the replica-sharded program disks fell
-    into bumps.)"""
+    that cut them, the piece after a stationary point taking its right end's sign
+    (read as its left end's, every one of these roots is missed).  (The old logic
+    read f' at the maximum a second time; given a second f' that rounds otherwise,
+    as another compiled program's FMAs do, it found 293 of these 2000 roots, and in
+    the replica-sharded program disks fell into bumps.)"""
     from jaxdem.space import first_falling_root
 
     rng = np.random.default_rng(11)
