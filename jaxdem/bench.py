@@ -55,7 +55,8 @@ import numpy as np
 
 from .scene import HORIZONS, NEIGHBOURS
 
-__all__ = ["run_bench", "machine_description", "event_kernels", "STANDARD_CASES", "GROWTH_NS",
+__all__ = ["run_bench", "machine_description", "event_kernels", "full_arrays_per_event",
+           "STANDARD_CASES", "GROWTH_NS",
            "add_bench_arguments", "main"]
 
 STANDARD_CASES = [
@@ -300,6 +301,46 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
+def _computations(text: str) -> dict:
+    """The optimized HLO ``text`` as {computation name: its instruction lines}."""
+    computations, current = {}, None
+    for line in text.splitlines():
+        if line and not line.startswith(" ") and line.rstrip().endswith("{"):
+            words = line.split()
+            current = (words[1] if words[0] == "ENTRY" else words[0]).lstrip("%")
+            computations[current] = []
+        elif line.startswith("}"):
+            current = None
+        elif current is not None and line.strip():
+            computations[current].append(line.strip())
+    return computations
+
+
+def _innermost_bodies(text: str, computations: dict):
+    """The bodies of the ``while`` loops that hold no loop themselves (the event
+    loop, the rounds' loop, an observer's small loops), by name."""
+    import re
+
+    for body in dict.fromkeys(re.findall(r"body=%([\w.\-]+)", text)):
+        lines = computations.get(body, [])
+        if not any(" while(" in line for line in lines):
+            yield body, lines
+
+
+def _compiled_text(scene, replicas: int, sampled: bool) -> str:
+    from .driver import batched
+    from .engine import run_chunk, run_sampled
+    from .ensemble import initial_ensemble
+
+    state, _ = initial_ensemble(scene, replicas, seed=0)
+    fn = batched(run_sampled(scene) if sampled else run_chunk(scene))
+    return fn.lower(state, np.int32(1), np.int32(1)).compile().as_text()
+
+
+_INSTRUCTION = r"= (\S+) ([a-z][\w-]*)\("
+_IGNORED = {"parameter", "constant", "tuple", "get-tuple-element", "bitcast"}
+
+
 def event_kernels(scene, replicas: int = 64, sampled: bool = False) -> dict:
     """The kernels XLA emits for one event of the batched loop of ``scene``.
 
@@ -317,37 +358,18 @@ def event_kernels(scene, replicas: int = 64, sampled: bool = False) -> dict:
     import re
     from collections import Counter
 
-    from .driver import batched
-    from .engine import run_chunk, run_sampled
-    from .ensemble import initial_ensemble
-
-    state, _ = initial_ensemble(scene, replicas, seed=0)
-    fn = batched(run_sampled(scene) if sampled else run_chunk(scene))
-    text = fn.lower(state, np.int32(1), np.int32(1)).compile().as_text()
-    computations, current = {}, None
-    for line in text.splitlines():
-        if line and not line.startswith(" ") and line.rstrip().endswith("{"):
-            words = line.split()
-            current = (words[1] if words[0] == "ENTRY" else words[0]).lstrip("%")
-            computations[current] = []
-        elif line.startswith("}"):
-            current = None
-        elif current is not None and line.strip():
-            computations[current].append(line.strip())
-    instruction = re.compile(r"= (\S+) ([a-z][\w-]*)\(")
-    fused = re.compile(r"calls=%([\w.\-]+)")
     from .layout import tile_shape
 
+    text = _compiled_text(scene, replicas, sampled)
+    computations = _computations(text)
+    instruction = re.compile(_INSTRUCTION)
+    fused = re.compile(r"calls=%([\w.\-]+)")
     row_shape = f"[2,{scene.n_disks},{tile_shape(replicas, scene.n_disks)[1]}]"
-    ignore = {"parameter", "constant", "tuple", "get-tuple-element", "bitcast"}
-    for body in re.findall(r"body=%([\w.\-]+)", text):
-        lines = computations.get(body, [])
-        if any(" while(" in line for line in lines):
-            continue
+    for _, lines in _innermost_bodies(text, computations):
         kinds, rows = Counter(), 0
         for line in lines:
             match = instruction.search(line)
-            if not match or match.group(2) in ignore:
+            if not match or match.group(2) in _IGNORED:
                 continue
             kinds[match.group(2)] += 1
             callee = fused.search(line)
@@ -358,3 +380,45 @@ def event_kernels(scene, replicas: int = 64, sampled: bool = False) -> dict:
         if rows:
             return {"kernels": sum(kinds.values()), "row_fusions": rows, "kinds": dict(kinds)}
     raise RuntimeError("no event loop body with a row fusion found in the optimized HLO")
+
+
+def full_arrays_per_event(scene, replicas: int = 1, sampled: bool | None = None) -> list:
+    """What an event of ``scene`` computes over whole arrays: O(N) work per event.
+
+    Compiles the chunk (the sampled chunk where the scene samples) for
+    ``replicas`` replicas and reads the optimized HLO's innermost loops (the
+    event loop; with ``parallel_events`` the rounds' loop).  An instruction there
+    whose result has an axis of at least N elements (the disks, the cells, the
+    queue's entries) is O(N) per event unless it updates that array in place (a
+    scatter or a dynamic-update-slice, itself or as its fusion's root, which
+    XLA does at the cost of the elements written).  Returns those others as
+    ``"op dtype[shape] name"`` strings: an empty list is O(1) work per event
+    outside the clock resets.  (A (5, N) copy of the disks per event in rows of
+    disks of their own sizes made N = 16 384 run 4.8x slower than plain disks;
+    ``tests/test_cells.py`` holds the engine's loops to an empty list.)
+    """
+    import re
+
+    if sampled is None:
+        sampled = bool(scene.diffusion or scene.transport or scene.profiles)
+    text = _compiled_text(scene, replicas, sampled)
+    computations = _computations(text)
+    instruction = re.compile(r"^(?:ROOT )?%?([\w.\-]+) = (\w+)\[([0-9,]*)\]\S* ([a-z][\w-]*)\(")
+    fused = re.compile(r"calls=%([\w.\-]+)")
+    in_place = ("scatter", "dynamic-update-slice")
+    found = []
+    for _, lines in _innermost_bodies(text, computations):
+        for line in lines:
+            match = instruction.search(line)
+            if not match or match.group(4) in _IGNORED | set(in_place):
+                continue
+            dims = [int(d) for d in match.group(3).split(",") if d]
+            if not dims or max(dims) < scene.n_disks:
+                continue
+            callee = fused.search(line)
+            root = next((x for x in computations.get(callee.group(1), []) if x.startswith("ROOT")),
+                        "") if callee else ""
+            if match.group(4) == "fusion" and any(f" {op}(" in root for op in in_place):
+                continue
+            found.append(f"{match.group(4)} {match.group(2)}[{match.group(3)}] {match.group(1)}")
+    return found

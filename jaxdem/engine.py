@@ -727,8 +727,13 @@ def _cell_rows(lay, grid, cg, boundary, g, F, fields, members, nr, disks, cell, 
         if sized:
             G = jnp.concatenate([G, line[..., fields.index("radius")][None]])
     else:
-        source = jnp.concatenate([F[:4], F[fields.index("radius")][None]]) if sized else F[:4]
-        G = lay.gather(source, lay.index(jnp.minimum(ids, n_disks - 1)))
+        at = lay.index(jnp.minimum(ids, n_disks - 1))
+        G = lay.gather(F[:4], at)
+        if sized:
+            # the radii gathered on their own: concatenating them to F[:4] first made
+            # a (5, N) copy per event, O(N) (16384 disks: 1.7e4 collisions/s, not 8e4)
+            r = fields.index("radius")
+            G = jnp.concatenate([G, lay.gather(F[r:r + 1], at)])
     G = G.reshape((G.shape[0], 2, m_slots) + batch)
     ids = ids.reshape((2, m_slots) + batch)
     present = present.reshape((2, m_slots) + batch)

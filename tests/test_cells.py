@@ -390,3 +390,30 @@ def test_sheared_windows_hold_every_partner_until_they_expire():
     # the windows are not wider than they must be: some pairs outside them could touch
     # only later, and the cells just outside are reached by the samples
     assert np.any(~taken & (side != 0))
+
+
+_N_FULL = 2048
+_SIZED = tuple([1.0, 1.4] * (_N_FULL // 2))
+
+
+@pytest.mark.parametrize("kw,replicas", [
+    (dict(diameters=_SIZED), 1),
+    (dict(diameters=_SIZED), 4),
+    (dict(bifo=(1.0,), slices=4, stress=True, speed_bins=10), 1),
+    (dict(nu=0.3, walls="bumpy", gravity=0.05, restitution=0.9, profiles=8), 1),
+    (dict(nu=0.3, shear_rate=0.45, restitution=0.9, roughness=0.5), 4),
+    (dict(nu=0.3, diffusion=True), 4),
+    (dict(diameters=_SIZED, parallel_events=16), 1),
+], ids=["sized", "sized-batched", "thermal-stress-speeds", "bumps-gravity-profiles",
+        "sheared-rough-batched", "diffusion-batched", "sized-rounds"])
+def test_an_event_with_cells_does_no_work_over_all_disks(kw, replicas):
+    """With cells an event is O(1): nothing in the optimized event loop (or the rounds'
+    loop) computes a result over all N disks or cells except the in-place updates
+    of the entries it writes (``bench.full_arrays_per_event``).  Rows of disks of
+    their own sizes once concatenated the radii to the disks' positions and
+    velocities, a (5, N) copy per event (4.8x slower at N = 16 384): caught here."""
+    from jaxdem.bench import full_arrays_per_event
+
+    kw = dict(kw)
+    scene = jd.Scene(_N_FULL, kw.pop("nu", 0.6), neighbours="cells", **kw)
+    assert full_arrays_per_event(scene, replicas=replicas) == []
