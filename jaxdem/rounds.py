@@ -91,7 +91,8 @@ A round
    processed lanes up to the first that fails this (and up to the first that flags
    its replica, where the sequential engine stops); the earliest lane always
    commits unless the chunk is done or the selection dropped the global minimum
-   (then Delta shrinks).  The processed lanes after the cut are
+   (then Delta shrinks fourfold; ``STALL_ROUNDS`` such rounds in a row flag the
+   replica ``Status.NO_PROGRESS`` instead of spinning).  The processed lanes after the cut are
    undone: their disks' old rows and member slots are written back (nobody else
    touched them: step 2) and their entries are never written.
 Under shear a row reads its own strip's 3 cells and a window of
@@ -142,6 +143,22 @@ __all__ = ["run", "lanes_block"]
 #: re-binning and the rows on ``parallel_events``.
 SELECTED_PER_EVENT = 2
 _OOB = 2 ** 30          # a scatter index past every array: the write is dropped
+#: Rounds in a row that may commit nothing before the replica is flagged
+#: ``Status.NO_PROGRESS``.  A round commits nothing only where its selection dropped
+#: the earliest entry (Delta too wide), and each such round shrinks Delta fourfold:
+#: 200 of them shrink it 4^200 ~ 1e120 times, far past the gap between any two
+#: float64 entry times, so with the proof above this never fires.  It turns a
+#: violation of the proof (a hang: the tie bug once spun a channel forever) into a
+#: flagged replica.
+STALL_ROUNDS = 200
+
+
+def _may_go(t, t_drop):
+    """A lane at time ``t`` may be an event of the round when no dropped entry comes
+    before it: t <= t_drop (every dropped entry is of a higher disk than every lane,
+    so a tie goes to the lane; with t < t_drop, more than 2K entries tied at the
+    earliest time left no lane that could go)."""
+    return t <= t_drop
 
 
 def lanes_block(n_disks: int, lanes: int) -> int:
@@ -286,6 +303,7 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
                  clock=zero, elapsed=zero, min_sq=jnp.full((), jnp.inf, dtype),
                  delta=(0.5 * lanes / n) * mean_entry.astype(dtype),
                  status=state.status, collisions=izero, events=izero, rounds=izero,
+                 idle=izero,
                  pair_i=izero - 1, pair_j=izero - 1, next_reset=izero + reset_every,
                  **(dict(limit=izero + max_events, deadline=zero) if sampled else {}))
     if sampled:
@@ -421,7 +439,7 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
                                jnp.max(map_n[_around(writes, per_side)], axis=(0, 1)))
         near = (seen > mark) | jnp.any(ahead & shared, axis=0)
         blocked = lane & ((rewritten & ~superseded) | near
-                          | ~(t <= t_drop) | (order >= room)
+                          | ~_may_go(t, t_drop) | (order >= room)
                           | (c["collisions"] + collisions_before >= n_collisions))
         if sampled:      # an event after the sample time waits for the next interval
             blocked = blocked | (lane & (t > c["deadline"]))
@@ -524,6 +542,8 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
         if folded:        # an observer's flag comes first at its event, as in the engine
             status = jnp.where(fold_status != Status.OK, fold_status, status)
         status = merge_status(status, jnp.isnan(t_min), Status.NON_FINITE)
+        idle = jnp.where(committed > 0, 0, c["idle"] + 1)        # rounds in a row with none
+        status = merge_status(status, idle >= STALL_ROUNDS, Status.NO_PROGRESS)
         # Delta: about K/2 entries below tau next time; shrink fast where nothing came
         grow = jnp.clip(0.5 * lanes / jnp.maximum(taken, 1).astype(dtype), 0.5, 2.0)
         delta = c["delta"] * jnp.where(committed > 0, grow, 0.25)
@@ -535,7 +555,7 @@ def run(cfg, state, n_collisions, max_events, n_samples=None):
                     clock=clock_new, elapsed=c["elapsed"] + (clock_new - c["clock"]),
                     min_sq=min_sq, delta=delta, status=status.astype(jnp.int32),
                     collisions=c["collisions"] + jnp.sum(commit & valid, dtype=jnp.int32),
-                    events=c["events"] + committed, rounds=c["rounds"] + 1,
+                    events=c["events"] + committed, rounds=c["rounds"] + 1, idle=idle,
                     pair_i=pick(jnp.minimum(ks, p), c["pair_i"]),
                     pair_j=pick(jnp.maximum(ks, p), c["pair_j"]))
 

@@ -11,7 +11,7 @@ Contract
 * :data:`NAMES` gives the JSON names (``"ok"``, ``"event_budget"``, ...): a
   contract, later versions add names and never rename them.
 
-Codes 0-5, 8 and 9 are the engine's (0-5 keep their numbers from the first
+Codes 0-5 and 8-10 are the engine's (0-5 keep their numbers from the first
 release); 6-7 are fit outcomes.  ``EVENT_BUDGET`` is the engine's "budget exhausted",
 ``MAX_STEPS`` the fit's.
 """
@@ -38,13 +38,15 @@ class Status(enum.IntEnum):
     STALLED = 7        # fit: linesearch found no decrease
     INELASTIC_COLLAPSE = 8  # engine: collisions pile up in a vanishing time (e < 1)
     CELL_OVERFLOW = 9  # engine: a cell of the grid had no free slot (the host re-bins)
+    NO_PROGRESS = 10   # engine: rounds of parallel events stopped committing events (a bug)
 
 
 #: JSON names of the codes (``summary()["status"]`` keys).
 NAMES = {Status.OK: "ok", Status.OVERLAP: "overlap", Status.NON_FINITE: "non_finite",
          Status.NO_EVENT: "no_event", Status.EVENT_BUDGET: "event_budget",
          Status.PADDING: "padding", Status.MAX_STEPS: "max_steps", Status.STALLED: "stalled",
-         Status.INELASTIC_COLLAPSE: "inelastic_collapse", Status.CELL_OVERFLOW: "cell_overflow"}
+         Status.INELASTIC_COLLAPSE: "inelastic_collapse", Status.CELL_OVERFLOW: "cell_overflow",
+         Status.NO_PROGRESS: "no_progress"}
 
 # Kept on the class too (``Status.NAMES[code]``), as the first release had it.
 Status.NAMES = NAMES
@@ -61,6 +63,7 @@ DESCRIPTIONS = {
     Status.STALLED: "stalled: linesearch found no decrease",
     Status.INELASTIC_COLLAPSE: "inelastic collapse",
     Status.CELL_OVERFLOW: "a cell of the neighbour grid overflowed",
+    Status.NO_PROGRESS: "rounds of parallel events committed no event (a bug: please report it)",
 }
 
 

@@ -96,6 +96,36 @@ def test_more_ties_at_the_earliest_time_than_lanes():
     _assert_same_run(x, tx, y, ty)
 
 
+@pytest.mark.default_codegen
+def test_rounds_that_commit_nothing_flag_the_replica(monkeypatch):
+    """The guard against a hang: the tie rule put back as it was (t < t_drop), so the
+    103 tied horizons leave no lane that may go.  The rounds, which spun forever
+    then, now stop after STALL_ROUNDS rounds that committed nothing and flag the
+    replica NO_PROGRESS, its state as it was (no event taken)."""
+    from jaxdem import rounds as rounds_module
+    n = 1024
+    sequential = jd.Scene(n, 0.5, neighbours="cells")
+    states, _ = jd.initial_ensemble(sequential, 1, seed=2)
+    a = jax.tree_util.tree_map(lambda x: x[0], states)
+    tie = np.arange(0, n, 10)
+    et, partner, stamp = (np.asarray(x).copy() for x in (a.event_time, a.event_partner,
+                                                         a.event_stamp))
+    et[tie], partner[tie], stamp[tie] = et.min(), tie, jd.events.HORIZON
+    a = a._replace(event_time=jax.numpy.asarray(et), event_partner=jax.numpy.asarray(partner),
+                   event_stamp=jax.numpy.asarray(stamp))
+    monkeypatch.setattr(rounds_module, "_may_go", lambda t, t_drop: t < t_drop)
+    jax.clear_caches()       # trace the patched rule (K = 12: a program of its own)
+    try:
+        out, tally = jax.jit(jd.run_chunk(jd.Scene(n, 0.5, neighbours="cells",
+                                                   parallel_events=12)))(a, n, 100 * n)
+    finally:
+        jax.clear_caches()   # nothing traced with the patched rule outlives the test
+    assert int(out.status) == Status.NO_PROGRESS
+    assert Status.NAMES[Status.NO_PROGRESS] == "no_progress"
+    assert int(tally.events) == 0 and int(tally.rounds) == rounds_module.STALL_ROUNDS
+    np.testing.assert_array_equal(np.asarray(out.position), np.asarray(a.position))
+
+
 def test_rounds_match_the_numpy_oracle():
     """From a melted state, 100 collisions in one chunk of rounds against the
     all-pairs NumPy oracle: every disk's collision count, the last pair, the
