@@ -207,7 +207,7 @@ def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_c
         "healthy_replicas": int(np.sum(result.healthy)),
         "devices": len(devices) if devices else 1,
         "events_per_collision": per_collision,
-        "parallel_events": scene.parallel_events,
+        "parallel_events": scene.rounds_lanes,
         "events_per_round": per_round,
         "state_bytes_per_replica": state_bytes,
         "memory_bytes_per_replica": memory_bytes,
@@ -389,7 +389,8 @@ def full_arrays_per_event(scene, replicas: int = 1, sampled: bool | None = None)
     ``replicas`` replicas and reads the optimized HLO's innermost loops (the
     event loop; with ``parallel_events`` the rounds' loop).  An instruction there
     whose result has an axis of at least N elements (the disks, the cells, the
-    queue's entries) is O(N) per event unless it updates that array in place (a
+    queue's entries; N must exceed the 2 K x candidates slots of a round's rows)
+    is O(N) per event unless it updates that array in place (a
     scatter or a dynamic-update-slice, itself or as its fusion's root, which
     XLA does at the cost of the elements written).  Returns those others as
     ``"op dtype[shape] name"`` strings: an empty list is O(1) work per event
@@ -401,6 +402,11 @@ def full_arrays_per_event(scene, replicas: int = 1, sampled: bool | None = None)
 
     if sampled is None:
         sampled = bool(scene.diffusion or scene.transport or scene.profiles)
+    grid = scene.cell_grid
+    lane_slots = 2 * scene.rounds_lanes * (grid.candidates if grid is not None else 0)
+    if scene.n_disks <= lane_slots:
+        raise ValueError(f"n_disks must exceed the rounds' candidate slots (2 K x "
+                         f"candidates = {lane_slots}) to tell them from all disks")
     text = _compiled_text(scene, replicas, sampled)
     computations = _computations(text)
     instruction = re.compile(r"^(?:ROOT )?%?([\w.\-]+) = (\w+)\[([0-9,]*)\]\S* ([a-z][\w-]*)\(")

@@ -88,6 +88,22 @@ def _number_list(name):
     return parse
 
 
+def _lanes(text):
+    """``--parallel-events``: "auto" or a whole number of lanes K."""
+    if text.strip() == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"parallel-events must be 'auto' or a whole number of lanes, got {text!r}") from None
+
+
+def _given(value, default):
+    """``value``, or ``default`` where the flag is absent (None; 0 is a value)."""
+    return default if value is None else value
+
+
 #: ``jaxdem simulate`` flags that define a run (recorded in summary.json's
 #: ``provenance.arguments``; ``--config`` reads them back).
 RUN_ARGUMENTS = ("n", "nu", "replicas", "collisions", "equilibrate", "seed", "dtype", "horizons",
@@ -158,7 +174,7 @@ def _scene_from(args, file_diameters=None):
                  wall_conductance=args.wall_conductance, neighbours=args.neighbours,
                  cell_capacity=args.cell_capacity,
                  gradient_axis=getattr(args, "gradient_axis", None) or "y",
-                 parallel_events=getattr(args, "parallel_events", None) or 0)
+                 parallel_events=_given(getattr(args, "parallel_events", None), "auto"))
 
 
 def _trajectory_from(args, append=False):
@@ -441,9 +457,11 @@ def _parser():
                           "the periodic box, channels, and the sheared box, whose strips of "
                           "cells move with the flow); auto: cells from N = 512 on (2048 "
                           "under shear; more in dilute gases)")
-    sim.add_argument("--parallel-events", type=int, default=0, metavar="K",
+    sim.add_argument("--parallel-events", type=_lanes, default="auto", metavar="K|auto",
                      help="rounds of up to K events at once in one replica (the same "
-                          "collisions; any scene with cells)")
+                          "collisions; any scene with cells); 0: one event per loop "
+                          "iteration; auto: 32 lanes for one replica on a device from "
+                          "N = 16384 on (64 from 262144; more disks in dilute gases)")
     sim.add_argument("--cell-capacity", type=int, default=None, metavar="C",
                      help="disks per cell of the grid (default: the most an OK replica can "
                           "hold; a smaller one that overflows is grown and the chunk rerun)")

@@ -314,6 +314,8 @@ class EngineConfig:
     gradient_along_x: tuple = ()   # per thermal channel (mode): its gradient is along x
     cross_flux: bool = False       # tally each channel's flux across its gradient too
     parallel_events: int = 0       # lanes of a round (jaxdem.rounds); 0: one event per iteration
+    rounds_batched: bool = True    # a batch of replicas in rounds too, one after the other
+                                   # (False, "auto": a batch runs the batched layout)
 
     @classmethod
     def from_scene(cls, scene: Scene) -> "EngineConfig":
@@ -326,7 +328,9 @@ class EngineConfig:
                    transport_lags=scene.diffusion_lags if scene.transport else 0,
                    profiles=scene.profiles, cells=scene.cell_grid,
                    gradient_along_x=scene.mode_along_x, cross_flux=scene.gradient_axis == "both",
-                   parallel_events=scene.parallel_events)
+                   parallel_events=scene.rounds_lanes,
+                   # (True without rounds: one config, one program, however it was asked)
+                   rounds_batched=scene.parallel_events != "auto" or not scene.rounds_lanes)
 
     @property
     def observers(self) -> tuple:
@@ -1286,6 +1290,16 @@ class _Functions(NamedTuple):
     plain_sampled: object
 
 
+def _one_event_rounds(cfg, out):
+    """A batch that runs the batched layout though its scene has rounds ("auto":
+    one replica per device takes them): its tally's ``rounds`` are its loop
+    iterations, one per event, so its output has the rounds' structure."""
+    if not cfg.parallel_events:
+        return out
+    state, tally = out
+    return state, tally._replace(rounds=tally.events)
+
+
 def _per_replica(replicas, *limits):
     return tuple(jnp.broadcast_to(jnp.asarray(x, jnp.int32), (replicas,)) for x in limits)
 
@@ -1316,19 +1330,20 @@ def _functions_for(cfg: EngineConfig) -> _Functions:
         limits = _per_replica(state.status.shape[0], n_collisions, max_events)
         if state.status.shape[0] == 1:
             return one(chunk, state, *limits)
-        if cfg.parallel_events:
+        if cfg.parallel_events and cfg.rounds_batched:
             # one large replica after the other, each in rounds of parallel events
             return jax.lax.map(lambda a: chunk(*a), (state,) + limits)
-        return run_in_tiles(lambda s, n, m: _loop(cfg, BATCHED, s, n, m), state, *limits)
+        return _one_event_rounds(cfg, run_in_tiles(
+            lambda s, n, m: _loop(cfg, BATCHED, s, n, m), state, *limits))
 
     def sampled_batched(state, n_samples, max_events_per_sample):
         limits = _per_replica(state.status.shape[0], max_events_per_sample)
         if state.status.shape[0] == 1:
             return one(lambda s, m: sampled(s, n_samples, m), state, *limits)
-        if cfg.parallel_events:
+        if cfg.parallel_events and cfg.rounds_batched:
             return jax.lax.map(lambda a: sampled(a[0], n_samples, a[1]), (state,) + limits)
-        return run_in_tiles(lambda s, m: _loop(cfg, BATCHED, s, _INT32_MAX, m, n_samples),
-                            state, *limits)
+        return _one_event_rounds(cfg, run_in_tiles(
+            lambda s, m: _loop(cfg, BATCHED, s, _INT32_MAX, m, n_samples), state, *limits))
 
     def broadcast(state, state_batched, axis_size):
         return jax.tree_util.tree_map(

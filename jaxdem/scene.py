@@ -54,6 +54,21 @@ CELLS_MIN_DISKS = 512
 SHEARED_CELLS_MIN_DISKS = 2048
 #: The most lanes of a round of parallel events (``parallel_events``).
 MAX_PARALLEL_EVENTS = 1024
+#: ``parallel_events="auto"`` takes rounds of ROUNDS_LANES lanes (ROUNDS_WIDE_LANES
+#: from ROUNDS_WIDE_MIN_DISKS disks on) for scenes with cells and at least
+#: ROUNDS_MIN_DISKS max(1, lambda / ROUNDS_PATH) disks, where a device holds one
+#: replica (more replicas run the batched layout, whose lanes are the replicas).
+#: Measured on one core (2-core AMD EPYC, jax 0.10.2; README, Performance), rounds of
+#: 32 against one event per iteration at N = 16 384: 1.49x elastic at nu = 0.6, 1.38x
+#: rough, 1.40x thermal walls, 1.21x stress and speed bins, 1.37x at nu = 0.15, 1.17x
+#: sheared, 1.07x in sample intervals; 0.96x at nu = 0.05 (lambda = 5 d: most events
+#: are escapes); at N = 4096 rounds of 16 won 1.09x and of 32 lost 0.77x.  The best
+#: width grows with N: 32 up to 65 536 disks, 64 from 262 144 on.
+ROUNDS_MIN_DISKS = 16384
+ROUNDS_WIDE_MIN_DISKS = 262144
+ROUNDS_LANES = 32
+ROUNDS_WIDE_LANES = 64
+ROUNDS_PATH = 1.5
 CELLS_PATH = 0.5
 
 #: ``horizons="auto"`` takes one horizon per row when the box's half width exceeds
@@ -290,11 +305,14 @@ class Scene:
       parallel_events: K >= 2 lanes per round (:mod:`jaxdem.rounds`): each loop
         iteration takes up to K pending events of one replica at once and commits
         those that provably come next (the same collisions, bit for bit, as one
-        event per iteration, 0, the default; up to the last bit of some events'
-        arithmetic for disks of their own sizes, under shear and over a vibrating
-        floor).  Every scene with cells: periodic, sheared or between walls, any
-        collision law and every observer.  Pays from a few thousand disks on
-        (``scripts/bench_cells.py --parallel-events``).
+        event per iteration, 0; up to the last bit of some events' arithmetic for
+        disks of their own sizes, under shear and over a vibrating floor).  Every
+        scene with cells: periodic, sheared or between walls, any collision law
+        and every observer; a batch of several replicas runs them one after the
+        other.  "auto" (the default): rounds where they measured faster, one
+        replica on a device in large boxes (``rounds_lanes``: 32 lanes from
+        ROUNDS_MIN_DISKS disks, more in dilute gases), and the batched layout for
+        several (``scripts/bench_cells.py --parallel-events``).
     """
 
     n_disks: int
@@ -340,7 +358,7 @@ class Scene:
     neighbours: str = "auto"
     cell_capacity: int | None = None
     gradient_axis: str = "y"
-    parallel_events: int = 0
+    parallel_events: int | str = "auto"
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)
@@ -502,13 +520,18 @@ class Scene:
         self._check_parallel_events()
 
     def _check_parallel_events(self):
+        if isinstance(self.parallel_events, str):
+            if self.parallel_events != "auto":
+                raise ValueError(f"parallel_events must be 'auto', 0 or in [2, "
+                                 f"{MAX_PARALLEL_EVENTS}], got {self.parallel_events!r}")
+            return
         lanes = integer("parallel_events", self.parallel_events, 0)
         object.__setattr__(self, "parallel_events", lanes)
         if lanes == 0:
             return
         if not 2 <= lanes <= MAX_PARALLEL_EVENTS:
-            raise ValueError(f"parallel_events must be 0 or in [2, {MAX_PARALLEL_EVENTS}], "
-                             f"got {lanes}")
+            raise ValueError(f"parallel_events must be 'auto', 0 or in [2, "
+                             f"{MAX_PARALLEL_EVENTS}], got {lanes}")
         if not self.cells:
             raise ValueError("parallel_events needs a cell grid: neighbours='cells' (the "
                              "independence of events is decided by their cells)")
@@ -1004,6 +1027,26 @@ class Scene:
             return False
         return per_side_for(self.box_length, self.reach,
                             skin_for(self.solid_fraction)) >= min_per_side(bool(self.shear_rate))
+
+    @property
+    def rounds_lanes(self) -> int:
+        """The lanes K of a round of parallel events (:mod:`jaxdem.rounds`), 0 for one
+        event per loop iteration: ``parallel_events`` itself, or with ``"auto"``
+        ROUNDS_LANES (ROUNDS_WIDE_LANES from ROUNDS_WIDE_MIN_DISKS disks) for a scene
+        with cells and at least ROUNDS_MIN_DISKS max(1, lambda / ROUNDS_PATH) disks,
+        else 0.  With "auto" the rounds run where a device holds one replica; a
+        batch of several runs the batched layout.  The collisions are the same
+        either way."""
+        if self.parallel_events != "auto":
+            return self.parallel_events
+        if not self.cells:
+            return 0
+        from .cells import mean_free_path
+
+        path = mean_free_path(self.solid_fraction)
+        if self.n_disks < ROUNDS_MIN_DISKS * max(1.0, path / ROUNDS_PATH):
+            return 0
+        return ROUNDS_WIDE_LANES if self.n_disks >= ROUNDS_WIDE_MIN_DISKS else ROUNDS_LANES
 
     @property
     def cell_grid(self):

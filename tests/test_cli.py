@@ -53,6 +53,8 @@ def test_simulate_json_contract(capsys, tmp_path):
     (["--dtype", "float16"], "dtype"),
     (["--diameter", "0"], "diameter"),
     (["--seed", "-3"], "seed"),
+    (["--parallel-events", "fast"], "parallel-events must be 'auto' or a whole number"),
+    (["--parallel-events", "1"], "parallel_events must be 'auto', 0 or in [2, 1024]"),
 ])
 def test_bad_input_one_line_error(argv, fragment, capsys, monkeypatch):
     import jaxdem.driver as ens
@@ -61,7 +63,8 @@ def test_bad_input_one_line_error(argv, fragment, capsys, monkeypatch):
         raise AssertionError("compiled before validating input")
 
     monkeypatch.setattr(ens, "compile_ensemble", no_compile)
-    with pytest.raises(SystemExit) if argv[0] == "--dtype" else _nullcontext():
+    argparse_error = argv[0] == "--dtype" or argv[1] == "fast"     # refused by the parser
+    with pytest.raises(SystemExit) if argparse_error else _nullcontext():
         rc = main(["simulate", "--replicas", "2", "--collisions", "5"] + argv)
         assert rc == 2
     err = capsys.readouterr().err

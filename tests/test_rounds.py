@@ -194,6 +194,36 @@ def test_simulate_runs_rounds_and_reports_them():
     assert abs(z["mean"] - theory) <= 4.0 * z["sem"] + 0.02 * theory
 
 
+def test_auto_takes_rounds_for_one_large_replica(monkeypatch):
+    """parallel_events="auto" (the default) resolves to 32 lanes from ROUNDS_MIN_DISKS
+    disks with cells (64 from ROUNDS_WIDE_MIN_DISKS), later in dilute gases (the
+    threshold grows with lambda / ROUNDS_PATH), never without cells; one replica
+    runs in rounds, a batch of two the batched layout, and an explicit K keeps a
+    batch in rounds too."""
+    from jaxdem import scene as scene_module
+    assert jd.Scene(16384, 0.6).rounds_lanes == 32 == jd.Scene(16384, 0.15).rounds_lanes
+    assert jd.Scene(4096, 0.6).rounds_lanes == 0
+    assert jd.Scene(16384, 0.05).rounds_lanes == 0 and jd.Scene(65536, 0.05).rounds_lanes == 32
+    assert jd.Scene(262144, 0.6).rounds_lanes == 64
+    assert jd.Scene(16384, 0.6, neighbours="all-pairs").rounds_lanes == 0
+    assert jd.Scene(16384, 0.6, parallel_events=0).rounds_lanes == 0
+    monkeypatch.setattr(scene_module, "ROUNDS_MIN_DISKS", 512)   # a small box takes them
+    scene = jd.Scene(1024, 0.5, neighbours="cells")
+    assert scene.rounds_lanes == 32
+    states, _ = jd.initial_ensemble(scene, 2, seed=4)
+    one = jax.tree_util.tree_map(lambda x: x[0], states)
+    _, tally = jax.jit(jd.run_chunk(scene))(one, 50, 5000)
+    assert int(tally.collisions) == 50 and int(tally.events) > 1.5 * int(tally.rounds)
+    batch = jax.jit(jax.vmap(jd.run_chunk(scene), in_axes=(0, None, None)))
+    _, tally = batch(states, 50, 5000)         # one event per loop iteration
+    assert np.all(np.asarray(tally.collisions) == 50)
+    np.testing.assert_array_equal(np.asarray(tally.rounds), np.asarray(tally.events))
+    explicit = jd.Scene(1024, 0.5, neighbours="cells", parallel_events=32)
+    _, tally = jax.jit(jax.vmap(jd.run_chunk(explicit), in_axes=(0, None, None)))(
+        states, 50, 5000)
+    assert np.all(np.asarray(tally.events) > 1.5 * np.asarray(tally.rounds))
+
+
 def _leaves(tree):
     return {jax.tree_util.keystr(path): np.asarray(leaf)
             for path, leaf in jax.tree_util.tree_leaves_with_path(tree)}
@@ -436,7 +466,8 @@ def test_simulate_runs_a_cooling_gas_in_rounds():
 
 
 @pytest.mark.parametrize("kw,match", [
-    (dict(parallel_events=1), r"parallel_events must be 0 or in \[2, 1024\], got 1"),
+    (dict(parallel_events=1), r"parallel_events must be 'auto', 0 or in \[2, 1024\], got 1"),
+    (dict(parallel_events="fast"), r"parallel_events must be 'auto', 0 or in \[2, 1024\]"),
     (dict(parallel_events=-3), "parallel_events must be an integer >= 0"),
     (dict(parallel_events=2.5), "parallel_events must be an integer >= 0"),
     (dict(parallel_events=8, neighbours="all-pairs"), "parallel_events needs a cell grid"),
