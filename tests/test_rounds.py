@@ -75,6 +75,19 @@ def test_rounds_take_the_sequential_collisions_bit_for_bit(n, nu, lanes):
     assert taken / 2 > 3.0
 
 
+def _tied_horizons(state):
+    """Every tenth disk (103 of 1024) holds a horizon at the earliest entry's time:
+    more ties at the earliest time than the 2K entries a round selects."""
+    tie = np.arange(0, state.position.shape[0], 10)
+    et, partner, stamp = (np.asarray(x).copy() for x in (state.event_time,
+                                                         state.event_partner,
+                                                         state.event_stamp))
+    et[tie], partner[tie], stamp[tie] = et.min(), tie, jd.events.HORIZON
+    return state._replace(event_time=jax.numpy.asarray(et),
+                          event_partner=jax.numpy.asarray(partner),
+                          event_stamp=jax.numpy.asarray(stamp))
+
+
 @pytest.mark.default_codegen
 def test_more_ties_at_the_earliest_time_than_lanes():
     """103 disks hold a horizon (always safe to take early) at the earliest time, more
@@ -85,12 +98,7 @@ def test_more_ties_at_the_earliest_time_than_lanes():
     of 65 536 disks with 118 wall contacts at t = 0)."""
     n = 1024
     one, rounds, a = _both_engines(n, 0.5)
-    tie = np.arange(0, n, 10)
-    et, partner, stamp = (np.asarray(x).copy() for x in (a.event_time, a.event_partner,
-                                                         a.event_stamp))
-    et[tie], partner[tie], stamp[tie] = et.min(), tie, jd.events.HORIZON
-    a = a._replace(event_time=jax.numpy.asarray(et), event_partner=jax.numpy.asarray(partner),
-                   event_stamp=jax.numpy.asarray(stamp))
+    a = _tied_horizons(a)
     x, tx = one(a, n, 100 * n)
     y, ty = rounds(a, n, 100 * n)
     _assert_same_run(x, tx, y, ty)
@@ -107,12 +115,7 @@ def test_rounds_that_commit_nothing_flag_the_replica(monkeypatch):
     sequential = jd.Scene(n, 0.5, neighbours="cells")
     states, _ = jd.initial_ensemble(sequential, 1, seed=2)
     a = jax.tree_util.tree_map(lambda x: x[0], states)
-    tie = np.arange(0, n, 10)
-    et, partner, stamp = (np.asarray(x).copy() for x in (a.event_time, a.event_partner,
-                                                         a.event_stamp))
-    et[tie], partner[tie], stamp[tie] = et.min(), tie, jd.events.HORIZON
-    a = a._replace(event_time=jax.numpy.asarray(et), event_partner=jax.numpy.asarray(partner),
-                   event_stamp=jax.numpy.asarray(stamp))
+    a = _tied_horizons(a)
     monkeypatch.setattr(rounds_module, "_may_go", lambda t, t_drop: t < t_drop)
     jax.clear_caches()       # trace the patched rule (K = 12: a program of its own)
     try:
