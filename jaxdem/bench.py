@@ -20,9 +20,11 @@ JSON keys per case (later versions add keys, never rename them): ``n``, ``nu``,
   each);
 * ``events_per_collision``: popped events (collisions + stale + horizon) per
   collision, over one extra chunk of N collisions per replica after the run;
-* ``parallel_events`` (``--parallel-events K``, 0: one event per iteration) and
+* ``parallel_events``: the lanes of the rounds a device ran (``--parallel-events
+  K|auto``, ``Scene.lanes_for``; 0: one event per loop iteration) and
   ``events_per_round``: the events a round of parallel events took on average over
-  that chunk (:mod:`jaxdem.rounds`; null without rounds);
+  that chunk (:mod:`jaxdem.rounds`; null without rounds, 1 for a batch that "auto"
+  runs in the batched layout);
 * ``state_bytes_per_replica``: the EngineState of one replica;
   ``memory_bytes_per_replica``: the compiled chunk's arguments + outputs +
   temporaries (XLA's memory analysis) over the replicas of one device;
@@ -56,6 +58,7 @@ import numpy as np
 from .scene import HORIZONS, NEIGHBOURS
 
 __all__ = ["run_bench", "machine_description", "event_kernels", "full_arrays_per_event",
+           "lanes_argument",
            "STANDARD_CASES", "GROWTH_NS",
            "add_bench_arguments", "main"]
 
@@ -97,9 +100,11 @@ def add_bench_arguments(bench: argparse.ArgumentParser) -> argparse.ArgumentPars
                        help="periodic-image horizons per pair or per row (Scene.horizons)")
     bench.add_argument("--neighbours", choices=NEIGHBOURS, default="auto",
                        help="partner search: all pairs or a cell grid (Scene.neighbours)")
-    bench.add_argument("--parallel-events", type=int, default=0, metavar="K",
-                       help="one replica in rounds of up to K events at once "
-                            "(Scene.parallel_events; cells, the same collisions)")
+    bench.add_argument("--parallel-events", type=lanes_argument, default="auto",
+                       metavar="K|auto",
+                       help="rounds of up to K events at once (Scene.parallel_events; "
+                            "cells, the same collisions); 0: one event per loop "
+                            "iteration; auto (default): as jaxdem simulate")
     bench.add_argument("--json", action="store_true", help="one JSON object per case on stdout")
     return bench
 
@@ -170,9 +175,21 @@ def _memory(scene, state, devices):
         return state_bytes, float("nan")
 
 
+def lanes_argument(text):
+    """``--parallel-events`` of ``simulate`` and ``bench``: "auto" or a whole number
+    of lanes K (the range is the Scene's to check)."""
+    if text.strip() == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"parallel-events must be 'auto' or a whole number of lanes, got {text!r}") from None
+
+
 def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_collisions=2000,
                devices=None, reference=True, horizons="auto", neighbours="auto",
-               parallel_events=0):
+               parallel_events="auto"):
     from .driver import simulate
     from .scene import Scene
 
@@ -207,7 +224,7 @@ def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_c
         "healthy_replicas": int(np.sum(result.healthy)),
         "devices": len(devices) if devices else 1,
         "events_per_collision": per_collision,
-        "parallel_events": scene.rounds_lanes,
+        "parallel_events": scene.lanes_for(-(-replicas // (len(devices) if devices else 1))),
         "events_per_round": per_round,
         "state_bytes_per_replica": state_bytes,
         "memory_bytes_per_replica": memory_bytes,
@@ -267,7 +284,7 @@ def run_bench(args) -> int:
                          reference=_wants_reference(args, case["n"], growth),
                          horizons=getattr(args, "horizons", "auto"),
                          neighbours=getattr(args, "neighbours", "auto"),
-                         parallel_events=getattr(args, "parallel_events", 0) or 0)
+                         parallel_events=getattr(args, "parallel_events", "auto"))
         row["machine"] = machine
         if args.json:
             print(json.dumps({k: (None if isinstance(v, float) and np.isnan(v) else v)
@@ -403,7 +420,7 @@ def full_arrays_per_event(scene, replicas: int = 1, sampled: bool | None = None)
     if sampled is None:
         sampled = bool(scene.diffusion or scene.transport or scene.profiles)
     grid = scene.cell_grid
-    lane_slots = 2 * scene.rounds_lanes * (grid.candidates if grid is not None else 0)
+    lane_slots = 2 * scene.lanes_for(replicas) * (grid.candidates if grid is not None else 0)
     if scene.n_disks <= lane_slots:
         raise ValueError(f"n_disks must exceed the rounds' candidate slots (2 K x "
                          f"candidates = {lane_slots}) to tell them from all disks")

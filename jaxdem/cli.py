@@ -31,6 +31,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 from .jsonio import dumps as _dumps  # noqa: E402
+from .bench import lanes_argument  # noqa: E402
 from .scene import GRADIENT_AXES, HORIZONS, NEIGHBOURS  # noqa: E402
 
 
@@ -86,17 +87,6 @@ def _number_list(name):
             raise argparse.ArgumentTypeError(
                 f"{name} must be a comma-separated list of numbers, got {text!r}") from None
     return parse
-
-
-def _lanes(text):
-    """``--parallel-events``: "auto" or a whole number of lanes K."""
-    if text.strip() == "auto":
-        return "auto"
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"parallel-events must be 'auto' or a whole number of lanes, got {text!r}") from None
 
 
 def _given(value, default):
@@ -457,7 +447,7 @@ def _parser():
                           "the periodic box, channels, and the sheared box, whose strips of "
                           "cells move with the flow); auto: cells from N = 512 on (2048 "
                           "under shear; more in dilute gases)")
-    sim.add_argument("--parallel-events", type=_lanes, default="auto", metavar="K|auto",
+    sim.add_argument("--parallel-events", type=lanes_argument, default="auto", metavar="K|auto",
                      help="rounds of up to K events at once in one replica (the same "
                           "collisions; any scene with cells); 0: one event per loop "
                           "iteration; auto: 32 lanes for one replica on a device from "

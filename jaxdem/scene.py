@@ -1048,6 +1048,15 @@ class Scene:
             return 0
         return ROUNDS_WIDE_LANES if self.n_disks >= ROUNDS_WIDE_MIN_DISKS else ROUNDS_LANES
 
+    def lanes_for(self, replicas_per_device: int) -> int:
+        """The lanes of the rounds a device holding ``replicas_per_device`` replicas
+        of this scene runs (0: one event per loop iteration): ``rounds_lanes`` for
+        one replica, or for several where ``parallel_events`` names K; with "auto"
+        a batch of several runs the batched layout, whose lanes are the replicas."""
+        if replicas_per_device > 1 and self.parallel_events == "auto":
+            return 0
+        return self.rounds_lanes
+
     @property
     def cell_grid(self):
         """The scene's :class:`jaxdem.cells.CellGrid` (None without cells)."""

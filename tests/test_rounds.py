@@ -210,6 +210,9 @@ def test_auto_takes_rounds_for_one_large_replica(monkeypatch):
     assert jd.Scene(262144, 0.6).rounds_lanes == 64
     assert jd.Scene(16384, 0.6, neighbours="all-pairs").rounds_lanes == 0
     assert jd.Scene(16384, 0.6, parallel_events=0).rounds_lanes == 0
+    # what a device holding R replicas runs: the batched layout for several with "auto"
+    assert jd.Scene(16384, 0.6).lanes_for(1) == 32 and jd.Scene(16384, 0.6).lanes_for(4) == 0
+    assert jd.Scene(4096, 0.6, neighbours="cells", parallel_events=16).lanes_for(4) == 16
     monkeypatch.setattr(scene_module, "ROUNDS_MIN_DISKS", 512)   # a small box takes them
     scene = jd.Scene(1024, 0.5, neighbours="cells")
     assert scene.rounds_lanes == 32
@@ -504,3 +507,27 @@ def test_bench_reports_events_per_round(capsys):
                "--no-reference", "--json"])
     row = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert rc == 0 and row["parallel_events"] == 16 and row["events_per_round"] > 1.5
+
+
+def test_bench_reports_the_lanes_a_device_ran(capsys, monkeypatch):
+    """With "auto" (bench's default, as simulate's) one replica on a device runs in
+    rounds and a batch of two in the batched layout: the row says which (32 lanes
+    and several events a round; 0 lanes and one event per loop iteration)."""
+    import json
+
+    from jaxdem import scene as scene_module
+    from jaxdem.cli import main
+
+    monkeypatch.setattr(scene_module, "ROUNDS_MIN_DISKS", 512)   # a small box takes them
+    rows = {}
+    for replicas in (1, 2):
+        rc = main(["bench", "--n", "1024", "--nu", "0.5", "--neighbours", "cells",
+                   "--replicas", str(replicas), "--devices", "1", "--collisions", "1",
+                   "--no-reference", "--json"])
+        assert rc == 0
+        rows[replicas] = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert rows[1]["parallel_events"] == 32 and rows[1]["events_per_round"] > 1.5
+    assert rows[2]["parallel_events"] == 0 and rows[2]["events_per_round"] == 1.0
+    with pytest.raises(SystemExit):
+        main(["bench", "--parallel-events", "fast"])
+    assert "parallel-events must be 'auto' or a whole number" in capsys.readouterr().err
