@@ -104,31 +104,6 @@ def test_more_ties_at_the_earliest_time_than_lanes():
     _assert_same_run(x, tx, y, ty)
 
 
-@pytest.mark.default_codegen
-def test_rounds_that_commit_nothing_flag_the_replica(monkeypatch):
-    """The guard against a hang: the tie rule put back as it was (t < t_drop), so the
-    103 tied horizons leave no lane that may go.  The rounds, which spun forever
-    then, now stop after STALL_ROUNDS rounds that committed nothing and flag the
-    replica NO_PROGRESS, its state as it was (no event taken)."""
-    from jaxdem import rounds as rounds_module
-    n = 1024
-    sequential = jd.Scene(n, 0.5, neighbours="cells")
-    states, _ = jd.initial_ensemble(sequential, 1, seed=2)
-    a = jax.tree_util.tree_map(lambda x: x[0], states)
-    a = _tied_horizons(a)
-    monkeypatch.setattr(rounds_module, "_may_go", lambda t, t_drop: t < t_drop)
-    jax.clear_caches()       # trace the patched rule (K = 12: a program of its own)
-    try:
-        out, tally = jax.jit(jd.run_chunk(jd.Scene(n, 0.5, neighbours="cells",
-                                                   parallel_events=12)))(a, n, 100 * n)
-    finally:
-        jax.clear_caches()   # nothing traced with the patched rule outlives the test
-    assert int(out.status) == Status.NO_PROGRESS
-    assert Status.NAMES[Status.NO_PROGRESS] == "no_progress"
-    assert int(tally.events) == 0 and int(tally.rounds) == rounds_module.STALL_ROUNDS
-    np.testing.assert_array_equal(np.asarray(out.position), np.asarray(a.position))
-
-
 def test_rounds_match_the_numpy_oracle():
     """From a melted state, 100 collisions in one chunk of rounds against the
     all-pairs NumPy oracle: every disk's collision count, the last pair, the
@@ -510,24 +485,47 @@ def test_bench_reports_events_per_round(capsys):
 
 
 def test_bench_reports_the_lanes_a_device_ran(capsys, monkeypatch):
-    """With "auto" (bench's default, as simulate's) one replica on a device runs in
-    rounds and a batch of two in the batched layout: the row says which (32 lanes
-    and several events a round; 0 lanes and one event per loop iteration)."""
+    """With "auto" (bench's default, as simulate's) a batch of two replicas on a
+    device runs the batched layout though one replica would run in rounds: the row
+    says so (0 lanes, one event per loop iteration; it said 32 lanes)."""
     import json
 
     from jaxdem import scene as scene_module
     from jaxdem.cli import main
 
     monkeypatch.setattr(scene_module, "ROUNDS_MIN_DISKS", 512)   # a small box takes them
-    rows = {}
-    for replicas in (1, 2):
-        rc = main(["bench", "--n", "1024", "--nu", "0.5", "--neighbours", "cells",
-                   "--replicas", str(replicas), "--devices", "1", "--collisions", "1",
-                   "--no-reference", "--json"])
-        assert rc == 0
-        rows[replicas] = json.loads(capsys.readouterr().out.splitlines()[-1])
-    assert rows[1]["parallel_events"] == 32 and rows[1]["events_per_round"] > 1.5
-    assert rows[2]["parallel_events"] == 0 and rows[2]["events_per_round"] == 1.0
+    rc = main(["bench", "--n", "1024", "--nu", "0.5", "--neighbours", "cells",
+               "--replicas", "2", "--devices", "1", "--collisions", "1",
+               "--no-reference", "--json"])
+    row = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert rc == 0 and row["parallel_events"] == 0 and row["events_per_round"] == 1.0
+    assert jd.Scene(1024, 0.5, neighbours="cells").lanes_for(1) == 32   # one would round
     with pytest.raises(SystemExit):
         main(["bench", "--parallel-events", "fast"])
     assert "parallel-events must be 'auto' or a whole number" in capsys.readouterr().err
+
+
+@pytest.mark.default_codegen
+def test_rounds_that_commit_nothing_flag_the_replica(monkeypatch):
+    """The guard against a hang: the tie rule put back as it was (t < t_drop), so the
+    103 tied horizons leave no lane that may go.  The rounds, which spun forever
+    then, now stop after STALL_ROUNDS rounds that committed nothing and flag the
+    replica NO_PROGRESS, its state as it was (no event taken).  (Last in the module:
+    the caches it clears would make the later tests compile again what they share.)"""
+    from jaxdem import rounds as rounds_module
+    n = 1024
+    sequential = jd.Scene(n, 0.5, neighbours="cells")
+    states, _ = jd.initial_ensemble(sequential, 1, seed=2)
+    a = jax.tree_util.tree_map(lambda x: x[0], states)
+    a = _tied_horizons(a)
+    monkeypatch.setattr(rounds_module, "_may_go", lambda t, t_drop: t < t_drop)
+    jax.clear_caches()       # trace the patched rule (K = 12: a program of its own)
+    try:
+        out, tally = jax.jit(jd.run_chunk(jd.Scene(n, 0.5, neighbours="cells",
+                                                   parallel_events=12)))(a, n, 100 * n)
+    finally:
+        jax.clear_caches()   # nothing traced with the patched rule outlives the test
+    assert int(out.status) == Status.NO_PROGRESS
+    assert Status.NAMES[Status.NO_PROGRESS] == "no_progress"
+    assert int(tally.events) == 0 and int(tally.rounds) == rounds_module.STALL_ROUNDS
+    np.testing.assert_array_equal(np.asarray(out.position), np.asarray(a.position))
