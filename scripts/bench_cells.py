@@ -9,8 +9,11 @@ collision against N, both paths side by side in one run (``neighbours``).
     python scripts/bench_cells.py --ns 16384,65536 --paths cells --parallel-events 16,32,64
     python scripts/bench_cells.py --ns 65536 --paths cells --parallel-events 32 --bifo 1.0
 
-``--parallel-events K1,K2`` adds cells in rounds of K parallel events (``jaxdem.rounds``;
-the same collisions) with their events per round.
+The ``cells`` path takes one event per loop iteration (``parallel_events=0``) at
+every N, so that it stays the baseline of the rounds; ``--parallel-events K1,K2`` adds
+cells in rounds of K parallel events (``jaxdem.rounds``; the same collisions) with
+their events per round, and ``--parallel-events auto`` the Scene's default (rounds of
+``Scene.rounds_lanes`` lanes for one large replica, none for a batch).
 
 ``--c-code BINARY`` runs an external event-driven C code beside each N in the same
 run: the 2D hard-disk program of the l09rin/EDMD repository (``Cylinder2D/
@@ -108,7 +111,8 @@ def main(argv=None):
     parser.add_argument("--diffusion", action="store_true",
                         help="self-diffusion (sample intervals: MSD and VACF)")
     parser.add_argument("--parallel-events", default="",
-                        help="comma-separated lanes K: also cells in rounds of K parallel events")
+                        help="comma-separated lanes K (or auto): also cells in rounds of K "
+                             "parallel events")
     parser.add_argument("--c-code", default=None, metavar="BINARY",
                         help="an EDMD hard-disk binary to run beside each N (see above)")
     args = parser.parse_args(argv)
@@ -127,7 +131,7 @@ def main(argv=None):
           f"{len(devices) if devices else 1}; timed after a warm-up run")
     print(f"{'N':>6s} {'path':>9s} {'skin':>5s} {'grid':>10s} {'coll/s':>10s} {'ns/coll':>8s} "
           f"{'ev/coll':>7s} {'B/replica':>10s} {'ev/round':>8s}")
-    lanes = [int(v) for v in args.parallel_events.split(",") if v]
+    lanes = [v.strip() for v in args.parallel_events.split(",") if v.strip()]
     paths = paths + [f"rounds:{k}" for k in lanes]
     default_skin = jd.cells.SKIN
     for n in ns:
@@ -142,10 +146,12 @@ def main(argv=None):
                 if skin is not None:
                     jd.cells.SKIN = skin
                 if path.startswith("rounds:"):
+                    k = path.split(":")[1]
                     scene = jd.Scene(n, args.nu, neighbours="cells",
-                                     parallel_events=int(path.split(":")[1]), **drive)
-                else:
-                    scene = jd.Scene(n, args.nu, neighbours=path, **drive)
+                                     parallel_events=k if k == "auto" else int(k), **drive)
+                else:   # one event per loop iteration: the baseline of the rounds
+                    scene = jd.Scene(n, args.nu, neighbours=path, parallel_events=0,
+                                     **drive)
                 grid = scene.cell_grid
                 r, ev, nbytes, _, per_round = rate(scene, args.replicas, cpp, devices)
                 label = "-" if grid is None else f"{grid.per_side}^2x{grid.capacity}"
