@@ -396,6 +396,7 @@ _N_FULL = 2048
 _SIZED = tuple([1.0, 1.4] * (_N_FULL // 2))
 
 
+@pytest.mark.default_codegen
 @pytest.mark.parametrize("kw,replicas", [
     (dict(diameters=_SIZED), 1),
     (dict(diameters=_SIZED), 4),
@@ -411,7 +412,10 @@ def test_an_event_with_cells_does_no_work_over_all_disks(kw, replicas):
     loop) computes a result over all N disks or cells except the in-place updates
     of the entries it writes (``bench.full_arrays_per_event``).  Rows of disks of
     their own sizes once concatenated the radii to the disks' positions and
-    velocities, a (5, N) copy per event (4.8x slower at N = 16 384): caught here."""
+    velocities, a (5, N) copy per event (4.8x slower at N = 16 384): caught here.
+    The programs are compiled as users' are (``default_codegen``): with the suite's
+    loop emitters XLA fused that copy into the batched gather and the batched case
+    passed on the old code, which ran 3.3x slower for 16 replicas of 4096 disks."""
     from jaxdem.bench import full_arrays_per_event
 
     kw = dict(kw)
