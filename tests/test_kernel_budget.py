@@ -29,8 +29,12 @@ BUDGET = {
     "diffusion, sampled": (jd.Scene(64, 0.3, diffusion=True), 31, True),
 }
 
-pytestmark = pytest.mark.skipif(jax.default_backend() != "cpu",
-                                reason="the budget is for XLA:CPU's kernels")
+# The programs are compiled as users' are (default_codegen): the emitters decide
+# some fusions (the suite's loop emitters hid a (5, N) copy per event in a fused
+# gather that the default ones keep, tests/test_cells.py).
+pytestmark = [pytest.mark.skipif(jax.default_backend() != "cpu",
+                                 reason="the budget is for XLA:CPU's kernels"),
+              pytest.mark.default_codegen]
 
 
 @pytest.mark.parametrize("name", list(BUDGET))
