@@ -25,7 +25,8 @@ programs released after each test module.
   Performance).  Users' programs keep XLA's defaults, and so do the tests marked
   ``default_codegen``: those that assert two differently compiled programs agree
   bit for bit (layouts, rounds against one event per iteration), a property of the
-  compiled code itself.  Processes a test starts compile with the defaults (the
+  compiled code itself, and the guards that read the optimized HLO (kernels and
+  O(N) work per event), whose fusions the emitters decide.  Processes a test starts compile with the defaults (the
   two-device sharding check, the distributed run, the command line), except where
   the test hands them ``fast_compile_env`` (the quick reproduction, the notebook, the
   interrupted run: their results do not depend on the codegen).
