@@ -192,10 +192,12 @@ def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_c
                parallel_events="auto"):
     from .driver import simulate
     from .scene import Scene
+    from .sharding import padded_size
 
     scene = Scene(n, nu, dtype=dtype, horizons=horizons, neighbours=neighbours,
                   parallel_events=parallel_events)
     devices = tuple(devices) if devices else None
+    n_dev = len(devices) if devices else 1
     # Warm-up (not timed): the first execution on several host devices starts
     # their threads (~0.2 s), which would dominate short cases.
     warm = simulate(scene, replicas=replicas, collisions_per_particle=2.0 / n,
@@ -222,9 +224,9 @@ def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_c
         "reference_collisions_per_second": ref_rate if reference else None,
         "speedup_vs_reference": rate / ref_rate if reference else None,
         "healthy_replicas": int(np.sum(result.healthy)),
-        "devices": len(devices) if devices else 1,
+        "devices": n_dev,
         "events_per_collision": per_collision,
-        "parallel_events": scene.lanes_for(-(-replicas // (len(devices) if devices else 1))),
+        "parallel_events": scene.lanes_for(padded_size(replicas, n_dev) // n_dev),
         "events_per_round": per_round,
         "state_bytes_per_replica": state_bytes,
         "memory_bytes_per_replica": memory_bytes,
@@ -355,6 +357,7 @@ def _compiled_text(scene, replicas: int, sampled: bool) -> str:
 
 
 _INSTRUCTION = r"= (\S+) ([a-z][\w-]*)\("
+_FUSED_CALL = r"calls=%([\w.\-]+)"     # a fusion's computation
 _IGNORED = {"parameter", "constant", "tuple", "get-tuple-element", "bitcast"}
 
 
@@ -380,7 +383,7 @@ def event_kernels(scene, replicas: int = 64, sampled: bool = False) -> dict:
     text = _compiled_text(scene, replicas, sampled)
     computations = _computations(text)
     instruction = re.compile(_INSTRUCTION)
-    fused = re.compile(r"calls=%([\w.\-]+)")
+    fused = re.compile(_FUSED_CALL)
     row_shape = f"[2,{scene.n_disks},{tile_shape(replicas, scene.n_disks)[1]}]"
     for _, lines in _innermost_bodies(text, computations):
         kinds, rows = Counter(), 0
@@ -427,7 +430,7 @@ def full_arrays_per_event(scene, replicas: int = 1, sampled: bool | None = None)
     text = _compiled_text(scene, replicas, sampled)
     computations = _computations(text)
     instruction = re.compile(r"^(?:ROOT )?%?([\w.\-]+) = (\w+)\[([0-9,]*)\]\S* ([a-z][\w-]*)\(")
-    fused = re.compile(r"calls=%([\w.\-]+)")
+    fused = re.compile(_FUSED_CALL)
     in_place = ("scatter", "dynamic-update-slice")
     found = []
     for _, lines in _innermost_bodies(text, computations):

@@ -329,8 +329,9 @@ class EngineConfig:
                    profiles=scene.profiles, cells=scene.cell_grid,
                    gradient_along_x=scene.mode_along_x, cross_flux=scene.gradient_axis == "both",
                    parallel_events=scene.rounds_lanes,
-                   # (True without rounds: one config, one program, however it was asked)
-                   rounds_batched=scene.parallel_events != "auto" or not scene.rounds_lanes)
+                   # a batch runs the rounds where Scene.lanes_for says so (True
+                   # without rounds: one config, one program, however it was asked)
+                   rounds_batched=scene.lanes_for(2) == scene.rounds_lanes)
 
     @property
     def observers(self) -> tuple:
