@@ -39,7 +39,8 @@ from .scene import GRADIENT_AXES, HORIZONS, NEIGHBOURS  # noqa: E402
 def _load_positions(path, diameter):
     """Positions from CSV (``x,y`` or ``x,y,diameter`` per line), ``.npy`` or a GSD frame
     (``FILE.gsd`` for the last frame, ``FILE.gsd:K`` for frame K), divided by
-    ``diameter``: (N, 2), or (N, 3) with each disk's diameter last."""
+    ``diameter``: (N, 2), or (N, 3) with each disk's diameter last; and the frame's box
+    length in d (None for CSV and .npy, which hold no box)."""
     import numpy as np
 
     base, _, frame = path.rpartition(":") if ".gsd:" in path else (path, "", "")
@@ -50,10 +51,10 @@ def _load_positions(path, diameter):
             index = int(frame) if frame else -1
         except ValueError:
             raise ValueError(f"positions: frame of {path!r} must be an integer") from None
-        positions, _, diameters = read_frame(base, index)
+        positions, box_length, diameters = read_frame(base, index)
         if diameters is not None and not np.allclose(diameters, diameters.flat[0]):
             positions = np.column_stack([positions, diameters])
-        return positions / diameter
+        return positions / diameter, box_length / diameter
     try:
         if path.endswith(".npy"):
             positions = np.load(path, allow_pickle=False)
@@ -61,7 +62,25 @@ def _load_positions(path, diameter):
             positions = np.loadtxt(path, delimiter=",", ndmin=2)
     except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise ValueError(f"positions: cannot read {path!r} ({exc})") from None
-    return np.asarray(positions, dtype=float) / diameter
+    return np.asarray(positions, dtype=float) / diameter, None
+
+
+def _check_frame_box(path, frame_box, scene, n_file):
+    """A GSD frame restarts the scene it came from: its box must be the scene's (a
+    frame from a denser box would sit in one corner of a larger one, a uniform gas
+    only in name), so --n and --nu must give the frame's box length (to 1e-6: GSD
+    stores the box in float32)."""
+    if frame_box is None:
+        return
+    if n_file != scene.n_disks:
+        raise ValueError(f"positions: the frame in {path!r} holds {n_file} disks, but --n is "
+                         f"{scene.n_disks}")
+    if abs(frame_box - scene.box_length) <= 1e-6 * scene.box_length:
+        return
+    raise ValueError(
+        f"positions: the frame in {path!r} has box length {frame_box:.6g} d, but --n "
+        f"{scene.n_disks} --nu {scene.solid_fraction:.6g} gives {scene.box_length:.6g} d; give "
+        f"the frame's --nu {scene.solid_fraction * (scene.box_length / frame_box) ** 2:.6g}")
 
 
 def _load_column(name, path):
@@ -117,12 +136,40 @@ EXIT_NO_HEALTHY = 3
 EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143}
 
 
+#: How ``provenance.arguments`` records a non-finite number (JSON has none, and the
+#: summary's writer turns inf and NaN into null, which for a flag means "not given").
+_NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+
+
+#: Run flags whose values are words or paths (a file may be called "inf").
+_TEXT_ARGUMENTS = frozenset({"dtype", "horizons", "positions", "diameters", "masses",
+                             "target_quantity", "trajectory", "walls", "neighbours",
+                             "gradient_axis", "parallel_events"})
+
+
+def _recorded(value):
+    """A flag's value as ``provenance.arguments`` holds it: lists for tuples, and
+    "inf", "-inf" or "nan" for a non-finite number (``--sigma 0,inf``)."""
+    if isinstance(value, tuple):
+        return [_recorded(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    return value
+
+
+def _replayed(name, value):
+    """A recorded flag value read back: "inf", "-inf" and "nan" as numbers, and in a
+    number list a null as inf (summaries before 2026-12-25 wrote ``--sigma 0,inf`` as
+    [0.0, null]; inf is the one non-finite value a number list takes)."""
+    if isinstance(value, list):
+        return tuple(math.inf if v is None else _replayed(name, v) for v in value)
+    if isinstance(value, str) and value.lower() in _NON_FINITE and name not in _TEXT_ARGUMENTS:
+        return _NON_FINITE[value.lower()]
+    return value
+
+
 def _arguments(args) -> dict:
-    out = {}
-    for name in RUN_ARGUMENTS:
-        value = getattr(args, name, None)
-        out[name] = list(value) if isinstance(value, tuple) else value
-    return out
+    return {name: _recorded(getattr(args, name, None)) for name in RUN_ARGUMENTS}
 
 
 def _sizes_from(args, file_diameters=None):
@@ -189,6 +236,22 @@ def _trajectory_from(args, append=False):
     return GSDTrajectory(args.trajectory, args.every, args.trajectory_replica, append=append)
 
 
+def _results_only_on_stdout():
+    """Keep stdout for the results in a distributed run.  The collectives' native
+    library (Gloo) prints its connection lines ("[Gloo] Rank 0 is connected to 1 peer
+    ranks ...") on file descriptor 1, ahead of ``--json``'s object, so a reader of
+    process 0's stdout got no JSON.  File descriptor 1 now points at stderr, and
+    Python's ``sys.stdout`` at a copy of the old descriptor 1."""
+    sys.stdout.flush()
+    try:
+        results = os.dup(1)
+        os.dup2(2, 1)
+    except OSError:                    # no descriptors to move (an embedded interpreter)
+        return
+    sys.stdout = os.fdopen(results, "w", encoding=getattr(sys.stdout, "encoding", None)
+                           or "utf-8", buffering=1)
+
+
 def _simulate(args) -> int:
     from .sharding import device_request
 
@@ -196,16 +259,20 @@ def _simulate(args) -> int:
             or args.process_id is not None:
         from .distributed import initialize
 
+        _results_only_on_stdout()
         initialize(args.coordinator, args.num_processes, args.process_id)
     devices = device_request(args.devices)
     from .driver import simulate
     from .outputs import check_output_dir
 
-    positions = _load_positions(args.positions, args.diameter) if args.positions else None
+    positions, frame_box = (_load_positions(args.positions, args.diameter) if args.positions
+                            else (None, None))
     file_diameters = None
     if positions is not None and positions.ndim == 2 and positions.shape[1] == 3:
         positions, file_diameters = positions[:, :2], positions[:, 2]
     scene = _scene_from(args, file_diameters)
+    _check_frame_box(args.positions, frame_box, scene,
+                     None if positions is None else len(positions))
     if args.checkpoint_every is not None and not args.out:
         raise ValueError("checkpoint-every: checkpoints go to the output directory; give --out DIR")
     import jax
@@ -431,7 +498,7 @@ def _add_cache_argument(parser):
 
 
 def _parser():
-    parser = _Parser(prog="jaxdem", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="jaxdem", description=__doc__.splitlines()[0].replace("``", ""))
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     sim = sub.add_parser("simulate", help="run a replica ensemble and report observables")
@@ -659,7 +726,7 @@ def _config_defaults(path) -> dict:
         name = key.lstrip("-").replace("-", "_")
         if name not in RUN_ARGUMENTS:
             raise ValueError(f"config: {path!r} names an unknown flag {key!r}")
-        values[name] = tuple(value) if isinstance(value, list) else value
+        values[name] = _replayed(name, value)
     if values.get("target_sem") is None and values.get("target_quantity") == "mean_free_path":
         values.pop("target_quantity")     # recorded as the default before 2026-12-25
     return values

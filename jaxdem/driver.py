@@ -890,8 +890,16 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
     scene = run.scene            # a grown cell grid is part of what ran
     partial = stopped is not None
     info["finished"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    from .sharding import padded_size
+
+    n_local = len(devices) if devices else 1
+    per_device = padded_size(local_replicas, n_local) // n_local
+    # what the scene's "auto" choices became for this run (scene holds "auto" itself)
+    resolved = {"neighbours": "cells" if scene.cells else "all-pairs",
+                "horizons": "row" if scene.row_horizons else "pair",
+                "parallel_events": scene.lanes_for(per_device)}
     prov = provenance(dict(info.get("run_info") or {}, **(run_info or {}), run_id=info["run_id"],
-                           scene=scene.to_dict(),
+                           scene=scene.to_dict(), resolved=resolved,
                            settings=settings, devices=len(devices) if devices else 1,
                            started=info["started"], finished=info["finished"],
                            resumed=info.get("resumed", 0), chunks=info["chunks"],

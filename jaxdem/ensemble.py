@@ -251,11 +251,12 @@ def initial_ensemble(scene: Scene, replicas: int, seed: int = 0, positions=None)
              else None)
     if positions is not None:
         positions = np.asarray(positions, dtype=np.float64)
+        given = positions.shape                 # as the user gave them, for the message
         if positions.ndim == 2:
             positions = np.broadcast_to(positions, (replicas,) + positions.shape)
         if positions.shape != (replicas, n, 2):
             raise ValueError(
-                f"positions must have shape ({n}, 2) or ({replicas}, {n}, 2), got {positions.shape}")
+                f"positions must have shape ({n}, 2) or ({replicas}, {n}, 2), got {given}")
         positions = np.stack([validate_positions(p, L, scene.tolerance, scene.disk_diameters,
                                                  walls=scene.walled, bumps=bumps,
                                                  floor=scene.wall_amplitude)

@@ -31,13 +31,6 @@ def _env(devices):
     return env
 
 
-def _json(stdout):
-    """The summary JSON of --json (gloo may print a connection line before it)."""
-    lines = stdout.splitlines()
-    start = next(i for i, line in enumerate(lines) if line.startswith("{"))
-    return json.loads("\n".join(lines[start:]))
-
-
 def _cli(args, env):
     return [sys.executable, "-c", "import sys; from jaxdem.cli import main; "
             "sys.exit(main(sys.argv[1:]))"] + args
@@ -59,8 +52,10 @@ def test_two_processes_give_the_single_process_summary(tmp_path):
     results = [p.communicate(timeout=300) for p in procs]
     for p, (_, err) in zip(procs, results):
         assert p.returncode == 0, err
-    got = _json(results[0][0])
-    assert "{" not in results[1][0]                     # process 1 prints no summary
+    # stdout holds the summary and nothing else (Gloo's connection lines, printed by
+    # the native library on file descriptor 1, used to come first), process 1's nothing
+    got = json.loads(results[0][0])
+    assert results[1][0] == ""
     assert (outs[0] / "summary.json").is_file()
     assert not (outs[1] / "summary.json").exists()      # written once, by process 0
     assert got["replicas"] == 4 and got["provenance"]["processes"] == 2

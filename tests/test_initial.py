@@ -49,6 +49,9 @@ def test_validate_positions_errors():
         initial.validate_positions([[1.0, np.nan], [3.0, 1.0]], L)
     with pytest.raises(ValueError, match="shape"):
         initial.validate_positions([1.0, 2.0], L)
+    # the wrong disk count is told with the shape the user gave, not the replicas' one
+    with pytest.raises(ValueError, match=r"\(4, 2\) or \(3, 4, 2\), got \(5, 2\)$"):
+        jd.initial_ensemble(jd.Scene(4, 0.1), 3, positions=np.ones((5, 2)))
 
 
 def test_lattice_rejects_unreachable_density():

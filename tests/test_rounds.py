@@ -167,6 +167,8 @@ def test_simulate_runs_rounds_and_reports_them():
                          progress=False)
     summary = result.summary()
     assert summary["status"] == {"ok": 1}
+    assert summary["provenance"]["resolved"]["neighbours"] == "cells"
+    assert summary["provenance"]["resolved"]["parallel_events"] == 16
     # Z against Henderson's equation of state (~1 % at nu = 0.5), within its sem
     z, theory = summary["pressure"], float(jd.theory.compressibility_factor(0.5))
     assert abs(z["mean"] - theory) <= 4.0 * z["sem"] + 0.02 * theory

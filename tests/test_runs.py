@@ -388,14 +388,29 @@ def test_summary_records_provenance_and_config_repeats_the_run(tmp_path, capsys)
     out = tmp_path / "run"
     rc, stdout, _ = _run_cli(["simulate", "--n", "16", "--nu", "0.25", "--replicas", "3",
                               "--collisions", "30", "--seed", "7", "--bifo", "0.5",
-                              "--out", str(out), "--json"], capsys)
+                              "--sigma", "0,inf", "--out", str(out), "--json"], capsys)
     first = json.loads(stdout)
     prov = first["provenance"]
     for key in ("jaxdem_version", "jax_version", "command_line", "scene", "settings",
                 "arguments", "devices", "run_id"):
         assert key in prov, key
     assert prov["scene"]["bifo"] == [0.5] and prov["settings"]["seed"] == 7
+    # the scene records "auto"; resolved says what ran (16 disks: all pairs, one event
+    # per iteration, pair horizons in a box under 8 free paths across)
+    assert prov["scene"]["neighbours"] == "auto"
+    assert prov["resolved"] == {"neighbours": "all-pairs", "horizons": "pair",
+                                "parallel_events": 0}
+    # JSON has no inf: the arguments record it as "inf" (the summary's own numbers
+    # write it as null), so that --config gives the run its sigma = inf channel back
+    assert prov["arguments"]["sigma"] == [0.0, "inf"]
     rc, stdout, _ = _run_cli(["simulate", "--config", str(out / "summary.json"), "--json"],
+                             capsys)
+    assert rc == 0 and _physics(json.loads(stdout)) == _physics(first)
+    # a summary written before that recorded [0.0, null]: read back as inf
+    old = json.loads((out / "summary.json").read_text())
+    old["provenance"]["arguments"]["sigma"] = [0.0, None]
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    rc, stdout, _ = _run_cli(["simulate", "--config", str(tmp_path / "old.json"), "--json"],
                              capsys)
     assert rc == 0 and _physics(json.loads(stdout)) == _physics(first)
     rc, stdout, _ = _run_cli(["simulate", "--config", str(out / "summary.json"), "--seed", "8",

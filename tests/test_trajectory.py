@@ -60,6 +60,14 @@ def test_a_run_starts_from_a_gsd_frame(tmp_path, capsys):
     assert rc == 0 and json.loads(capsys.readouterr().out)["status"] == {"ok": 2}
     rc = main(["simulate", "--n", "30", "--nu", "0.5", "--positions", f"{path}:99"])
     assert rc == 2 and "no frame 99" in capsys.readouterr().err
+    # a frame restarts its own scene: another nu (a larger box, where the frame's
+    # positions would fill one corner) or another N is refused by name
+    rc = main(["simulate", "--n", "30", "--nu", "0.3", "--positions", str(path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "has box length" in err and "--nu 0.5" in err, err
+    rc = main(["simulate", "--n", "20", "--nu", "0.5", "--positions", str(path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "holds 30 disks, but --n is 20" in err, err
 
 
 def test_render_draws_a_frame_and_an_animation(tmp_path):
