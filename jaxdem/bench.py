@@ -305,8 +305,10 @@ def run_bench(args) -> int:
     machine = machine_description()
     if not args.json:
         print(f"# machine: {machine}")
-        print(f"# {cpp:g} collisions per particle per replica, no equilibration, timed after "
-              f"compile; replicas over the devices of column dev")
+        print(f"# {len(cases)} case{'s' if len(cases) != 1 else ''} (one row each as it "
+              f"ends; the standard table takes ~3 min on 2 cores), {cpp:g} collisions per "
+              f"particle per replica, no equilibration, timed after compile; replicas over "
+              f"the devices of column dev")
         print(f"{'dtype':>8s} {'hz':>4s} {'N':>5s} {'nu':>5s} {'R':>5s} {'dev':>3s} "
               f"{'collisions':>11s} {'wall s':>8s} "
               f"{'coll/s':>10s} {'compile s':>9s} {'ref coll/s':>10s} {'ratio':>8s} "
