@@ -424,6 +424,19 @@ class _Run:
             seconds += more
         return seconds
 
+    def place_state(self) -> float:
+        """Put the state where the compiled chunk takes its input (its shardings), and
+        return the seconds it took.  Left to the first chunk, this was done inside the
+        first measured interval, compiling small copy programs there: 0.23 s of a
+        0.35 s ``measure_seconds`` for 12 800 collisions (N = 64, 4 replicas, no
+        equilibration), a rate 13x too low; the next chunks' states are the chunk's
+        own outputs, already in place."""
+        t0 = time.perf_counter()
+        fn = self.chunk_fn if self.chunk_fn is not None else self.sampled_fn
+        self.state = jax.device_put(self.state, fn.input_shardings[0][0])
+        jax.block_until_ready(self.state)
+        return time.perf_counter() - t0
+
     def _advance(self, phase, units):
         """One chunk; where a replica's cell grid overflowed, the grid grows and the
         chunk is rerun from its saved state (never averaged in, never lost)."""
@@ -446,7 +459,9 @@ class _Run:
         bound = _cells.safe_capacity(self.scene)
         self.scene = dataclasses.replace(self.scene, cell_capacity=_cells.grown_capacity(
             grid.capacity, bound, self.scene.n_disks))
-        state = rebin_cells(self.scene, state)
+        # (from host arrays: a state placed on the old chunk's input shardings,
+        # partly passed through, would make the new chunk compile for a mix of them)
+        state = rebin_cells(self.scene, jax.device_get(state))
         self.info["cell_capacity"] = self.scene.cell_grid.capacity
         self.info["cell_regrids"] = self.info.get("cell_regrids", 0) + 1
         self.info["compile_seconds"] += self.compile(state)
@@ -867,6 +882,7 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
         while np.any(np.asarray(run.state.status) == Status.CELL_OVERFLOW):   # at the start
             run.state = run.grow_cells(run.state)
         scene = run.scene
+    info["compile_seconds"] += run.place_state()
     if ck is not None and ck.meta["chunks_measured"]:
         fn = batched(run_sampled(scene) if scene.sampled else run_chunk(scene), devices)
         template = jax.eval_shape(fn, state, np.int32(1), np.int32(1))[1]

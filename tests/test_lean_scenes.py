@@ -30,6 +30,7 @@ import collections
 import math
 
 import jax
+import numpy as np
 import pytest
 
 import jaxdem as jd
@@ -315,3 +316,32 @@ def test_overlap_tolerance_change_does_not_recompile():
     with CompileLog() as log:
         _run(jd.Scene(16, 0.3, overlap_tolerance=3.3e-8))
     assert log.traced("chunk") == 0, log.events
+
+
+@pytest.mark.parametrize("scene", [jd.Scene(23, 0.3), jd.Scene(27, 0.3, diffusion=True),
+                                   jd.Scene(29, 0.3, restitution=0.9, shear_rate=0.45)],
+                         ids=["dynamics", "sampled", "inelastic-sheared"])
+def test_the_timed_chunks_compile_nothing(scene, monkeypatch):
+    """Everything a run compiles is compiled before its chunks are timed, so
+    ``measure_seconds`` (and ``collisions_per_second``) time the physics.  The first
+    chunk used to move the state onto the compiled chunk's input shardings itself,
+    compiling small copy programs inside the first measured interval (``_multi_slice``,
+    splitting the replicas over the devices: a fresh process's short runs read 3-30x
+    slow).  Four replicas, which split over two devices without padding (padding
+    placed them already); disk counts of their own, so no earlier test has compiled
+    these shapes."""
+    from jaxdem import driver
+
+    real = driver._Run._advance          # one timed chunk's call of the compiled chunk
+    seen = {"compiles": []}
+
+    def logged(self, *args, **kwargs):
+        with CompileLog() as log:
+            out = real(self, *args, **kwargs)
+        seen["compiles"] += log.compiles
+        return out
+
+    monkeypatch.setattr(driver._Run, "_advance", logged)
+    result = _run(scene, replicas=4, collisions=4.0)
+    assert np.all(np.asarray(result.status) == jd.Status.OK)
+    assert seen["compiles"] == [], seen["compiles"]
