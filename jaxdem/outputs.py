@@ -187,8 +187,10 @@ def study_arguments(description: str, argv=None, parts=None):
     import argparse
 
     ap = argparse.ArgumentParser(description=description)
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default="results")
+    ap.add_argument("--quick", action="store_true",
+                    help="the test-sized run: every table, smaller runs (seconds to a minute)")
+    ap.add_argument("--out", default="results", help="folder for the tables and figures "
+                    "(results, the committed ones)")
     if parts:
         ap.add_argument("--only", action="append", choices=list(parts), metavar="PART",
                         help=f"run only this part ({', '.join(parts)}); repeatable")

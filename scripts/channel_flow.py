@@ -4,11 +4,11 @@ state, plane Couette flow (profiles, slip, bulk viscosity against Enskog) and a 
 under gravity against the hydrostatic prediction (the study is
 :mod:`jaxdem.channel_flow`).
 
-    python scripts/channel_flow.py            # ~15 minutes on 2 cores
+    python scripts/channel_flow.py            # ~2 minutes on 2 cores
     python scripts/channel_flow.py --quick    # ~20 s
 
-Writes channel_flow.{csv,md,png}, channel_flow_couette.csv, channel_flow_bed.csv and
-channel_flow_profiles.csv to ``--out``.
+Writes channel_flow.{csv,md,png}, channel_flow_couette.{csv,md}, channel_flow_bed.{csv,md},
+channel_flow_profiles.{csv,md} and channel_flow_thermal.{csv,md} to ``--out``.
 """
 
 import sys

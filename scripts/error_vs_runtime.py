@@ -32,7 +32,7 @@ nu, dtype and replica count (the fitted exponent is printed: -1/2 is the
 1/sqrt(t) law).
 
     python scripts/error_vs_runtime.py --quick    # < 3 min on 2 cores
-    python scripts/error_vs_runtime.py            # full grid, ~25 min on 2 cores
+    python scripts/error_vs_runtime.py            # full grid, ~5 min on 2 cores
 """
 
 from __future__ import annotations

@@ -324,8 +324,10 @@ def main(argv=None):
     import fig5_conductivity
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument("--quick", action="store_true", help="minutes-long version")
-    parser.add_argument("--out", default="results")
+    parser.add_argument("--quick", action="store_true",
+                        help="a ~1 min version of every figure and table (smaller runs)")
+    parser.add_argument("--out", default="results",
+                        help="folder for the figures and tables (results)")
     parser.add_argument("--replicas", type=int)
     parser.add_argument("--collisions", type=float, help="collisions per particle measured")
     parser.add_argument("--seed", type=int, default=0)

@@ -9,16 +9,21 @@ both come from the same replicas).
 
     python scripts/shear_no_exchange.py NU N COLLISIONS_PER_PARTICLE   (e = 0.9)
 """
-import math
+import argparse
 import sys
+import math
 
 import jaxdem as jd
 from jaxdem import theory
 
 
 def main(argv=None):
-    argv = sys.argv[1:] if argv is None else argv
-    nu, n, collisions = float(argv[0]), int(argv[1]), int(argv[2])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("nu", type=float, help="solid fraction, e.g. 0.3")
+    parser.add_argument("n", type=int, help="disks, e.g. 64")
+    parser.add_argument("collisions", type=int, help="collisions per particle, e.g. 200")
+    args = parser.parse_args(argv)
+    nu, n, collisions = args.nu, args.n, args.collisions
     e = 0.9
     gamma = 1.0 / math.sqrt(float(theory.steady_shear_temperature(nu, e)))
     scene = jd.Scene(n, nu, restitution=e, shear_rate=gamma, diffusion=True,
