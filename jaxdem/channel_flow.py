@@ -369,8 +369,8 @@ def main(argv=None):
     tables = [
         ("Wall pressure at rest (elastic walls)", pressure, [
             ("walls", value("walls")), ("N", value("n")), ("nu", value("nu")),
-            ("nu (middle)", value("nu_middle", ".4f")), ("P_wall/psi", pm("wall_pressure")),
-            ("Henderson n Z", value("henderson_pressure", ".4f")),
+            ("nu (middle)", pm("nu_middle", ".4f")), ("P_wall/psi", pm("wall_pressure")),
+            ("Henderson n Z", pm("henderson_pressure")),
             ("(wall - H)/sem", value("deviation_sem", "+.1f"))]),
         ("Plane Couette flow (walls at -/+ U/2: flat with beta_w = 0, or bumpy)", couette, [
             ("walls", value("walls")), ("N", value("n")), ("nu", value("nu")),
@@ -394,7 +394,7 @@ def main(argv=None):
             ("eq. 16 (nu D)", value("k_eq16", ".4f")),
             ("slip at the floor", pm("slip_bottom", "+.3f")),
             ("slip at the top", pm("slip_top", "+.3f")),
-            ("k_wall (top)", value("k_wall_top", ".4f"))]),
+            ("k_wall (top)", pm("k_wall_top"))]),
     ]
     lines = []
     for title, rows, columns in tables:
