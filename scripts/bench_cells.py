@@ -158,8 +158,8 @@ def main(argv=None):
                 used = jd.cells.skin_for(args.nu)
                 print(f"{n:6d} {path:>9s} {'-' if grid is None else format(used, '5.2f'):>5s} "
                       f"{label:>10s} {r:10.3g} {1e9 / r:8.0f} {ev:7.3f} {nbytes:10.3g} "
-                      f"{per_round:8.1f}",
-                      flush=True)
+                      f"{format(per_round, '8.1f') if per_round == per_round else '-':>8s}",
+                      flush=True)          # (NaN: no rounds, one event per iteration)
                 jd.cells.SKIN = default_skin
 
 
