@@ -191,7 +191,7 @@ def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_c
                devices=None, reference=True, horizons="auto", neighbours="auto",
                parallel_events="auto"):
     from .driver import simulate
-    from .sharding import padded_size
+    from .sharding import replicas_per_device
 
     scene = _case_scene(n, nu, dtype, horizons, neighbours, parallel_events)
     devices = tuple(devices) if devices else None
@@ -224,7 +224,7 @@ def bench_case(n, nu, replicas, dtype, collisions_per_particle=20.0, reference_c
         "healthy_replicas": int(np.sum(result.healthy)),
         "devices": n_dev,
         "events_per_collision": per_collision,
-        "parallel_events": scene.lanes_for(padded_size(replicas, n_dev) // n_dev),
+        "parallel_events": scene.lanes_for(replicas_per_device(replicas, n_dev)),
         "events_per_round": per_round,
         "state_bytes_per_replica": state_bytes,
         "memory_bytes_per_replica": memory_bytes,

@@ -906,10 +906,9 @@ def simulate(scene: Scene | None = None, replicas: int = 1,
     scene = run.scene            # a grown cell grid is part of what ran
     partial = stopped is not None
     info["finished"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-    from .sharding import padded_size
+    from .sharding import replicas_per_device
 
-    n_local = len(devices) if devices else 1
-    per_device = padded_size(local_replicas, n_local) // n_local
+    per_device = replicas_per_device(local_replicas, len(devices) if devices else 1)
     # what the scene's "auto" choices became for this run (scene holds "auto" itself)
     resolved = {"neighbours": "cells" if scene.cells else "all-pairs",
                 "horizons": "row" if scene.row_horizons else "pair",

@@ -141,6 +141,12 @@ def padded_size(replicas: int, n_devices: int) -> int:
     return -(-replicas // n_devices) * n_devices
 
 
+def replicas_per_device(replicas: int, n_devices: int) -> int:
+    """Replicas each of ``n_devices`` holds, filler included (``padded_size`` / devices):
+    what ``Scene.lanes_for`` decides the layout by."""
+    return padded_size(replicas, n_devices) // n_devices
+
+
 def pad_replicas(state, size: int):
     """Batched ``state`` with filler replicas appended up to ``size`` (status PADDING)."""
     replicas = state.status.shape[0]

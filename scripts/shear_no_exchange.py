@@ -10,8 +10,8 @@ both come from the same replicas).
     python scripts/shear_no_exchange.py NU N COLLISIONS_PER_PARTICLE   (e = 0.9)
 """
 import argparse
-import sys
 import math
+import sys
 
 import jaxdem as jd
 from jaxdem import theory
